@@ -1,0 +1,1 @@
+"""Everything that computes; imports nothing from server.api or server.viz."""
