@@ -1,0 +1,86 @@
+"""Shared fixtures: the VECTO data folder, a live bench server on a free port, a headless chromium."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from server.paths import vecto_dir
+
+CHROMIUM_PATH = "/usr/bin/chromium"
+
+
+@pytest.fixture(scope="session")
+def vecto() -> Path:
+    """The VECTO reference data folder; tests that need it skip, saying why, where it is absent."""
+    folder = vecto_dir()
+    if not (folder / "truck_40t_declaration").is_dir():
+        pytest.skip(f"VECTO data not found at {folder} (set HILBENCH_VECTO_DIR)")
+    return folder
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def live_server() -> Iterator[str]:
+    """A real uvicorn server running the bench app in a thread; yields its base URL."""
+    import uvicorn
+
+    from server.api.main import create_app
+
+    port = _free_port()
+    server = uvicorn.Server(uvicorn.Config(create_app(), host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if time.monotonic() > deadline:
+            raise RuntimeError("bench server did not start within 20 s")
+        time.sleep(0.05)
+    yield f"http://127.0.0.1:{port}"
+    server.should_exit = True
+    thread.join(timeout=10)
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Debian's chromium driven by Playwright, headless; skips where chromium is not installed."""
+    if not Path(CHROMIUM_PATH).exists() and shutil.which("chromium") is None:
+        pytest.skip("Debian's chromium is not installed (apt-get install -y chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        launched = playwright.chromium.launch(
+            executable_path=CHROMIUM_PATH,
+            headless=True,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+            ],
+        )
+        yield launched
+        launched.close()
+
+
+@pytest.fixture
+def page(browser):
+    """A fresh browser page per test."""
+    context = browser.new_context()
+    new_page = context.new_page()
+    yield new_page
+    context.close()
