@@ -1,0 +1,150 @@
+"""Engine CAN: every DBC message round-trips, periods and latencies hold, python-can carries the same."""
+
+import uuid
+
+import pytest
+
+from server.errors import UserInputError
+from server.sim.can_bus import CanMailbox, InProcessBus, PythonCanBus, TruckCan, open_bus
+
+STEP_S = 100e-6
+
+
+def mid_range_values(codec: TruckCan, message_name: str) -> dict[str, float]:
+    """A value for every signal, inside its DBC range and on its resolution grid."""
+    message = codec.database.get_message_by_name(message_name)
+    values = {}
+    for signal in message.signals:
+        raw = (2 ** signal.length - 1) // 3
+        values[signal.name] = raw * signal.scale + signal.offset
+    return values
+
+
+@pytest.fixture(scope="module")
+def codec() -> TruckCan:
+    return TruckCan()
+
+
+def test_the_dbc_holds_both_directions(codec):
+    fmr_signals = {s for m in codec.message_names if m.startswith("FMR_") for s in codec.signal_names(m)}
+    pld_signals = {s for m in codec.message_names if m.startswith("PLD_") for s in codec.signal_names(m)}
+    assert {"torque_demand_nm", "engine_speed_reference_rpm", "engine_brake_request",
+            "torque_reduction_request", "cruise_state", "speed_limit_kmh"} <= fmr_signals
+    assert {"engine_speed_rpm", "engine_torque_nm", "charge_air_pressure_bar", "fuel_temperature_degc",
+            "injection_quantity_mg", "latest_dtc_code"} <= pld_signals
+
+
+def test_every_message_round_trips(codec):
+    for name in codec.message_names:
+        values = mid_range_values(codec, name)
+        data = codec.encode(name, values)
+        assert len(data) == 8
+        decoded_name, decoded = codec.decode(codec.frame_id(name), data)
+        assert decoded_name == name
+        assert decoded == pytest.approx(values, abs=1e-9)
+
+
+def test_values_are_quantised_to_the_signal_resolution(codec):
+    values = mid_range_values(codec, "FMR_EngineRequest") | {"torque_demand_nm": 100.3}
+    _, decoded = codec.decode(0x100, codec.encode("FMR_EngineRequest", values))
+    assert decoded["torque_demand_nm"] == 100.25
+
+
+def test_out_of_range_and_missing_signals_are_user_errors(codec):
+    values = mid_range_values(codec, "FMR_EngineRequest")
+    with pytest.raises(UserInputError, match="torque_demand_nm"):
+        codec.encode("FMR_EngineRequest", values | {"torque_demand_nm": 1e6})
+    del values["retarder_request"]
+    with pytest.raises(UserInputError, match="retarder_request"):
+        codec.encode("FMR_EngineRequest", values)
+    with pytest.raises(UserInputError, match="unknown CAN message"):
+        codec.encode("FMR_Nothing", {})
+
+
+def test_periods_and_latencies_in_base_steps(codec):
+    timing = codec.timing(STEP_S)
+    assert timing["FMR_EngineRequest"].period_steps == 100
+    assert timing["FMR_EngineRequest"].latency_steps == 5
+    assert timing["PLD_EngineSensors"].period_steps == 1000
+    assert timing["PLD_Diagnostics"].latency_steps == 20
+    due_steps = [n for n in range(1000) if timing["PLD_EngineState"].due(n)]
+    assert due_steps == list(range(0, 1000, 100))
+    # a latency shorter than a step still takes one step
+    assert codec.timing(1e-3)["FMR_EngineRequest"].latency_steps == 1
+
+
+def test_a_step_that_does_not_divide_the_periods_is_refused(codec):
+    with pytest.raises(UserInputError, match="FMR_EngineRequest"):
+        codec.timing(3e-3)
+
+
+def test_latency_is_honoured_in_process(codec):
+    bus = InProcessBus(codec.latency_steps_by_id(STEP_S))
+    data = codec.encode("FMR_EngineRequest", mid_range_values(codec, "FMR_EngineRequest"))
+    bus.send(200, 0x100, data)
+    assert [bus.receive(step) for step in range(200, 205)] == [[]] * 5
+    (frame,) = bus.receive(205)
+    assert (frame.sent_step, frame.deliver_step, frame.data) == (200, 205, data)
+    assert bus.receive(300) == []
+
+
+def test_frames_arrive_in_delivery_order_then_send_order(codec):
+    bus = InProcessBus(codec.latency_steps_by_id(STEP_S))
+    bus.send(0, 0x300, b"\x01" * 8)  # 20 steps
+    bus.send(0, 0x200, b"\x02" * 8)  # 5 steps
+    bus.send(0, 0x100, b"\x03" * 8)  # 5 steps
+    frames = bus.receive(100)
+    assert [f.frame_id for f in frames] == [0x200, 0x100, 0x300]
+
+
+def test_bus_snapshot_restores_frames_in_flight(codec):
+    bus = InProcessBus(codec.latency_steps_by_id(STEP_S))
+    bus.send(0, 0x100, b"\x00" * 8)
+    snapshot = bus.snapshot()
+    assert len(bus.receive(10)) == 1
+    bus.restore(snapshot)
+    assert len(bus.receive(10)) == 1
+
+
+def periodic_traffic(codec: TruckCan, bus, steps: int) -> list[tuple[int, int, int, bytes]]:
+    """Both units send each message when due for `steps` steps; returns what the bus delivered."""
+    timing = codec.timing(STEP_S)
+    delivered = []
+    for step in range(steps):
+        for t in timing.values():
+            if t.due(step):
+                values = mid_range_values(codec, t.name)
+                first = codec.signal_names(t.name)[0]
+                values[first] = codec.database.get_message_by_name(t.name).signals[0].offset + step % 7
+                bus.send(step, t.frame_id, codec.encode(t.name, values))
+        delivered += [(f.sent_step, f.deliver_step, f.frame_id, f.data) for f in bus.receive(step)]
+    return delivered
+
+
+def test_python_can_virtual_bus_carries_the_same_frames(codec):
+    reference = periodic_traffic(codec, InProcessBus(codec.latency_steps_by_id(STEP_S)), 2500)
+    bus = PythonCanBus("virtual", f"hilbench-{uuid.uuid4().hex}", STEP_S, codec.latency_steps_by_id(STEP_S))
+    try:
+        over_python_can = periodic_traffic(codec, bus, 2500)
+    finally:
+        bus.close()
+    assert len(reference) == 25 + 25 + 3 * 3 + 3  # 10 ms twice, 100 ms four times, over 0.25 s
+    assert over_python_can == reference
+
+
+def test_mailbox_keeps_the_latest_value_and_its_age(codec):
+    bus = open_bus("inprocess", STEP_S, codec)
+    mailbox = CanMailbox(codec)
+    values = mid_range_values(codec, "PLD_EngineState") | {"engine_speed_rpm": 600.0}
+    bus.send(0, 0x200, codec.encode("PLD_EngineState", values))
+    mailbox.take(bus.receive(10))
+    assert mailbox.values["PLD_EngineState"]["engine_speed_rpm"] == 600.0
+    assert mailbox.age_steps("PLD_EngineState", 30) == 25
+    assert mailbox.age_steps("FMR_VehicleState", 30) is None
+
+
+def test_bad_bus_names_are_user_errors(codec):
+    with pytest.raises(UserInputError, match="inprocess"):
+        open_bus("carrier-pigeon", STEP_S, codec)
+    with pytest.raises(UserInputError, match="interface"):
+        PythonCanBus("pcan", "x", STEP_S, codec.latency_steps_by_id(STEP_S))
