@@ -1,0 +1,481 @@
+"""A VECTO job (.vecto) and the component files it names, read as VECTO would simulate them.
+
+Engineering mode takes every value from the files. Declaration mode (`SavedInDeclMode`) takes the
+trailer/body mass, the payload, the axle load shares, the trailer axles, the wheel inertias and the
+acceleration limits from VECTO's declaration tables for the vehicle's class and the job's first
+mission, as VECTO does; the tables are looked up in `declaration_tables/` beside the job's folder,
+then in `server.paths.vecto_dir()`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from server.errors import UserInputError
+from server.paths import vecto_dir
+from server.sim.vecto_formats import (
+    AccelerationLimits,
+    FuelMap,
+    FullLoadCurve,
+    JsonFile,
+    RetarderLossMap,
+    ShiftPolygon,
+    TransmissionLossMap,
+    read_json,
+    read_rows,
+    read_vacc,
+    read_vfld,
+    read_vgbs,
+    read_vmap,
+    read_vrlm,
+    read_vtlm,
+)
+
+DECLARATION_TABLES = "declaration_tables"
+# Trailer axles VECTO adds in declaration mode for missions with a trailer (standard semitrailer
+# tyres); the engineering job of the same generic truck lists exactly these values for its trailer.
+TRAILER_WHEELS = "385/65 R22.5"
+TRAILER_RRC_ISO = 0.00555
+TRAILER_FZ_ISO_N = 37500.0
+
+
+@dataclass(frozen=True)
+class VectoAxle:
+    """One axle: its share of the vehicle's weight, tyres and the per-axle wheel inertia."""
+
+    wheels: str
+    twin_tyres: bool
+    weight_share: float
+    rolling_resistance_iso: float
+    tyre_test_load_n: float
+    wheel_inertia_per_wheel_kg_m2: float
+    trailer: bool
+
+    @property
+    def tyre_count(self) -> int:
+        """4 with twin tyres, else 2 (VECTO's w_i)."""
+        return 4 if self.twin_tyres else 2
+
+    @property
+    def inertia_kg_m2(self) -> float:
+        """Rotational inertia of all the axle's wheels."""
+        return self.wheel_inertia_per_wheel_kg_m2 * self.tyre_count
+
+
+@dataclass(frozen=True)
+class VectoVehicle:
+    """.vveh with declaration-mode values filled in: masses, air drag, wheel radius, axles, retarder."""
+
+    path: Path
+    category: str
+    axle_configuration: str
+    curb_mass_kg: float
+    body_trailer_mass_kg: float
+    cargo_mass_kg: float
+    gross_vehicle_mass_rating_kg: float
+    cdxa_m2: float
+    cross_wind_correction: str
+    dynamic_radius_m: float
+    axles: tuple[VectoAxle, ...]
+    retarder_type: str
+    retarder_ratio: float
+    retarder_losses: RetarderLossMap | None
+
+    @property
+    def total_mass_kg(self) -> float:
+        """Curb + body/trailer + cargo: the mass VECTO simulates."""
+        return self.curb_mass_kg + self.body_trailer_mass_kg + self.cargo_mass_kg
+
+
+@dataclass(frozen=True)
+class VectoEngine:
+    """.veng: displacement, idle speed, inertia, full-load/drag curve and fuel map."""
+
+    path: Path
+    model_name: str
+    displacement_m3: float
+    idle_speed_rpm: float
+    inertia_kg_m2: float
+    full_load: FullLoadCurve
+    fuel_map: FuelMap
+    whtc_correction_urban: float
+    whtc_correction_rural: float
+    whtc_correction_motorway: float
+
+
+@dataclass(frozen=True)
+class VectoGear:
+    """One gear (or the axle): ratio, loss map or constant efficiency, shift polygon if given."""
+
+    ratio: float
+    loss_map: TransmissionLossMap | None
+    efficiency: float | None
+    shift_polygon: ShiftPolygon | None
+
+
+@dataclass(frozen=True)
+class VectoGearbox:
+    """.vgbx: the axle (VECTO's gear 0) and the gears 1..n with the shift parameters."""
+
+    path: Path
+    model_name: str
+    gearbox_type: str
+    inertia_kg_m2: float
+    traction_interruption_s: float
+    axle: VectoGear
+    gears: tuple[VectoGear, ...]
+
+
+@dataclass(frozen=True)
+class VectoJob:
+    """The job with its vehicle, engine and gearbox, the driver's acceleration limits and its cycles."""
+
+    path: Path
+    declaration_mode: bool
+    mission: str | None
+    vehicle: VectoVehicle
+    engine: VectoEngine
+    gearbox: VectoGearbox
+    acceleration_limits: AccelerationLimits | None
+    cycles: tuple[str, ...]
+
+
+def _required_file(doc: JsonFile, key: str) -> Path:
+    path = doc.file(key)
+    if path is None:
+        raise UserInputError(f"{doc.path}: key '{doc.key_name(key)}' must name a file, got {doc.text(key)!r}")
+    return path
+
+
+def _optional_file(doc: JsonFile, key: str) -> Path | None:
+    return doc.file(key) if doc.has(key) else None
+
+
+def declaration_tables_dir(job_path: Path) -> Path:
+    """declaration_tables/ beside the job's folder if present, else the one in `vecto_dir()`."""
+    beside = job_path.parent.parent / DECLARATION_TABLES
+    if beside.is_dir():
+        return beside
+    return vecto_dir() / DECLARATION_TABLES
+
+
+def _squash(text: str) -> str:
+    """`Long Haul` and `Long haul` and `LongHaul` -> `longhaul`: how mission names are compared."""
+    return re.sub(r"[\s_-]+", "", text).lower()
+
+
+@dataclass(frozen=True)
+class _Segment:
+    """The declaration segment table's row for one vehicle and one mission."""
+
+    path: Path
+    line_number: int
+    mission: str
+    vehicle_class: str
+    acceleration_file: str
+    body_trailer_mass_kg: float
+    cargo_mass_kg: float
+    truck_axle_shares: tuple[float, ...]
+    trailer_axle_shares: tuple[float, ...]
+
+
+_DECLARATION_MISSIONS = (
+    "Long haul", "Regional delivery", "Urban delivery", "Municipal utility", "Construction",
+    "Heavy Urban", "Urban", "Suburban", "Interurban", "Coach",
+)
+
+
+@dataclass(frozen=True)
+class _TableRow:
+    """One row of a declaration table, its cells found by (squashed) column name."""
+
+    path: Path
+    line_number: int
+    cells: dict[str, str]
+
+    def text(self, column: str) -> str:
+        key = _squash(column)
+        if key not in self.cells:
+            raise UserInputError(f"{self.path}: line {self.line_number}: no value in column {column!r}")
+        return self.cells[key]
+
+    def number(self, column: str) -> float:
+        text = self.text(column)
+        try:
+            return float(text)
+        except ValueError:
+            raise UserInputError(
+                f"{self.path}: line {self.line_number}: column {column!r} must be a number, got {text!r}"
+            ) from None
+
+    def truck_axle_shares(self, column: str) -> tuple[float, ...]:
+        """`20/25` -> (0.20, 0.25): percent of the weight on each truck axle."""
+        return tuple(self._percent(part, column) for part in self.text(column).split("/"))
+
+    def trailer_axle_shares(self, column: str) -> tuple[float, ...]:
+        """`55/3` -> three axles of 0.55/3: percent of the weight on the trailer over its axle count."""
+        text = self.text(column)
+        if text in ("", "-"):
+            return ()
+        parts = text.split("/")
+        if len(parts) != 2 or not parts[1].isdigit() or int(parts[1]) < 1:
+            raise UserInputError(
+                f"{self.path}: line {self.line_number}: column {column!r} must be PERCENT/AXLES, got {text!r}"
+            )
+        count = int(parts[1])
+        return (self._percent(parts[0], column) / count,) * count
+
+    def _percent(self, text: str, column: str) -> float:
+        try:
+            return float(text) / 100.0
+        except ValueError:
+            raise UserInputError(
+                f"{self.path}: line {self.line_number}: column {column!r} must be percentages, got {text!r}"
+            ) from None
+
+
+def _read_declaration_table(path: Path, referrer: str) -> tuple[list[str], list[_TableRow]]:
+    _, header, rows = read_rows(path, referrer)
+    keys = [_squash(column) for column in header]
+    return header, [_TableRow(path, n, dict(zip(keys, cells, strict=False))) for n, cells in rows]
+
+
+def _find_segment(job: JsonFile, vehicle: JsonFile, mission: str | None, tables: Path) -> _Segment:
+    """The vehicle's class in SegmentTable.csv (category, axle configuration, GVW rating) for the mission."""
+    table_path = tables / "SegmentTable.csv"
+    header, rows = _read_declaration_table(table_path, f"declaration mode of {job.path}")
+    cycles = job.strings("Cycles")
+    wanted = mission if mission is not None else (cycles[0] if cycles else "")
+    known = {_squash(name): name for name in _DECLARATION_MISSIONS}
+    if _squash(wanted) not in known:
+        where = "the mission" if mission is not None else "key 'Body.Cycles[0]' (the declaration mission)"
+        raise UserInputError(
+            f"{job.path}: {where} must be one of {', '.join(_DECLARATION_MISSIONS)}, got {wanted!r}"
+        )
+    mission_name = known[_squash(wanted)]
+    category = vehicle.text("VehCat")
+    axle_configuration = vehicle.text("AxleConfig.Type")
+    gvw_t = vehicle.number("MassMax", lower_bound=0.0)
+    for row in rows:
+        if row.text("Valid") != "1" or row.text("Vehicle Category") != category:
+            continue
+        if row.text("Axle Conf.") != axle_configuration:
+            continue
+        if not row.number("GVW_Min") < gvw_t <= row.number("GVW_Max"):
+            continue
+        if row.text(mission_name) != "1":
+            raise UserInputError(
+                f"{job.path}: the mission {mission_name!r} is not defined for a {category} "
+                f"{axle_configuration} of {gvw_t:g} t ({table_path} line {row.line_number})"
+            )
+        suffix = "Long haul" if mission_name == "Long haul" else "Other"
+        return _Segment(
+            path=table_path,
+            line_number=row.line_number,
+            mission=mission_name,
+            vehicle_class=row.text("HDV class"),
+            acceleration_file=row.text(".vacc file"),
+            body_trailer_mass_kg=row.number(f"Mass Extra - {mission_name}"),
+            cargo_mass_kg=row.number(f"Payload - {mission_name}"),
+            truck_axle_shares=row.truck_axle_shares(f"Truck Axles - {suffix}"),
+            trailer_axle_shares=row.trailer_axle_shares(f"Trailer Axles - {suffix}"),
+        )
+    raise UserInputError(
+        f"{vehicle.path}: no valid declaration segment in {table_path} for category {category!r}, "
+        f"axle configuration {axle_configuration!r}, gross vehicle mass rating {gvw_t:g} t"
+    )
+
+
+def _wheel_inertias(tables: Path, referrer: str) -> dict[str, float]:
+    """Wheels.csv: per-wheel inertia by tyre size."""
+    _, rows = _read_declaration_table(tables / "Wheels.csv", referrer)
+    return {row.text("Wheel"): row.number("Inertia") for row in rows}
+
+
+def read_vehicle(
+    path: Path, referenced_by: str, segment: _Segment | None, tables: Path | None
+) -> VectoVehicle:
+    """The vehicle file; with a declaration segment, masses, axles and inertias come from the tables."""
+    doc = read_json(path, referenced_by)
+    curb = doc.number("CurbWeight", lower_bound=0.0)
+    axle_docs = doc.items("AxleConfig.Axles", min_count=1)
+    if segment is None:
+        body_trailer = doc.number("CurbWeightExtra", lower_bound=0.0)
+        cargo = doc.number("Loading", lower_bound=0.0)
+        shares = [axle.number("AxleWeightShare", 0.0, 1.0) for axle in axle_docs]
+        inertias = [axle.number("Inertia", lower_bound=0.0) for axle in axle_docs]
+        trailer_axles: list[VectoAxle] = []
+    else:
+        assert tables is not None
+        body_trailer, cargo = segment.body_trailer_mass_kg, segment.cargo_mass_kg
+        if len(segment.truck_axle_shares) != len(axle_docs):
+            raise UserInputError(
+                f"{path}: key 'Body.AxleConfig.Axles' has {len(axle_docs)} axles, the declaration segment "
+                f"(class {segment.vehicle_class}, {segment.path} line {segment.line_number}) "
+                f"{len(segment.truck_axle_shares)}"
+            )
+        shares = list(segment.truck_axle_shares)
+        wheel_table = _wheel_inertias(tables, f"declaration mode of {path}")
+        inertias = []
+        for axle in axle_docs:
+            wheels = axle.text("Wheels")
+            if wheels not in wheel_table:
+                raise UserInputError(
+                    f"{path}: key '{axle.key_name('Wheels')}' = {wheels!r} is not in {tables / 'Wheels.csv'}"
+                )
+            inertias.append(wheel_table[wheels])
+        if TRAILER_WHEELS not in wheel_table:
+            raise UserInputError(f"{tables / 'Wheels.csv'}: no row for the trailer wheels {TRAILER_WHEELS!r}")
+        trailer_axles = [
+            VectoAxle(
+                wheels=TRAILER_WHEELS,
+                twin_tyres=False,
+                weight_share=share,
+                rolling_resistance_iso=TRAILER_RRC_ISO,
+                tyre_test_load_n=TRAILER_FZ_ISO_N,
+                wheel_inertia_per_wheel_kg_m2=wheel_table[TRAILER_WHEELS],
+                trailer=True,
+            )
+            for share in segment.trailer_axle_shares
+        ]
+    axles = [
+        VectoAxle(
+            wheels=axle.text("Wheels"),
+            twin_tyres=axle.flag("TwinTyres"),
+            weight_share=share,
+            rolling_resistance_iso=axle.number("RRCISO", 0.0, 1.0),
+            tyre_test_load_n=axle.number("FzISO", lower_bound=1.0),
+            wheel_inertia_per_wheel_kg_m2=inertia,
+            trailer=False,
+        )
+        for axle, share, inertia in zip(axle_docs, shares, inertias, strict=True)
+    ] + trailer_axles
+    share_sum = sum(axle.weight_share for axle in axles)
+    if abs(share_sum - 1.0) > 1e-3:
+        raise UserInputError(
+            f"{path}: the axle weight shares ('Body.AxleConfig.Axles[*].AxleWeightShare'"
+            f"{' and the declaration segment' if segment else ''}) must add up to 1, got {share_sum:.6g}"
+        )
+    retarder_type = doc.text("Retarder.Type") if doc.has("Retarder.Type") else "None"
+    retarder_losses = None
+    retarder_ratio = 1.0
+    if retarder_type.lower() not in ("none", ""):
+        retarder_ratio = doc.number("Retarder.Ratio", lower_bound=0.0)
+        retarder_losses = read_vrlm(_required_file(doc, "Retarder.File"), doc.where("Retarder.File"))
+    return VectoVehicle(
+        path=path,
+        category=doc.text("VehCat"),
+        axle_configuration=doc.text("AxleConfig.Type"),
+        curb_mass_kg=curb,
+        body_trailer_mass_kg=body_trailer,
+        cargo_mass_kg=cargo,
+        gross_vehicle_mass_rating_kg=doc.number("MassMax", lower_bound=0.0) * 1000.0,
+        cdxa_m2=doc.number("CdA", lower_bound=0.0),
+        cross_wind_correction=doc.text("CdCorrMode") if doc.has("CdCorrMode") else "Off",
+        dynamic_radius_m=doc.number("rdyn", lower_bound=1.0) / 1000.0,
+        axles=tuple(axles),
+        retarder_type=retarder_type,
+        retarder_ratio=retarder_ratio,
+        retarder_losses=retarder_losses,
+    )
+
+
+def read_engine(path: Path, referenced_by: str) -> VectoEngine:
+    """The engine file and its full-load curve and fuel map."""
+    doc = read_json(path, referenced_by)
+
+    def whtc(key: str) -> float:
+        return doc.number(key, lower_bound=0.0) if doc.has(key) else 1.0
+
+    return VectoEngine(
+        path=path,
+        model_name=doc.text("ModelName") if doc.has("ModelName") else "",
+        displacement_m3=doc.number("Displacement", lower_bound=1.0) * 1e-6,
+        idle_speed_rpm=doc.number("IdlingSpeed", lower_bound=1.0),
+        inertia_kg_m2=doc.number("Inertia", lower_bound=0.0),
+        full_load=read_vfld(_required_file(doc, "FullLoadCurve"), doc.where("FullLoadCurve")),
+        fuel_map=read_vmap(_required_file(doc, "FuelMap"), doc.where("FuelMap")),
+        whtc_correction_urban=whtc("WHTC-Urban"),
+        whtc_correction_rural=whtc("WHTC-Rural"),
+        whtc_correction_motorway=whtc("WHTC-Motorway"),
+    )
+
+
+def _read_gear(gear: JsonFile, polygons: dict[Path, ShiftPolygon], loss_maps: dict[Path, TransmissionLossMap]
+               ) -> VectoGear:
+    ratio = gear.number("Ratio", lower_bound=1e-3)
+    loss_path = _optional_file(gear, "LossMap")
+    loss_map = None
+    efficiency = None
+    if loss_path is not None:
+        if loss_path not in loss_maps:
+            loss_maps[loss_path] = read_vtlm(loss_path, gear.where("LossMap"))
+        loss_map = loss_maps[loss_path]
+    elif gear.has("Efficiency"):
+        efficiency = gear.number("Efficiency", 0.0, 1.0)
+    else:
+        raise UserInputError(f"{gear.path}: key '{gear.key_name('LossMap')}' or 'Efficiency' must be given")
+    polygon_path = _optional_file(gear, "ShiftPolygon")
+    polygon = None
+    if polygon_path is not None:
+        if polygon_path not in polygons:
+            polygons[polygon_path] = read_vgbs(polygon_path, gear.where("ShiftPolygon"))
+        polygon = polygons[polygon_path]
+    return VectoGear(ratio, loss_map, efficiency, polygon)
+
+
+def read_gearbox(path: Path, referenced_by: str) -> VectoGearbox:
+    """The gearbox file: VECTO's `Gears[0]` is the axle, the rest are the gears from first to top."""
+    doc = read_json(path, referenced_by)
+    gear_docs = doc.items("Gears", min_count=2)
+    polygons: dict[Path, ShiftPolygon] = {}
+    loss_maps: dict[Path, TransmissionLossMap] = {}
+    gears = [_read_gear(gear, polygons, loss_maps) for gear in gear_docs]
+    return VectoGearbox(
+        path=path,
+        model_name=doc.text("ModelName") if doc.has("ModelName") else "",
+        gearbox_type=doc.text("GearboxType") if doc.has("GearboxType") else "AMT",
+        inertia_kg_m2=doc.number("Inertia", lower_bound=0.0),
+        traction_interruption_s=doc.number("TracInt", lower_bound=0.0),
+        axle=gears[0],
+        gears=tuple(gears[1:]),
+    )
+
+
+def read_job(path: str | Path, mission: str | None = None) -> VectoJob:
+    """Read a .vecto job and every file it names; `mission` picks the declaration mission (default: first)."""
+    job_path = Path(path)
+    if job_path.suffix.lower() != ".vecto":
+        raise UserInputError(f"{job_path}: expected a VECTO job file ending in .vecto")
+    job = read_json(job_path)
+    declaration = job.flag("SavedInDeclMode") if job.has("SavedInDeclMode") else False
+    if job.has("EngineOnlyMode") and job.flag("EngineOnlyMode"):
+        raise UserInputError(f"{job_path}: key 'Body.EngineOnlyMode' is true; a truck needs a vehicle job")
+    segment = None
+    tables = None
+    acceleration_path = _optional_file(job, "VACC")
+    acceleration_referrer = job.where("VACC")
+    if declaration:
+        tables = declaration_tables_dir(job_path)
+        vehicle_path = _required_file(job, "VehicleFile")
+        segment = _find_segment(job, read_json(vehicle_path, job.where("VehicleFile")), mission, tables)
+        acceleration_path = tables / segment.acceleration_file
+        acceleration_referrer = f"{segment.path} line {segment.line_number}"
+    elif mission is not None:
+        raise UserInputError(f"{job_path}: a mission can only be chosen for a declaration-mode job")
+    vehicle = read_vehicle(_required_file(job, "VehicleFile"), job.where("VehicleFile"), segment, tables)
+    engine = read_engine(_required_file(job, "EngineFile"), job.where("EngineFile"))
+    gearbox = read_gearbox(_required_file(job, "GearboxFile"), job.where("GearboxFile"))
+    limits = read_vacc(acceleration_path, acceleration_referrer) if acceleration_path is not None else None
+    return VectoJob(
+        path=job_path,
+        declaration_mode=declaration,
+        mission=segment.mission if segment else None,
+        vehicle=vehicle,
+        engine=engine,
+        gearbox=gearbox,
+        acceleration_limits=limits,
+        cycles=tuple(job.strings("Cycles")) if job.has("Cycles") else (),
+    )
