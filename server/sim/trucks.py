@@ -76,7 +76,8 @@ class EngineCurves:
                 raise UserInputError(f"engine.curves.drag_torque_nm[{i}] must be <= 0, got {drag:g}")
             if full < drag:
                 raise UserInputError(
-                    f"engine.curves.full_load_torque_nm[{i}] must be >= the drag torque {drag:g}, got {full:g}"
+                    f"engine.curves.full_load_torque_nm[{i}] must be >= the drag torque {drag:g}, "
+                    f"got {full:g}"
                 )
 
 
@@ -135,7 +136,8 @@ class Engine:
             _check_positive(owner, name, getattr(self, name))
         if self.conrod_m <= self.stroke_m / 2.0:
             raise UserInputError(
-                f"engine.conrod_m must exceed the crank radius {self.stroke_m / 2.0:g} m, got {self.conrod_m:g}"
+                f"engine.conrod_m must exceed the crank radius {self.stroke_m / 2.0:g} m, "
+                f"got {self.conrod_m:g}"
             )
         _check_range(owner, "compression_ratio", self.compression_ratio, 4.0, 30.0)
         _check_range(owner, "polytropic_exponent", self.polytropic_exponent, 1.0, 1.6)
@@ -143,7 +145,8 @@ class Engine:
         _check_range(owner, "indicated_efficiency", self.indicated_efficiency, 0.05, 0.7)
         if sorted(self.firing_order) != list(range(1, self.cylinders + 1)):
             raise UserInputError(
-                f"engine.firing_order must name each cylinder 1..{self.cylinders} once, got {self.firing_order}"
+                f"engine.firing_order must name each cylinder 1..{self.cylinders} once, "
+                f"got {self.firing_order}"
             )
         _check_same_length(owner, ("engine_brake_speed_rpm", "engine_brake_torque_nm"),
                            self.engine_brake_speed_rpm, self.engine_brake_torque_nm)
@@ -168,7 +171,7 @@ class LossMap:
     """Torque loss of a gear or axle over input speed and input torque, as in a VECTO .vtlm file."""
 
     input_speed_rpm: tuple[float, ...]  # input shaft speed of each point, rpm
-    input_torque_nm: tuple[float, ...]  # input torque of each point, Nm (negative when driven from the wheels)
+    input_torque_nm: tuple[float, ...]  # input torque of each point, Nm (< 0: driven from the wheels)
     torque_loss_nm: tuple[float, ...]  # loss at the input side, Nm, >= 0
 
     def __post_init__(self) -> None:
@@ -417,7 +420,7 @@ def indicated_fuel_map(
 
 def _v8_420kw_40t() -> Truck:
     curves = _v8_full_load()
-    eta_i = 0.46  # indicated efficiency of a modern HD diesel near full load (gives about 200 g/kWh at 420 kW)
+    eta_i = 0.46  # indicated efficiency of a modern HD diesel (about 200 g/kWh at 420 kW)
     engine = Engine(
         name="OM 502 LA-class V8, 15.93 l, 420 kW",
         cylinders=8,
@@ -438,7 +441,8 @@ def _v8_420kw_40t() -> Truck:
         engine_brake_torque_nm=(150.0, 550.0, 1000.0, 1200.0, 1250.0),  # chosen: about 300 kW at 2300 rpm
     )
     # ZF 16 S 2220 TD-class direct-drive ratios (rounded); 98 % per indirect gear, 99.5 % direct.
-    ratios = (16.41, 13.80, 11.54, 9.70, 8.02, 6.74, 5.46, 4.58, 3.57, 3.00, 2.51, 2.11, 1.74, 1.46, 1.19, 1.00)
+    ratios = (16.41, 13.80, 11.54, 9.70, 8.02, 6.74, 5.46, 4.58,
+              3.57, 3.00, 2.51, 2.11, 1.74, 1.46, 1.19, 1.00)
     gears = tuple(Gear(r, 0.995 if r == 1.0 else 0.98) for r in ratios)
     gearbox = Gearbox(
         gears=gears,
@@ -499,5 +503,6 @@ def load_truck(name_or_path: str | Path) -> Truck:
             raise UserInputError(f"truck: VECTO import is not available in this build ({exc})") from None
         return truck_from_vecto(path)
     raise UserInputError(
-        f"truck must be a preset ({', '.join(sorted(PRESETS))}) or a VECTO job file ending in .vecto, got {text!r}"
+        f"truck must be a preset ({', '.join(sorted(PRESETS))}) or a VECTO job file ending in .vecto, "
+        f"got {text!r}"
     )
