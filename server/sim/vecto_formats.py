@@ -277,9 +277,9 @@ def read_vfld(path: str | Path, referenced_by: str | None = None) -> FullLoadCur
         path,
         (
             Column("speed", ("n", "engine speed")),
-            Column("full", ("mfull", "full load torque")),
-            Column("drag", ("mdrag", "motoring torque", "drag torque")),
-            Column("pt1", ("<pt1>", "pt1"), default=0.0),
+            Column("full", ("Mfull", "full load torque")),
+            Column("drag", ("Mdrag", "motoring torque", "drag torque")),
+            Column("pt1", ("<PT1>", "PT1"), default=0.0),
         ),
         referenced_by,
         min_rows=2,
@@ -304,8 +304,8 @@ def read_vmap(path: str | Path, referenced_by: str | None = None) -> FuelMap:
         path,
         (
             Column("speed", ("engine speed", "n")),
-            Column("torque", ("torque", "t", "engine torque")),
-            Column("fuel", ("fuel consumption", "fc")),
+            Column("torque", ("torque", "T", "engine torque")),
+            Column("fuel", ("fuel consumption", "FC")),
         ),
         referenced_by,
         min_rows=3,
@@ -320,9 +320,9 @@ def read_vtlm(path: str | Path, referenced_by: str | None = None) -> Transmissio
     table = read_table(
         path,
         (
-            Column("speed", ("input speed",)),
-            Column("torque", ("input torque",)),
-            Column("loss", ("torque loss",)),
+            Column("speed", ("Input Speed",)),
+            Column("torque", ("Input Torque",)),
+            Column("loss", ("Torque Loss",)),
         ),
         referenced_by,
         min_rows=4,
@@ -357,7 +357,7 @@ def read_vrlm(path: str | Path, referenced_by: str | None = None) -> RetarderLos
     """Retarder loss map: speed rising, loss torque >= 0."""
     table = read_table(
         path,
-        (Column("speed", ("retarder speed",)), Column("loss", ("loss torque", "torque loss"))),
+        (Column("speed", ("Retarder Speed",)), Column("loss", ("Loss Torque", "Torque Loss"))),
         referenced_by,
         min_rows=2,
     )
@@ -372,9 +372,9 @@ def read_vgbs(path: str | Path, referenced_by: str | None = None) -> ShiftPolygo
     table = read_table(
         path,
         (
-            Column("torque", ("m", "engine torque")),
-            Column("down", ("ndown", "downshift rpm")),
-            Column("up", ("nup", "upshift rpm")),
+            Column("torque", ("M", "engine torque")),
+            Column("down", ("nDown", "downshift rpm")),
+            Column("up", ("nUp", "upshift rpm")),
         ),
         referenced_by,
         min_rows=2,
@@ -438,7 +438,7 @@ def read_whtc(path: str | Path, referenced_by: str | None = None) -> Whtc:
         (
             Column("time", ("time", "<t>", "t")),
             Column("speed", ("n_norm",)),
-            Column("torque", ("t_norm",)),
+            Column("torque", ("T_norm",)),
         ),
         referenced_by,
         min_rows=2,

@@ -1,0 +1,336 @@
+"""VECTO import: the readers reproduce the real files, and broken copies fail naming file, line and field."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from server.errors import UserInputError
+from server.sim.vecto import read_job
+from server.sim.vecto_formats import (
+    read_vacc,
+    read_vdri,
+    read_vfld,
+    read_vgbs,
+    read_vmap,
+    read_vrlm,
+    read_vtlm,
+    read_whtc,
+)
+
+JOB = "40t_Long_Haul_Truck.vecto"
+
+
+def csv_rows(path: Path) -> list[list[float]]:
+    """The file's data rows as floats, read with the csv module (independent of the reader under test)."""
+    with path.open(encoding="utf-8-sig", errors="replace") as handle:
+        rows = [row for row in csv.reader(handle) if row and not row[0].startswith("#")]
+    return [[float(cell) if cell else np.nan for cell in row] for row in rows[1:]]
+
+
+def json_body(path: Path) -> dict:
+    return json.loads(path.read_text(encoding="utf-8-sig"))["Body"]
+
+
+def copy_folder(vecto: Path, folder: str, tmp_path: Path) -> Path:
+    """A private copy of one truck folder in tmp_path, to break; the declaration tables stay shared."""
+    return Path(shutil.copytree(vecto / folder, tmp_path / folder))
+
+
+def replace_line(path: Path, line_number: int, text: str) -> None:
+    lines = path.read_text(encoding="utf-8-sig").splitlines()
+    lines[line_number - 1] = text
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+# --- the real files ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("folder", ["truck_40t_declaration", "truck_40t_engineering"])
+def test_full_load_and_drag_equal_the_file_at_every_point(vecto: Path, folder: str) -> None:
+    job = read_job(vecto / folder / JOB)
+    rows = np.array(csv_rows(vecto / folder / "40t_Long_Haul_Truck.vfld"))
+    curve = job.engine.full_load
+    assert np.array_equal(curve.engine_speed_rpm, rows[:, 0])
+    assert np.array_equal(curve.full_load_torque_nm, rows[:, 1])
+    assert np.array_equal(curve.drag_torque_nm, rows[:, 2])
+    assert np.array_equal(curve.pt1_time_constant_s, rows[:, 3])
+    assert curve.full_load_torque_nm.max() == 2300.0
+
+
+@pytest.mark.parametrize("folder", ["truck_40t_declaration", "truck_40t_engineering"])
+def test_engine_gearbox_and_vehicle_values_equal_the_files(vecto: Path, folder: str) -> None:
+    job = read_job(vecto / folder / JOB)
+    engine = json_body(vecto / folder / "40t_Long_Haul_Truck.veng")
+    gearbox = json_body(vecto / folder / "40t_Long_Haul_Truck.vgbx")
+    vehicle = json_body(vecto / folder / "40t_Long_Haul_Truck.vveh")
+    assert job.engine.displacement_m3 == pytest.approx(engine["Displacement"] * 1e-6, rel=1e-15)
+    assert job.engine.idle_speed_rpm == engine["IdlingSpeed"] == 560.0
+    assert job.engine.inertia_kg_m2 == engine["Inertia"] == 5.1471
+    assert job.gearbox.axle.ratio == gearbox["Gears"][0]["Ratio"] == 2.59
+    assert [gear.ratio for gear in job.gearbox.gears] == [gear["Ratio"] for gear in gearbox["Gears"][1:]]
+    assert len(job.gearbox.gears) == 12 and job.gearbox.gears[0].ratio == 14.93
+    assert job.gearbox.traction_interruption_s == 1.0
+    assert job.vehicle.dynamic_radius_m == pytest.approx(vehicle["rdyn"] / 1000.0, rel=1e-15)
+    assert job.vehicle.cdxa_m2 == vehicle["CdA"] == 6.2985
+    assert job.vehicle.curb_mass_kg == vehicle["CurbWeight"] == 7100.0
+    rows = np.array(csv_rows(vecto / folder / "40t_Long_Haul_Truck.vmap"))
+    assert np.array_equal(job.engine.fuel_map.engine_speed_rpm, rows[:, 0])
+    assert np.array_equal(job.engine.fuel_map.fuel_rate_g_h, rows[:, 2])
+
+
+def test_engineering_masses_and_axles_come_from_the_vehicle_file(vecto: Path) -> None:
+    job = read_job(vecto / "truck_40t_engineering" / JOB)
+    vehicle = json_body(vecto / "truck_40t_engineering" / "40t_Long_Haul_Truck.vveh")
+    assert not job.declaration_mode
+    assert (job.vehicle.body_trailer_mass_kg, job.vehicle.cargo_mass_kg) == (7500.0, 19300.0)
+    assert job.vehicle.total_mass_kg == 33900.0
+    axles = vehicle["AxleConfig"]["Axles"]
+    assert [axle.weight_share for axle in job.vehicle.axles] == [axle["AxleWeightShare"] for axle in axles]
+    assert [axle.rolling_resistance_iso for axle in job.vehicle.axles] == [axle["RRCISO"] for axle in axles]
+    assert [axle.tyre_count for axle in job.vehicle.axles] == [4 if a["TwinTyres"] else 2 for a in axles]
+    assert job.vehicle.axles[1].inertia_kg_m2 == 4 * 14.9
+    assert job.vehicle.retarder_losses is None
+    polygon = job.gearbox.gears[0].shift_polygon
+    assert polygon is not None
+    assert np.array_equal(polygon.engine_torque_nm, [-400.0, 759.0, 1252.0, 2372.0])
+    assert np.array_equal(polygon.upshift_speed_rpm, [1289.0, 1289.0, 1289.0, 1942.0])
+    assert job.acceleration_limits is not None
+    assert job.acceleration_limits.path.parent.name == "truck_40t_engineering"
+
+
+def test_declaration_masses_axles_and_limits_come_from_the_segment_table(vecto: Path) -> None:
+    job = read_job(vecto / "truck_40t_declaration" / JOB)
+    assert job.declaration_mode and job.mission == "Long haul"
+    # Class 5 tractor 4x2, long haul: 7500 kg trailer, 19300 kg payload, axles 20/25 % + 55 % over 3.
+    assert (job.vehicle.body_trailer_mass_kg, job.vehicle.cargo_mass_kg) == (7500.0, 19300.0)
+    shares = [axle.weight_share for axle in job.vehicle.axles]
+    assert shares == pytest.approx([0.20, 0.25, 0.55 / 3, 0.55 / 3, 0.55 / 3], rel=1e-12)
+    assert [axle.trailer for axle in job.vehicle.axles] == [False, False, True, True, True]
+    assert job.vehicle.axles[1].rolling_resistance_iso == 0.00628
+    assert job.vehicle.axles[4].wheel_inertia_per_wheel_kg_m2 == 19.2  # Wheels.csv, 385/65 R22.5
+    assert job.vehicle.retarder_type == "Secondary" and job.vehicle.retarder_losses is not None
+    assert job.vehicle.retarder_losses.loss_torque_nm[-1] == 20.58
+    assert job.acceleration_limits is not None
+    assert job.acceleration_limits.path.parent.name == "declaration_tables"
+    regional = read_job(vecto / "truck_40t_declaration" / JOB, mission="Regional Delivery")
+    assert regional.vehicle.cargo_mass_kg == 12900.0
+    assert [axle.weight_share for axle in regional.vehicle.axles][:2] == [0.25, 0.25]
+
+
+def test_loss_maps_hold_every_file_point_on_their_grid(vecto: Path) -> None:
+    for path in sorted(vecto.glob("truck_40t_*/*.vtlm")):
+        loss_map = read_vtlm(path)
+        rows = csv_rows(path)
+        assert loss_map.torque_loss_nm.size == len(rows)
+        for speed, torque, loss, *_ in rows:
+            i = np.searchsorted(loss_map.input_speed_rpm, speed)
+            j = np.searchsorted(loss_map.input_torque_nm, torque)
+            assert loss_map.torque_loss_nm[i, j] == loss
+
+
+@pytest.mark.parametrize("folder", ["cycles_driver_strategy", "cycles_mission"])
+def test_every_cycle_reads(vecto: Path, folder: str) -> None:
+    paths = sorted((vecto / folder).glob("*.vdri"))
+    assert paths
+    for path in paths:
+        cycle = read_vdri(path)
+        rows = np.array(csv_rows(path))
+        assert np.array_equal(cycle.distance_m, rows[:, 0]), path.name
+        assert np.array_equal(cycle.target_speed_kmh, rows[:, 1]), path.name
+        assert np.array_equal(cycle.gradient_pct, rows[:, 2]), path.name
+        assert np.array_equal(cycle.stop_time_s, rows[:, 3]), path.name
+        assert np.all(np.diff(cycle.distance_m) > 0)
+
+
+def test_mission_cycle_lengths(vecto: Path) -> None:
+    long_haul = read_vdri(vecto / "cycles_mission" / "LongHaul.vdri")
+    assert long_haul.distance_m[-1] == 108191.0
+    assert long_haul.stop_time_s[0] == 2.0
+    uphill = read_vdri(vecto / "cycles_driver_strategy" / "Cycle_Accelerate_0_85_uphill_10.vdri")
+    assert np.all(uphill.gradient_pct == 10.0)
+
+
+def test_windows_1252_acceleration_limits_and_whtc(vecto: Path) -> None:
+    limits = read_vacc(vecto / "declaration_tables" / "Truck.vacc")  # its header says m/s² in cp1252
+    assert np.array_equal(limits.vehicle_speed_kmh, [0.0, 25.0, 50.0, 60.0, 120.0])
+    assert np.array_equal(limits.max_deceleration_m_s2, [-1.0, -1.0, -1.0, -0.5, -0.5])
+    whtc = read_whtc(vecto / "declaration_tables" / "WHTC.csv")  # starts with a '#' comment line
+    assert np.array_equal(whtc.time_s, np.arange(1.0, 1801.0))
+    assert whtc.engine_speed_norm_pct.max() <= 100.0
+    assert np.any(whtc.torque_norm_pct == -1.0)
+
+
+# --- broken copies ----------------------------------------------------------------------------
+
+
+def test_missing_component_file_names_it_and_its_referrer(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_declaration", tmp_path)
+    (folder / "40t_Long_Haul_Truck.vfld").unlink()
+    with pytest.raises(UserInputError) as error:
+        read_job(folder / JOB)
+    message = str(error.value)
+    assert "40t_Long_Haul_Truck.vfld: file not found" in message
+    assert "40t_Long_Haul_Truck.veng key 'Body.FullLoadCurve'" in message
+
+
+def test_missing_job_file(tmp_path: Path) -> None:
+    with pytest.raises(UserInputError, match=r"nothing\.vecto: file not found"):
+        read_job(tmp_path / "nothing.vecto")
+
+
+def test_missing_loss_map_names_the_gear(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    (folder / "Indirect Gear.vtlm").unlink()
+    expected = r"Indirect Gear\.vtlm: file not found .*'Body\.Gears\[1\]\.LossMap'"
+    with pytest.raises(UserInputError, match=expected):
+        read_job(folder / JOB)
+
+
+def test_malformed_row_names_file_line_and_column(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    replace_line(folder / "40t_Long_Haul_Truck.vfld", 5, "1000,23OO,-160,0.6")
+    with pytest.raises(UserInputError) as error:
+        read_job(folder / JOB)
+    assert str(error.value) == (
+        f"{folder / '40t_Long_Haul_Truck.vfld'}: line 5: column 'Mfull [Nm]' must be a finite number, "
+        "got '23OO'"
+    )
+
+
+def test_short_row_and_missing_column(tmp_path: Path) -> None:
+    path = tmp_path / "short.vfld"
+    path.write_text("n [U/min],Mfull [Nm],Mdrag [Nm]\n600,1000,-100\n800,1200\n")
+    with pytest.raises(UserInputError, match=r"short\.vfld: line 3: column 'Mdrag \[Nm\]' is missing"):
+        read_vfld(path)
+    path.write_text("n [U/min],Mfull [Nm]\n600,1000\n800,1200\n")
+    with pytest.raises(UserInputError, match=r"short\.vfld: line 1: no column 'Mdrag' in the header"):
+        read_vfld(path)
+
+
+def test_non_monotonic_curve_names_the_line(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    replace_line(folder / "40t_Long_Haul_Truck.vfld", 4, "1100,1791,-149,0.6")
+    with pytest.raises(UserInputError) as error:
+        read_job(folder / JOB)
+    assert str(error.value) == (
+        f"{folder / '40t_Long_Haul_Truck.vfld'}: line 5: column 'n [U/min]' must increase strictly, "
+        "got 1000 after 1100 on line 4"
+    )
+
+
+def test_non_monotonic_cycle_names_the_line(vecto: Path, tmp_path: Path) -> None:
+    path = tmp_path / "cycle.vdri"
+    shutil.copy(vecto / "cycles_driver_strategy" / "Cycle_Drive_80_level.vdri", path)
+    replace_line(path, 10, "7,80,0,0")
+    with pytest.raises(UserInputError, match=r"cycle\.vdri: line 10: column '<s>' must increase strictly"):
+        read_vdri(path)
+
+
+@pytest.mark.parametrize("key", ["CurbWeight", "CurbWeightExtra", "Loading"])
+def test_negative_mass_names_file_and_field(vecto: Path, tmp_path: Path, key: str) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    vehicle_path = folder / "40t_Long_Haul_Truck.vveh"
+    document = json.loads(vehicle_path.read_text(encoding="utf-8-sig"))
+    document["Body"][key] = -100.0
+    vehicle_path.write_text(json.dumps(document), encoding="utf-8")
+    with pytest.raises(UserInputError) as error:
+        read_job(folder / JOB)
+    assert str(error.value) == f"{vehicle_path}: key 'Body.{key}' must be >= 0, got -100"
+
+
+def test_bad_axle_value_names_the_axle(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    vehicle_path = folder / "40t_Long_Haul_Truck.vveh"
+    document = json.loads(vehicle_path.read_text(encoding="utf-8-sig"))
+    document["Body"]["AxleConfig"]["Axles"][2]["RRCISO"] = "low"
+    vehicle_path.write_text(json.dumps(document), encoding="utf-8")
+    expected = r"key 'Body\.AxleConfig\.Axles\[2\]\.RRCISO' must be a finite number, got 'low'"
+    with pytest.raises(UserInputError, match=expected):
+        read_job(folder / JOB)
+
+
+def test_axle_shares_must_add_up(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    vehicle_path = folder / "40t_Long_Haul_Truck.vveh"
+    document = json.loads(vehicle_path.read_text(encoding="utf-8-sig"))
+    document["Body"]["AxleConfig"]["Axles"][0]["AxleWeightShare"] = 0.5
+    vehicle_path.write_text(json.dumps(document), encoding="utf-8")
+    with pytest.raises(UserInputError, match=r"weight shares .* must add up to 1, got 1\.3"):
+        read_job(folder / JOB)
+
+
+def test_invalid_json_names_line_and_column(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    engine_path = folder / "40t_Long_Haul_Truck.veng"
+    replace_line(engine_path, 11, '    "Displacement": 12730.0,,')
+    with pytest.raises(UserInputError, match=r"40t_Long_Haul_Truck\.veng: line 11, column \d+: invalid JSON"):
+        read_job(folder / JOB)
+
+
+def test_missing_key_is_named(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    engine_path = folder / "40t_Long_Haul_Truck.veng"
+    document = json.loads(engine_path.read_text(encoding="utf-8-sig"))
+    del document["Body"]["IdlingSpeed"]
+    engine_path.write_text(json.dumps(document), encoding="utf-8")
+    with pytest.raises(UserInputError, match=r"veng: key 'Body\.IdlingSpeed' is missing"):
+        read_job(folder / JOB)
+
+
+def test_unknown_declaration_mission(vecto: Path) -> None:
+    with pytest.raises(UserInputError, match=r"the mission must be one of Long haul, .*got 'Moon Landing'"):
+        read_job(vecto / "truck_40t_declaration" / JOB, mission="Moon Landing")
+
+
+def test_incomplete_loss_map_grid(tmp_path: Path) -> None:
+    path = tmp_path / "gear.vtlm"
+    path.write_text(
+        "Input Speed [rpm],Input Torque [Nm],Torque Loss [Nm]\n"
+        "0,0,1\n0,100,2\n1000,0,3\n1000,100,4\n2000,0,5\n"
+    )
+    expected = r"full grid .* missing 1 point\(s\), the first at 2000 rpm, 100 Nm"
+    with pytest.raises(UserInputError, match=expected):
+        read_vtlm(path)
+
+
+def test_curve_value_checks(tmp_path: Path) -> None:
+    path = tmp_path / "limits.vacc"
+    path.write_text("v [km/h],acc [m/s2],dec [m/s2]\n0,1,-1\n50,0.5,0.2\n")
+    expected = r"limits\.vacc: line 3: column 'dec \[m/s2\]' must be < 0, got 0\.2"
+    with pytest.raises(UserInputError, match=expected):
+        read_vacc(path)
+    path = tmp_path / "shift.vgbs"
+    path.write_text("M [Nm],nDown [rpm],nUp [rpm]\n0,600,1200\n1000,1300,1200\n")
+    expected = r"shift\.vgbs: line 3: column 'nDown \[rpm\]' \(1300\) must be below"
+    with pytest.raises(UserInputError, match=expected):
+        read_vgbs(path)
+    path = tmp_path / "drag.vfld"
+    path.write_text("n [U/min],Mfull [Nm],Mdrag [Nm]\n600,1000,-100\n800,1200,50\n")
+    with pytest.raises(UserInputError, match=r"drag\.vfld: line 3: column 'Mdrag \[Nm\]' must be <= 0"):
+        read_vfld(path)
+    path = tmp_path / "retarder.vrlm"
+    path.write_text("Retarder Speed [rpm],Loss Torque [Nm]\n0,10\n100,-1\n")
+    expected = r"retarder\.vrlm: line 3: column 'Loss Torque \[Nm\]' must be >= 0"
+    with pytest.raises(UserInputError, match=expected):
+        read_vrlm(path)
+    path = tmp_path / "fuel.vmap"
+    path.write_text("engine speed [1/min],torque [Nm],fuel consumption [g/h]\n600,0,1\n600,9,nan\n800,0,1\n")
+    expected = r"fuel\.vmap: line 3: column 'fuel consumption \[g/h\]' must be a finite number, got 'nan'"
+    with pytest.raises(UserInputError, match=expected):
+        read_vmap(path)
+
+
+def test_empty_file_and_header_only(tmp_path: Path) -> None:
+    path = tmp_path / "empty.vdri"
+    path.write_text("")
+    with pytest.raises(UserInputError, match=r"empty\.vdri: empty file"):
+        read_vdri(path)
+    path.write_text("<s>,<v>,<grad>,<stop>\n")
+    with pytest.raises(UserInputError, match=r"empty\.vdri: needs at least 2 data rows, found 0"):
+        read_vdri(path)
