@@ -1,0 +1,88 @@
+"""Write named traces to a Rerun .rrd file (rerun-sdk 0.41): one entity per signal, one timeline.
+
+Times are integer nanoseconds, so traces from different runs line up sample for sample. Samples
+go in columns (`send_columns`), each entity's series name is set once (static), and a blueprint
+with one time-series view per origin is saved with the recording.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from server.errors import UserInputError
+
+Trace = np.ndarray | tuple[np.ndarray, np.ndarray]
+
+
+def seconds_to_ns(time_s: np.ndarray) -> np.ndarray:
+    """Seconds as integer nanoseconds (rounded to the nearest), the unit of the timeline."""
+    return np.rint(np.asarray(time_s, dtype=np.float64) * 1e9).astype(np.int64)
+
+
+def _check_time_ns(time_ns: np.ndarray, entity: str) -> np.ndarray:
+    times = np.asarray(time_ns)
+    if times.ndim != 1 or not np.issubdtype(times.dtype, np.integer):
+        raise UserInputError(
+            f"time of {entity} must be a 1-D array of integer nanoseconds, got {times.dtype}"
+        )
+    return times.astype(np.int64)
+
+
+def _common_origin(entities: Sequence[str]) -> str:
+    parts = [entity.strip("/").split("/")[:-1] for entity in entities]
+    common: list[str] = []
+    for level in zip(*parts, strict=False):
+        if any(name != level[0] for name in level):
+            break
+        common.append(level[0])
+    return "/" + "/".join(common)
+
+
+def write_rrd(
+    path: str | os.PathLike[str],
+    time_ns: np.ndarray,
+    signals: Mapping[str, Trace],
+    *,
+    application_id: str = "hilbench",
+    recording_id: str | None = None,
+    timeline: str = "time",
+    view_origins: Sequence[str] | None = None,
+) -> Path:
+    """Write each signal (entity path -> values on `time_ns`, or its own (time_ns, values)) to path.
+
+    `view_origins` gives one time-series view per origin (default: one view on the entities'
+    common parent). Recordings with the same application_id and recording_id overlay in the viewer.
+    """
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise UserInputError(f"rrd path: directory {target.parent} does not exist")
+    if not signals:
+        raise UserInputError("signals must name at least one trace")
+    shared_time = _check_time_ns(time_ns, "the recording")
+    origins = list(view_origins) if view_origins else [_common_origin(list(signals))]
+    blueprint = rrb.Blueprint(
+        rrb.Grid(*(rrb.TimeSeriesView(origin=origin, name=origin.strip("/") or "all") for origin in origins))
+    )
+    recording = rr.RecordingStream(application_id, recording_id=recording_id)
+    recording.save(target, default_blueprint=blueprint)
+    for entity, trace in signals.items():
+        times, values = trace if isinstance(trace, tuple) else (shared_time, trace)
+        times = _check_time_ns(times, entity)
+        samples = np.asarray(values, dtype=np.float64)
+        if samples.shape != times.shape:
+            raise UserInputError(f"{entity} has {samples.shape} samples for {times.shape} times")
+        recording.log(entity, rr.SeriesLines(names=entity.rsplit("/", 1)[-1]), static=True)
+        recording.send_columns(
+            entity,
+            indexes=[rr.TimeColumn(timeline, duration=times.astype("timedelta64[ns]"))],
+            columns=rr.Scalars.columns(scalars=samples),
+        )
+    recording.flush()
+    recording.disconnect()
+    return target
