@@ -1,0 +1,476 @@
+"""Sensors and injection valves between the plant and the ECU.
+
+- Crank (60-2 tooth wheel) and cam signals are read from a table of signal level against crank angle,
+  as the source's signal board does (seeds/001, 3.5). The edges that fall inside a step are located by
+  `server.sim.events.crossing_alpha` on the crank angle at the step's start and end; without
+  compensation they are taken on the grid (at the end of the step in which they happened).
+- The ECU measures engine speed as a real one does: the time between falling edges, the 18 deg gap of the
+  missing teeth found by the period ratio (sync), the speed over the last tooth and over a segment.
+- Analog sensors: physical value -> sensor volts (linear 0.5..4.5 V) with seeded noise -> fault relay
+  -> ADC code (12 bit over 5 V) -> the value the ECU computes back.
+- Injection valves: quantity delivered by a pulse of given width at the pump pressure (orifice flow
+  after an opening delay), and its inverse, which the ECU's pulse-width map uses.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from server.errors import UserInputError
+from server.sim.events import crossing_alpha
+from server.sim.faults import apply_sensor_fault_v
+
+CRANK_PERIOD_DEG = 360.0
+CAM_PERIOD_DEG = 720.0
+MAX_EDGES_PER_STEP = 64
+
+
+def tooth_wheel_table(teeth: int = 60, missing: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Signal table of a tooth wheel over 360 deg: (angle_deg, level from that angle to the next).
+
+    Tooth k is high over [k * pitch, k * pitch + pitch/2); the last `missing` teeth are absent.
+    """
+    if not (teeth >= 4 and 1 <= missing < teeth - 2):
+        raise UserInputError(
+            f"tooth wheel needs teeth >= 4 and 1 <= missing < teeth - 2, got {teeth}-{missing}"
+        )
+    pitch_deg = CRANK_PERIOD_DEG / teeth
+    angles, levels = [], []
+    for k in range(teeth - missing):
+        angles += [k * pitch_deg, k * pitch_deg + pitch_deg / 2]
+        levels += [1, 0]
+    return np.array(angles), np.array(levels, dtype=np.int64)
+
+
+def cam_table(
+    marker_start_deg: float = 630.0, marker_width_deg: float = 60.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cam signal over 720 deg: one marker (high) that tells the ECU which revolution it is in.
+
+    The default marker rises at 630 deg, in the second revolution, so the gap that follows starts the first.
+    """
+    if not (
+        marker_start_deg >= 0.0
+        and marker_start_deg + marker_width_deg < CAM_PERIOD_DEG
+        and marker_width_deg > 0.0
+    ):
+        raise UserInputError("cam marker must lie inside [0, 720) deg with a width > 0")
+    if marker_start_deg == 0.0:
+        return np.array([0.0, marker_width_deg]), np.array([1, 0], dtype=np.int64)
+    return (
+        np.array([0.0, marker_start_deg, marker_start_deg + marker_width_deg]),
+        np.array([0, 1, 0], dtype=np.int64),
+    )
+
+
+def table_edges(angle_deg: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The edges of a periodic signal table: (edge angle_deg, level after the edge: 1 rising, 0 falling)."""
+    before = np.roll(level, 1)
+    changes = level != before
+    return angle_deg[changes].astype(np.float64), level[changes].astype(np.int64)
+
+
+@njit(cache=True, nogil=True)
+def angle_events_in_step(
+    theta_start_deg: float,
+    theta_end_deg: float,
+    event_angle_deg: np.ndarray,
+    period_deg: float,
+    compensate: bool,
+    out_index: np.ndarray,
+    out_alpha: np.ndarray,
+) -> int:
+    """Events at fixed angles (mod period) passed in this step, in time order; returns how many.
+
+    The step covers crank angles (theta_start_deg, theta_end_deg]; an end below the start means the
+    angle wrapped at 720 deg. out_alpha is the place in the step in [0, 1]: located by
+    `crossing_alpha` with compensation, 1.0 (the grid) without.
+    """
+    end = theta_end_deg if theta_end_deg >= theta_start_deg else theta_end_deg + CAM_PERIOD_DEG
+    count = 0
+    for k in range(event_angle_deg.shape[0]):
+        angle = (
+            event_angle_deg[k] + math.ceil((theta_start_deg - event_angle_deg[k]) / period_deg) * period_deg
+        )
+        if angle <= theta_start_deg:
+            angle += period_deg
+        while angle <= end and count < out_index.shape[0]:
+            alpha = crossing_alpha(theta_start_deg - angle, end - angle)
+            position = count
+            while position > 0 and out_alpha[position - 1] > alpha:
+                out_alpha[position] = out_alpha[position - 1]
+                out_index[position] = out_index[position - 1]
+                position -= 1
+            out_alpha[position] = alpha
+            out_index[position] = k
+            count += 1
+            angle += period_deg
+    if not compensate:
+        out_alpha[:count] = 1.0
+    return count
+
+
+# Tooth speed meter state: float and int slots.
+F_LAST_EDGE_S, F_LAST_PERIOD_S, F_TOOTH_SPEED_RPM, F_SEGMENT_SPEED_RPM = 0, 1, 2, 3
+METER_RING = 64
+F_RING_PERIOD = 4
+F_RING_ANGLE = F_RING_PERIOD + METER_RING
+METER_FLOATS = F_RING_ANGLE + METER_RING
+I_EDGES, I_SYNCED, I_TOOTH, I_RING_POS, I_RING_COUNT, I_SYNC_LOSSES, I_CAM_SEEN, I_REVOLUTION = range(8)
+METER_INTS = 8
+
+
+@dataclass(frozen=True)
+class ToothSpeedMeterParams:
+    """The ECU's speed measurement: wheel geometry, gap detection ratio and the averaging segment."""
+
+    teeth: int = 60
+    missing: int = 2
+    gap_ratio: float = 2.0
+    segment_deg: float = 90.0
+    stall_s: float = 0.25
+
+    def compile(self) -> np.ndarray:
+        if not (1.2 <= self.gap_ratio <= self.missing + 0.8):
+            raise UserInputError(
+                f"gap_ratio must be within [1.2, {self.missing + 0.8}], got {self.gap_ratio}"
+            )
+        if not (0.0 < self.segment_deg <= 180.0):
+            raise UserInputError(f"segment_deg must be within (0, 180], got {self.segment_deg}")
+        return np.array(
+            [self.teeth, self.missing, self.gap_ratio, self.segment_deg, self.stall_s], dtype=np.float64
+        )
+
+
+def new_meter_state() -> tuple[np.ndarray, np.ndarray]:
+    """Fresh meter state (not synchronised): (float array, int array)."""
+    meter_f = np.zeros(METER_FLOATS)
+    meter_f[F_LAST_EDGE_S] = np.nan
+    return meter_f, np.zeros(METER_INTS, dtype=np.int64)
+
+
+@njit(cache=True, nogil=True)
+def tooth_meter_falling_edge(
+    params: np.ndarray, meter_f: np.ndarray, meter_i: np.ndarray, t_s: float
+) -> None:
+    """Take one falling crank edge at time t_s: period, gap detection and sync, tooth and segment speed."""
+    teeth = int(params[0])
+    missing = int(params[1])
+    pitch_deg = CRANK_PERIOD_DEG / teeth
+    last = meter_f[F_LAST_EDGE_S]
+    meter_f[F_LAST_EDGE_S] = t_s
+    meter_i[I_EDGES] += 1
+    if math.isnan(last):
+        return
+    period = t_s - last
+    if period <= 0.0:
+        return
+    angle = pitch_deg
+    previous = meter_f[F_LAST_PERIOD_S]
+    if previous > 0.0 and period > params[2] * previous:
+        angle = pitch_deg * (missing + 1)
+        if meter_i[I_SYNCED] == 1 and meter_i[I_TOOTH] != teeth - missing - 1:
+            meter_i[I_SYNC_LOSSES] += 1
+        meter_i[I_SYNCED] = 1
+        meter_i[I_TOOTH] = 0
+        meter_i[I_REVOLUTION] = 1 - meter_i[I_REVOLUTION]
+    else:
+        meter_i[I_TOOTH] += 1
+        if meter_i[I_SYNCED] == 1 and meter_i[I_TOOTH] > teeth - missing - 1:
+            meter_i[I_SYNC_LOSSES] += 1
+            meter_i[I_SYNCED] = 0
+    meter_f[F_LAST_PERIOD_S] = period
+    position = meter_i[I_RING_POS]
+    meter_f[F_RING_PERIOD + position] = period
+    meter_f[F_RING_ANGLE + position] = angle
+    meter_i[I_RING_POS] = (position + 1) % METER_RING
+    meter_i[I_RING_COUNT] = min(meter_i[I_RING_COUNT] + 1, METER_RING)
+    meter_f[F_TOOTH_SPEED_RPM] = angle / period / 6.0
+    total_angle = 0.0
+    total_time = 0.0
+    for back in range(meter_i[I_RING_COUNT]):
+        slot = (position - back) % METER_RING
+        total_angle += meter_f[F_RING_ANGLE + slot]
+        total_time += meter_f[F_RING_PERIOD + slot]
+        if total_angle >= params[3] - 1e-9:
+            break
+    meter_f[F_SEGMENT_SPEED_RPM] = total_angle / total_time / 6.0
+
+
+@njit(cache=True, nogil=True)
+def crank_sensor_step(
+    theta_start_deg: float,
+    theta_end_deg: float,
+    step: int,
+    step_s: float,
+    compensate: bool,
+    crank_edge_angle_deg: np.ndarray,
+    crank_edge_level: np.ndarray,
+    cam_edge_angle_deg: np.ndarray,
+    cam_edge_level: np.ndarray,
+    params: np.ndarray,
+    meter_f: np.ndarray,
+    meter_i: np.ndarray,
+    scratch_index: np.ndarray,
+    scratch_alpha: np.ndarray,
+) -> int:
+    """One base step (step n covers ((n-1) dt, n dt]) of crank wheel and cam into the ECU's speed meter.
+
+    Returns the number of falling crank edges taken. A rising cam edge marks the second revolution.
+    With no crank edge for `stall_s` the meter reads 0 and loses sync.
+    """
+    cams = angle_events_in_step(
+        theta_start_deg,
+        theta_end_deg,
+        cam_edge_angle_deg,
+        CAM_PERIOD_DEG,
+        compensate,
+        scratch_index,
+        scratch_alpha,
+    )
+    for e in range(cams):
+        if cam_edge_level[scratch_index[e]] == 1:
+            meter_i[I_CAM_SEEN] = 1
+            meter_i[I_REVOLUTION] = 1
+    count = angle_events_in_step(
+        theta_start_deg,
+        theta_end_deg,
+        crank_edge_angle_deg,
+        CRANK_PERIOD_DEG,
+        compensate,
+        scratch_index,
+        scratch_alpha,
+    )
+    falling = 0
+    for e in range(count):
+        if crank_edge_level[scratch_index[e]] == 0:
+            tooth_meter_falling_edge(params, meter_f, meter_i, (step - 1 + scratch_alpha[e]) * step_s)
+            falling += 1
+    last = meter_f[F_LAST_EDGE_S]
+    if falling == 0 and not math.isnan(last) and step * step_s - last > params[4]:
+        meter_f[F_TOOTH_SPEED_RPM] = 0.0
+        meter_f[F_SEGMENT_SPEED_RPM] = 0.0
+        meter_f[F_LAST_PERIOD_S] = 0.0
+        meter_f[F_LAST_EDGE_S] = np.nan
+        meter_i[I_SYNCED] = 0
+        meter_i[I_CAM_SEEN] = 0
+        meter_i[I_RING_COUNT] = 0
+    return falling
+
+
+@njit(cache=True, nogil=True)
+def meter_crank_angle_deg(params: np.ndarray, meter_i: np.ndarray) -> float:
+    """The ECU's crank angle (0..720 deg) at the last falling edge; -1 until wheel sync and cam are seen."""
+    if meter_i[I_SYNCED] == 0 or meter_i[I_CAM_SEEN] == 0:
+        return -1.0
+    pitch_deg = CRANK_PERIOD_DEG / params[0]
+    return meter_i[I_REVOLUTION] * CRANK_PERIOD_DEG + meter_i[I_TOOTH] * pitch_deg + pitch_deg / 2.0
+
+
+def cam_level_at(theta_deg: float, angle_deg: np.ndarray, level: np.ndarray) -> int:
+    """The cam (or any table) signal level at a crank angle, from its table over 720 deg."""
+    index = int(np.searchsorted(angle_deg, theta_deg % CAM_PERIOD_DEG, side="right")) - 1
+    return int(level[index])
+
+
+# Analog sensors -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AnalogSensorSpec:
+    """One analog input: physical range mapped linearly onto v_low..v_high volts, noise, open-wire level."""
+
+    name: str
+    low: float
+    high: float
+    noise_std: float
+    open_circuit_v: float
+    v_low: float = 0.5
+    v_high: float = 4.5
+
+    @property
+    def volts_per_unit(self) -> float:
+        return (self.v_high - self.v_low) / (self.high - self.low)
+
+
+DEFAULT_ANALOG_SENSORS: tuple[AnalogSensorSpec, ...] = (
+    AnalogSensorSpec("charge_air_pressure_bar", 0.5, 4.0, 0.003, 0.0),
+    AnalogSensorSpec("charge_air_temperature_degc", -40.0, 150.0, 0.15, 5.0),
+    AnalogSensorSpec("fuel_temperature_degc", -40.0, 150.0, 0.15, 5.0),
+    AnalogSensorSpec("coolant_temperature_degc", -40.0, 150.0, 0.15, 5.0),
+    AnalogSensorSpec("pedal", 0.0, 1.0, 0.0015, 0.0),
+    AnalogSensorSpec("pedal_redundant", 0.0, 1.0, 0.0015, 0.0, v_low=0.25, v_high=2.25),
+    AnalogSensorSpec("vehicle_speed_kmh", 0.0, 150.0, 0.05, 0.0),
+)
+ADC_BITS = 12
+ADC_REFERENCE_V = 5.0
+SUPPLY_V = 5.0
+
+
+class AnalogSensors:
+    """A set of analog inputs compiled to arrays; `read` samples them all (plant -> faults -> ADC -> ECU)."""
+
+    def __init__(self, specs: Sequence[AnalogSensorSpec] = DEFAULT_ANALOG_SENSORS, seed: int = 1) -> None:
+        if not 1 <= seed < 2**31 - 1:
+            raise UserInputError(f"seed must be within [1, {2**31 - 2}], got {seed}")
+        self.specs = tuple(specs)
+        self.names = tuple(spec.name for spec in self.specs)
+        self.params = np.array(
+            [
+                [s.low, s.high, s.v_low, s.v_high, s.noise_std * s.volts_per_unit, s.open_circuit_v]
+                for s in self.specs
+            ]
+        )
+        self.rng_state = np.array([seed], dtype=np.int64)
+        n = len(self.specs)
+        self.voltage_v = np.zeros(n)
+        self.code = np.zeros(n, dtype=np.int64)
+        self.value = np.zeros(n)
+
+    def read(
+        self, physical: np.ndarray, fault_kind: np.ndarray, fault_value: np.ndarray, stuck_v: np.ndarray
+    ) -> np.ndarray:
+        """Sample every input (physical values in `names` order); returns the values the ECU computes."""
+        if physical.shape != (len(self.names),):
+            raise UserInputError(
+                f"physical sensor values must have shape ({len(self.names)},), got {physical.shape}"
+            )
+        sample_analog_sensors(
+            physical,
+            self.params,
+            fault_kind,
+            fault_value,
+            stuck_v,
+            self.rng_state,
+            ADC_BITS,
+            ADC_REFERENCE_V,
+            SUPPLY_V,
+            self.voltage_v,
+            self.code,
+            self.value,
+        )
+        return self.value
+
+
+@njit(cache=True, nogil=True)
+def next_uniform(rng_state: np.ndarray) -> float:
+    """Park-Miller minimal standard generator (exact in int64, so numba and Python agree bit for bit)."""
+    rng_state[0] = (rng_state[0] * 48271) % 2147483647
+    return rng_state[0] / 2147483647.0
+
+
+@njit(cache=True, nogil=True)
+def next_normal(rng_state: np.ndarray) -> float:
+    """A standard normal draw by Box-Muller from two uniforms."""
+    u1 = next_uniform(rng_state)
+    u2 = next_uniform(rng_state)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True, nogil=True)
+def sample_analog_sensors(
+    physical: np.ndarray,
+    params: np.ndarray,
+    fault_kind: np.ndarray,
+    fault_value: np.ndarray,
+    stuck_v: np.ndarray,
+    rng_state: np.ndarray,
+    adc_bits: int,
+    adc_reference_v: float,
+    supply_v: float,
+    out_voltage_v: np.ndarray,
+    out_code: np.ndarray,
+    out_value: np.ndarray,
+) -> None:
+    """Sensor volts with noise, the fault relay, the ADC and the ECU's conversion back, for every input.
+
+    params[i] = (low, high, v_low, v_high, noise_std_v, open_circuit_v); fault_value in physical units.
+    A STUCK relay whose stuck_v is NaN freezes the voltage of this sample.
+    """
+    full_scale = 2**adc_bits - 1
+    for i in range(physical.shape[0]):
+        low, high, v_low, v_high, noise_v, open_v = params[i]
+        gain = (v_high - v_low) / (high - low)
+        clean_v = v_low + (physical[i] - low) * gain + noise_v * next_normal(rng_state)
+        if fault_kind[i] == 4 and math.isnan(stuck_v[i]):
+            stuck_v[i] = clean_v
+        draw = next_normal(rng_state) if fault_kind[i] == 6 else 0.0
+        pin_v = apply_sensor_fault_v(
+            clean_v, fault_kind[i], fault_value[i] * gain, stuck_v[i], open_v, supply_v, draw
+        )
+        code = math.floor(pin_v / adc_reference_v * full_scale + 0.5)
+        code = min(max(code, 0), full_scale)
+        out_code[i] = code
+        out_voltage_v[i] = code * adc_reference_v / full_scale
+        out_value[i] = low + (out_voltage_v[i] - v_low) / gain
+
+
+# Injection valves -----------------------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True)
+def injected_quantity_mg(
+    pulse_width_ms: float,
+    pressure_bar: float,
+    flow_area_mm2: float,
+    opening_delay_ms: float,
+    fuel_density_kg_m3: float,
+) -> float:
+    """Fuel delivered by one pulse: orifice flow rho * CdA * sqrt(2 dp / rho) over the open time."""
+    open_ms = pulse_width_ms - opening_delay_ms
+    if open_ms <= 0.0 or pressure_bar <= 0.0:
+        return 0.0
+    mass_flow_kg_s = flow_area_mm2 * 1e-6 * math.sqrt(2.0 * fuel_density_kg_m3 * pressure_bar * 1e5)
+    return mass_flow_kg_s * open_ms * 1e3
+
+
+@njit(cache=True, nogil=True)
+def pulse_width_for_quantity_ms(
+    quantity_mg: float,
+    pressure_bar: float,
+    flow_area_mm2: float,
+    opening_delay_ms: float,
+    fuel_density_kg_m3: float,
+) -> float:
+    """The pulse width that delivers `quantity_mg` (inverse of `injected_quantity_mg`); 0 for no fuel."""
+    if quantity_mg <= 0.0 or pressure_bar <= 0.0:
+        return 0.0
+    mass_flow_kg_s = flow_area_mm2 * 1e-6 * math.sqrt(2.0 * fuel_density_kg_m3 * pressure_bar * 1e5)
+    return opening_delay_ms + quantity_mg * 1e-3 / mass_flow_kg_s
+
+
+@dataclass(frozen=True)
+class InjectionValveParams:
+    """The real valves' hydraulics (the ECU's own map may differ by calibration)."""
+
+    flow_area_mm2: float = 0.25
+    opening_delay_ms: float = 0.25
+    fuel_density_kg_m3: float = 830.0
+
+
+@njit(cache=True, nogil=True)
+def injection_valves(
+    pulse_width_ms: np.ndarray,
+    pressure_bar: np.ndarray,
+    enabled: np.ndarray,
+    flow_area_mm2: float,
+    opening_delay_ms: float,
+    fuel_density_kg_m3: float,
+    out_quantity_mg: np.ndarray,
+    out_current_seen: np.ndarray,
+) -> None:
+    """Per cylinder: quantity injected and whether the ECU sees valve current (none when switched off)."""
+    for i in range(pulse_width_ms.shape[0]):
+        if enabled[i] == 0:
+            out_quantity_mg[i] = 0.0
+            out_current_seen[i] = 0
+        else:
+            out_quantity_mg[i] = injected_quantity_mg(
+                pulse_width_ms[i], pressure_bar[i], flow_area_mm2, opening_delay_ms, fuel_density_kg_m3
+            )
+            out_current_seen[i] = 1 if pulse_width_ms[i] > 0.0 else 0
