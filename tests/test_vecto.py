@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim.vecto import read_job
+from server.sim.trucks import load_truck
+from server.sim.vecto import read_job, truck_from_vecto
 from server.sim.vecto_formats import (
     read_vacc,
     read_vdri,
@@ -164,6 +165,99 @@ def test_windows_1252_acceleration_limits_and_whtc(vecto: Path) -> None:
     assert np.array_equal(whtc.time_s, np.arange(1.0, 1801.0))
     assert whtc.engine_speed_norm_pct.max() <= 100.0
     assert np.any(whtc.torque_norm_pct == -1.0)
+
+
+# --- the imported truck ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("folder", ["truck_40t_declaration", "truck_40t_engineering"])
+def test_imported_truck_full_load_and_drag_equal_the_file_at_every_point(vecto: Path, folder: str) -> None:
+    truck = load_truck(vecto / folder / JOB)
+    rows = csv_rows(vecto / folder / "40t_Long_Haul_Truck.vfld")
+    curves = truck.engine.curves
+    assert curves.speed_rpm == tuple(row[0] for row in rows)
+    assert curves.full_load_torque_nm == tuple(row[1] for row in rows)
+    assert curves.drag_torque_nm == tuple(row[2] for row in rows)
+    assert curves.full_load_pt1_s == tuple(row[3] for row in rows)
+
+
+@pytest.mark.parametrize("folder", ["truck_40t_declaration", "truck_40t_engineering"])
+def test_imported_truck_masses_ratios_radius_equal_the_files(vecto: Path, folder: str) -> None:
+    truck = truck_from_vecto(vecto / folder / JOB)
+    gearbox = json_body(vecto / folder / "40t_Long_Haul_Truck.vgbx")
+    vehicle = json_body(vecto / folder / "40t_Long_Haul_Truck.vveh")
+    engine = json_body(vecto / folder / "40t_Long_Haul_Truck.veng")
+    assert truck.vehicle.curb_mass_kg == vehicle["CurbWeight"]
+    assert (truck.vehicle.curb_mass_extra_kg, truck.vehicle.payload_kg) == (7500.0, 19300.0)
+    assert truck.vehicle.cdxa_m2 == vehicle["CdA"]
+    assert truck.vehicle.dynamic_radius_m == vehicle["rdyn"] / 1000.0
+    assert truck.axle.ratio == gearbox["Gears"][0]["Ratio"]
+    ratios = tuple(gear["Ratio"] for gear in gearbox["Gears"][1:])
+    assert tuple(gear.ratio for gear in truck.gearbox.gears) == ratios
+    assert truck.gearbox.shift_time_s == gearbox["TracInt"]
+    assert truck.engine.idle_speed_rpm == engine["IdlingSpeed"]
+    assert truck.engine.inertia_kg_m2 == engine["Inertia"]
+    assert truck.engine.displacement_l == pytest.approx(engine["Displacement"] / 1000.0, rel=1e-12)
+    # 5 axles: 2 x 14.9 (single) + 4 x 14.9 (twin) + 3 x 2 x 19.2 kg m2 per wheel.
+    assert truck.vehicle.wheel_inertia_kg_m2 == pytest.approx(2 * 14.9 + 4 * 14.9 + 6 * 19.2, rel=1e-12)
+    assert truck.acceleration_limits.max_accel_m_s2 == (1.0, 1.0, 0.642857143, 0.5, 0.5)
+
+
+def test_imported_loss_maps_and_fuel_map_hold_the_file_points(vecto: Path) -> None:
+    folder = vecto / "truck_40t_declaration"
+    truck = truck_from_vecto(folder / JOB)
+    axle_map = truck.axle.loss_map
+    assert axle_map is not None
+    points = set(zip(axle_map.input_speed_rpm, axle_map.input_torque_nm, axle_map.torque_loss_nm,
+                     strict=True))
+    assert points == {(row[0], row[1], row[2]) for row in csv_rows(folder / "Axle.vtlm")}
+    top_gear_map = truck.gearbox.gears[-1].loss_map
+    assert top_gear_map is not None
+    direct = {(row[0], row[1], row[2]) for row in csv_rows(folder / "Direct Gear.vtlm")}
+    assert set(zip(top_gear_map.input_speed_rpm, top_gear_map.input_torque_nm, top_gear_map.torque_loss_nm,
+                   strict=True)) == direct
+    fuel_rows = csv_rows(folder / "40t_Long_Haul_Truck.vmap")
+    assert truck.engine.fuel_map.fuel_rate_gph == tuple(row[2] for row in fuel_rows)
+    assert truck.retarder.loss_torque_nm[-1] == 20.58 and truck.retarder.max_torque_nm > 0.0
+
+
+def test_engineering_truck_has_the_shift_polygon_and_no_retarder(vecto: Path) -> None:
+    truck = truck_from_vecto(vecto / "truck_40t_engineering" / JOB)
+    polygon = truck.gearbox.shift_polygon
+    assert polygon is not None
+    assert polygon.downshift_speed_rpm == (560.0, 560.0, 742.0, 1155.0)
+    assert truck.retarder.max_torque_nm == 0.0
+
+
+def test_derived_engine_geometry_matches_the_displacement(vecto: Path) -> None:
+    engine = truck_from_vecto(vecto / "truck_40t_engineering" / JOB).engine
+    assert engine.cylinders == 6 and engine.firing_interval_deg == 120.0
+    assert sorted(engine.firing_order) == [1, 2, 3, 4, 5, 6]
+    assert engine.stroke_m / engine.bore_m == pytest.approx(1.2, rel=1e-12)
+    assert 0.125 < engine.bore_m < 0.135  # 12.73 l / 6: like Volvo D13 (131 mm) and Scania DC13 (130 mm)
+    assert (engine.stroke_m / 2.0) / engine.conrod_m == pytest.approx(0.29, rel=1e-12)
+
+
+def test_indicated_efficiency_reproduces_the_fuel_map_at_high_load(vecto: Path) -> None:
+    """Torque from fuel through one eta_i (M = eta_i * fuel power / omega + drag) against the map's torque
+    at every point of >= 50 % load: centred (median error 0), most points within 10 %."""
+    engine = truck_from_vecto(vecto / "truck_40t_engineering" / JOB).engine
+    curves, fuel = engine.curves, engine.fuel_map
+    speed, torque, fuel_g_h = np.array(fuel.speed_rpm), np.array(fuel.torque_nm), np.array(fuel.fuel_rate_gph)
+    drag = np.interp(speed, curves.speed_rpm, curves.drag_torque_nm)
+    loaded = (torque >= 0.5 * np.interp(speed, curves.speed_rpm, curves.full_load_torque_nm)) & (fuel_g_h > 0)
+    fuel_power_w = fuel_g_h[loaded] / 3.6e6 * engine.fuel_lower_heating_value_j_kg
+    modelled_nm = engine.indicated_efficiency * fuel_power_w / (speed[loaded] * np.pi / 30.0) + drag[loaded]
+    error = modelled_nm / torque[loaded] - 1.0
+    assert loaded.sum() > 40
+    assert abs(np.median(error)) < 0.01
+    assert np.mean(np.abs(error) < 0.10) > 0.9
+
+
+def test_declaration_truck_for_another_mission(vecto: Path) -> None:
+    truck = truck_from_vecto(vecto / "truck_40t_declaration" / JOB, mission="Regional Delivery")
+    assert truck.vehicle.payload_kg == 12900.0
+    assert "mission Regional delivery" in truck.source
 
 
 # --- broken copies ----------------------------------------------------------------------------
@@ -334,3 +428,15 @@ def test_empty_file_and_header_only(tmp_path: Path) -> None:
     path.write_text("<s>,<v>,<grad>,<stop>\n")
     with pytest.raises(UserInputError, match=r"empty\.vdri: needs at least 2 data rows, found 0"):
         read_vdri(path)
+
+
+def test_different_shift_polygons_per_gear_are_refused(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    shutil.copy(folder / "ShiftPolygons.vgbs", folder / "Other.vgbs")
+    gearbox_path = folder / "40t_Long_Haul_Truck.vgbx"
+    document = json.loads(gearbox_path.read_text(encoding="utf-8-sig"))
+    document["Body"]["Gears"][3]["ShiftPolygon"] = "Other.vgbs"
+    gearbox_path.write_text(json.dumps(document), encoding="utf-8")
+    expected = r"2 different shift polygons \(Other\.vgbs, ShiftPolygons\.vgbs\)"
+    with pytest.raises(UserInputError, match=expected):
+        truck_from_vecto(folder / JOB)

@@ -9,12 +9,33 @@ then in `server.paths.vecto_dir()`.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from server.errors import UserInputError
 from server.paths import vecto_dir
+from server.sim.trucks import (
+    DIESEL_LOWER_HEATING_VALUE_J_KG,
+    GRAVITY_M_S2,
+    Clutch,
+    DriveShaft,
+    Engine,
+    EngineCurves,
+    Gear,
+    Gearbox,
+    LossMap,
+    Retarder,
+    Truck,
+    Vehicle,
+    WheelAxle,
+)
+from server.sim.trucks import AccelerationLimits as TruckAccelerationLimits
+from server.sim.trucks import FuelMap as TruckFuelMap
+from server.sim.trucks import ShiftPolygon as TruckShiftPolygon
 from server.sim.vecto_formats import (
     AccelerationLimits,
     FuelMap,
@@ -479,3 +500,202 @@ def read_job(path: str | Path, mission: str | None = None) -> VectoJob:
         acceleration_limits=limits,
         cycles=tuple(job.strings("Cycles")) if job.has("Cycles") else (),
     )
+
+
+# --- mapping onto the bench's truck ------------------------------------------------------------
+# What VECTO does not describe comes from these defaults, each with where it comes from.
+CYLINDER_DISPLACEMENT_TARGET_L = 2.0  # HD truck diesels sweep 1.8-2.6 l per cylinder (DC13, D13, OM 471)
+STROKE_TO_BORE = 1.2  # Scania DC13 160/130 = 1.23, Volvo D13 158/131 = 1.21, MB OM 471 156/132 = 1.18
+CRANK_TO_CONROD = 0.29  # lambda = r / l, as the v8_420kw_40t preset (rod/crank 3.4, usual for HD diesels)
+COMPRESSION_RATIO = 17.5  # Euro VI HD diesels run about 17-18.5
+PRESET_BORE_M = 0.130  # the preset's bore, for which an oscillating mass of 4.5 kg was chosen
+PRESET_OSCILLATING_MASS_KG = 4.5  # scaled with bore cubed (geometric similarity) for other bores
+POLYTROPIC_EXPONENT = 1.35  # DESIGN.md / seeds 001 section 3.2
+PHI_MAX_DEG = 30.0  # effective-torque maximum after firing TDC, as the preset
+FIRING_ORDERS = {  # common firing orders with equal intervals; 8 is the preset's Mercedes-Benz V8
+    4: (1, 3, 4, 2),
+    6: (1, 5, 3, 6, 2, 4),
+    8: (1, 5, 7, 2, 6, 3, 4, 8),
+    10: (1, 6, 5, 10, 2, 7, 3, 8, 4, 9),
+    12: (1, 12, 5, 8, 3, 10, 6, 7, 2, 11, 4, 9),
+}
+EFFICIENCY_LOAD_SHARE = 0.5  # eta_i is the median over fuel-map points at >= 50 % of full load
+GEARBOX_INPUT_INERTIA_KG_M2 = 0.5  # used when the .vgbx gives 0: the preset's clutch disc and input shaft
+CLUTCH_TORQUE_PER_PEAK = 1.3  # clutch capacity = 1.3 x peak full-load torque, as the preset
+SERVICE_BRAKE_DECELERATION_G = 0.6  # service brake force = 0.6 g x total mass (the preset: 240 kN at 40 t)
+RETARDER_MAX_TORQUE_NM = 3500.0  # VECTO models only the retarder's drag loss; capacity as the preset
+RETARDER_FULL_TORQUE_SPEED_RPM = 1000.0  # as the preset
+PRESET_SHAFT = DriveShaft(stiffness_nm_per_rad=1.0e6, damping_nm_s_per_rad=2000.0)  # VECTO has no shaft
+# elasticity; the preset's values (a similar 40 t truck)
+
+
+def engine_geometry(displacement_m3: float) -> tuple[int, float, float, float, float]:
+    """Cylinders, bore, stroke, conrod length and oscillating mass for a displacement VECTO gives.
+
+    An even cylinder count near 2 l per cylinder (4..12), bore and stroke from the per-cylinder
+    volume at stroke/bore 1.2, conrod from lambda 0.29, oscillating mass scaled from the preset.
+    """
+    displacement_l = displacement_m3 * 1000.0
+    cylinders = int(min(12, max(4, 2 * round(displacement_l / (2 * CYLINDER_DISPLACEMENT_TARGET_L)))))
+    per_cylinder_m3 = displacement_m3 / cylinders
+    bore_m = (4.0 * per_cylinder_m3 / (math.pi * STROKE_TO_BORE)) ** (1.0 / 3.0)
+    stroke_m = STROKE_TO_BORE * bore_m
+    conrod_m = stroke_m / 2.0 / CRANK_TO_CONROD
+    oscillating_mass_kg = PRESET_OSCILLATING_MASS_KG * (bore_m / PRESET_BORE_M) ** 3
+    return cylinders, bore_m, stroke_m, conrod_m, oscillating_mass_kg
+
+
+def indicated_efficiency(engine: VectoEngine) -> float:
+    """eta_i = (M - M_drag) * omega / (fuel flow * H_u): the median over the fuel map's points at high load.
+
+    The drag curve stands for the friction torque, as the engine model uses it, so a quantity of
+    fuel gives the torque the fuel map says it does.
+    """
+    curve, fuel = engine.full_load, engine.fuel_map
+    drag = np.interp(fuel.engine_speed_rpm, curve.engine_speed_rpm, curve.drag_torque_nm)
+    full = np.interp(fuel.engine_speed_rpm, curve.engine_speed_rpm, curve.full_load_torque_nm)
+    loaded = (fuel.engine_torque_nm >= EFFICIENCY_LOAD_SHARE * full) & (fuel.fuel_rate_g_h > 0.0)
+    if not np.any(loaded):
+        raise UserInputError(
+            f"{fuel.path}: no point at >= {EFFICIENCY_LOAD_SHARE:.0%} of full load with fuel > 0; "
+            f"cannot derive the indicated efficiency"
+        )
+    omega = fuel.engine_speed_rpm[loaded] * math.pi / 30.0
+    indicated_power_w = (fuel.engine_torque_nm[loaded] - drag[loaded]) * omega
+    fuel_power_w = fuel.fuel_rate_g_h[loaded] / 3.6e6 * DIESEL_LOWER_HEATING_VALUE_J_KG
+    return float(np.median(indicated_power_w / fuel_power_w))
+
+
+def _values(array: np.ndarray) -> tuple[float, ...]:
+    return tuple(float(x) for x in np.asarray(array).ravel())
+
+
+def _loss_map(grid: TransmissionLossMap) -> LossMap:
+    speeds = np.repeat(grid.input_speed_rpm, grid.input_torque_nm.size)
+    torques = np.tile(grid.input_torque_nm, grid.input_speed_rpm.size)
+    return LossMap(_values(speeds), _values(torques), _values(grid.torque_loss_nm))
+
+
+def _gear(gear: VectoGear) -> Gear:
+    if gear.loss_map is not None:
+        return Gear(gear.ratio, loss_map=_loss_map(gear.loss_map))
+    assert gear.efficiency is not None
+    return Gear(gear.ratio, efficiency=gear.efficiency)
+
+
+def _shift_polygon(gearbox: VectoGearbox) -> TruckShiftPolygon | None:
+    """The gearbox's one shift polygon; VECTO allows one per gear, the bench holds one for all."""
+    polygons = {gear.shift_polygon.path for gear in gearbox.gears if gear.shift_polygon is not None}
+    if not polygons:
+        return None
+    if len(polygons) > 1:
+        raise UserInputError(
+            f"{gearbox.path}: the gears name {len(polygons)} different shift polygons "
+            f"({', '.join(sorted(p.name for p in polygons))}); the bench takes one polygon for all gears"
+        )
+    polygon = next(gear.shift_polygon for gear in gearbox.gears if gear.shift_polygon is not None)
+    assert polygon is not None
+    return TruckShiftPolygon(
+        _values(polygon.engine_torque_nm),
+        _values(polygon.downshift_speed_rpm),
+        _values(polygon.upshift_speed_rpm),
+    )
+
+
+def _acceleration_limits(job: VectoJob) -> TruckAccelerationLimits:
+    """The job's .vacc; without one (engineering `<NOFILE>`), the declaration table's Truck.vacc."""
+    limits = job.acceleration_limits
+    if limits is None:
+        default_path = declaration_tables_dir(job.path) / "Truck.vacc"
+        limits = read_vacc(default_path, f"{job.path} (no VACC file given)")
+    return TruckAccelerationLimits(
+        _values(limits.vehicle_speed_kmh),
+        _values(limits.max_acceleration_m_s2),
+        _values(limits.max_deceleration_m_s2),
+    )
+
+
+def truck_from_job(job: VectoJob) -> Truck:
+    """The bench's truck for a read VECTO job: VECTO's values, and documented defaults for the rest."""
+    vecto_engine = job.engine
+    cylinders, bore_m, stroke_m, conrod_m, oscillating_mass_kg = engine_geometry(vecto_engine.displacement_m3)
+    curve = vecto_engine.full_load
+    engine = Engine(
+        name=f"{vecto_engine.model_name or vecto_engine.path.stem} "
+        f"({vecto_engine.displacement_m3 * 1000:.2f} l, {cylinders} cylinders derived)",
+        cylinders=cylinders,
+        bore_m=bore_m,
+        stroke_m=stroke_m,
+        conrod_m=conrod_m,
+        compression_ratio=COMPRESSION_RATIO,
+        oscillating_mass_kg=oscillating_mass_kg,
+        polytropic_exponent=POLYTROPIC_EXPONENT,
+        phi_max_deg=PHI_MAX_DEG,
+        firing_order=FIRING_ORDERS[cylinders],
+        idle_speed_rpm=vecto_engine.idle_speed_rpm,
+        inertia_kg_m2=vecto_engine.inertia_kg_m2,
+        curves=EngineCurves(
+            _values(curve.engine_speed_rpm),
+            _values(curve.full_load_torque_nm),
+            _values(curve.drag_torque_nm),
+            _values(curve.pt1_time_constant_s),
+        ),
+        fuel_map=TruckFuelMap(
+            _values(vecto_engine.fuel_map.engine_speed_rpm),
+            _values(vecto_engine.fuel_map.engine_torque_nm),
+            _values(vecto_engine.fuel_map.fuel_rate_g_h),
+        ),
+        indicated_efficiency=indicated_efficiency(vecto_engine),
+    )
+    vecto_gearbox = job.gearbox
+    gearbox = Gearbox(
+        gears=tuple(_gear(gear) for gear in vecto_gearbox.gears),
+        input_inertia_kg_m2=vecto_gearbox.inertia_kg_m2 or GEARBOX_INPUT_INERTIA_KG_M2,
+        shift_time_s=vecto_gearbox.traction_interruption_s,
+        shift_polygon=_shift_polygon(vecto_gearbox),
+    )
+    vecto_vehicle = job.vehicle
+    vehicle = Vehicle(
+        curb_mass_kg=vecto_vehicle.curb_mass_kg,
+        curb_mass_extra_kg=vecto_vehicle.body_trailer_mass_kg,
+        payload_kg=vecto_vehicle.cargo_mass_kg,
+        cdxa_m2=vecto_vehicle.cdxa_m2,
+        dynamic_radius_m=vecto_vehicle.dynamic_radius_m,
+        axles=tuple(
+            WheelAxle(
+                inertia_kg_m2=axle.inertia_kg_m2,
+                weight_share=axle.weight_share,
+                rolling_resistance_coefficient=axle.rolling_resistance_iso,
+                reference_load_n=axle.tyre_test_load_n,
+                twin_tyres=axle.twin_tyres,
+            )
+            for axle in vecto_vehicle.axles
+        ),
+        service_brake_max_force_n=SERVICE_BRAKE_DECELERATION_G * GRAVITY_M_S2 * vecto_vehicle.total_mass_kg,
+    )
+    losses = vecto_vehicle.retarder_losses
+    retarder = Retarder() if losses is None else Retarder(
+        max_torque_nm=RETARDER_MAX_TORQUE_NM,
+        full_torque_speed_rpm=RETARDER_FULL_TORQUE_SPEED_RPM,
+        ratio=vecto_vehicle.retarder_ratio,
+        loss_speed_rpm=_values(losses.retarder_speed_rpm),
+        loss_torque_nm=_values(losses.loss_torque_nm),
+    )
+    mode = f"declaration mode, mission {job.mission}" if job.declaration_mode else "engineering mode"
+    return Truck(
+        name=job.path.stem,
+        engine=engine,
+        clutch=Clutch(max_torque_nm=CLUTCH_TORQUE_PER_PEAK * float(curve.full_load_torque_nm.max())),
+        gearbox=gearbox,
+        axle=_gear(vecto_gearbox.axle),
+        shaft=PRESET_SHAFT,
+        retarder=retarder,
+        vehicle=vehicle,
+        acceleration_limits=_acceleration_limits(job),
+        source=f"VECTO job {job.path} ({mode}); defaults for what VECTO omits in server/sim/vecto.py",
+    )
+
+
+def truck_from_vecto(path: str | Path, mission: str | None = None) -> Truck:
+    """Import a VECTO job (.vecto) as a bench truck; `mission`: the declaration mission (default: first)."""
+    return truck_from_job(read_job(path, mission))
