@@ -65,18 +65,21 @@ def write_rrd(
     if not signals:
         raise UserInputError("signals must name at least one trace")
     shared_time = _check_time_ns(time_ns, "the recording")
-    origins = list(view_origins) if view_origins else [_common_origin(list(signals))]
-    blueprint = rrb.Blueprint(
-        rrb.Grid(*(rrb.TimeSeriesView(origin=origin, name=origin.strip("/") or "all") for origin in origins))
-    )
-    recording = rr.RecordingStream(application_id, recording_id=recording_id)
-    recording.save(target, default_blueprint=blueprint)
+    traces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for entity, trace in signals.items():
         times, values = trace if isinstance(trace, tuple) else (shared_time, trace)
         times = _check_time_ns(times, entity)
         samples = np.asarray(values, dtype=np.float64)
         if samples.shape != times.shape:
             raise UserInputError(f"{entity} has {samples.shape} samples for {times.shape} times")
+        traces[entity] = (times, samples)
+    origins = list(view_origins) if view_origins else [_common_origin(list(signals))]
+    blueprint = rrb.Blueprint(
+        rrb.Grid(*(rrb.TimeSeriesView(origin=origin, name=origin.strip("/") or "all") for origin in origins))
+    )
+    recording = rr.RecordingStream(application_id, recording_id=recording_id)
+    recording.save(target, default_blueprint=blueprint)
+    for entity, (times, samples) in traces.items():
         recording.log(entity, rr.SeriesLines(names=entity.rsplit("/", 1)[-1]), static=True)
         recording.send_columns(
             entity,
