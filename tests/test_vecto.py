@@ -5,11 +5,14 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from server.cli import main
 from server.errors import UserInputError
 from server.sim.trucks import load_truck
 from server.sim.vecto import read_job, truck_from_vecto
@@ -440,3 +443,51 @@ def test_different_shift_polygons_per_gear_are_refused(vecto: Path, tmp_path: Pa
     expected = r"2 different shift polygons \(Other\.vgbs, ShiftPolygons\.vgbs\)"
     with pytest.raises(UserInputError, match=expected):
         truck_from_vecto(folder / JOB)
+
+
+# --- hilbench truck show ----------------------------------------------------------------------
+
+
+def test_truck_show_json_reports_the_files_values(vecto: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["truck", "show", str(vecto / "truck_40t_declaration" / JOB), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["engine"]["full_load_torque_nm"] == [row[1] for row in csv_rows(
+        vecto / "truck_40t_declaration" / "40t_Long_Haul_Truck.vfld")]
+    assert summary["engine"]["peak_torque_speed_rpm"] == [1000.0, 1400.0]
+    assert summary["engine"]["peak_power_kw"] == pytest.approx(1857.0 * 1800.0 * np.pi / 30.0 / 1000.0)
+    assert summary["gearbox"]["ratios"][0] == 14.93 and summary["axle"]["ratio"] == 2.59
+    assert summary["vehicle"]["total_mass_kg"] == 33900.0
+    assert "declaration mode, mission Long haul" in summary["source"]
+
+
+def test_truck_show_text(vecto: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["truck", "show", str(vecto / "truck_40t_engineering" / JOB)]) == 0
+    out = capsys.readouterr().out
+    assert "2300 Nm at 1000-1400 rpm, 350.0 kW at 1800 rpm" in out
+    assert "12 gears: 14.93 11.64 9.02 7.04 5.64 4.4 3.39 2.65 2.05 1.6 1.28 1" in out
+    assert "33900 kg = curb 7100 + trailer/body 7500 + payload 19300" in out
+    assert "shift polygon yes" in out
+
+
+def test_truck_show_broken_job_is_one_line_and_status_2(
+    vecto: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    replace_line(folder / "40t_Long_Haul_Truck.vfld", 3, "600,1282,-148,fast")
+    assert main(["truck", "show", str(folder / JOB)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == (
+        f"hilbench truck: error: {folder / '40t_Long_Haul_Truck.vfld'}: line 3: column '<PT1> [s]' "
+        "must be a finite number, got 'fast'\n"
+    )
+
+
+def test_truck_show_unknown_name_exits_2_without_traceback() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "server", "truck", "show", "no_such_truck"], capture_output=True, text=True,
+        timeout=60, check=False,
+    )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert "no_such_truck" in result.stderr and "v8_420kw_40t" in result.stderr
