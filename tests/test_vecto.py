@@ -491,3 +491,20 @@ def test_truck_show_unknown_name_exits_2_without_traceback() -> None:
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
     assert "no_such_truck" in result.stderr and "v8_420kw_40t" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("retarder_type", "expected"),
+    [
+        ("Primary", r"Retarder\.Type' = 'Primary': a retarder on the gearbox input is not supported"),
+        ("Magnetic", r"Retarder\.Type' must be one of None, .*got 'Magnetic'"),
+    ],
+)
+def test_unsupported_retarder_types(vecto: Path, tmp_path: Path, retarder_type: str, expected: str) -> None:
+    folder = copy_folder(vecto, "truck_40t_declaration", tmp_path)
+    vehicle_path = folder / "40t_Long_Haul_Truck.vveh"
+    document = json.loads(vehicle_path.read_text(encoding="utf-8-sig"))
+    document["Body"]["Retarder"]["Type"] = retarder_type
+    vehicle_path.write_text(json.dumps(document), encoding="utf-8")
+    with pytest.raises(UserInputError, match=expected):
+        read_job(folder / JOB)

@@ -64,7 +64,11 @@ TRAILER_FZ_ISO_N = 37500.0
 
 @dataclass(frozen=True)
 class VectoAxle:
-    """One axle: its share of the vehicle's weight, tyres and the per-axle wheel inertia."""
+    """One axle: its share of the vehicle's weight, tyres, rolling resistance and wheel inertia.
+
+    `trailer` marks the axles VECTO adds in declaration mode; engineering jobs list every axle
+    themselves and do not say which belong to the trailer.
+    """
 
     wheels: str
     twin_tyres: bool
@@ -309,6 +313,13 @@ def _find_segment(job: JsonFile, vehicle: JsonFile, mission: str | None, tables:
     )
 
 
+# VECTO 2 and VECTO 3 spellings of the retarder types, compared squashed.
+_NO_RETARDER = {"none", "", "lossesincludedingearbox", "lossesincludedintransmission"}
+_SECONDARY_RETARDERS = {"secondary", "transmissionoutputretarder"}
+_PRIMARY_RETARDERS = {"primary", "transmissioninputretarder", "engineretarder"}
+_RETARDER_TYPES = ("None", "Losses included in Gearbox", "Secondary", "TransmissionOutputRetarder")
+
+
 def _wheel_inertias(tables: Path, referrer: str) -> dict[str, float]:
     """Wheels.csv: per-wheel inertia by tyre size."""
     _, rows = _read_declaration_table(tables / "Wheels.csv", referrer)
@@ -382,9 +393,20 @@ def read_vehicle(
     retarder_type = doc.text("Retarder.Type") if doc.has("Retarder.Type") else "None"
     retarder_losses = None
     retarder_ratio = 1.0
-    if retarder_type.lower() not in ("none", ""):
-        retarder_ratio = doc.number("Retarder.Ratio", lower_bound=0.0)
+    kind = _squash(retarder_type)
+    if kind in _PRIMARY_RETARDERS:
+        raise UserInputError(
+            f"{path}: key 'Body.Retarder.Type' = {retarder_type!r}: a retarder on the gearbox input is not "
+            f"supported; the bench's retarder sits on the gearbox output ({', '.join(_RETARDER_TYPES)})"
+        )
+    if kind in _SECONDARY_RETARDERS:
+        retarder_ratio = doc.number("Retarder.Ratio", lower_bound=1e-3)
         retarder_losses = read_vrlm(_required_file(doc, "Retarder.File"), doc.where("Retarder.File"))
+    elif kind not in _NO_RETARDER:
+        raise UserInputError(
+            f"{path}: key 'Body.Retarder.Type' must be one of {', '.join(_RETARDER_TYPES)}, "
+            f"got {retarder_type!r}"
+        )
     return VectoVehicle(
         path=path,
         category=doc.text("VehCat"),
