@@ -1,10 +1,17 @@
-"""A VECTO job (.vecto) and the component files it names, read as VECTO would simulate them.
+"""VECTO job import: a .vecto job and the files it names, read as VECTO simulates them, as a bench truck.
 
-Engineering mode takes every value from the files. Declaration mode (`SavedInDeclMode`) takes the
-trailer/body mass, the payload, the axle load shares, the trailer axles, the wheel inertias and the
-acceleration limits from VECTO's declaration tables for the vehicle's class and the job's first
-mission, as VECTO does; the tables are looked up in `declaration_tables/` beside the job's folder,
-then in `server.paths.vecto_dir()`.
+`read_job` reads the job. Engineering mode takes every value from the files. Declaration mode
+(`SavedInDeclMode`) takes the trailer/body mass, the payload, the axle load shares, the trailer
+axles, the wheel inertias and the acceleration limits from VECTO's declaration tables for the
+vehicle's class and the chosen mission (default: the job's first), as VECTO does; the tables are
+looked up in `declaration_tables/` beside the job's folder, then in `server.paths.vecto_dir()`.
+
+`truck_from_vecto` maps the job onto `server.sim.trucks.Truck`. What VECTO does not describe
+(cylinders, bore, stroke, conrod, compression ratio, oscillating mass, combustion shape, clutch,
+shaft elasticity, brake force, retarder capacity) comes from the documented defaults below.
+Not carried over: declaration-mode shift polygons (VECTO computes them from the full-load curve
+by the ACEA White Book 2016 method; the truck then has none), the cross-wind correction of CdxA,
+the WHTC correction factors and the auxiliaries.
 """
 
 from __future__ import annotations
