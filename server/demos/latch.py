@@ -16,7 +16,7 @@ import numpy as np
 from server.errors import UserInputError
 from server.sim import events
 
-MAX_STEPS = 10_000_000
+MAX_STEPS = 2_000_000
 HELD_BEFORE_LATCH = 0.0
 
 
@@ -108,11 +108,11 @@ def format_table(demo: LatchDemo) -> str:
         f"latch: ramp slope {demo.slope:g} /s reaching level {demo.level:g}, step {demo.step_s:g} s",
         "",
         f"{'method':<14}{'latch time s':>16}{'value':>16}{'time error s':>15}{'value error':>15}",
-        f"{'theoretical':<14}{theory['latch_time']:>16.9f}{theory['value']:>16.9f}{'-':>15}{'-':>15}",
+        f"{'theoretical':<14}{theory['latch_time']:>16.10g}{theory['value']:>16.10g}{'-':>15}{'-':>15}",
     ]
     for name, run in summary["methods"].items():
         lines.append(
-            f"{name:<14}{run['latch_time']:>16.9f}{run['value']:>16.9f}"
+            f"{name:<14}{run['latch_time']:>16.10g}{run['value']:>16.10g}"
             f"{run['latch_time_error']:>15.3e}{run['value_error']:>15.3e}"
         )
     return "\n".join(lines)

@@ -19,7 +19,7 @@ from server.errors import UserInputError
 from server.sim import events, integrators
 
 RESET_VALUE = 0.0
-MAX_STEPS = 10_000_000
+MAX_STEPS = 2_000_000
 COMPENSATED_METHOD = "trapezoidal"
 CONVENTIONAL_METHODS = ("forward_euler", "backward_euler", "trapezoidal", "runge_kutta")
 METHOD_KEYS = ("compensated", *CONVENTIONAL_METHODS)
