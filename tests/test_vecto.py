@@ -15,7 +15,7 @@ import pytest
 from server.cli import main
 from server.errors import UserInputError
 from server.sim.trucks import load_truck
-from server.sim.vecto import read_job, truck_from_vecto
+from server.sim.vecto import job_cycle_paths, read_job, truck_from_vecto
 from server.sim.vecto_formats import (
     read_vacc,
     read_vdri,
@@ -508,3 +508,21 @@ def test_unsupported_retarder_types(vecto: Path, tmp_path: Path, retarder_type: 
     vehicle_path.write_text(json.dumps(document), encoding="utf-8")
     with pytest.raises(UserInputError, match=expected):
         read_job(folder / JOB)
+
+
+def test_time_based_cycle_is_named(tmp_path: Path) -> None:
+    path = tmp_path / "timed.vdri"
+    path.write_text("<t>,<v>,<grad>\n0,0,0\n1,5,0\n")
+    with pytest.raises(UserInputError, match=r"timed\.vdri: line 1: a time-based cycle \(column '<t>'\)"):
+        read_vdri(path)
+
+
+def test_job_cycle_paths(vecto: Path) -> None:
+    declaration = read_job(vecto / "truck_40t_declaration" / JOB)
+    paths = job_cycle_paths(declaration)
+    assert [path.name for path in paths] == ["LongHaul.vdri", "RegionalDelivery.vdri"]
+    assert read_vdri(paths[1]).distance_m[-1] == 25836.0
+    engineering = job_cycle_paths(read_job(vecto / "truck_40t_engineering" / JOB))
+    assert len(engineering) == len(json_body(vecto / "truck_40t_engineering" / JOB)["Cycles"])
+    first = "truck_40t_engineering/../../Cycles/Cycle_AccelerateAtBrake_80_0_level.vdri"
+    assert engineering[0] == vecto / first

@@ -531,6 +531,22 @@ def read_job(path: str | Path, mission: str | None = None) -> VectoJob:
     )
 
 
+MISSION_CYCLES = "cycles_mission"
+
+
+def job_cycle_paths(job: VectoJob) -> tuple[Path, ...]:
+    """The drive cycles the job names: a declaration job's missions as the official cycles
+    (`Long Haul` -> cycles_mission/LongHaul.vdri beside the job's folder, else in `vecto_dir()`),
+    an engineering job's paths relative to its folder (Windows separators accepted)."""
+    if not job.declaration_mode:
+        return tuple(job.path.parent / name.replace("\\", "/") for name in job.cycles)
+    folder = job.path.parent.parent / MISSION_CYCLES
+    if not folder.is_dir():
+        folder = vecto_dir() / MISSION_CYCLES
+    names = ("".join(word.capitalize() for word in mission.split()) + ".vdri" for mission in job.cycles)
+    return tuple(folder / name for name in names)
+
+
 # --- mapping onto the bench's truck ------------------------------------------------------------
 # What VECTO does not describe comes from these defaults, each with where it comes from.
 CYLINDER_DISPLACEMENT_TARGET_L = 2.0  # HD truck diesels sweep 1.8-2.6 l per cylinder (DC13, D13, OM 471)

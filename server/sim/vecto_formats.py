@@ -414,6 +414,13 @@ def read_vacc(path: str | Path, referenced_by: str | None = None) -> Acceleratio
 
 def read_vdri(path: str | Path, referenced_by: str | None = None) -> Cycle:
     """Distance-based drive cycle (`<s>`, `<v>`, optional `<grad>`, `<stop>`): distance rising, speed >= 0."""
+    header_line, header, _ = read_rows(path, referenced_by)
+    keys = {_header_key(cell) for cell in header}
+    if "<t>" in keys and "<s>" not in keys:
+        raise UserInputError(
+            f"{Path(path)}: line {header_line}: a time-based cycle (column '<t>'); the bench reads "
+            f"distance-based cycles with columns <s>, <v>, <grad>, <stop>"
+        )
     table = read_table(
         path,
         (
