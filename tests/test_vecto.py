@@ -526,3 +526,24 @@ def test_job_cycle_paths(vecto: Path) -> None:
     assert len(engineering) == len(json_body(vecto / "truck_40t_engineering" / JOB)["Cycles"])
     first = "truck_40t_engineering/../../Cycles/Cycle_AccelerateAtBrake_80_0_level.vdri"
     assert engineering[0] == vecto / first
+
+
+def test_torque_converter_is_refused(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    gearbox_path = folder / "40t_Long_Haul_Truck.vgbx"
+    document = json.loads(gearbox_path.read_text(encoding="utf-8-sig"))
+    document["Body"]["TorqueConverter"]["Enabled"] = True
+    gearbox_path.write_text(json.dumps(document), encoding="utf-8")
+    with pytest.raises(UserInputError, match=r"vgbx: key 'Body\.TorqueConverter\.Enabled' is true"):
+        read_job(folder / JOB)
+
+
+def test_value_the_truck_refuses_names_the_job(vecto: Path, tmp_path: Path) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    gearbox_path = folder / "40t_Long_Haul_Truck.vgbx"
+    document = json.loads(gearbox_path.read_text(encoding="utf-8-sig"))
+    document["Body"]["Gears"][3]["Ratio"] = 20.0  # gear 3 above gear 2
+    gearbox_path.write_text(json.dumps(document), encoding="utf-8")
+    with pytest.raises(UserInputError) as error:
+        truck_from_vecto(folder / JOB)
+    assert str(error.value).startswith(f"{folder / JOB}: gearbox.gears ratios must decrease: gear 3 (20)")

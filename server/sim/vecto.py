@@ -453,8 +453,10 @@ def read_engine(path: Path, referenced_by: str) -> VectoEngine:
     )
 
 
-def _read_gear(gear: JsonFile, polygons: dict[Path, ShiftPolygon], loss_maps: dict[Path, TransmissionLossMap]
-               ) -> VectoGear:
+def _read_gear(
+    gear: JsonFile, polygons: dict[Path, ShiftPolygon], loss_maps: dict[Path, TransmissionLossMap]
+) -> VectoGear:
+    """One gear; loss maps and shift polygons named by several gears are read once."""
     ratio = gear.number("Ratio", lower_bound=1e-3)
     loss_path = _optional_file(gear, "LossMap")
     loss_map = None
@@ -464,7 +466,7 @@ def _read_gear(gear: JsonFile, polygons: dict[Path, ShiftPolygon], loss_maps: di
             loss_maps[loss_path] = read_vtlm(loss_path, gear.where("LossMap"))
         loss_map = loss_maps[loss_path]
     elif gear.has("Efficiency"):
-        efficiency = gear.number("Efficiency", 0.0, 1.0)
+        efficiency = gear.number("Efficiency", 0.5, 1.0)
     else:
         raise UserInputError(f"{gear.path}: key '{gear.key_name('LossMap')}' or 'Efficiency' must be given")
     polygon_path = _optional_file(gear, "ShiftPolygon")
@@ -479,6 +481,11 @@ def _read_gear(gear: JsonFile, polygons: dict[Path, ShiftPolygon], loss_maps: di
 def read_gearbox(path: Path, referenced_by: str) -> VectoGearbox:
     """The gearbox file: VECTO's `Gears[0]` is the axle, the rest are the gears from first to top."""
     doc = read_json(path, referenced_by)
+    if doc.has("TorqueConverter.Enabled") and doc.flag("TorqueConverter.Enabled"):
+        raise UserInputError(
+            f"{path}: key 'Body.TorqueConverter.Enabled' is true; the bench has a friction clutch, "
+            f"not a torque converter"
+        )
     gear_docs = doc.items("Gears", min_count=2)
     polygons: dict[Path, ShiftPolygon] = {}
     loss_maps: dict[Path, TransmissionLossMap] = {}
@@ -661,7 +668,15 @@ def _acceleration_limits(job: VectoJob) -> TruckAccelerationLimits:
 
 
 def truck_from_job(job: VectoJob) -> Truck:
-    """The bench's truck for a read VECTO job: VECTO's values, and documented defaults for the rest."""
+    """The bench's truck for a read VECTO job; a value the truck refuses is reported with the job's path."""
+    try:
+        return _truck(job)
+    except UserInputError as exc:
+        raise UserInputError(f"{job.path}: {exc}") from None
+
+
+def _truck(job: VectoJob) -> Truck:
+    """VECTO's values, and documented defaults for the rest."""
     vecto_engine = job.engine
     cylinders, bore_m, stroke_m, conrod_m, oscillating_mass_kg = engine_geometry(vecto_engine.displacement_m3)
     curve = vecto_engine.full_load
