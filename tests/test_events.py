@@ -37,6 +37,9 @@ def test_scalar_primitives_equal_their_python_twins():
             args = (op, a0, a1, 0.3, b0, b1, 0.6)
             assert ev.gate_step(*args) == ev.gate_step.py_func(*args)
             assert ev.gate_level(op, a0, b0) == ev.gate_level.py_func(op, a0, b0)
+    for level, changed in [(True, True), (False, True), (True, False)]:
+        assert ev.not_step(level, changed, 0.3) == ev.not_step.py_func(level, changed, 0.3)
+        assert ev.not_step(level, changed, 0.3) == (not level, changed, 0.3)
     for u_prev, u_now, alpha, fired in [
         (0.2, 1.3, 0.4, True),
         (1.0, 1.0, 1.0, False),

@@ -131,6 +131,12 @@ def gate_step(
 
 
 @njit(cache=True, nogil=True)
+def not_step(level_now: bool, changed: bool, alpha: float) -> tuple[bool, bool, float]:
+    """NOT over one step: the inverted level, changing when and where the input changed."""
+    return not level_now, changed, alpha
+
+
+@njit(cache=True, nogil=True)
 def latch_step(
     held: float, u_prev: float, u_now: float, fired: bool, alpha: float, compensated: bool
 ) -> float:
