@@ -547,3 +547,14 @@ def test_value_the_truck_refuses_names_the_job(vecto: Path, tmp_path: Path) -> N
     with pytest.raises(UserInputError) as error:
         truck_from_vecto(folder / JOB)
     assert str(error.value).startswith(f"{folder / JOB}: gearbox.gears ratios must decrease: gear 3 (20)")
+
+
+def test_truck_show_mission(vecto: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    job = str(vecto / "truck_40t_declaration" / JOB)
+    assert main(["truck", "show", job, "--mission", "Regional Delivery", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["vehicle"]["payload_kg"] == 12900.0
+    assert main(["truck", "show", "v8_420kw_40t", "--mission", "Long haul"]) == 2
+    assert "--mission applies to a declaration-mode VECTO job" in capsys.readouterr().err
+    engineering = str(vecto / "truck_40t_engineering" / JOB)
+    assert main(["truck", "show", engineering, "--mission", "Long haul"]) == 2
+    assert "a mission can only be chosen for a declaration-mode job" in capsys.readouterr().err

@@ -7,7 +7,9 @@ import json
 import math
 from typing import Any
 
+from server.errors import UserInputError
 from server.sim.trucks import Truck, load_truck
+from server.sim.vecto import truck_from_vecto
 
 
 def register(verbs: argparse._SubParsersAction) -> None:
@@ -16,6 +18,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
     actions.required = True
     show = actions.add_parser("show", help="print a truck's main parameters")
     show.add_argument("truck", metavar="NAME|PATH.vecto", help="a preset name or a VECTO job file")
+    show.add_argument("--mission", help="declaration-mode VECTO job: the mission (default: the job's first)")
     show.add_argument("--json", action="store_true", help="print the parameters as one JSON object")
     show.set_defaults(func=run_show)
 
@@ -152,6 +155,12 @@ def summary_text(summary: dict[str, Any]) -> str:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    summary = truck_summary(load_truck(args.truck))
+    if args.mission is None:
+        truck = load_truck(args.truck)
+    elif args.truck.lower().endswith(".vecto"):
+        truck = truck_from_vecto(args.truck, mission=args.mission)
+    else:
+        raise UserInputError(f"--mission applies to a declaration-mode VECTO job, not to {args.truck!r}")
+    summary = truck_summary(truck)
     print(json.dumps(summary, indent=2) if args.json else summary_text(summary))
     return 0
