@@ -92,7 +92,8 @@ class VectoAxle:
 
     @property
     def inertia_kg_m2(self) -> float:
-        """Rotational inertia of all the axle's wheels."""
+        """Rotational inertia of all the axle's wheels: VECTO's inertia is per wheel (its VehicleData sums
+        tyre count x axle inertia)."""
         return self.wheel_inertia_per_wheel_kg_m2 * self.tyre_count
 
 
