@@ -125,6 +125,13 @@ def test_reset_integrator_rrd_has_one_entity_per_method(tmp_path, capsys):
         if not chunk.is_static and chunk.entity_path == "/demo/reset_integrator/forward_euler":
             rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert rows["/demo/reset_integrator/forward_euler"] == 201
+    reader = RrdReader(path)
+    names = []
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            names += [row[0] for row in batch.column("ViewBlueprint:display_name").to_pylist()]
+    assert sorted(names) == ["demo/reset_integrator (beginning)", "demo/reset_integrator (end)"]
 
 
 def test_latch_rrd(tmp_path, capsys):
@@ -146,6 +153,7 @@ def test_latch_rrd(tmp_path, capsys):
         (("reset-integrator", "--step", "1e-9"), ["--duration/--step", "at most 2000000 steps"]),
         (("reset-integrator", "--frobnicate"), ["unrecognized arguments: --frobnicate"]),
         (("reset-integrator", "--rrd", "/nonexistent/dir/x.rrd"), ["--rrd", "does not exist"]),
+        (("latch", "--step", "1e-10", "--rrd", "x.rrd"), ["--step", ">= 1e-09 s with --rrd"]),
         (("latch", "--level", "0"), ["--level", "> 0"]),
         (("latch", "--slope", "-2"), ["--slope", "> 0"]),
         (("latch", "--step", "abc"), ["--step", "must be a number"]),

@@ -58,15 +58,19 @@ def test_series_names_are_static_once_per_entity(tmp_path):
     assert names == {"/a/x": ["x"], "/a/y": ["y"]}
 
 
-def view_origins(path) -> list[str]:
-    """The space origins of the time-series views in the file's blueprint."""
+def blueprint_column(path, column: str) -> list:
+    """Every value of one blueprint component column (e.g. the views' origins), sorted."""
     reader = RrdReader(path)
-    origins = []
+    values = []
     for chunk in reader.stream(store=reader.blueprints()[0]):
         batch = chunk.to_record_batch()
-        if "ViewBlueprint:space_origin" in batch.schema.names:
-            origins += [row[0] for row in batch.column("ViewBlueprint:space_origin").to_pylist()]
-    return sorted(origins)
+        if column in batch.schema.names:
+            values += [row[0] for row in batch.column(column).to_pylist()]
+    return sorted(values)
+
+
+def view_origins(path) -> list[str]:
+    return blueprint_column(path, "ViewBlueprint:space_origin")
 
 
 def test_blueprint_views_the_common_parent_or_the_given_origins(tmp_path):
@@ -74,6 +78,17 @@ def test_blueprint_views_the_common_parent_or_the_given_origins(tmp_path):
     assert view_origins(write_rrd(tmp_path / "a.rrd", np.arange(3), signals)) == ["/demo/q"]
     given = write_rrd(tmp_path / "b.rrd", np.arange(3), signals, view_origins=["/demo/q/x", "/demo/q/y"])
     assert view_origins(given) == ["/demo/q/x", "/demo/q/y"]
+
+
+def test_time_windows_repeat_each_view(tmp_path):
+    signals = {"/demo/q/x": np.zeros(3)}
+    path = write_rrd(
+        tmp_path / "w.rrd", np.arange(3), signals, windows_ns={"beginning": (0, 1), "end": (1, 2)}
+    )
+    assert view_origins(path) == ["/demo/q", "/demo/q"]
+    assert blueprint_column(path, "ViewBlueprint:display_name") == ["demo/q (beginning)", "demo/q (end)"]
+    with pytest.raises(UserInputError, match="window 'end' must start before it ends"):
+        write_rrd(tmp_path / "bad.rrd", np.arange(3), signals, windows_ns={"end": (2, 2)})
 
 
 def test_seconds_become_integer_nanoseconds():

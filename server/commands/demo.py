@@ -45,15 +45,22 @@ def register(verbs: argparse._SubParsersAction) -> None:
     latch.set_defaults(func=run_latch)
 
 
-def _check_rrd_path(path: Path | None) -> None:
-    if path is not None and not path.parent.is_dir():
+def _check_rrd(path: Path | None, step_s: float) -> None:
+    """The recording's directory must exist and its timeline (whole ns) must resolve the step."""
+    if path is None:
+        return
+    if not path.parent.is_dir():
         raise UserInputError(f"--rrd: directory {path.parent} does not exist")
+    if step_s < 1e-9:
+        raise UserInputError(
+            f"--step must be >= 1e-09 s with --rrd (the timeline counts whole ns), got {step_s:g}"
+        )
 
 
 def run_reset_integrator(args: argparse.Namespace) -> int:
     from server.demos import reset_integrator as demo_module
 
-    _check_rrd_path(args.rrd)
+    _check_rrd(args.rrd, args.step)
     demo = demo_module.run_reset_integrator_demo(args.input, args.threshold, args.step, args.duration)
     if args.rrd is not None:
         from server.viz.rerun_file import seconds_to_ns, write_rrd
@@ -63,7 +70,11 @@ def run_reset_integrator(args: argparse.Namespace) -> int:
         }
         signals.update({f"/demo/reset_integrator/{name}": run.output for name, run in demo.methods.items()})
         write_rrd(
-            args.rrd, seconds_to_ns(demo.time_s), signals, application_id="hilbench_demo_reset_integrator"
+            args.rrd,
+            seconds_to_ns(demo.time_s),
+            signals,
+            application_id="hilbench_demo_reset_integrator",
+            windows_ns=demo_module.beginning_and_end_ns(demo),
         )
     print(json.dumps(demo.summary()) if args.json else demo_module.format_table(demo))
     return 0
@@ -72,7 +83,7 @@ def run_reset_integrator(args: argparse.Namespace) -> int:
 def run_latch(args: argparse.Namespace) -> int:
     from server.demos import latch as demo_module
 
-    _check_rrd_path(args.rrd)
+    _check_rrd(args.rrd, args.step)
     demo = demo_module.run_latch_demo(args.slope, args.level, args.step)
     if args.rrd is not None:
         from server.viz.rerun_file import seconds_to_ns, write_rrd

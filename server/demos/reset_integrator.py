@@ -179,6 +179,13 @@ def theoretical_trace(demo: ResetIntegratorDemo) -> tuple[np.ndarray, np.ndarray
     return time_ns, theoretical_sawtooth(time_ns * 1e-9, demo.input_value, demo.threshold)
 
 
+def beginning_and_end_ns(demo: ResetIntegratorDemo, periods: float = 2.0) -> dict[str, tuple[int, int]]:
+    """The first and the last few reset periods of the run in ns, the two panels of the source's Fig. 6."""
+    end_ns = int(round(demo.time_s[-1] * 1e9))
+    span_ns = min(end_ns, int(round(periods * reset_period_s(demo.input_value, demo.threshold) * 1e9)))
+    return {"beginning": (0, span_ns), "end": (end_ns - span_ns, end_ns)}
+
+
 def format_table(demo: ResetIntegratorDemo) -> str:
     """The readable table of `hilbench demo reset-integrator`."""
     summary = demo.summary()

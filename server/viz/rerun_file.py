@@ -44,6 +44,30 @@ def _common_origin(entities: Sequence[str]) -> str:
     return "/" + "/".join(common)
 
 
+def _views(
+    origins: Sequence[str], timeline: str, windows_ns: Mapping[str, tuple[int, int]]
+) -> list[rrb.TimeSeriesView]:
+    """One time-series view per origin, or per origin and time window."""
+    if not windows_ns:
+        return [rrb.TimeSeriesView(origin=origin, name=origin.strip("/") or "all") for origin in origins]
+    views = []
+    for window, (start_ns, end_ns) in windows_ns.items():
+        if not start_ns < end_ns:
+            raise UserInputError(f"window {window!r} must start before it ends, got {start_ns}..{end_ns} ns")
+        visible = rrb.VisibleTimeRange(
+            timeline,
+            start=rrb.TimeRangeBoundary.absolute(nanos=int(start_ns)),
+            end=rrb.TimeRangeBoundary.absolute(nanos=int(end_ns)),
+        )
+        views += [
+            rrb.TimeSeriesView(
+                origin=origin, name=f"{origin.strip('/') or 'all'} ({window})", time_ranges=visible
+            )
+            for origin in origins
+        ]
+    return views
+
+
 def write_rrd(
     path: str | os.PathLike[str],
     time_ns: np.ndarray,
@@ -53,11 +77,14 @@ def write_rrd(
     recording_id: str | None = None,
     timeline: str = "time",
     view_origins: Sequence[str] | None = None,
+    windows_ns: Mapping[str, tuple[int, int]] | None = None,
 ) -> Path:
     """Write each signal (entity path -> values on `time_ns`, or its own (time_ns, values)) to path.
 
     `view_origins` gives one time-series view per origin (default: one view on the entities'
-    common parent). Recordings with the same application_id and recording_id overlay in the viewer.
+    common parent); `windows_ns` (name -> (start, end) in ns) repeats each view per time window,
+    e.g. the beginning and the end of a run side by side. Recordings with the same application_id
+    and recording_id overlay in the viewer.
     """
     target = Path(path)
     if not target.parent.is_dir():
@@ -74,9 +101,7 @@ def write_rrd(
             raise UserInputError(f"{entity} has {samples.shape} samples for {times.shape} times")
         traces[entity] = (times, samples)
     origins = list(view_origins) if view_origins else [_common_origin(list(signals))]
-    blueprint = rrb.Blueprint(
-        rrb.Grid(*(rrb.TimeSeriesView(origin=origin, name=origin.strip("/") or "all") for origin in origins))
-    )
+    blueprint = rrb.Blueprint(rrb.Grid(*_views(origins, timeline, windows_ns or {})))
     recording = rr.RecordingStream(application_id, recording_id=recording_id)
     recording.save(target, default_blueprint=blueprint)
     for entity, (times, samples) in traces.items():
