@@ -81,7 +81,8 @@ class TruckCan:
                 f"expected exactly {list(self.signal_names(message_name))}"
             )
         try:
-            return bytes(message.encode(dict(values), scaling=True, strict=True))
+            physical = {name: float(value) for name, value in values.items()}
+            return bytes(message.encode(physical, scaling=True, strict=True))
         except EncodeError as exc:
             raise UserInputError(f"CAN message {message_name}: {exc}") from None
 
