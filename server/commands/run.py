@@ -1,0 +1,81 @@
+"""`hilbench run PROFILE`: an open-loop plant run from a driver profile, to CSV and/or a JSON summary."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from server.commands.args import float_in, int_in
+from server.errors import UserInputError
+
+
+def register(verbs: argparse._SubParsersAction) -> None:
+    parser = verbs.add_parser("run", help="run an open-loop profile of the truck plant")
+    parser.add_argument("profile", help="profile name in driver_profiles/ or a YAML path")
+    parser.add_argument("--truck", help="preset name or VECTO job (.vecto); overrides the profile's truck")
+    parser.add_argument("--step", type=float_in(50e-6, 2e-3), default=500e-6,
+                        help="fixed step in seconds, 50e-6..2e-3 (default 500e-6)")
+    parser.add_argument("--duration", type=float_in(0.0, 36000.0, lo_open=True),
+                        help="simulated seconds (default: the profile's duration_s)")
+    parser.add_argument("--decimate", type=int_in(1, 1_000_000), default=1,
+                        help="record every Nth step (default 1)")
+    parser.add_argument("--no-compensation", action="store_true",
+                        help="handle every event on the grid (conventional fixed step)")
+    parser.add_argument("--out", help="write the recorded signals to this .csv file")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.sim import profiles
+    from server.sim.runner import Plant, run_schedule
+    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+
+    if args.out is not None and not args.out.lower().endswith(".csv"):
+        raise UserInputError(f"--out must name a .csv file, got {args.out!r}")
+    profile = profiles.load_profile(args.profile)
+    truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
+    plant = Plant(truck, step_s=args.step, compensate=not args.no_compensation, road=list(profile.road))
+    profiles.apply_initial(profile, plant)
+    profiles.check_schedule(profile, plant)
+    duration = args.duration if args.duration is not None else profile.duration_s
+    result = run_schedule(plant, list(profile.schedule), duration, args.decimate)
+    if args.out is not None:
+        write_csv(Path(args.out), result.names, result.data)
+    if args.json:
+        summary = {
+            "profile": str(profile.path),
+            "truck": truck.name,
+            "step_s": result.step_s,
+            "compensation": not args.no_compensation,
+            "steps": result.steps,
+            "simulated_time_s": result.simulated_time_s,
+            "wall_time_s": result.wall_time_s,
+            "real_time_factor": result.real_time_factor,
+            "crank_events": result.crank_events,
+            "success": result.success,
+            "message": result.message,
+            "final": result.final_values(),
+        }
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    elif args.out is None:
+        final = result.final_values()
+        print(f"{result.simulated_time_s:g} s simulated in {result.wall_time_s:.3f} s "
+              f"({result.real_time_factor:.0f}x real time); final engine_speed_rpm "
+              f"{final['engine_speed_rpm']:.1f}, vehicle_speed_kmh {final['vehicle_speed_kmh']:.2f}")
+    return 0 if result.success else 1
+
+
+def write_csv(path: Path, names: tuple[str, ...], data) -> None:
+    """time_s first, one column per signal, full float precision."""
+    try:
+        with path.open("w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(names)
+            writer.writerows(data.tolist())
+    except OSError as exc:
+        raise UserInputError(f"--out {path}: cannot write ({exc.strerror})") from None

@@ -1,0 +1,722 @@
+"""The plant: state layout, the continuous right-hand side, the mode logic and the compiled chunk kernel.
+
+Model apart from state: `compile_truck(truck, road)` turns a frozen `Truck` into `PlantTables` (a named
+tuple of numpy arrays, built once); the state is three arrays, `x` (float64, continuous states and
+energy accumulators), `modes` (int64: step counter, gear, clutch and motion modes, latch flags) and
+`z` (float64: latched per-cylinder indicated torque). `advance_chunk` moves them N steps with the
+inputs `u` held; it allocates its scratch once per call and nothing per step.
+
+One definition of each equation:
+- `plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)` is the dynamics of
+  every mode; the fixed-step kernel integrates it with RK4 over a step with the engine torque held at
+  its exact step mean, the variable-step reference integrates it with the pointwise
+  `crank_torque_nm`.
+- The transitions are separate functions: `clutch_event_g`, `motion_event_g` (zero-crossing
+  functions, falling through zero), `apply_clutch_event`, `apply_motion_event`, `start_gear_change`,
+  `end_shift`, `check_mode_holds` (lock and rest holding checked at the step start).
+
+Compensation (`compensate=True`): a step is integrated in a trial; when a crossing or the shift end
+falls inside it, its place alpha is found with `events.crossing_alpha` (or exactly from the integer
+shift schedule), the step is redone up to the event, the transition applied, and the rest of the step
+integrated in the new mode. The 720 deg crank-angle wrap subtracts 720 deg (reset integrator,
+compensated); stroke boundaries and the quantity latch at firing TDC are located inside the step by
+the work integral (engine.py). Conventional (`compensate=False`): every transition happens at the grid
+point after it, the crank angle resets to 0, the cylinder torque is sampled at the grid angle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from server.sim import drivetrain as dt
+from server.sim import engine as en
+from server.sim import vehicle as vh
+from server.sim.events import crossed, crossing_alpha
+from server.sim.trucks import Truck
+
+FOUR_PI = 4.0 * math.pi
+TWO_PI = 2.0 * math.pi
+RPM_PER_RAD_S = 30.0 / math.pi
+FUEL_GRID_POINTS = 41
+MAX_EVENTS_PER_STEP = 4
+
+# --- continuous state x -------------------------------------------------------------------------
+X_CRANK_ANGLE_RAD = 0  # theta in [0, 4 pi): firing cycle position
+X_ENGINE_SPEED_RAD_S = 1
+X_GEARBOX_INPUT_SPEED_RAD_S = 2
+X_SHAFT_TWIST_RAD = 3  # wheel-side twist of the elastic shaft
+X_VEHICLE_SPEED_M_S = 4
+X_DISTANCE_M = 5
+X_ALTITUDE_M = 6
+# turbocharger block [X_TURBO_START, X_TURBO_END): for now the charge-air pressure follows its input
+X_TURBO_START = 7
+X_CHARGE_AIR_PRESSURE_PA = 7
+X_TURBO_END = 8
+# energy accumulators, J (integrated with the states, for the energy balance)
+X_ENGINE_WORK_J = 8  # crankshaft work (indicated minus friction)
+X_ENGINE_BRAKE_WORK_J = 9
+X_CLUTCH_LOSS_J = 10
+X_DRIVELINE_LOSS_J = 11  # gear and axle losses
+X_SHAFT_DAMPING_J = 12
+X_RETARDER_WORK_J = 13  # retarder braking and drag
+X_SERVICE_BRAKE_WORK_J = 14
+X_ROLLING_WORK_J = 15
+X_AERO_WORK_J = 16
+X_EVENT_LOSS_J = 17  # energy changed by instantaneous transitions (synchronizer, lock merge, stop)
+X_FUEL_G = 18
+X_SIZE = 19
+
+# --- discrete modes (int64) --------------------------------------------------------------------
+M_STEP = 0  # step counter n; t = n * step_s
+M_GEAR = 1  # engaged gear, 0 = neutral (also during a shift)
+M_SHIFT_TARGET = 2  # gear being shifted to, -1 when not shifting
+M_SHIFT_END_STEP = 3  # the step (index n) inside which the shift ends
+M_CLUTCH = 4  # 0 locked, +1 slipping with the engine faster, -1 slower
+M_MOTION = 5  # +1 forward, 0 at rest, -1 backward
+M_CRANK_EVENTS = 6  # firing-TDC events so far
+M_FIRED_BASE = 7  # + cylinder index: quantity latched in this cycle
+M_FIXED_SIZE = 7
+
+# --- discrete floats z -------------------------------------------------------------------------
+Z_SHIFT_END_ALPHA = 0  # place of the shift end inside its step, (0, 1]
+Z_INDICATED_TORQUE_BASE = 1  # + cylinder index: latched M_ind, Nm
+Z_FIXED_SIZE = 1
+
+# --- inputs u (held over a chunk) ----------------------------------------------------------------
+U_CLUTCH = 0  # 0 open .. 1 engaged
+U_BRAKE = 1  # service brake 0..1
+U_RETARDER = 2  # retarder 0..1
+U_ENGINE_BRAKE = 3  # engine brake 0..1
+U_CHARGE_AIR_PRESSURE_BAR = 4  # absolute
+U_GEAR = 5  # requested gear 0..N (a change starts a shift)
+U_ENGINE_SPEED_HOLD_RPM = 6  # > 0: engine held at this speed, as on a dynamometer; 0: free
+U_QUANTITY_BASE = 7  # + cylinder index: injection quantity, mg per stroke
+U_FIXED_SIZE = 7
+
+# --- aux: intermediate values of one derivative evaluation --------------------------------------
+A_ENGINE_TORQUE_NM = 0
+A_ENGINE_BRAKE_TORQUE_NM = 1
+A_CLUTCH_TORQUE_NM = 2
+A_SHAFT_TORQUE_NM = 3
+A_RETARDER_TORQUE_NM = 4
+A_GRADIENT_PCT = 5
+A_WHEEL_DRIVE_FORCE_N = 6  # from the drive chain, less climbing force
+A_HOLDING_FORCE_N = 7  # rolling plus service brake magnitude available to hold the truck
+A_CLUTCH_CAPACITY_NM = 8
+A_SIZE = 9
+
+# --- slowly varying terms, held over a step in the kernel ---------------------------------------------------
+H_GRADIENT_PCT = 0
+H_SIN_SLOPE = 1
+H_CLIMBING_FORCE_N = 2
+H_ROLLING_FORCE_N = 3
+H_ENGINE_BRAKE_NM = 4
+H_GEAR_LOSS_NM = 5
+H_AXLE_LOSS_NM = 6
+H_RETARDER_NM = 7
+H_SIZE = 8
+
+SIGNALS_FIXED = (
+    "time_s", "engine_speed_rpm", "engine_torque_nm", "crank_angle_deg", "vehicle_speed_kmh", "distance_m",
+    "road_gradient_pct", "gear", "clutch", "clutch_locked", "driveshaft_torque_nm", "fuel_rate_gph",
+    "charge_air_pressure_bar", "gearbox_input_speed_rpm", "brake", "retarder_torque_nm",
+    "engine_brake_torque_nm", "injection_quantity_mg",
+)
+
+PlantTables = namedtuple(
+    "PlantTables",
+    [
+        "ep", "dp", "vp", "cylinder_offset_rad", "cylinder_offset_sin", "cylinder_offset_cos",
+        "friction_speed_rad_s", "friction_torque_nm",
+        "engine_brake_speed_rad_s", "engine_brake_torque_nm", "gear_ratio", "loss_grids", "loss_axes",
+        "retarder_loss_speed_rad_s", "retarder_loss_torque_nm", "road_distance_m", "road_gradient_pct",
+        "fuel_grid", "fuel_axes",
+    ],
+)
+
+
+def signal_names(cylinders: int) -> tuple[str, ...]:
+    """Recorded columns in order: the fixed signals, then cyl1_torque_nm .. cylN_torque_nm."""
+    return SIGNALS_FIXED + tuple(f"cyl{i + 1}_torque_nm" for i in range(cylinders))
+
+
+def compile_truck(truck: Truck, road: list[tuple[float, float]] | None = None) -> PlantTables:
+    """Flat arrays for the kernels, built once per truck and road."""
+    engine = truck.engine
+    rad = math.pi / 30.0
+    curves = engine.curves
+    grids, axes = dt.loss_tables(truck)
+    road_s, road_g = vh.road_arrays(road)
+    fuel = engine.fuel_map
+    fuel_grid, fuel_axes = en.resample_scattered(
+        np.asarray(fuel.speed_rpm) * rad, np.asarray(fuel.torque_nm), np.asarray(fuel.fuel_rate_gph),
+        FUEL_GRID_POINTS,
+    )
+    retarder = truck.retarder
+    offsets = en.cylinder_offsets_rad(engine)
+    return PlantTables(
+        ep=en.engine_params(engine),
+        dp=dt.drivetrain_params(truck),
+        vp=vh.vehicle_params(truck),
+        cylinder_offset_rad=offsets,
+        cylinder_offset_sin=np.sin(offsets),
+        cylinder_offset_cos=np.cos(offsets),
+        friction_speed_rad_s=np.asarray(curves.speed_rpm) * rad,
+        friction_torque_nm=-np.asarray(curves.drag_torque_nm, dtype=np.float64),
+        engine_brake_speed_rad_s=np.asarray(engine.engine_brake_speed_rpm) * rad,
+        engine_brake_torque_nm=np.asarray(engine.engine_brake_torque_nm, dtype=np.float64),
+        gear_ratio=dt.gear_ratios(truck),
+        loss_grids=grids,
+        loss_axes=axes,
+        retarder_loss_speed_rad_s=np.asarray(retarder.loss_speed_rpm) * rad,
+        retarder_loss_torque_nm=np.asarray(retarder.loss_torque_nm, dtype=np.float64),
+        road_distance_m=road_s,
+        road_gradient_pct=road_g,
+        fuel_grid=fuel_grid,
+        fuel_axes=fuel_axes,
+    )
+
+
+def state_sizes(cylinders: int) -> tuple[int, int, int, int]:
+    """Lengths of (x, modes, z, u) for an engine with this many cylinders."""
+    return X_SIZE, M_FIXED_SIZE + cylinders, Z_FIXED_SIZE + cylinders, U_FIXED_SIZE + cylinders
+
+
+# --- the continuous dynamics ---------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True, inline="always")
+def held_terms(x, modes, u, t, held):
+    """The slowly varying terms at the state x (indices H_*): gradient and the forces that follow from
+    it, and the magnitudes of the engine-brake, gear-loss, axle-loss and retarder torques. The kernel
+    holds them over a step (their table lookups are the costly part of the right-hand side); the
+    reference evaluates them at every right-hand-side call."""
+    dp = t.dp
+    vp = t.vp
+    grade = vh.road_gradient_pct(x[X_DISTANCE_M], t.road_distance_m, t.road_gradient_pct)
+    held[H_GRADIENT_PCT] = grade
+    held[H_SIN_SLOPE] = math.sin(math.atan(grade / 100.0))
+    held[H_CLIMBING_FORCE_N] = vh.climbing_force_n(grade, vp)
+    held[H_ROLLING_FORCE_N] = vh.rolling_force_n(grade, vp)
+    we = x[X_ENGINE_SPEED_RAD_S]
+    held[H_ENGINE_BRAKE_NM] = u[U_ENGINE_BRAKE] * en.interp1(we, t.engine_brake_speed_rad_s,
+                                                             t.engine_brake_torque_nm)
+    gear = modes[M_GEAR]
+    axle_ratio = dp[dt.DP_AXLE_RATIO]
+    wheel_speed = x[X_VEHICLE_SPEED_M_S] / vp[vh.VP_DYNAMIC_RADIUS_M]
+    if gear > 0:
+        wg = x[X_GEARBOX_INPUT_SPEED_RAD_S]
+        gear_ratio = t.gear_ratio[gear]
+        total_ratio = gear_ratio * axle_ratio
+        w_out = wg / gear_ratio
+        twist_rate = wg / total_ratio - wheel_speed
+        k = dp[dt.DP_SHAFT_STIFFNESS_NM_RAD]
+        shaft = k * x[X_SHAFT_TWIST_RAD] + dp[dt.DP_SHAFT_DAMPING_NMS_RAD] * twist_rate
+        held[H_GEAR_LOSS_NM] = dt.loss_torque_nm(gear, wg, shaft / total_ratio, t.loss_grids, t.loss_axes)
+        held[H_AXLE_LOSS_NM] = dt.loss_torque_nm(0, w_out, shaft / axle_ratio, t.loss_grids, t.loss_axes)
+    else:
+        w_out = wheel_speed * axle_ratio
+        held[H_GEAR_LOSS_NM] = 0.0
+        held[H_AXLE_LOSS_NM] = dt.loss_torque_nm(0, w_out, 0.0, t.loss_grids, t.loss_axes)
+    w_ret = abs(w_out) * dp[dt.DP_RETARDER_RATIO]
+    drag = en.interp1(w_ret, t.retarder_loss_speed_rad_s, t.retarder_loss_torque_nm)
+    drag *= dp[dt.DP_RETARDER_RATIO]
+    held[H_RETARDER_NM] = dt.retarder_torque_nm(u[U_RETARDER], abs(w_out), dp) + drag
+
+
+@njit(cache=True, nogil=True)
+def plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
+    """dx/dt of every state in the current modes, with the crankshaft torque given (step mean in the
+    kernel, pointwise in the reference) and the slowly varying terms `held` (from `held_terms`);
+    intermediate torques and forces go to aux. Parameters: PlantTables' ep, dp, vp and gear_ratio."""
+    we = x[X_ENGINE_SPEED_RAD_S]
+    wg = x[X_GEARBOX_INPUT_SPEED_RAD_S]
+    v = x[X_VEHICLE_SPEED_M_S]
+    gear = modes[M_GEAR]
+    motion = float(modes[M_MOTION])
+    radius = vp[vh.VP_DYNAMIC_RADIUS_M]
+    axle_ratio = dp[dt.DP_AXLE_RATIO]
+    k = dp[dt.DP_SHAFT_STIFFNESS_NM_RAD]
+    c = dp[dt.DP_SHAFT_DAMPING_NMS_RAD]
+
+    grade = held[H_GRADIENT_PCT]
+    engine_brake = held[H_ENGINE_BRAKE_NM] * dt.saturation(we)
+    f_climb = held[H_CLIMBING_FORCE_N]
+    f_roll_mag = held[H_ROLLING_FORCE_N]
+    f_brake_mag = vh.brake_force_n(u[U_BRAKE], vp)
+    f_aero = vh.aero_force_n(v, vp)
+    wheel_speed = v / radius
+
+    if gear > 0:
+        ratio = gear_ratio[gear]
+        total_ratio = ratio * axle_ratio
+        w_out = wg / ratio
+        twist_rate = wg / total_ratio - wheel_speed
+        shaft = k * x[X_SHAFT_TWIST_RAD] + c * twist_rate
+        gear_loss = held[H_GEAR_LOSS_NM] * dt.saturation(wg)
+        axle_loss = held[H_AXLE_LOSS_NM] * dt.saturation(w_out)
+        retarder = held[H_RETARDER_NM] * dt.saturation(w_out)
+        gearbox_load = shaft / total_ratio + gear_loss + (axle_loss + retarder) / ratio
+        wheel_drive = shaft / radius
+        dx[X_SHAFT_TWIST_RAD] = twist_rate
+        driveline_power = gear_loss * wg + axle_loss * w_out
+        damping_power = c * twist_rate * twist_rate
+    else:
+        w_out = wheel_speed * axle_ratio
+        shaft = 0.0
+        axle_loss = held[H_AXLE_LOSS_NM] * dt.saturation(w_out)
+        retarder = held[H_RETARDER_NM] * dt.saturation(w_out)
+        gearbox_load = 0.0
+        wheel_drive = -(axle_loss + retarder) * axle_ratio / radius
+        dx[X_SHAFT_TWIST_RAD] = 0.0
+        driveline_power = axle_loss * w_out
+        damping_power = 0.0
+
+    f_roll = f_roll_mag * motion
+    f_brake = f_brake_mag * motion
+    if modes[M_MOTION] == 0:
+        dv = 0.0
+    else:
+        dv = (wheel_drive - f_climb - f_roll - f_aero - f_brake) / vp[vh.VP_EQUIVALENT_MASS_KG]
+
+    shifting = modes[M_SHIFT_TARGET] >= 0
+    capacity = dt.clutch_capacity_nm(u[U_CLUTCH], shifting, dp)
+    speed_held = u[U_ENGINE_SPEED_HOLD_RPM] > 0.0
+    je = ep[en.EP_INERTIA_KG_M2]
+    jg = dp[dt.DP_GEARBOX_INERTIA_KG_M2]
+    if modes[M_CLUTCH] == 0:
+        acc = 0.0 if speed_held else (engine_torque_nm - engine_brake - gearbox_load) / (je + jg)
+        clutch = engine_torque_nm - engine_brake - je * acc
+        dwe = acc
+        dwg = acc
+        clutch_power = 0.0
+    else:
+        clutch = modes[M_CLUTCH] * capacity
+        dwe = 0.0 if speed_held else (engine_torque_nm - engine_brake - clutch) / je
+        dwg = (clutch - gearbox_load) / jg
+        clutch_power = clutch * (we - wg)
+
+    dx[X_CRANK_ANGLE_RAD] = we
+    dx[X_ENGINE_SPEED_RAD_S] = dwe
+    dx[X_GEARBOX_INPUT_SPEED_RAD_S] = dwg
+    dx[X_VEHICLE_SPEED_M_S] = dv
+    dx[X_DISTANCE_M] = v
+    dx[X_ALTITUDE_M] = v * held[H_SIN_SLOPE]
+    for i in range(X_TURBO_START, X_TURBO_END):
+        dx[i] = 0.0
+    dx[X_ENGINE_WORK_J] = engine_torque_nm * we
+    dx[X_ENGINE_BRAKE_WORK_J] = engine_brake * we
+    dx[X_CLUTCH_LOSS_J] = clutch_power
+    dx[X_DRIVELINE_LOSS_J] = driveline_power
+    dx[X_SHAFT_DAMPING_J] = damping_power
+    dx[X_RETARDER_WORK_J] = retarder * w_out
+    dx[X_SERVICE_BRAKE_WORK_J] = f_brake * v
+    dx[X_ROLLING_WORK_J] = f_roll * v
+    dx[X_AERO_WORK_J] = f_aero * v
+    dx[X_EVENT_LOSS_J] = 0.0
+    dx[X_FUEL_G] = 0.0
+
+    aux[A_ENGINE_TORQUE_NM] = engine_torque_nm
+    aux[A_ENGINE_BRAKE_TORQUE_NM] = engine_brake
+    aux[A_CLUTCH_TORQUE_NM] = clutch
+    aux[A_SHAFT_TORQUE_NM] = shaft
+    aux[A_RETARDER_TORQUE_NM] = retarder
+    aux[A_GRADIENT_PCT] = grade
+    aux[A_WHEEL_DRIVE_FORCE_N] = wheel_drive - f_climb
+    aux[A_HOLDING_FORCE_N] = f_roll_mag + f_brake_mag
+    aux[A_CLUTCH_CAPACITY_NM] = capacity
+
+
+@njit(cache=True, nogil=True)
+def crank_torque_nm(x, modes, z, u, t, cylinder_torque):
+    """Instantaneous crankshaft torque (sum of cylinder torques less friction) at the state x; each
+    cylinder's torque goes to cylinder_torque. The pointwise form the reference integrates."""
+    ep = t.ep
+    theta = x[X_CRANK_ANGLE_RAD]
+    we = x[X_ENGINE_SPEED_RAD_S]
+    n_cyl = t.cylinder_offset_rad.shape[0]
+    friction = en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) / n_cyl
+    total = 0.0
+    for i in range(n_cyl):
+        phi = (theta - t.cylinder_offset_rad[i]) % FOUR_PI
+        m_ind = z[Z_INDICATED_TORQUE_BASE + i]
+        torque = en.cylinder_torque_nm(phi, we, m_ind, x[X_CHARGE_AIR_PRESSURE_PA], friction, ep)
+        cylinder_torque[i] = torque
+        total += torque
+    return total
+
+
+@njit(cache=True, nogil=True)
+def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
+    modes[M_CRANK_EVENTS] += 1
+    if n_events < events.shape[0]:
+        events[n_events, 0] = step
+        events[n_events, 1] = cylinder
+        events[n_events, 2] = alpha
+    return n_events + 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events, n_events):
+    """Crankshaft torque applied over the coming step, and the quantity latch at each firing TDC.
+
+    Compensated: exact work over [theta, theta + omega h] per cylinder divided by the angle, the latch at
+    its exact crossing. Conventional: pointwise torque at the grid angle, latch at the grid point after
+    TDC. Returns (torque, number of crank events logged)."""
+    ep = t.ep
+    theta = x[X_CRANK_ANGLE_RAD]
+    we = x[X_ENGINE_SPEED_RAD_S]
+    pressure = x[X_CHARGE_AIR_PRESSURE_PA]
+    n_cyl = t.cylinder_offset_rad.shape[0]
+    friction = en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) / n_cyl
+    dtheta = we * step_s
+    step = modes[M_STEP]
+    sin_start = math.sin(theta)
+    cos_start = math.cos(theta)
+    sin_end = math.sin(theta + dtheta)
+    cos_end = math.cos(theta + dtheta)
+    total = 0.0
+    for i in range(n_cyl):
+        phi = theta - t.cylinder_offset_rad[i]
+        if phi < 0.0:
+            phi += FOUR_PI
+        fired = M_FIRED_BASE + i
+        quantity = u[U_QUANTITY_BASE + i]
+        if phi < math.pi:
+            modes[fired] = 0
+        exact = compensate and dtheta > 1e-9
+        if exact:
+            if modes[fired] == 0 and phi < TWO_PI <= phi + dtheta:
+                z[Z_INDICATED_TORQUE_BASE + i] = en.indicated_torque_from_quantity_nm(quantity, ep)
+                modes[fired] = 1
+                n_events = _log_crank_event(modes, step, i, (TWO_PI - phi) / dtheta, events, n_events)
+            so = t.cylinder_offset_sin[i]
+            co = t.cylinder_offset_cos[i]
+            work = en.cylinder_work_trig_j(
+                phi, dtheta, sin_start * co - cos_start * so, cos_start * co + sin_start * so,
+                sin_end * co - cos_end * so, cos_end * co + sin_end * so, we,
+                z[Z_INDICATED_TORQUE_BASE + i], pressure, friction, ep,
+            )
+            torque = work / dtheta
+        else:
+            if modes[fired] == 0 and en.stroke_index(phi) == 2:
+                z[Z_INDICATED_TORQUE_BASE + i] = en.indicated_torque_from_quantity_nm(quantity, ep)
+                modes[fired] = 1
+                n_events = _log_crank_event(modes, step, i, 0.0, events, n_events)
+            torque = en.cylinder_torque_nm(phi, we, z[Z_INDICATED_TORQUE_BASE + i], pressure, friction, ep)
+        cylinder_torque[i] = torque
+        total += torque
+    return total, n_events
+
+
+# --- mode logic ---------------------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True)
+def clutch_event_g(x, modes, aux):
+    """Zero-crossing function of the clutch lock: slip speed times slip direction (falls through 0);
+    +1 (no event) while locked or when the clutch cannot transmit torque."""
+    if modes[M_CLUTCH] == 0 or aux[A_CLUTCH_CAPACITY_NM] <= 0.0:
+        return 1.0
+    return modes[M_CLUTCH] * (x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S])
+
+
+@njit(cache=True, nogil=True)
+def motion_event_g(x, modes):
+    """Zero-crossing function of coming to rest: speed times motion direction (falls through 0)."""
+    if modes[M_MOTION] == 0:
+        return 1.0
+    return modes[M_MOTION] * x[X_VEHICLE_SPEED_M_S]
+
+
+@njit(cache=True, nogil=True)
+def _merge_speeds(x, t):
+    """Lock: engine and gearbox input take their common speed (angular momentum kept); the kinetic
+    energy lost goes to the event account."""
+    je = t.ep[en.EP_INERTIA_KG_M2]
+    jg = t.dp[dt.DP_GEARBOX_INERTIA_KG_M2]
+    we = x[X_ENGINE_SPEED_RAD_S]
+    wg = x[X_GEARBOX_INPUT_SPEED_RAD_S]
+    common = (je * we + jg * wg) / (je + jg)
+    x[X_EVENT_LOSS_J] += 0.5 * (je * we * we + jg * wg * wg) - 0.5 * (je + jg) * common * common
+    x[X_ENGINE_SPEED_RAD_S] = common
+    x[X_GEARBOX_INPUT_SPEED_RAD_S] = common
+
+
+@njit(cache=True, nogil=True)
+def apply_clutch_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
+    """Slip speed reached zero: lock when the clutch can hold the torque, else slip the other way."""
+    _merge_speeds(x, t)
+    modes[M_CLUTCH] = 0
+    plant_derivatives(x, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, dx, aux)
+    if abs(aux[A_CLUTCH_TORQUE_NM]) > aux[A_CLUTCH_CAPACITY_NM]:
+        modes[M_CLUTCH] = 1 if aux[A_CLUTCH_TORQUE_NM] > 0.0 else -1
+
+
+@njit(cache=True, nogil=True)
+def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
+    """Speed reached zero: stay at rest when brake and rolling resistance hold the truck, else roll on
+    the other way."""
+    v = x[X_VEHICLE_SPEED_M_S]
+    x[X_EVENT_LOSS_J] += 0.5 * t.vp[vh.VP_EQUIVALENT_MASS_KG] * v * v
+    x[X_VEHICLE_SPEED_M_S] = 0.0
+    modes[M_MOTION] = 0
+    plant_derivatives(x, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, dx, aux)
+    drive = aux[A_WHEEL_DRIVE_FORCE_N]
+    if abs(drive) > aux[A_HOLDING_FORCE_N]:
+        modes[M_MOTION] = 1 if drive > 0.0 else -1
+
+
+@njit(cache=True, nogil=True)
+def check_mode_holds(x, modes, aux):
+    """At the step start: a locked clutch slips when the torque exceeds its capacity (or a shift opens
+    it), a truck at rest
+    moves when the drive force exceeds what holds it. Returns True when a mode changed."""
+    changed = False
+    clutch = aux[A_CLUTCH_TORQUE_NM]
+    capacity = aux[A_CLUTCH_CAPACITY_NM]
+    if modes[M_CLUTCH] == 0 and (abs(clutch) > capacity or modes[M_SHIFT_TARGET] >= 0):
+        slip = x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S]
+        modes[M_CLUTCH] = 1 if (clutch > 0.0 or (clutch == 0.0 and slip >= 0.0)) else -1
+        changed = True
+    if modes[M_MOTION] == 0:
+        drive = aux[A_WHEEL_DRIVE_FORCE_N]
+        if abs(drive) > aux[A_HOLDING_FORCE_N]:
+            modes[M_MOTION] = 1 if drive > 0.0 else -1
+            changed = True
+    return changed
+
+
+@njit(cache=True, nogil=True, inline="always")
+def start_gear_change(x, modes, z, requested, step_s, t):
+    """A new gear request at the step start: leave the gear (the shaft twist relaxes, its energy goes
+    to the event account) and schedule the end of the shift after the shift time."""
+    if requested == modes[M_GEAR] and modes[M_SHIFT_TARGET] < 0:
+        return
+    if requested == modes[M_SHIFT_TARGET]:
+        return
+    k = t.dp[dt.DP_SHAFT_STIFFNESS_NM_RAD]
+    twist = x[X_SHAFT_TWIST_RAD]
+    x[X_EVENT_LOSS_J] += 0.5 * k * twist * twist
+    x[X_SHAFT_TWIST_RAD] = 0.0
+    modes[M_GEAR] = 0
+    if requested == 0:
+        modes[M_SHIFT_TARGET] = -1
+        return
+    shift_steps = t.dp[dt.DP_SHIFT_TIME_S] / step_s
+    whole = math.ceil(shift_steps - 1e-9)
+    if whole < 1:
+        whole = 1
+    modes[M_SHIFT_TARGET] = requested
+    modes[M_SHIFT_END_STEP] = modes[M_STEP] + whole - 1
+    z[Z_SHIFT_END_ALPHA] = min(max(shift_steps - (whole - 1), 1e-12), 1.0)
+
+
+@njit(cache=True, nogil=True)
+def end_shift(x, modes, t):
+    """Engage the target gear: the synchronizer brings the gearbox input to the output speed (its
+    energy goes to the event account); the clutch then slips until it locks."""
+    gear = modes[M_SHIFT_TARGET]
+    jg = t.dp[dt.DP_GEARBOX_INERTIA_KG_M2]
+    total_ratio = t.gear_ratio[gear] * t.dp[dt.DP_AXLE_RATIO]
+    old = x[X_GEARBOX_INPUT_SPEED_RAD_S]
+    new = x[X_VEHICLE_SPEED_M_S] / t.vp[vh.VP_DYNAMIC_RADIUS_M] * total_ratio
+    x[X_EVENT_LOSS_J] += 0.5 * jg * (old * old - new * new)
+    x[X_GEARBOX_INPUT_SPEED_RAD_S] = new
+    x[X_SHAFT_TWIST_RAD] = 0.0
+    modes[M_GEAR] = gear
+    modes[M_SHIFT_TARGET] = -1
+    modes[M_CLUTCH] = 1 if x[X_ENGINE_SPEED_RAD_S] >= new else -1
+
+
+# --- integration --------------------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True, inline="always")
+def rk4_step(x, modes, u, engine_torque_nm, held, t, h, out, k1, k2, k3, k4, tmp, aux):
+    """Classical Runge-Kutta step of length h in fixed modes, from x into out (k1 must hold f(x))."""
+    n = x.shape[0]
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * h * k1[i]
+    plant_derivatives(tmp, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, k2, aux)
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * h * k2[i]
+    plant_derivatives(tmp, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, k3, aux)
+    for i in range(n):
+        tmp[i] = x[i] + h * k3[i]
+    plant_derivatives(tmp, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, k4, aux)
+    for i in range(n):
+        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylinder_torque, events, n_events):
+    """Advance the whole plant by one base step with its events; returns the crank events logged."""
+    k1 = scratch[0]
+    k2 = scratch[1]
+    k3 = scratch[2]
+    k4 = scratch[3]
+    tmp = scratch[4]
+    trial = scratch[5]
+    ep_hold = u[U_ENGINE_SPEED_HOLD_RPM]
+    x[X_CHARGE_AIR_PRESSURE_PA] = u[U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
+    if ep_hold > 0.0:
+        x[X_ENGINE_SPEED_RAD_S] = ep_hold / RPM_PER_RAD_S
+        if modes[M_CLUTCH] == 0:
+            x[X_GEARBOX_INPUT_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
+    start_gear_change(x, modes, z, int(u[U_GEAR]), step_s, t)
+
+    held_terms(x, modes, u, t, held)
+    torque, n_events = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events,
+                                             n_events)
+    plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, k1, aux)
+    if check_mode_holds(x, modes, aux):
+        plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, k1, aux)
+
+    shift_here = modes[M_SHIFT_TARGET] >= 0 and modes[M_SHIFT_END_STEP] == modes[M_STEP]
+    done = 0.0  # fraction of the step already integrated
+    for _ in range(MAX_EVENTS_PER_STEP):
+        remaining = 1.0 - done
+        h = remaining * step_s
+        rk4_step(x, modes, u, torque, held, t, h, trial, k1, k2, k3, k4, tmp, aux)
+        g_clutch_0 = clutch_event_g(x, modes, aux)
+        g_motion_0 = motion_event_g(x, modes)
+        # aux holds the last stage; the capacity does not change within the step
+        g_clutch_1 = clutch_event_g(trial, modes, aux)
+        g_motion_1 = motion_event_g(trial, modes)
+        kind = 0
+        alpha = 2.0
+        if crossed(g_clutch_0, g_clutch_1, 2):
+            kind = 1
+            alpha = crossing_alpha(g_clutch_0, g_clutch_1)
+        if crossed(g_motion_0, g_motion_1, 2):
+            a = crossing_alpha(g_motion_0, g_motion_1)
+            if a < alpha:
+                kind = 2
+                alpha = a
+        if shift_here:
+            a = (z[Z_SHIFT_END_ALPHA] - done) / remaining
+            if a <= alpha:
+                kind = 3
+                alpha = max(a, 0.0)
+        if kind == 0:
+            x[:] = trial
+            break
+        if not compensate:
+            # conventional: every transition detected in the step happens at its end, on the grid
+            x[:] = trial
+            if crossed(g_clutch_0, g_clutch_1, 2):
+                apply_clutch_event(x, modes, u, t, torque, held, k1, aux)
+            if crossed(g_motion_0, g_motion_1, 2):
+                apply_motion_event(x, modes, u, t, torque, held, k1, aux)
+            if shift_here:
+                end_shift(x, modes, t)
+                shift_here = False
+            break
+        if alpha > 0.0:
+            rk4_step(x, modes, u, torque, held, t, alpha * h, trial, k1, k2, k3, k4, tmp, aux)
+            x[:] = trial
+        if kind == 1:
+            apply_clutch_event(x, modes, u, t, torque, held, k1, aux)
+        elif kind == 2:
+            apply_motion_event(x, modes, u, t, torque, held, k1, aux)
+        else:
+            end_shift(x, modes, t)
+            shift_here = False
+        done += alpha * remaining
+        if done >= 1.0 - 1e-12:
+            break
+        plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, k1, aux)
+    if shift_here:
+        end_shift(x, modes, t)
+
+    theta = x[X_CRANK_ANGLE_RAD]
+    if theta >= FOUR_PI:
+        x[X_CRANK_ANGLE_RAD] = theta - FOUR_PI if compensate else 0.0
+    elif theta < 0.0:
+        x[X_CRANK_ANGLE_RAD] = theta + FOUR_PI
+    x[X_FUEL_G] += fuel_rate_gph(x, z, t) * step_s / 3600.0
+    modes[M_STEP] += 1
+    return n_events
+
+
+@njit(cache=True, nogil=True, inline="always")
+def fuel_rate_gph(x, z, t):
+    """Fuel flow from the fuel map at the engine speed and the mean torque of the latched quantities."""
+    we = x[X_ENGINE_SPEED_RAD_S]
+    n_cyl = t.cylinder_offset_rad.shape[0]
+    indicated = 0.0
+    for i in range(n_cyl):
+        indicated += z[Z_INDICATED_TORQUE_BASE + i]
+    if indicated <= 0.0 or we <= 0.0:
+        return 0.0
+    mean = indicated - en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm)
+    return max(en.grid_lookup(we, mean, t.fuel_grid, t.fuel_axes), 0.0)
+
+
+@njit(cache=True, nogil=True)
+def record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, row):
+    """One output row (columns as signal_names) from the state and the last step's torques."""
+    n_cyl = t.cylinder_offset_rad.shape[0]
+    quantity = 0.0
+    for i in range(n_cyl):
+        quantity += u[U_QUANTITY_BASE + i]
+    row[0] = modes[M_STEP] * step_s
+    row[1] = x[X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+    row[2] = torque
+    row[3] = math.degrees(x[X_CRANK_ANGLE_RAD])
+    row[4] = x[X_VEHICLE_SPEED_M_S] * 3.6
+    row[5] = x[X_DISTANCE_M]
+    row[6] = aux[A_GRADIENT_PCT]
+    row[7] = modes[M_GEAR]
+    row[8] = u[U_CLUTCH]
+    row[9] = 1.0 if modes[M_CLUTCH] == 0 else 0.0
+    row[10] = aux[A_SHAFT_TORQUE_NM]
+    row[11] = fuel_rate_gph(x, z, t)
+    row[12] = x[X_CHARGE_AIR_PRESSURE_PA] / en.PA_PER_BAR
+    row[13] = x[X_GEARBOX_INPUT_SPEED_RAD_S] * RPM_PER_RAD_S
+    row[14] = u[U_BRAKE]
+    row[15] = aux[A_RETARDER_TORQUE_NM]
+    row[16] = aux[A_ENGINE_BRAKE_TORQUE_NM]
+    row[17] = quantity / n_cyl
+    for i in range(n_cyl):
+        row[18 + i] = cylinder_torque[i]
+
+
+@njit(cache=True, nogil=True)
+def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, decimation, events,
+                  stop_on_crank_event):
+    """Advance n_steps base steps with the inputs u held. After every step whose counter is a multiple
+    of decimation a row goes to out[out_row + k] (while out has room). Firing-TDC crank events go to
+    events (rows: step, cylinder index, alpha in the step). With stop_on_crank_event the chunk ends
+    after the first step that logged one. Returns (steps done, rows written, crank events)."""
+    n_state = x.shape[0]
+    n_cyl = t.cylinder_offset_rad.shape[0]
+    scratch = np.zeros((6, n_state))
+    cylinder_torque = np.zeros(n_cyl)
+    dx = np.zeros(n_state)
+    aux = np.zeros(A_SIZE)
+    held = np.zeros(H_SIZE)
+    rows = 0
+    n_events = 0
+    steps = 0
+    for _ in range(n_steps):
+        before = n_events
+        n_events = plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylinder_torque,
+                              events, n_events)
+        steps += 1
+        if modes[M_STEP] % decimation == 0 and out_row + rows < out.shape[0]:
+            torque = 0.0
+            for i in range(n_cyl):
+                torque += cylinder_torque[i]
+            held_terms(x, modes, u, t, held)
+            plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, dx, aux)
+            record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, out[out_row + rows])
+            rows += 1
+        if stop_on_crank_event and n_events > before:
+            break
+    return steps, rows, n_events
