@@ -102,6 +102,7 @@ class LolimotModel:
     sigma_factor: float
     narx: NarxStructure | None = None
     names: tuple[str, ...] = field(default=())  # input names then the output name (optional)
+    sample_s: float | None = None  # sampling period of a dynamic model (optional)
 
     def __post_init__(self) -> None:
         for name in ("premise_columns", "consequent_columns", "premise_offset", "premise_scale", "lower",
@@ -217,7 +218,7 @@ class LolimotModel:
     def save(self, path: str | Path) -> None:
         """Write the model to an .npz file (no pickles)."""
         meta = {"format_version": FORMAT_VERSION, "sigma_factor": self.sigma_factor,
-                "names": list(self.names),
+                "names": list(self.names), "sample_s": self.sample_s,
                 "narx": None if self.narx is None else
                 {"input_lags": [list(lags) for lags in self.narx.input_lags],
                  "output_lags": list(self.narx.output_lags)}}
@@ -258,6 +259,7 @@ class LolimotModel:
             narx=None if narx is None else NarxStructure(tuple(tuple(lags) for lags in narx["input_lags"]),
                                                          tuple(narx["output_lags"])),
             names=tuple(meta["names"]),
+            sample_s=meta.get("sample_s"),
         )
 
 
@@ -343,6 +345,7 @@ def fit_lolimot(
     sigma_factor: float = 1.0 / 3.0,
     narx: NarxStructure | None = None,
     names: tuple[str, ...] = (),
+    sample_s: float | None = None,
 ) -> FitResult:
     """Grow a LOLIMOT tree on a regressor matrix (N, R) and target (N,).
 
@@ -362,7 +365,7 @@ def fit_lolimot(
 
     def make_model(lower: np.ndarray, upper: np.ndarray, weights: np.ndarray) -> LolimotModel:
         return LolimotModel(premise, consequent, trainer.offset, trainer.scale, lower.copy(), upper.copy(),
-                            trainer.raw_coefficients(weights), sigma_factor, narx, names)
+                            trainer.raw_coefficients(weights), sigma_factor, narx, names, sample_s)
 
     lower, upper = np.zeros((1, nz)), np.ones((1, nz))
     weights, phi, sse = trainer.fit(lower, upper)
@@ -515,14 +518,6 @@ def prime_narx_state(
         state[n_in + lag_max * n_in + j - 1] = past_output[lag_max - j]
 
 
-def prime_narx_steady(model: np.ndarray, state: np.ndarray, inputs: np.ndarray, output: float) -> None:
-    """Fill the history as if the inputs and the output had been constant."""
-    n_in, lag_max = int(model[5]), int(model[6])
-    prime_narx_state(model, state, np.tile(np.asarray(inputs, dtype=np.float64), (lag_max, 1)),
-                     np.full(lag_max, float(output)))
-    state[:n_in] = inputs
-
-
 @njit(cache=True, nogil=True)
 def narx_step(model: np.ndarray, state: np.ndarray) -> float:
     """One parallel-mode sample: output from state[:n_in] (inputs now) and the history, then shift it in."""
@@ -561,3 +556,24 @@ def narx_simulate(model: np.ndarray, state: np.ndarray, inputs: np.ndarray, out:
         for s in range(n_in):
             state[s] = inputs[k, s]
         out[k] = narx_step(model, state)
+
+
+@njit(cache=True, nogil=True)
+def narx_steady_output(model: np.ndarray, state: np.ndarray, inputs: np.ndarray, guess: float,
+                       iterations: int) -> float:
+    """The output a NARX model settles to under constant inputs, found by running it from `guess`;
+    leaves `state` primed with that steady history."""
+    n_in = int(model[5])
+    lag_max = int(model[6])
+    i_hist_u = n_in
+    i_hist_y = n_in + lag_max * n_in
+    for s in range(n_in):
+        state[s] = inputs[s]
+        for j in range(lag_max):
+            state[i_hist_u + j * n_in + s] = inputs[s]
+    for j in range(lag_max):
+        state[i_hist_y + j] = guess
+    y = guess
+    for _ in range(iterations):
+        y = narx_step(model, state)
+    return y

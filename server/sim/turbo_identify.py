@@ -206,6 +206,7 @@ class TurboIdentification:
             "gains": self.gains(),
             "gain_input": self.model.names[0] if self.model.names else "",
             "sample_s": self.sample_s,
+            "grown_models": self.fit.history[-1].local_models,
             "stop_reason": self.fit.stop_reason,
         }
 
@@ -229,7 +230,7 @@ def identify_turbo(train: TurboData, validation: TurboData, max_models: int = 40
     fit = fit_lolimot(regressors, target, premise_columns=PREMISE_COLUMNS,
                       consequent_columns=CONSEQUENT_COLUMNS,
                       max_models=max_models, validation=parallel_rmse, patience=patience, narx=TURBO_NARX,
-                      names=(train.input_name, SPEED, PRESSURE))
+                      names=(train.input_name, SPEED, PRESSURE), sample_s=train.sample_s)
     train_time_s = time.perf_counter() - started
     simulated = fit.model.simulate(validation.inputs(), measured[:lag])
     error = simulated[lag:] - measured[lag:]
