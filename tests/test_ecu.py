@@ -64,11 +64,15 @@ def pld_params(**settings) -> PldParams:
     torque = torque_map_from_efficiency(SPEED_RPM, QUANTITY_MG, INDICATED_EFFICIENCY, DRAG_NM, CYLINDERS)
     q, n = np.meshgrid(QUANTITY_MG, SPEED_RPM, indexing="ij")
     return PldParams(
-        speed_axis_rpm=SPEED_RPM, quantity_axis_mg=QUANTITY_MG, torque_map_nm=torque,
-        full_load_speed_rpm=SPEED_RPM, full_load_torque_nm=FULL_LOAD_NM,
+        speed_axis_rpm=SPEED_RPM,
+        quantity_axis_mg=QUANTITY_MG,
+        torque_map_nm=torque,
+        full_load_speed_rpm=SPEED_RPM,
+        full_load_torque_nm=FULL_LOAD_NM,
         soi_map_deg=4.0 + 0.004 * n + 0.02 * q,
         pressure_map_bar=np.minimum(300.0 + 0.4 * n + 2.5 * q, 1500.0),
-        firing_tdc_deg=firing_tdc_deg(), **settings,
+        firing_tdc_deg=firing_tdc_deg(),
+        **settings,
     )
 
 
@@ -120,8 +124,15 @@ class Loop:
         return 0.0 if state is None else state["engine_torque_nm"]
 
 
-def run_idle(loop: Loop, seconds: float, speed_rpm: float, load_nm, cylinders_firing=CYLINDERS,
-             pedal: float = 0.0, pto_rpm: float = 0.0):
+def run_idle(
+    loop: Loop,
+    seconds: float,
+    speed_rpm: float,
+    load_nm,
+    cylinders_firing=CYLINDERS,
+    pedal: float = 0.0,
+    pto_rpm: float = 0.0,
+):
     """Crankshaft inertia J dw/dt = engine torque - load, the ECU in the loop; rows (t, rpm, q, I)."""
     rows = []
     for k in range(round(seconds / 0.01)):
@@ -135,6 +146,7 @@ def run_idle(loop: Loop, seconds: float, speed_rpm: float, load_nm, cylinders_fi
 
 
 # Pedal map ------------------------------------------------------------------------------------------
+
 
 def test_pedal_map_runs_from_drag_to_full_load(codec):
     fmr = Fmr(fmr_params(), codec, STEP_S)
@@ -167,13 +179,14 @@ def test_bad_maps_name_the_field():
 
 def test_fmr_inputs_out_of_range_are_refused(codec):
     fmr = Fmr(fmr_params(), codec, STEP_S)
-    with pytest.raises(UserInputError, match=r"pedal must be within \[0, 1\]"):
+    with pytest.raises(UserInputError, match=r"pedal must be within \[-0.1, 1.1\]"):
         fmr.task(FmrInputs(1.5, 0.0, 50.0, 1000.0))
     with pytest.raises(UserInputError, match="engine_brake_stage"):
         fmr.task(FmrInputs(0.0, 0.0, 50.0, 1000.0, engine_brake_stage=4))
 
 
 # Inverse torque map and smoke limiter ---------------------------------------------------------------
+
 
 def test_inverse_torque_map_round_trip():
     p = pld_params()
@@ -215,12 +228,18 @@ def test_full_pedal_without_boost_is_smoke_limited_then_full_load_limited(codec)
     boosted = PldSensors(1100.0, 2.6, 40.0, 40.0, 85.0)
     loop.task(full, boosted)
     assert pld.state_i[P_SMOKE_LIMITED] == 0
-    torque = interp2(pld.quantity_mg[0], 1100.0, pld.params.quantity_axis_mg, pld.params.speed_axis_rpm,
-                     pld.params.torque_map_nm)
+    torque = interp2(
+        pld.quantity_mg[0],
+        1100.0,
+        pld.params.quantity_axis_mg,
+        pld.params.speed_axis_rpm,
+        pld.params.torque_map_nm,
+    )
     assert torque == pytest.approx(2700.0)  # the full-load curve at 1100 rpm
 
 
 # Idle governor --------------------------------------------------------------------------------------
+
 
 def test_idle_governor_holds_idle_and_rejects_a_load_step(codec):
     loop = Loop(codec)
@@ -292,6 +311,7 @@ def test_lost_fmr_frames_leave_the_engine_at_idle(codec):
 
 # Crank events ---------------------------------------------------------------------------------------
 
+
 def test_crank_event_pulse_width_delivers_the_quantity_through_the_valve(codec):
     pld = Pld(pld_params(), codec, STEP_S)
     pld.state_f[1] = 120.0
@@ -316,6 +336,7 @@ def test_crank_event_angles_lead_each_firing_tdc():
 
 
 # FMR: cruise control, limiter, engine brake, anti-slip -----------------------------------------------
+
 
 def cruise(fmr: Fmr, buttons: int = 0, v: float = 60.0, brake: float = 0.0, pedal: float = 0.0, **kw):
     return fmr.task(FmrInputs(pedal, brake, v, 1200.0, 800.0, cruise_buttons=buttons, **kw))
@@ -422,8 +443,9 @@ def drive(loop: Loop, v_kmh: float, seconds: float, gradient_pct, pedal: float =
         out = loop.fmr.outputs
         engine_nm = engine_torque_nm(loop.pld, rpm)
         for _ in range(10):
-            v_kmh = truck.accelerate(v_kmh, engine_nm, out.engine_brake_request, out.retarder_request,
-                                     gradient_pct(t), 0.001)
+            v_kmh = truck.accelerate(
+                v_kmh, engine_nm, out.engine_brake_request, out.retarder_request, gradient_pct(t), 0.001
+            )
         brakes = out.engine_brake_request + out.retarder_request
         rows.append((t, v_kmh, out.torque_demand_nm, engine_nm, brakes))
     return np.array(rows)
@@ -461,6 +483,7 @@ def test_speed_limiter_holds_the_truck_at_85(codec):
 
 # Determinism, snapshots and the compiled twins -------------------------------------------------------
 
+
 def test_closed_loop_is_deterministic_and_snapshots_restore(codec):
     first = Loop(codec)
     a = run_idle(first, 1.0, 700.0, lambda t: 100.0)
@@ -492,13 +515,164 @@ def test_compiled_ecu_kernels_equal_their_python_twins():
             demand, n, boost = stream.uniform(-300, 3000), stream.uniform(450, 2300), stream.uniform(0.9, 3.0)
             braking, limp = float(k % 50 == 0), k % 70 == 0
             q = quantity_task(
-                demand, 0.0, braking, limp, n, boost, 40.0, p.quantity_axis_mg, p.speed_axis_rpm,
-                p.torque_map_nm, p.full_load_speed_rpm, p.full_load_torque_nm, scalars, state_f, state_i,
+                demand,
+                0.0,
+                braking,
+                limp,
+                n,
+                boost,
+                40.0,
+                p.quantity_axis_mg,
+                p.speed_axis_rpm,
+                p.torque_map_nm,
+                p.full_load_speed_rpm,
+                p.full_load_torque_nm,
+                scalars,
+                state_f,
+                state_i,
             )
-            event(k % CYLINDERS, n, q, 60.0, 40.0, p.quantity_axis_mg, p.speed_axis_rpm, p.soi_map_deg,
-                  p.pressure_map_bar, p.calibration(), *outs)
-            trace.append((q, inverse(demand, n, p.quantity_axis_mg, p.speed_axis_rpm, p.torque_map_nm),
-                          *state_f, *state_i))
+            event(
+                k % CYLINDERS,
+                n,
+                q,
+                60.0,
+                40.0,
+                p.quantity_axis_mg,
+                p.speed_axis_rpm,
+                p.soi_map_deg,
+                p.pressure_map_bar,
+                p.calibration(),
+                *outs,
+            )
+            trace.append(
+                (
+                    q,
+                    inverse(demand, n, p.quantity_axis_mg, p.speed_axis_rpm, p.torque_map_nm),
+                    *state_f,
+                    *state_i,
+                )
+            )
         results.append((np.array(trace), *outs))
     for a, b in zip(*results, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+# The whole chain: wheel signals, meter, analog sensors, relays, diagnosis, FMR and PLD on CAN -----------
+
+
+def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
+    """Base step 500 us: crank and cam edges into the ECU's speed meter and each cylinder's crank event
+    located in the step; every 10 ms the analog inputs through relays and diagnosis into FMR and PLD.
+    Injection valve 4 is switched off by the fault schedule at 2 s."""
+    from server.sim import sensors as s
+    from server.sim.faults import Diagnostics, FaultRelays, FaultSchedule, ScheduledFault, dtc_number
+
+    loop = Loop(codec)
+    pld = loop.pld
+    crank_edges = s.table_edges(*s.tooth_wheel_table())
+    cam_edges = s.table_edges(*s.cam_table())
+    meter_params = s.ToothSpeedMeterParams().compile()
+    meter_f, meter_i = s.new_meter_state()
+    scratch_i, scratch_a = np.zeros(64, dtype=np.int64), np.zeros(64)
+    event_angles = pld.params.crank_event_angles_deg()
+    analog = s.AnalogSensors(seed=4)
+    relays = FaultRelays(analog.names, CYLINDERS)
+    diagnostics = Diagnostics(analog.names, CYLINDERS, 0.01)
+    schedule = FaultSchedule([ScheduledFault("cyl4", "injector_off", 2.0)], relays, STEP_S)
+    valve = s.InjectionValveParams()
+    delivered_mg = np.zeros(CYLINDERS)
+    current_seen = np.zeros(CYLINDERS, dtype=np.int64)
+    commanded = np.zeros(CYLINDERS, dtype=np.int64)
+    physical = np.array([1.0, 35.0, 40.0, 85.0, 0.0, 0.0, 0.0])
+    speed_rad_s, theta_deg = 600.0 / RPM_PER_RAD_S, 100.0
+    rows = []
+    for n in range(1, round(6.0 / STEP_S) + 1):
+        schedule.apply(n, relays)
+        previous = theta_deg
+        theta_deg = (theta_deg + math.degrees(speed_rad_s) * STEP_S) % 720.0
+        s.crank_sensor_step(
+            previous,
+            theta_deg,
+            n,
+            STEP_S,
+            True,
+            *crank_edges,
+            *cam_edges,
+            meter_params,
+            meter_f,
+            meter_i,
+            scratch_i,
+            scratch_a,
+        )
+        for e in range(
+            s.angle_events_in_step(previous, theta_deg, event_angles, 720.0, True, scratch_i, scratch_a)
+        ):
+            cylinder = scratch_i[e]
+            pld.crank_event(cylinder)
+            s.injection_valves(
+                pld.pulse_width_ms[cylinder : cylinder + 1],
+                pld.pressure_bar[cylinder : cylinder + 1],
+                relays.injector_enabled[cylinder : cylinder + 1],
+                valve.flow_area_mm2,
+                valve.opening_delay_ms,
+                valve.fuel_density_kg_m3,
+                delivered_mg[cylinder : cylinder + 1],
+                current_seen[cylinder : cylinder + 1],
+            )
+            commanded[cylinder] = pld.pulse_width_ms[cylinder] > 0
+        if n % loop.fmr.task_steps == 0:
+            frames = loop.bus.receive(n)
+            loop.fmr.mailbox.take(frames)
+            pld.mailbox.take(frames)
+            values = analog.read(physical, relays.kind, relays.value, relays.stuck_v)
+            reference = np.full(len(analog.names), np.nan)
+            used = diagnostics.update(
+                n, STEP_S, analog.voltage_v, analog.code, values, reference, commanded, current_seen
+            )
+            engine_state = loop.fmr.mailbox.values.get("PLD_EngineState", {})
+            loop.fmr.task(FmrInputs(used[4], 0.0, used[6], engine_state.get("engine_speed_rpm", 0.0)))
+            loop.fmr.transmit(n, loop.bus)
+            measured_rpm = meter_f[s.F_SEGMENT_SPEED_RPM]
+            pld.task(n, PldSensors(measured_rpm, used[0], used[1], used[2], used[3]), diagnostics.limp_home)
+            active = diagnostics.active
+            pld.set_diagnostics(
+                len(active),
+                dtc_number(active[-1].code) if active else 0,
+                diagnostics.limp_home,
+                diagnostics.injector_fault_mask,
+            )
+            pld.transmit(n, loop.bus)
+            tooth_rpm = meter_f[s.F_TOOTH_SPEED_RPM]
+            rows.append((n * STEP_S, speed_rad_s * RPM_PER_RAD_S, tooth_rpm, pld.state_f[1]))
+        drag = interp2(
+            0.0,
+            speed_rad_s * RPM_PER_RAD_S,
+            pld.params.quantity_axis_mg,
+            pld.params.speed_axis_rpm,
+            pld.params.torque_map_nm,
+        )
+        fired = sum(
+            interp2(
+                q,
+                speed_rad_s * RPM_PER_RAD_S,
+                pld.params.quantity_axis_mg,
+                pld.params.speed_axis_rpm,
+                pld.params.torque_map_nm,
+            )
+            - drag
+            for q in delivered_mg
+        )
+        speed_rad_s += (drag + fired / CYLINDERS) / ENGINE_INERTIA_KG_M2 * STEP_S
+    rows = np.array(rows)
+    t, true_rpm, tooth_rpm, quantity = rows.T
+    assert meter_i[s.I_SYNC_LOSSES] == 0
+    assert np.abs(tooth_rpm[t > 0.2] / true_rpm[t > 0.2] - 1).max() < 0.005
+    before = quantity[(t > 1.5) & (t < 2.0)].mean()
+    assert true_rpm[(t > 1.5) & (t < 2.0)] == pytest.approx(600.0, abs=2.0)
+    assert true_rpm[(t > 2.0) & (t < 2.5)].min() < 597.0  # the speed drops when the valve is off
+    assert true_rpm[(t > 5.5)] == pytest.approx(600.0, abs=1.0)  # and returns
+    assert quantity[t > 5.5].mean() / before == pytest.approx(8 / 7, rel=0.01)
+    (record,) = diagnostics.records
+    assert (record.code, record.source) == ("P0204", "cyl4") and 2.0 < record.set_time_s < 2.2
+    assert loop.fmr.mailbox.values["PLD_Diagnostics"]["latest_dtc_code"] == 0x0204
+    assert loop.fmr.mailbox.values["PLD_Diagnostics"]["injector_fault_mask"] == 0b1000

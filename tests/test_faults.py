@@ -56,15 +56,21 @@ class Bench:
             commanded = np.ones(CYLINDERS, dtype=np.int64)
             current = relays.injector_enabled.copy()
             used = self.diagnostics.update(
-                self.step, TASK_S, self.sensors.voltage_v, self.sensors.code, values, reference,
-                commanded, current,
+                self.step,
+                TASK_S,
+                self.sensors.voltage_v,
+                self.sensors.code,
+                values,
+                reference,
+                commanded,
+                current,
             )
             self.seen.append(values.copy())
             self.used.append(used.copy())
 
     def column(self, name: str, which: str = "seen", last_s: float = 0.5) -> np.ndarray:
         rows = self.seen if which == "seen" else self.used
-        return np.array(rows[-round(last_s / TASK_S):])[:, self.names.index(name)]
+        return np.array(rows[-round(last_s / TASK_S) :])[:, self.names.index(name)]
 
 
 def run_fault(sensor: str, kind: SensorFault, value: float = 0.0) -> Bench:
@@ -199,7 +205,8 @@ def test_schedule_switches_relays_at_whole_steps_and_reports_each_switching():
     relays = FaultRelays(AnalogSensors().names, CYLINDERS)
     schedule = FaultSchedule(
         [ScheduledFault("cyl3", "injector_off", 2.0), ScheduledFault("pedal", "offset", 1.0, 1.5, 0.1)],
-        relays, step_s=0.001,
+        relays,
+        step_s=0.001,
     )
     assert schedule.next_step(0) == 1000
     events = schedule.apply(1000, relays)
@@ -257,3 +264,12 @@ def test_compiled_diagnosis_kernels_equal_their_python_twins():
         states.append((last_code, same, last_value, counter, confirmed))
     for a, b in zip(*states, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("pedal", [0.0, 1.0])
+def test_healthy_sensors_at_their_range_ends_set_no_dtc(pedal):
+    bench = Bench(seed=23)
+    bench.physical[bench.names.index("pedal")] = pedal
+    bench.physical[bench.names.index("pedal_redundant")] = pedal
+    bench.run(5.0)
+    assert bench.diagnostics.records == []

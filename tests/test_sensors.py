@@ -47,15 +47,29 @@ def measure(speed0_rpm, accel_rpm_s, duration_s, step_s, compensate, step_functi
     for step in range(1, round(duration_s / step_s) + 1):
         theta = crank_angle_deg(step * step_s, speed0_rpm, accel_rpm_s)
         falling = step_function(
-            theta_prev, theta, step, step_s, compensate, *CRANK_EDGES, *CAM_EDGES, METER_PARAMS,
-            meter_f, meter_i, index, alpha,
+            theta_prev,
+            theta,
+            step,
+            step_s,
+            compensate,
+            *CRANK_EDGES,
+            *CAM_EDGES,
+            METER_PARAMS,
+            meter_f,
+            meter_i,
+            index,
+            alpha,
         )
         if falling and meter_i[sensors.I_SYNCED]:
-            rows.append((
-                meter_f[sensors.F_LAST_EDGE_S], meter_f[sensors.F_LAST_PERIOD_S],
-                meter_f[sensors.F_TOOTH_SPEED_RPM], meter_f[sensors.F_SEGMENT_SPEED_RPM],
-                meter_crank_angle_deg(METER_PARAMS, meter_i),
-            ))
+            rows.append(
+                (
+                    meter_f[sensors.F_LAST_EDGE_S],
+                    meter_f[sensors.F_LAST_PERIOD_S],
+                    meter_f[sensors.F_TOOTH_SPEED_RPM],
+                    meter_f[sensors.F_SEGMENT_SPEED_RPM],
+                    meter_crank_angle_deg(METER_PARAMS, meter_i),
+                )
+            )
         theta_prev = theta
     return np.array(rows), meter_f, meter_i
 
@@ -138,8 +152,20 @@ def test_meter_reads_zero_and_loses_sync_when_the_engine_stops():
     theta = 0.0
     for step in range(1, 1001):
         nxt = theta + (3.6 if step < 500 else 0.0)
-        crank_sensor_step(theta % 720, nxt % 720, step, step_s, True, *CRANK_EDGES, *CAM_EDGES, METER_PARAMS,
-                          meter_f, meter_i, index, alpha)
+        crank_sensor_step(
+            theta % 720,
+            nxt % 720,
+            step,
+            step_s,
+            True,
+            *CRANK_EDGES,
+            *CAM_EDGES,
+            METER_PARAMS,
+            meter_f,
+            meter_i,
+            index,
+            alpha,
+        )
         theta = nxt
         if step == 499:
             assert meter_f[sensors.F_SEGMENT_SPEED_RPM] == pytest.approx(600.0)

@@ -18,7 +18,7 @@ is a copy. The map and controller arithmetic are numba kernels with plain-Python
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -170,7 +170,7 @@ class PldParams:
     min_air_fuel_ratio: float = 20.0
     idle_speed_rpm: float = 600.0
     governor_kp_nm_per_rpm: float = 4.0
-    governor_ki_nm_per_rpm_s: float = 20.0
+    governor_ki_nm_per_rpm_s: float = 8.0
     governor_max_torque_nm: float = 900.0
     event_before_tdc_deg: float = 60.0
     nozzle_flow_area_mm2: float = 0.25
@@ -711,6 +711,11 @@ class Fmr:
         """One 10 ms task: pedal, cruise control, limiter, engine brake, anti-slip and PTO."""
         p = self.params
         _check_inputs(inputs, p)
+        # signal conditioning: sensor noise can read a little past the pedal's stops or below standstill
+        inputs = replace(
+            inputs, pedal=min(max(inputs.pedal, 0.0), 1.0), brake=min(max(inputs.brake, 0.0), 1.0),
+            vehicle_speed_kmh=max(inputs.vehicle_speed_kmh, 0.0),
+        )
         v = inputs.vehicle_speed_kmh
         self.vehicle_speed_kmh = v
         drag_nm = self.pedal_torque_nm(0.0, inputs.engine_speed_rpm)
@@ -843,10 +848,11 @@ class Fmr:
 
 
 def _check_inputs(inputs: FmrInputs, params: FmrParams) -> None:
+    """Refuse what no sensor could read; pedal, brake and speed may pass their ends by sensor noise."""
     ranges = {
-        "pedal": (0.0, 1.0),
-        "brake": (0.0, 1.0),
-        "vehicle_speed_kmh": (0.0, 250.0),
+        "pedal": (-0.1, 1.1),
+        "brake": (-0.1, 1.1),
+        "vehicle_speed_kmh": (-5.0, 250.0),
         "engine_speed_rpm": (0.0, 4000.0),
         "anti_slip_reduction": (0.0, 1.0),
         "pto_speed_rpm": (0.0, 4000.0),

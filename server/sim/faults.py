@@ -182,6 +182,7 @@ class FaultSchedule:
 
 
 # Check slots per sensor, in the order of the diagnosis arrays.
+# (the redundant pedal track runs at half the voltage, 0.25..2.25 V, so its healthy window is 0.1..2.4 V)
 CHECKS = ("range_low", "range_high", "rate", "frozen", "cross_check")
 
 
@@ -208,7 +209,18 @@ DEFAULT_DIAGNOSTICS: tuple[DiagnosticSpec, ...] = (
     DiagnosticSpec("fuel_temperature_degc", "P0182", "P0183", "P0181", 50.0, 40.0),
     DiagnosticSpec("coolant_temperature_degc", "P0117", "P0118", "P0116", 50.0, 80.0),
     DiagnosticSpec("pedal", "P2122", "P2123", "P2138", 20.0, 0.0, 0.08, limp_home=True),
-    DiagnosticSpec("pedal_redundant", "P2127", "P2128", "P2138", 20.0, 0.0, 0.08, limp_home=True),
+    DiagnosticSpec(
+        "pedal_redundant",
+        "P2127",
+        "P2128",
+        "P2138",
+        20.0,
+        0.0,
+        0.08,
+        limp_home=True,
+        v_min_ok=0.1,
+        v_max_ok=2.4,
+    ),
     DiagnosticSpec("vehicle_speed_kmh", "P0502", "P0503", "P0501", 100.0, 0.0, limp_home=True),
 )
 
