@@ -306,6 +306,9 @@ class _Trainer:
         z = regressors[:, premise_columns]
         self.offset = z.min(axis=0)
         self.scale = z.max(axis=0) - self.offset
+        if np.any(self.scale == 0.0):
+            constant = [int(c) for c in premise_columns[self.scale == 0.0]]
+            raise UserInputError(f"premise regressor columns {constant} are constant: nothing to partition")
         self.z = (z - self.offset) / self.scale
         x = regressors[:, consequent_columns]
         self.x_mean = x.mean(axis=0)
@@ -358,9 +361,6 @@ def fit_lolimot(
     consequent = np.asarray(consequent_columns, dtype=np.int64)
     _check_fit_inputs(regressors, target, premise, consequent, max_models, sigma_factor)
     trainer = _Trainer(regressors, target, premise, consequent, sigma_factor)
-    if np.any(trainer.scale == 0.0):
-        constant = [int(c) for c in premise[trainer.scale == 0.0]]
-        raise UserInputError(f"premise regressor columns {constant} are constant: nothing to partition")
     nz = premise.shape[0]
 
     def make_model(lower: np.ndarray, upper: np.ndarray, weights: np.ndarray) -> LolimotModel:
