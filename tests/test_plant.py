@@ -1,0 +1,164 @@
+"""The whole plant: energy balance, determinism, snapshots, convergence, reset walk, Python twin."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from server.sim import events
+from server.sim import model as md
+from server.sim import profiles
+from server.sim.runner import Plant, run_schedule
+from server.sim.trucks import DEFAULT_TRUCK, load_truck
+
+FOUR_PI = 4.0 * math.pi
+
+
+@pytest.fixture(scope="module")
+def truck():
+    return load_truck(DEFAULT_TRUCK)
+
+
+def _profile_plant(truck, name, **options):
+    profile = profiles.load_profile(name)
+    plant = Plant(truck, road=list(profile.road), **options)
+    profiles.apply_initial(profile, plant)
+    return profile, plant
+
+
+def _balance_error(before, after):
+    delta = {k: after[k] - before[k] for k in after}
+    sinks = sum(v for k, v in delta.items() if k != "engine_work_j")
+    scale = max(abs(delta["engine_work_j"]), abs(delta["kinetic_j"]))
+    return delta, abs(delta["engine_work_j"] - sinks) / scale
+
+
+@pytest.mark.parametrize("compensate", [True, False])
+@pytest.mark.parametrize("name", ["open_loop_full_load", "open_loop_coast_to_stop"])
+def test_energy_balance_closes_within_half_a_percent(truck, name, compensate):
+    profile, plant = _profile_plant(truck, name, compensate=compensate)
+    before = plant.energy_balance_j()
+    run_schedule(plant, list(profile.schedule), profile.duration_s, decimation=1000)
+    delta, error = _balance_error(before, plant.energy_balance_j())
+    assert error < 0.005
+    if name == "open_loop_coast_to_stop":
+        # every braking device took part
+        for key in ("retarder_j", "engine_brake_j", "service_brake_j", "rolling_j", "aero_j"):
+            assert delta[key] > 1e4, key
+        assert delta["potential_j"] < 0.0
+    else:
+        assert delta["engine_work_j"] > 5e6
+        assert delta["clutch_loss_j"] > 0.0 and delta["driveline_loss_j"] > 0.0
+
+
+def test_two_identical_runs_are_bit_for_bit_identical(truck):
+    results = []
+    for _ in range(2):
+        profile, plant = _profile_plant(truck, "open_loop_full_load")
+        results.append(run_schedule(plant, list(profile.schedule), 12.0, decimation=7).data)
+    assert results[0].tobytes() == results[1].tobytes()
+
+
+def test_snapshot_continue_restore_continue_is_identical(truck):
+    profile, plant = _profile_plant(truck, "open_loop_full_load")
+    run_schedule(plant, list(profile.schedule), 2.5, decimation=100)  # mid-shift, clutch slipping
+    snap = plant.snapshot()
+    first = np.zeros((3000, len(plant.signal_names)))
+    plant.advance(3000, first)
+    plant.restore(snap)
+    second = np.zeros_like(first)
+    plant.advance(3000, second)
+    assert first.tobytes() == second.tobytes()
+    assert plant.x.tobytes() == plant.snapshot().x.tobytes()
+
+
+def _final_state(truck, step_s, compensate=True):
+    profile, plant = _profile_plant(truck, "open_loop_full_load", step_s=step_s, compensate=compensate)
+    result = run_schedule(plant, list(profile.schedule), 6.0, decimation=round(0.1 / step_s))
+    final = result.final_values()
+    return np.array([final["vehicle_speed_kmh"], final["distance_m"], final["engine_speed_rpm"]])
+
+
+@pytest.mark.slow
+def test_results_converge_as_the_step_shrinks(truck):
+    steps = [2e-3, 1e-3, 500e-6, 250e-6]
+    finals = [_final_state(truck, s) for s in steps]
+    reference = _final_state(truck, 125e-6)
+    errors = [np.abs(f - reference).max() for f in finals]
+    assert errors == sorted(errors, reverse=True)
+    assert errors[-1] < 0.2 * errors[0]
+    assert abs(finals[2][0] - reference[0]) < 0.05  # km/h at the default step
+
+
+def test_uncompensated_crank_angle_walks_by_what_the_reset_integrator_predicts(truck):
+    rpm = 1234.5
+    step_s = 500e-6
+    n_steps = 4000  # 2 s, about 20 crank cycles
+    traces = {}
+    for compensate in (True, False):
+        plant = Plant(truck, step_s=step_s, compensate=compensate)
+        plant.reset(engine_speed_rpm=rpm, inputs={"engine_speed_hold_rpm": rpm, "injection_quantity_mg": 40.0})
+        out = np.zeros((n_steps, len(plant.signal_names)))
+        plant.advance(n_steps, out)
+        traces[compensate] = np.radians(out[:, plant.signal_names.index("crank_angle_deg")])
+    omega = rpm * math.pi / 30.0
+    increments = np.full(n_steps, omega * step_s)
+    predicted = events.grid_reset_integrator(increments, FOUR_PI).output[1:]
+    assert np.allclose(traces[False], predicted, atol=1e-9)
+    theory = (np.arange(1, n_steps + 1) * omega * step_s) % FOUR_PI
+    assert np.allclose(np.unwrap(traces[True], period=FOUR_PI), np.unwrap(theory, period=FOUR_PI), atol=1e-9)
+    # the walk: the conventional angle falls behind by the overshoot at every wrap, so the lag grows
+    lag = np.unwrap(traces[True] - traces[False], period=FOUR_PI)
+    wraps = np.count_nonzero(np.diff(traces[False]) < 0)
+    assert wraps >= 19
+    assert lag[-1] > lag[len(lag) // 2] > 0.0
+    assert lag[-1] / wraps == pytest.approx(omega * step_s / 2.0, rel=0.5)
+
+
+def test_advance_chunk_equals_its_python_twin(truck):
+    profile, compiled = _profile_plant(truck, "open_loop_full_load")
+    run_schedule(compiled, list(profile.schedule), 1.99, decimation=1000)  # the shift starts at 2 s
+    _, twin = _profile_plant(truck, "open_loop_full_load")
+    twin.restore(compiled.snapshot())
+    compiled.set_input("gear", 10)
+    twin.set_input("gear", 10)
+    outputs = []
+    for plant, kernel in ((compiled, md.advance_chunk), (twin, md.advance_chunk.py_func)):
+        out = np.zeros((40, len(plant.signal_names)))
+        kernel(plant.x, plant.modes, plant.z, plant.u, plant.tables, 40, plant.step_s, True, out, 0, 1,
+               np.zeros((64, 3)), False)
+        outputs.append(out)
+    assert outputs[0].tobytes() == outputs[1].tobytes()
+
+
+TWIN_SCRIPT = """
+import json, sys
+import numpy as np
+from server.sim import profiles
+from server.sim.runner import Plant, run_schedule
+from server.sim.trucks import load_truck
+profile = profiles.load_profile("open_loop_full_load")
+plant = Plant(load_truck("v8_420kw_40t"), step_s=1e-3, compensate=sys.argv[1] == "1", road=list(profile.road))
+profiles.apply_initial(profile, plant)
+schedule = [e for e in profile.schedule] + [profiles.ScheduleEntry(0.3, {"gear": 9})]
+result = run_schedule(plant, schedule, 1.5, decimation=50)
+print(json.dumps(result.data.tolist()))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("compensate", ["1", "0"])
+def test_whole_plant_equals_its_pure_python_twin(compensate):
+    """Every kernel interpreted (NUMBA_DISABLE_JIT=1) against every kernel compiled: a shift, a slipping
+    clutch that locks, the crank latches, in both modes."""
+    runs = []
+    for disable in ("0", "1"):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=disable)
+        done = subprocess.run([sys.executable, "-c", TWIN_SCRIPT, compensate], capture_output=True, text=True,
+                              env=env, timeout=600, check=True)
+        runs.append(np.array(json.loads(done.stdout)))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-9, atol=1e-9)
