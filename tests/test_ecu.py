@@ -97,10 +97,10 @@ def engine_torque_nm(pld: Pld, speed_rpm: float, cylinders_firing: int = CYLINDE
 class Loop:
     """FMR and PLD on the in-process bus at 500 us base steps, tasks every 10 ms, crank events per task."""
 
-    def __init__(self, codec, fmr_settings=None, pld_settings=None):
+    def __init__(self, codec, fmr: FmrParams | None = None, pld: PldParams | None = None):
         self.bus = InProcessBus(codec.latency_steps_by_id(STEP_S))
-        self.fmr = Fmr(fmr_params(**(fmr_settings or {})), codec, STEP_S)
-        self.pld = Pld(pld_params(**(pld_settings or {})), codec, STEP_S)
+        self.fmr = Fmr(fmr or fmr_params(), codec, STEP_S)
+        self.pld = Pld(pld or pld_params(), codec, STEP_S)
         self.step = 0
 
     def task(self, fmr_inputs: FmrInputs | None, sensors: PldSensors) -> None:
@@ -114,7 +114,7 @@ class Loop:
                     self.fmr.task(fmr_inputs)
                     self.fmr.transmit(self.step, self.bus)
                 self.pld.task(self.step, sensors)
-                for cylinder in range(CYLINDERS):
+                for cylinder in range(self.pld.params.cylinders):
                     self.pld.crank_event(cylinder)
                 self.pld.transmit(self.step, self.bus)
             self.step += 1
@@ -328,6 +328,8 @@ def test_crank_event_pulse_width_delivers_the_quantity_through_the_valve(codec):
     pld.crank_event(2)
     assert pld.pulse_width_ms[2] > warm_width
     assert pld.soi_deg[2] == pytest.approx(warm_soi + 0.05 * 50.0)
+    with pytest.raises(UserInputError, match=r"cylinder index must be within \[0, 7\]"):
+        pld.crank_event(8)
 
 
 def test_crank_event_angles_lead_each_firing_tdc():
@@ -676,3 +678,46 @@ def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
     assert (record.code, record.source) == ("P0204", "cyl4") and 2.0 < record.set_time_s < 2.2
     assert loop.fmr.mailbox.values["PLD_Diagnostics"]["latest_dtc_code"] == 0x0204
     assert loop.fmr.mailbox.values["PLD_Diagnostics"]["injector_fault_mask"] == 0b1000
+
+
+# Calibrated to a truck's engine -----------------------------------------------------------------------
+
+
+def test_pld_for_the_preset_engine_agrees_with_the_plant_full_load_quantity(codec):
+    from server.sim.ecu import firing_tdc_deg, fmr_params_for_engine, pld_params_for_engine
+    from server.sim.engine import full_load_quantity_mg
+    from server.sim.trucks import load_truck
+
+    engine = load_truck("v8_420kw_40t").engine
+    p = pld_params_for_engine(engine)
+    for n in (600.0, 1080.0, 1500.0, 1900.0):
+        full_nm = float(np.interp(n, engine.curves.speed_rpm, engine.curves.full_load_torque_nm))
+        q = inverse_torque_map(full_nm, n, p.quantity_axis_mg, p.speed_axis_rpm, p.torque_map_nm)
+        assert q == pytest.approx(full_load_quantity_mg(engine, n), rel=1e-9)
+    assert p.idle_speed_rpm == engine.idle_speed_rpm
+    assert p.displacement_m3 == pytest.approx(0.01593, rel=1e-3)
+    # firing order 1-5-7-2-6-3-4-8: cylinder 1 fires at 360 deg, cylinder 5 at 450 deg, 8 at 270 deg
+    tdc = firing_tdc_deg(engine)
+    assert (tdc[0], tdc[4], tdc[7]) == (360.0, 450.0, 270.0)
+    assert sorted(np.diff(np.sort(tdc))) == [90.0] * 7
+    fmr = Fmr(fmr_params_for_engine(engine), codec, STEP_S)
+    assert fmr.pedal_torque_nm(1.0, 1080.0) == pytest.approx(2700.0)
+
+
+def test_ecu_for_the_vecto_engine_holds_its_idle_speed(codec):
+    from server.paths import vecto_dir
+    from server.sim.ecu import fmr_params_for_engine, pld_params_for_engine
+    from server.sim.trucks import load_truck
+
+    job = vecto_dir() / "truck_40t_engineering" / "40t_Long_Haul_Truck.vecto"
+    if not job.exists():
+        pytest.skip(f"VECTO data not found at {job}")
+    engine = load_truck(job).engine
+    loop = Loop(codec, fmr_params_for_engine(engine), pld_params_for_engine(engine))
+    assert loop.pld.params.displacement_m3 == pytest.approx(0.01273, rel=1e-3)  # VECTO's 12.73 l
+    rows = run_idle(loop, 4.0, 700.0, lambda t: 0.0)
+    assert rows[-50:, 1] == pytest.approx(560.0, abs=1.0)  # VECTO's idle speed
+    full_nm = loop.fmr.pedal_torque_nm(1.0, 1000.0)
+    assert full_nm == pytest.approx(
+        float(np.interp(1000.0, engine.curves.speed_rpm, engine.curves.full_load_torque_nm))
+    )

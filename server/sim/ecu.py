@@ -26,6 +26,7 @@ from numba import njit
 from server.errors import UserInputError
 from server.sim.can_bus import CanBus, CanMailbox, TruckCan
 from server.sim.sensors import pulse_width_for_quantity_ms
+from server.sim.trucks import Engine
 
 AIR_GAS_CONSTANT_J_KG_K = 287.05
 KELVIN = 273.15
@@ -271,6 +272,52 @@ def torque_map_from_efficiency(
     return indicated + _floats(drag_torque_nm)[None, :]
 
 
+def firing_tdc_deg(engine: Engine) -> np.ndarray:
+    """Each cylinder's firing TDC in the 720 deg cycle, in the plant's convention (server.sim.engine):
+    the cylinder in firing slot k has its gas-exchange TDC at k * interval and fires 360 deg later."""
+    tdc = np.zeros(engine.cylinders)
+    for slot, cylinder in enumerate(engine.firing_order):
+        tdc[cylinder - 1] = (slot * engine.firing_interval_deg + 360.0) % 720.0
+    return tdc
+
+
+def pld_params_for_engine(engine: Engine, quantity_step_mg: float = 10.0, **settings) -> PldParams:
+    """The PLD calibrated to a truck's engine: torque map from its indicated efficiency and drag curve (the
+    plant's own mean-torque relation), its full-load curve, firing TDCs, idle speed and displacement;
+    start of injection 4..12 deg before TDC rising with speed and load, pump pressure 300..1500 bar."""
+    curves = engine.curves
+    speed = _floats(curves.speed_rpm)
+    drag = _floats(curves.drag_torque_nm)
+    full = _floats(curves.full_load_torque_nm)
+    per_mg_nm = engine.cylinders * engine.indicated_efficiency * 1e-6 * engine.fuel_lower_heating_value_j_kg
+    top_mg = 1.2 * float(np.max(full - drag)) / (per_mg_nm / (4.0 * math.pi))
+    quantity = np.arange(0.0, top_mg + quantity_step_mg, quantity_step_mg)
+    torque = torque_map_from_efficiency(
+        speed,
+        quantity,
+        engine.indicated_efficiency,
+        drag,
+        engine.cylinders,
+        engine.fuel_lower_heating_value_j_kg,
+    )
+    q, n = np.meshgrid(quantity / quantity[-1], speed / speed[-1], indexing="ij")
+    defaults = {
+        "displacement_m3": engine.displacement_l * 1e-3,
+        "idle_speed_rpm": engine.idle_speed_rpm,
+    }
+    return PldParams(
+        speed_axis_rpm=speed,
+        quantity_axis_mg=quantity,
+        torque_map_nm=torque,
+        full_load_speed_rpm=speed,
+        full_load_torque_nm=full,
+        soi_map_deg=4.0 + 4.0 * n + 4.0 * q,
+        pressure_map_bar=300.0 + 600.0 * n + 600.0 * q,
+        firing_tdc_deg=firing_tdc_deg(engine),
+        **(defaults | settings),
+    )
+
+
 # PLD state: float slots
 P_GOVERNOR_I, P_QUANTITY_MG, P_TORQUE_REQUEST_NM, P_TORQUE_NM, P_SPEED_RPM, P_SMOKE_MG, P_FULL_LOAD_MG = (
     range(7)
@@ -462,6 +509,8 @@ class Pld:
     def crank_event(self, cylinder: int) -> None:
         """At cylinder `cylinder`'s (0-based) crank event: fix its quantity, start and pulse width."""
         p = self.params
+        if not 0 <= cylinder < p.cylinders:
+            raise UserInputError(f"cylinder index must be within [0, {p.cylinders - 1}], got {cylinder}")
         pld_cylinder_event(
             cylinder,
             self.sensors.engine_speed_rpm,
@@ -641,6 +690,14 @@ class FmrParams:
         return float(self.pedal_map_nm[-1].max())
 
 
+def fmr_params_for_engine(engine: Engine, **settings) -> FmrParams:
+    """The FMR's pedal map from a truck's engine curves (drag at pedal 0, full load at pedal 1)."""
+    curves = engine.curves
+    return FmrParams.from_engine_curves(
+        curves.speed_rpm, curves.full_load_torque_nm, curves.drag_torque_nm, **settings
+    )
+
+
 @dataclass(frozen=True)
 class FmrInputs:
     """What the vehicle unit reads at a task: driver controls, vehicle speed, engine data from CAN."""
@@ -713,7 +770,9 @@ class Fmr:
         _check_inputs(inputs, p)
         # signal conditioning: sensor noise can read a little past the pedal's stops or below standstill
         inputs = replace(
-            inputs, pedal=min(max(inputs.pedal, 0.0), 1.0), brake=min(max(inputs.brake, 0.0), 1.0),
+            inputs,
+            pedal=min(max(inputs.pedal, 0.0), 1.0),
+            brake=min(max(inputs.brake, 0.0), 1.0),
             vehicle_speed_kmh=max(inputs.vehicle_speed_kmh, 0.0),
         )
         v = inputs.vehicle_speed_kmh
