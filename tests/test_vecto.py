@@ -558,3 +558,16 @@ def test_truck_show_mission(vecto: Path, capsys: pytest.CaptureFixture[str]) -> 
     engineering = str(vecto / "truck_40t_engineering" / JOB)
     assert main(["truck", "show", engineering, "--mission", "Long haul"]) == 2
     assert "a mission can only be chosen for a declaration-mode job" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("key", "value"), [("FullLoadCurve", "40t_Long_Haul_Truck.vfld"), ("MaxTorque", 1800)]
+)
+def test_per_gear_torque_limit_is_refused(vecto: Path, tmp_path: Path, key: str, value: object) -> None:
+    folder = copy_folder(vecto, "truck_40t_engineering", tmp_path)
+    gearbox_path = folder / "40t_Long_Haul_Truck.vgbx"
+    document = json.loads(gearbox_path.read_text(encoding="utf-8-sig"))
+    document["Body"]["Gears"][1][key] = value
+    gearbox_path.write_text(json.dumps(document), encoding="utf-8")
+    with pytest.raises(UserInputError, match=rf"key 'Body\.Gears\[1\]\.{key}' limits the gear's torque"):
+        read_job(folder / JOB)

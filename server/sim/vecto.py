@@ -44,6 +44,7 @@ from server.sim.trucks import AccelerationLimits as TruckAccelerationLimits
 from server.sim.trucks import FuelMap as TruckFuelMap
 from server.sim.trucks import ShiftPolygon as TruckShiftPolygon
 from server.sim.vecto_formats import (
+    NO_FILE,
     AccelerationLimits,
     FuelMap,
     FullLoadCurve,
@@ -470,6 +471,12 @@ def _read_gear(
         efficiency = gear.number("Efficiency", 0.5, 1.0)
     else:
         raise UserInputError(f"{gear.path}: key '{gear.key_name('LossMap')}' or 'Efficiency' must be given")
+    limit_key = _torque_limit_key(gear)
+    if limit_key is not None:
+        raise UserInputError(
+            f"{gear.path}: key '{gear.key_name(limit_key)}' limits the gear's torque; the bench's gearbox "
+            f"has no per-gear torque limit (use <NOFILE> or leave it empty)"
+        )
     polygon_path = _optional_file(gear, "ShiftPolygon")
     polygon = None
     if polygon_path is not None:
@@ -477,6 +484,16 @@ def _read_gear(
             polygons[polygon_path] = read_vgbs(polygon_path, gear.where("ShiftPolygon"))
         polygon = polygons[polygon_path]
     return VectoGear(ratio, loss_map, efficiency, polygon)
+
+
+def _torque_limit_key(gear: JsonFile) -> str | None:
+    """The key by which a gear limits its torque (a FullLoadCurve file, a MaxTorque value), if any."""
+    if gear.has("FullLoadCurve") and gear.file("FullLoadCurve") is not None:
+        return "FullLoadCurve"
+    max_torque = gear.body.get("MaxTorque")
+    if max_torque is not None and str(max_torque).strip() not in ("", NO_FILE):
+        return "MaxTorque"
+    return None
 
 
 def read_gearbox(path: Path, referenced_by: str) -> VectoGearbox:
