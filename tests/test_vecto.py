@@ -458,6 +458,7 @@ def test_truck_show_json_reports_the_files_values(vecto: Path, capsys: pytest.Ca
     assert summary["gearbox"]["ratios"][0] == 14.93 and summary["axle"]["ratio"] == 2.59
     assert summary["vehicle"]["total_mass_kg"] == 33900.0
     assert "declaration mode, mission Long haul" in summary["source"]
+    assert "not applied: cross-wind correction CdOfVdecl, shift polygons (none given)" in summary["source"]
 
 
 def test_truck_show_text(vecto: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -760,6 +760,12 @@ def _truck(job: VectoJob) -> Truck:
         loss_torque_nm=_values(losses.loss_torque_nm),
     )
     mode = f"declaration mode, mission {job.mission}" if job.declaration_mode else "engineering mode"
+    not_applied = []
+    if _squash(vecto_vehicle.cross_wind_correction) not in ("off", "nocorrection", ""):
+        not_applied.append(f"cross-wind correction {vecto_vehicle.cross_wind_correction}")
+    if gearbox.shift_polygon is None:
+        not_applied.append("shift polygons (none given)")
+    omitted = f"; not applied: {', '.join(not_applied)}" if not_applied else ""
     return Truck(
         name=job.path.stem,
         engine=engine,
@@ -770,7 +776,7 @@ def _truck(job: VectoJob) -> Truck:
         retarder=retarder,
         vehicle=vehicle,
         acceleration_limits=_acceleration_limits(job),
-        source=f"VECTO job {job.path} ({mode}); defaults for what VECTO omits in server/sim/vecto.py",
+        source=f"VECTO job {job.path} ({mode}){omitted}; defaults for the rest in server/sim/vecto.py",
     )
 
 
