@@ -111,7 +111,8 @@ def test_firing_order_places_each_cylinder_90_degrees_apart(truck):
 
 def test_crank_events_come_in_firing_order_once_per_cylinder_and_cycle(truck):
     plant = Plant(truck)
-    plant.reset(engine_speed_rpm=1200.0, inputs={"engine_speed_hold_rpm": 1200.0, "injection_quantity_mg": 50.0})
+    hold = {"engine_speed_hold_rpm": 1200.0, "injection_quantity_mg": 50.0}
+    plant.reset(engine_speed_rpm=1200.0, inputs=hold)
     events = plant.advance(410).crank_events  # two cycles at 1200 rpm and a little
     cylinders = [int(c) + 1 for c in events[:, 1]]
     assert len(cylinders) == 16

@@ -9,9 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from server.sim import events
+from server.sim import events, profiles
 from server.sim import model as md
-from server.sim import profiles
 from server.sim.runner import Plant, run_schedule
 from server.sim.trucks import DEFAULT_TRUCK, load_truck
 
@@ -101,7 +100,8 @@ def test_uncompensated_crank_angle_walks_by_what_the_reset_integrator_predicts(t
     traces = {}
     for compensate in (True, False):
         plant = Plant(truck, step_s=step_s, compensate=compensate)
-        plant.reset(engine_speed_rpm=rpm, inputs={"engine_speed_hold_rpm": rpm, "injection_quantity_mg": 40.0})
+        hold = {"engine_speed_hold_rpm": rpm, "injection_quantity_mg": 40.0}
+        plant.reset(engine_speed_rpm=rpm, inputs=hold)
         out = np.zeros((n_steps, len(plant.signal_names)))
         plant.advance(n_steps, out)
         traces[compensate] = np.radians(out[:, plant.signal_names.index("crank_angle_deg")])

@@ -105,5 +105,6 @@ def test_imported_vecto_truck_full_load_and_drag_equal_the_file_at_every_point()
     cylinders = engine.cylinders
     for n, m_full, m_drag in zip(speed, full, drag, strict=True):
         q_full = en.full_load_quantity_mg(engine, n)
-        assert en.mean_crank_torque_nm(engine, np.full(cylinders, q_full), n) == pytest.approx(m_full, abs=1e-6)
+        at_full = en.mean_crank_torque_nm(engine, np.full(cylinders, q_full), n)
+        assert at_full == pytest.approx(m_full, abs=1e-6)
         assert en.mean_crank_torque_nm(engine, np.zeros(cylinders), n) == pytest.approx(m_drag, abs=1e-9)

@@ -116,6 +116,18 @@ def loss_torque_nm(
 
 
 @njit(cache=True, nogil=True)
+def input_loss_torque_nm(
+    part: int, speed_rad_s: float, output_torque_nm: float, grids: np.ndarray, axes: np.ndarray
+) -> float:
+    """Loss of a part given the torque its output passes back (reflected to the input side): the maps
+    are over input torque, so the input torque is estimated as output torque plus loss (one fixed-point
+    pass; for an efficiency it gives T_in = T_out / eta to second order in 1 - eta)."""
+    first = loss_torque_nm(part, speed_rad_s, output_torque_nm, grids, axes)
+    drive = 1.0 if output_torque_nm >= 0.0 else -1.0
+    return loss_torque_nm(part, speed_rad_s, output_torque_nm + drive * first, grids, axes)
+
+
+@njit(cache=True, nogil=True)
 def retarder_torque_nm(retarder: float, output_speed_rad_s: float, dp: np.ndarray) -> float:
     """Hydraulic retarder braking torque at the gearbox output, magnitude: quadratic in speed up to
     its maximum, times the retarder input 0..1."""

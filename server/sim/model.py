@@ -211,21 +211,24 @@ def held_terms(x, modes, u, t, held):
     if gear > 0:
         wg = x[X_GEARBOX_INPUT_SPEED_RAD_S]
         gear_ratio = t.gear_ratio[gear]
-        total_ratio = gear_ratio * axle_ratio
         w_out = wg / gear_ratio
-        twist_rate = wg / total_ratio - wheel_speed
+        twist_rate = wg / (gear_ratio * axle_ratio) - wheel_speed
         k = dp[dt.DP_SHAFT_STIFFNESS_NM_RAD]
         shaft = k * x[X_SHAFT_TWIST_RAD] + dp[dt.DP_SHAFT_DAMPING_NMS_RAD] * twist_rate
-        held[H_GEAR_LOSS_NM] = dt.loss_torque_nm(gear, wg, shaft / total_ratio, t.loss_grids, t.loss_axes)
-        held[H_AXLE_LOSS_NM] = dt.loss_torque_nm(0, w_out, shaft / axle_ratio, t.loss_grids, t.loss_axes)
     else:
         w_out = wheel_speed * axle_ratio
-        held[H_GEAR_LOSS_NM] = 0.0
-        held[H_AXLE_LOSS_NM] = dt.loss_torque_nm(0, w_out, 0.0, t.loss_grids, t.loss_axes)
+        shaft = 0.0
     w_ret = abs(w_out) * dp[dt.DP_RETARDER_RATIO]
     drag = en.interp1(w_ret, t.retarder_loss_speed_rad_s, t.retarder_loss_torque_nm)
-    drag *= dp[dt.DP_RETARDER_RATIO]
-    held[H_RETARDER_NM] = dt.retarder_torque_nm(u[U_RETARDER], abs(w_out), dp) + drag
+    retarder = dt.retarder_torque_nm(u[U_RETARDER], abs(w_out), dp) + drag * dp[dt.DP_RETARDER_RATIO]
+    held[H_RETARDER_NM] = retarder
+    axle_loss = dt.input_loss_torque_nm(0, w_out, shaft / axle_ratio, t.loss_grids, t.loss_axes)
+    held[H_AXLE_LOSS_NM] = axle_loss
+    if gear > 0:
+        back = shaft / axle_ratio + (axle_loss + retarder) * dt.saturation(w_out)
+        held[H_GEAR_LOSS_NM] = dt.input_loss_torque_nm(gear, wg, back / gear_ratio, t.loss_grids, t.loss_axes)
+    else:
+        held[H_GEAR_LOSS_NM] = 0.0
 
 
 @njit(cache=True, nogil=True)
