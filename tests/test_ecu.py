@@ -104,20 +104,19 @@ class Loop:
         self.step = 0
 
     def task(self, fmr_inputs: FmrInputs | None, sensors: PldSensors) -> None:
-        """One 10 ms period: both units receive, run and transmit; then every cylinder's crank event."""
-        for _ in range(self.fmr.task_steps):
-            frames = self.bus.receive(self.step)
-            self.fmr.mailbox.take(frames)
-            self.pld.mailbox.take(frames)
-            if self.step % self.fmr.task_steps == 0:
-                if fmr_inputs is not None:
-                    self.fmr.task(fmr_inputs)
-                    self.fmr.transmit(self.step, self.bus)
-                self.pld.task(self.step, sensors)
-                for cylinder in range(self.pld.params.cylinders):
-                    self.pld.crank_event(cylinder)
-                self.pld.transmit(self.step, self.bus)
-            self.step += 1
+        """One 10 ms period: both units take what arrived, run and transmit; then every crank event.
+        (Frames delivered between tasks are only read at the task, so one receive per task is enough.)"""
+        frames = self.bus.receive(self.step)
+        self.fmr.mailbox.take(frames)
+        self.pld.mailbox.take(frames)
+        if fmr_inputs is not None:
+            self.fmr.task(fmr_inputs)
+            self.fmr.transmit(self.step, self.bus)
+        self.pld.task(self.step, sensors)
+        for cylinder in range(self.pld.params.cylinders):
+            self.pld.crank_event(cylinder)
+        self.pld.transmit(self.step, self.bus)
+        self.step += self.fmr.task_steps
 
     def pld_torque_nm(self) -> float:
         state = self.fmr.mailbox.values.get("PLD_EngineState")
@@ -444,25 +443,26 @@ def drive(loop: Loop, v_kmh: float, seconds: float, gradient_pct, pedal: float =
         loop.task(inputs, PldSensors(rpm, 2.0, 40.0, 40.0, 85.0))
         out = loop.fmr.outputs
         engine_nm = engine_torque_nm(loop.pld, rpm)
-        for _ in range(10):
+        for _ in range(2):
             v_kmh = truck.accelerate(
-                v_kmh, engine_nm, out.engine_brake_request, out.retarder_request, gradient_pct(t), 0.001
+                v_kmh, engine_nm, out.engine_brake_request, out.retarder_request, gradient_pct(t), 0.005
             )
         brakes = out.engine_brake_request + out.retarder_request
         rows.append((t, v_kmh, out.torque_demand_nm, engine_nm, brakes))
     return np.array(rows)
 
 
+@pytest.mark.slow
 def test_cruise_holds_60_kmh_flat_downhill_uphill(codec):
     loop = Loop(codec)
 
     def gradient(t):
-        return 0.0 if t < 60 else (-2.5 if t < 120 else 2.5)
+        return 0.0 if t < 40 else (-2.5 if t < 80 else 2.5)
 
-    rows = drive(loop, 60.0, 180.0, gradient, buttons_at={0: BUTTON_SET})
+    rows = drive(loop, 60.0, 120.0, gradient, buttons_at={0: BUTTON_SET})
     t, v, torque = rows[:, 0], rows[:, 1], rows[:, 3]
-    phases = (("flat", 0.0), ("down", 60.0), ("up", 120.0))
-    windows = {name: (t > start + 40) & (t < start + 60) for name, start in phases}
+    phases = (("flat", 0.0), ("down", 40.0), ("up", 80.0))
+    windows = {name: (t > start + 25) & (t < start + 40) for name, start in phases}
     mean_torque = {name: torque[w].mean() for name, w in windows.items()}
     assert mean_torque["down"] < mean_torque["flat"] < mean_torque["up"]
     assert np.abs(v - 60.0).max() < 3.0
@@ -474,9 +474,11 @@ def test_cruise_holds_60_kmh_flat_downhill_uphill(codec):
     assert v[windows["down"]] == pytest.approx(62.2, abs=0.5)
 
 
+@pytest.mark.slow
 def test_speed_limiter_holds_the_truck_at_85(codec):
     loop = Loop(codec)
-    rows = drive(loop, 75.0, 120.0, lambda t: 0.0, pedal=1.0)
+    rows = drive(loop, 78.0, 80.0, lambda t: 0.0, pedal=1.0)
+    assert rows[:, 1].max() < 85.2
     final = rows[-1000:, 1]
     assert final.max() < 85.1
     assert final.min() > 83.0

@@ -59,13 +59,15 @@ class TruckCan:
     def __init__(self, dbc_path: Path = DBC_PATH) -> None:
         self.database = cantools.database.load_file(str(dbc_path))
         self._by_name = {message.name: message for message in self.database.messages}
+        self._signals = {m.name: tuple(signal.name for signal in m.signals) for m in self.database.messages}
 
     @property
     def message_names(self) -> tuple[str, ...]:
         return tuple(self._by_name)
 
     def signal_names(self, message_name: str) -> tuple[str, ...]:
-        return tuple(signal.name for signal in self._message(message_name).signals)
+        self._message(message_name)
+        return self._signals[message_name]
 
     def frame_id(self, message_name: str) -> int:
         return self._message(message_name).frame_id
@@ -73,12 +75,13 @@ class TruckCan:
     def encode(self, message_name: str, values: Mapping[str, float]) -> bytes:
         """Pack physical values (every signal of the message, within its DBC range) into the frame's bytes."""
         message = self._message(message_name)
-        missing = [name for name in self.signal_names(message_name) if name not in values]
-        unknown = [name for name in values if name not in self.signal_names(message_name)]
-        if missing or unknown:
+        expected = self._signals[message_name]
+        if len(values) != len(expected) or not all(name in values for name in expected):
+            missing = [name for name in expected if name not in values]
+            unknown = [name for name in values if name not in expected]
             raise UserInputError(
                 f"CAN message {message_name}: missing signals {missing}, unknown signals {unknown}; "
-                f"expected exactly {list(self.signal_names(message_name))}"
+                f"expected exactly {list(expected)}"
             )
         try:
             physical = {name: float(value) for name, value in values.items()}

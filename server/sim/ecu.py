@@ -427,6 +427,11 @@ class PldSensors:
     fuel_temperature_degc: float
     coolant_temperature_degc: float
 
+    def __post_init__(self) -> None:
+        # plain floats, so the kernels see one argument type whatever the caller passes
+        for name in self.__dataclass_fields__:
+            object.__setattr__(self, name, float(getattr(self, name)))
+
 
 class Pld:
     """Injection unit: 10 ms task on the FMR's latest frames and its sensors, and the crank events."""
