@@ -148,6 +148,20 @@ def test_mdf4_recording_with_pulse_width_is_read(tmp_path):
     np.testing.assert_allclose(data.charge_air_pressure_bar, rows[:, 3], atol=1e-9)
 
 
+def test_file_that_is_no_mdf4_recording_is_refused(tmp_path):
+    path = tmp_path / "broken.mf4"
+    path.write_bytes(b"not an MDF file at all")
+    with pytest.raises(UserInputError, match="broken.mf4"):
+        load_recording(path, 0.2)
+
+
+def test_physical_data_are_reproducible_bit_for_bit():
+    first = physical_validation_data(PARAMS, 0.2, duration_s=60.0)
+    second = physical_validation_data(PARAMS, 0.2, duration_s=60.0)
+    assert np.array_equal(first.charge_air_pressure_bar, second.charge_air_pressure_bar)
+    assert np.array_equal(first.input_values, second.input_values)
+
+
 def good_data(samples: int = 400) -> TurboData:
     rng = np.random.default_rng(0)
     return TurboData("injection_quantity_mg", rng.uniform(0, 200, samples), rng.uniform(600, 2000, samples),

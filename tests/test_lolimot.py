@@ -58,6 +58,17 @@ def test_recovers_a_piecewise_linear_function_and_splits_at_its_kink():
     assert np.sqrt(np.mean(error**2)) < 0.02  # output range about 5
     away_from_kink = np.abs(x_test[:, 0]) > 0.2
     assert np.abs(error[away_from_kink]).max() < 0.03
+    compiled = [lolimot.lolimot_evaluate(model.compile(), row) for row in x_test[:100]]
+    np.testing.assert_allclose(compiled, model.predict(x_test[:100]), rtol=1e-12)
+
+
+def test_training_is_deterministic():
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-1.0, 1.0, (800, 2))
+    y = kinked(x)
+    first, second = (fit_lolimot(x, y, premise_columns=[0, 1], consequent_columns=[0, 1], max_models=5)
+                     for _ in range(2))
+    assert np.array_equal(first.model.compile(), second.model.compile())
 
 
 def test_recovers_a_nonlinear_second_order_system(hammerstein_fit):

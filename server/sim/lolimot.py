@@ -400,7 +400,8 @@ def _validate(validation: Callable[[LolimotModel], float] | None, model: Lolimot
 
 
 def _best_split(trainer: _Trainer, lower: np.ndarray, upper: np.ndarray, phi: np.ndarray,
-                weights: np.ndarray, sse: float):
+                weights: np.ndarray, sse: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None:
     """Split the worst local model that can be improved; None when no split lowers the training error."""
     residual = trainer.y - np.sum(phi * (trainer.x_design @ weights.T), axis=1)
     local_loss = phi.T @ (residual * residual)

@@ -217,7 +217,7 @@ def identify_turbo(train: TurboData, validation: TurboData, max_models: int = 40
     for name, data in (("training", train), ("validation", validation)):
         check_turbo_data(data, name)
     if not 1 <= max_models <= 50:
-        raise UserInputError(f"--max-models must be within [1, 50], got {max_models}")
+        raise UserInputError(f"max_models (--max-models) must be within [1, 50], got {max_models}")
     started = time.perf_counter()
     regressors, target = TURBO_NARX.regressors(train.inputs(), train.charge_air_pressure_bar)
     lag = TURBO_NARX.max_lag
