@@ -15,7 +15,7 @@ def mid_range_values(codec: TruckCan, message_name: str) -> dict[str, float]:
     message = codec.database.get_message_by_name(message_name)
     values = {}
     for signal in message.signals:
-        raw = (2 ** signal.length - 1) // 3
+        raw = (2**signal.length - 1) // 3
         values[signal.name] = raw * signal.scale + signal.offset
     return values
 
@@ -28,10 +28,22 @@ def codec() -> TruckCan:
 def test_the_dbc_holds_both_directions(codec):
     fmr_signals = {s for m in codec.message_names if m.startswith("FMR_") for s in codec.signal_names(m)}
     pld_signals = {s for m in codec.message_names if m.startswith("PLD_") for s in codec.signal_names(m)}
-    assert {"torque_demand_nm", "engine_speed_reference_rpm", "engine_brake_request",
-            "torque_reduction_request", "cruise_state", "speed_limit_kmh"} <= fmr_signals
-    assert {"engine_speed_rpm", "engine_torque_nm", "charge_air_pressure_bar", "fuel_temperature_degc",
-            "injection_quantity_mg", "latest_dtc_code"} <= pld_signals
+    assert {
+        "torque_demand_nm",
+        "engine_speed_reference_rpm",
+        "engine_brake_request",
+        "torque_reduction_request",
+        "cruise_state",
+        "speed_limit_kmh",
+    } <= fmr_signals
+    assert {
+        "engine_speed_rpm",
+        "engine_torque_nm",
+        "charge_air_pressure_bar",
+        "fuel_temperature_degc",
+        "injection_quantity_mg",
+        "latest_dtc_code",
+    } <= pld_signals
 
 
 def test_every_message_round_trips(codec):
@@ -148,3 +160,8 @@ def test_bad_bus_names_are_user_errors(codec):
         open_bus("carrier-pigeon", STEP_S, codec)
     with pytest.raises(UserInputError, match="interface"):
         PythonCanBus("pcan", "x", STEP_S, codec.latency_steps_by_id(STEP_S))
+
+
+def test_a_socketcan_channel_that_cannot_open_is_one_user_error(codec):
+    with pytest.raises(UserInputError, match="cannot open CAN socketcan channel 'hilbench-none'"):
+        open_bus("socketcan:hilbench-none", STEP_S, codec)

@@ -635,6 +635,7 @@ def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
             )
             engine_state = loop.fmr.mailbox.values.get("PLD_EngineState", {})
             loop.fmr.task(FmrInputs(used[4], 0.0, used[6], engine_state.get("engine_speed_rpm", 0.0)))
+            loop.fmr.set_diagnostics(0, 0, diagnostics.limp_home)
             loop.fmr.transmit(n, loop.bus)
             measured_rpm = meter_f[s.F_SEGMENT_SPEED_RPM]
             pld.task(n, PldSensors(measured_rpm, used[0], used[1], used[2], used[3]), diagnostics.limp_home)
@@ -680,6 +681,11 @@ def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
     assert (record.code, record.source) == ("P0204", "cyl4") and 2.0 < record.set_time_s < 2.2
     assert loop.fmr.mailbox.values["PLD_Diagnostics"]["latest_dtc_code"] == 0x0204
     assert loop.fmr.mailbox.values["PLD_Diagnostics"]["injector_fault_mask"] == 0b1000
+    assert pld.mailbox.values["FMR_Diagnostics"] == {
+        "active_dtc_count": 0,
+        "latest_dtc_code": 0,
+        "limp_home": 0,
+    }
 
 
 # Calibrated to a truck's engine -----------------------------------------------------------------------

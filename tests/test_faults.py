@@ -273,3 +273,32 @@ def test_healthy_sensors_at_their_range_ends_set_no_dtc(pedal):
     bench.physical[bench.names.index("pedal_redundant")] = pedal
     bench.run(5.0)
     assert bench.diagnostics.records == []
+
+
+def test_relay_and_diagnosis_snapshots_restore_the_same_future():
+    bench = Bench()
+    bench.run(1.0)
+    bench.relays.switch_sensor("charge_air_pressure_bar", SensorFault.SHORT_TO_GROUND)
+    bench.run(0.03)  # pending, not yet confirmed
+    saved = (
+        bench.relays.snapshot(),
+        bench.diagnostics.snapshot(),
+        bench.sensors.rng_state.copy(),
+        bench.step,
+    )
+    bench.run(0.5)
+    first = (
+        list(bench.used[-50:]),
+        [(r.code, r.set_time_s, r.clear_time_s) for r in bench.diagnostics.records],
+    )
+    bench.relays.restore(saved[0])
+    bench.diagnostics.restore(saved[1])
+    bench.sensors.rng_state[:] = saved[2]
+    bench.step = saved[3]
+    bench.run(0.5)
+    again = (
+        list(bench.used[-50:]),
+        [(r.code, r.set_time_s, r.clear_time_s) for r in bench.diagnostics.records],
+    )
+    np.testing.assert_array_equal(np.array(first[0]), np.array(again[0]))
+    assert first[1] == again[1] and len(first[1]) == 1

@@ -276,6 +276,14 @@ class CanMailbox:
             self.values[name] = values
             self.arrived_step[name] = frame.deliver_step
 
+    def snapshot(self) -> tuple[dict[str, dict[str, float]], dict[str, int]]:
+        return {name: dict(values) for name, values in self.values.items()}, dict(self.arrived_step)
+
+    def restore(self, snapshot: tuple[dict[str, dict[str, float]], dict[str, int]]) -> None:
+        values, arrived = snapshot
+        self.values = {name: dict(v) for name, v in values.items()}
+        self.arrived_step = dict(arrived)
+
     def age_steps(self, message_name: str, step: int) -> int | None:
         """Steps since the message last arrived, None if it never did."""
         arrived = self.arrived_step.get(message_name)

@@ -472,10 +472,6 @@ class Pld:
             "injector_fault_mask": 0.0,
         }
 
-    def receive(self, step: int, bus: CanBus) -> None:
-        """Take the frames that arrived by `step` (the FMR's requests)."""
-        self.mailbox.take(bus.receive(step))
-
     def task(self, step: int, sensors: PldSensors, limp_home: bool = False) -> float:
         """Every 10 ms: governor, torque -> quantity with full-load and smoke limits; returns mg/cylinder."""
         request = self.mailbox.values.get("FMR_EngineRequest")
@@ -574,8 +570,8 @@ class Pld:
         if self.timing["PLD_EngineState"].due(step):
             i[P_COUNTER] += 1
 
-    def snapshot(self) -> tuple:
-        arrays = (
+    def _state_arrays(self) -> tuple[np.ndarray, ...]:
+        return (
             self.state_f,
             self.state_i,
             self.quantity_mg,
@@ -583,26 +579,18 @@ class Pld:
             self.pressure_bar,
             self.pulse_width_ms,
         )
-        mailbox = ({k: dict(v) for k, v in self.mailbox.values.items()}, dict(self.mailbox.arrived_step))
-        return tuple(a.copy() for a in arrays), mailbox, self.sensors, dict(self.diagnostics_frame)
+
+    def snapshot(self) -> tuple:
+        """A copy of everything the PLD changes; `restore` puts it back."""
+        arrays = tuple(a.copy() for a in self._state_arrays())
+        return arrays, self.mailbox.snapshot(), self.sensors, dict(self.diagnostics_frame)
 
     def restore(self, snapshot: tuple) -> None:
-        arrays, (values, arrived), self.sensors, self.diagnostics_frame = snapshot
-        for target, source in zip(
-            (
-                self.state_f,
-                self.state_i,
-                self.quantity_mg,
-                self.soi_deg,
-                self.pressure_bar,
-                self.pulse_width_ms,
-            ),
-            arrays,
-            strict=True,
-        ):
+        arrays, mailbox, self.sensors, diagnostics = snapshot
+        for target, source in zip(self._state_arrays(), arrays, strict=True):
             target[...] = source
-        self.mailbox.values = {k: dict(v) for k, v in values.items()}
-        self.mailbox.arrived_step = dict(arrived)
+        self.mailbox.restore(mailbox)
+        self.diagnostics_frame = dict(diagnostics)
 
 
 def task_steps(task_s: float, step_s: float, name: str) -> int:
@@ -759,9 +747,6 @@ class Fmr:
         self.vehicle_speed_kmh = 0.0
         self.diagnostics_frame = {"active_dtc_count": 0.0, "latest_dtc_code": 0.0, "limp_home": 0.0}
 
-    def receive(self, step: int, bus: CanBus) -> None:
-        self.mailbox.take(bus.receive(step))
-
     def pedal_torque_nm(self, pedal: float, engine_speed_rpm: float) -> float:
         """The accelerator pedal map."""
         p = self.params
@@ -892,22 +877,21 @@ class Fmr:
             self.state_i[F_COUNTER] += 1
 
     def snapshot(self) -> tuple:
-        mailbox = ({k: dict(v) for k, v in self.mailbox.values.items()}, dict(self.mailbox.arrived_step))
+        """A copy of everything the FMR changes; `restore` puts it back."""
         return (
             self.state_f.copy(),
             self.state_i.copy(),
             self.outputs,
-            mailbox,
+            self.mailbox.snapshot(),
             self.vehicle_speed_kmh,
             dict(self.diagnostics_frame),
         )
 
     def restore(self, snapshot: tuple) -> None:
-        state_f, state_i, self.outputs, (values, arrived), self.vehicle_speed_kmh, diagnostics = snapshot
+        state_f, state_i, self.outputs, mailbox, self.vehicle_speed_kmh, diagnostics = snapshot
         self.state_f[...] = state_f
         self.state_i[...] = state_i
-        self.mailbox.values = {k: dict(v) for k, v in values.items()}
-        self.mailbox.arrived_step = dict(arrived)
+        self.mailbox.restore(mailbox)
         self.diagnostics_frame = dict(diagnostics)
 
 

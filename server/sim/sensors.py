@@ -272,12 +272,6 @@ def meter_crank_angle_deg(params: np.ndarray, meter_i: np.ndarray) -> float:
     return meter_i[I_REVOLUTION] * CRANK_PERIOD_DEG + meter_i[I_TOOTH] * pitch_deg + pitch_deg / 2.0
 
 
-def cam_level_at(theta_deg: float, angle_deg: np.ndarray, level: np.ndarray) -> int:
-    """The cam (or any table) signal level at a crank angle, from its table over 720 deg."""
-    index = int(np.searchsorted(angle_deg, theta_deg % CAM_PERIOD_DEG, side="right")) - 1
-    return int(level[index])
-
-
 # Analog sensors -------------------------------------------------------------------------------------
 
 
