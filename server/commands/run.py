@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
     profile = profiles.load_profile(args.profile)
     truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
     plant = Plant(truck, step_s=args.step, compensate=not args.no_compensation, road=list(profile.road))
-    profiles.apply_initial(profile, plant)
     profiles.check_schedule(profile, plant)
+    profiles.apply_initial(profile, plant)
     duration = args.duration if args.duration is not None else profile.duration_s
     result = run_schedule(plant, list(profile.schedule), duration, args.decimate)
     if args.out is not None:
