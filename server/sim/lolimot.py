@@ -320,7 +320,7 @@ class _Trainer:
         self.min_samples = 2 * self.x_design.shape[1]
 
     def fit(self, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Standardized weights, residuals and sum of squared errors for a set of boxes."""
+        """Standardized local weights, validities and sum of squared errors for a set of boxes."""
         phi = _normalized_validity(self.z, 0.5 * (lower + upper), self.sigma_factor * (upper - lower))
         weights = _weighted_least_squares(self.x_design, self.y, phi)
         residual = self.y - np.sum(phi * (self.x_design @ weights.T), axis=1)

@@ -3,10 +3,12 @@
     p2(k) = f(u(k), u(k-1), n(k), n(k-1), p2(k-1), p2(k-2))
 
 u the injection quantity (or pulse width), n the engine speed, p2 the charge-air pressure, sampled at
-0.2 s by default. u(k) and n(k) are the inputs over the sample interval that ends at t_k, p2(k) the
-pressure at t_k. Training data come from an APRBS excitation of the physical model over its whole
-input space, validation from a separate urban-traffic-like sequence simulated in parallel mode; or both
-from a recording (CSV or MDF4), the first 70 % for training and the rest for validation.
+0.2 s by default. u(k) is the mean input over the sample interval that ends at t_k (the exhaust energy
+that drives the turbine accumulates over it), n(k) the engine speed at t_k (the cylinders' air flow
+pulls on the manifold at once), p2(k) the pressure at t_k. Training data come from an APRBS
+excitation of the physical model over its whole input space, validation from a separate
+urban-traffic-like sequence simulated in parallel mode; or both from a recording (CSV or MDF4),
+the first 70 % for training and the rest for validation.
 """
 
 from __future__ import annotations
@@ -55,7 +57,9 @@ class TurboData:
         return np.column_stack([self.input_values, self.engine_speed_rpm])
 
     def split(self, fraction: float) -> tuple[TurboData, TurboData]:
+        """The first `fraction` of the samples and the rest."""
         cut = int(round(fraction * self.input_values.size))
+
         def part(s: slice) -> TurboData:
             return TurboData(self.input_name, self.input_values[s], self.engine_speed_rpm[s],
                              self.charge_air_pressure_bar[s], self.sample_s)
@@ -135,8 +139,8 @@ def _substeps(sample_s: float) -> int:
 
 def sample_physical(params: TurboParams, quantity_fine: np.ndarray, speed_fine: np.ndarray, sample_s: float
                     ) -> TurboData:
-    """Run the physical model on a fine grid (sample_s / substeps) and sample it: interval-mean inputs,
-    end-of-interval pressure."""
+    """Run the physical model on a fine grid (sample_s / substeps) and sample it: interval-mean quantity,
+    end-of-interval speed and pressure."""
     substeps = _substeps(sample_s)
     samples = quantity_fine.size // substeps
     quantity_fine = quantity_fine[: samples * substeps]
@@ -153,8 +157,8 @@ def sample_physical(params: TurboParams, quantity_fine: np.ndarray, speed_fine: 
 
 def physical_training_data(params: TurboParams, sample_s: float, duration_s: float = 1800.0, seed: int = 1
                            ) -> TurboData:
-    """APRBS over the whole input space (quantity 0-250 mg, speed 600-2000 rpm), holds 0.4-4 s; the
-    speed moves between its levels at up to 1000 rpm/s."""
+    """APRBS over the whole input space: speed 600-2000 rpm, moving between its levels at up to
+    1000 rpm/s, and quantity from zero to the full-load quantity at that speed; holds 0.4-4 s."""
     rng = np.random.default_rng(seed)
     substeps = _substeps(sample_s)
     samples = int(round(duration_s / sample_s))
