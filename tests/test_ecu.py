@@ -729,3 +729,26 @@ def test_ecu_for_the_vecto_engine_holds_its_idle_speed(codec):
     assert full_nm == pytest.approx(
         float(np.interp(1000.0, engine.curves.speed_rpm, engine.curves.full_load_torque_nm))
     )
+
+
+def test_map_and_controller_kernels_equal_their_python_twins():
+    from server.sim.ecu import axis_position, interp1
+
+    p = pld_params()
+    stream = np.random.default_rng(4)
+    for x, y in zip(stream.uniform(-50, 350, 200), stream.uniform(300, 2600, 200), strict=True):
+        assert axis_position(y, p.speed_axis_rpm) == axis_position.py_func(y, p.speed_axis_rpm)
+        assert interp1(y, p.full_load_speed_rpm, p.full_load_torque_nm) == interp1.py_func(
+            y, p.full_load_speed_rpm, p.full_load_torque_nm
+        )
+        args = (x, y, p.quantity_axis_mg, p.speed_axis_rpm, p.torque_map_nm)
+        assert interp2(*args) == interp2.py_func(*args)
+        smoke = (x / 100.0, 40.0, 0.002, 0.9, 20.0)
+        assert smoke_limit_quantity_mg(*smoke) == smoke_limit_quantity_mg.py_func(*smoke)
+    integrators = np.zeros(1), np.zeros(1)
+    for k in range(300):
+        speed = 600.0 + 150.0 * math.sin(k / 20.0)
+        available = 300.0 if k % 3 else 2000.0
+        a = governor_step(600.0, speed, integrators[0], 4.0, 8.0, 900.0, 0.01, available)
+        b = governor_step.py_func(600.0, speed, integrators[1], 4.0, 8.0, 900.0, 0.01, available)
+        assert a == b and integrators[0][0] == integrators[1][0]

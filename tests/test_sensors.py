@@ -263,3 +263,93 @@ def test_injection_valve_round_trip_and_switch_off():
     assert quantity[3] == 0.0 and current[3] == 0
     assert np.all(quantity[enabled == 1] == pytest.approx(injected_quantity_mg(1.0, 800.0, *hydraulics)))
     assert math.isclose(current.sum(), 7)
+
+
+def test_chunk_feed_equals_step_by_step():
+    step_s = 500e-6
+    theta = np.array([crank_angle_deg(k * step_s, 700.0, 900.0) for k in range(2001)])
+    results = []
+    for chunked in (False, True):
+        meter_f, meter_i = new_meter_state()
+        index = np.zeros(MAX_EDGES_PER_STEP, dtype=np.int64)
+        alpha = np.zeros(MAX_EDGES_PER_STEP)
+        if chunked:
+            for start in range(0, 2000, 20):  # 10 ms chunks
+                sensors.crank_sensor_chunk(
+                    theta[start : start + 21],
+                    start + 1,
+                    step_s,
+                    True,
+                    *CRANK_EDGES,
+                    *CAM_EDGES,
+                    METER_PARAMS,
+                    meter_f,
+                    meter_i,
+                    index,
+                    alpha,
+                )
+        else:
+            for step in range(1, 2001):
+                crank_sensor_step(
+                    theta[step - 1],
+                    theta[step],
+                    step,
+                    step_s,
+                    True,
+                    *CRANK_EDGES,
+                    *CAM_EDGES,
+                    METER_PARAMS,
+                    meter_f,
+                    meter_i,
+                    index,
+                    alpha,
+                )
+        results.append((meter_f, meter_i))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    np.testing.assert_array_equal(results[0][1], results[1][1])
+    assert results[1][0][sensors.F_SEGMENT_SPEED_RPM] == pytest.approx(700.0 + 900.0 * 1.0, rel=0.01)
+
+
+def test_every_sensor_kernel_equals_its_python_twin():
+    index_a, alpha_a = np.zeros(16, dtype=np.int64), np.zeros(16)
+    index_b, alpha_b = np.zeros(16, dtype=np.int64), np.zeros(16)
+    events = np.array([3.0, 350.0, 700.0])
+    for start, end in [(0.0, 5.0), (698.0, 6.0), (349.0, 351.5), (10.0, 10.0)]:
+        for compensate in (True, False):
+            n_a = angle_events_in_step(start, end, events, 720.0, compensate, index_a, alpha_a)
+            n_b = angle_events_in_step.py_func(start, end, events, 720.0, compensate, index_b, alpha_b)
+            assert n_a == n_b
+            np.testing.assert_array_equal(index_a[:n_a], index_b[:n_b])
+            np.testing.assert_array_equal(alpha_a[:n_a], alpha_b[:n_b])
+    for edge_function in (sensors.tooth_meter_falling_edge,):
+        states = []
+        for function in (edge_function, edge_function.py_func):
+            meter_f, meter_i = new_meter_state()
+            for t_s in np.cumsum(np.tile([1e-3] * 57 + [3.1e-3], 3)):
+                function(METER_PARAMS, meter_f, meter_i, t_s)
+            states.append((meter_f, meter_i, sensors.meter_crank_angle_deg.py_func(METER_PARAMS, meter_i)))
+        np.testing.assert_array_equal(states[0][0], states[1][0])
+        np.testing.assert_array_equal(states[0][1], states[1][1])
+        assert states[0][2] == sensors.meter_crank_angle_deg(METER_PARAMS, states[0][1])
+    theta = np.array([crank_angle_deg(k * 1e-3, 800.0, 0.0) for k in range(300)])
+    chunk_states = []
+    for function in (sensors.crank_sensor_chunk, sensors.crank_sensor_chunk.py_func):
+        meter_f, meter_i = new_meter_state()
+        function(
+            theta, 1, 1e-3, True, *CRANK_EDGES, *CAM_EDGES, METER_PARAMS, meter_f, meter_i, index_a, alpha_a
+        )
+        chunk_states.append((meter_f, meter_i))
+    np.testing.assert_array_equal(chunk_states[0][0], chunk_states[1][0])
+    rng_a, rng_b = np.array([5], dtype=np.int64), np.array([5], dtype=np.int64)
+    draws_a = [sensors.next_normal(rng_a) for _ in range(100)] + [sensors.next_uniform(rng_a)]
+    draws_b = [sensors.next_normal.py_func(rng_b) for _ in range(100)] + [sensors.next_uniform.py_func(rng_b)]
+    assert draws_a == draws_b
+    for args in [(1.2, 900.0, 0.25, 0.25, 830.0), (0.1, 900.0, 0.25, 0.25, 830.0)]:
+        assert injected_quantity_mg(*args) == injected_quantity_mg.py_func(*args)
+        assert pulse_width_for_quantity_ms(*args) == pulse_width_for_quantity_ms.py_func(*args)
+    outs = [(np.zeros(8), np.zeros(8, dtype=np.int64)) for _ in range(2)]
+    enabled = np.array([1, 1, 0, 1, 1, 1, 1, 1], dtype=np.int64)
+    for function, (quantity, current) in zip((injection_valves, injection_valves.py_func), outs, strict=True):
+        function(np.linspace(0, 2, 8), np.full(8, 900.0), enabled, 0.25, 0.25, 830.0, quantity, current)
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])

@@ -264,6 +264,46 @@ def crank_sensor_step(
 
 
 @njit(cache=True, nogil=True)
+def crank_sensor_chunk(
+    theta_deg: np.ndarray,
+    first_step: int,
+    step_s: float,
+    compensate: bool,
+    crank_edge_angle_deg: np.ndarray,
+    crank_edge_level: np.ndarray,
+    cam_edge_angle_deg: np.ndarray,
+    cam_edge_level: np.ndarray,
+    params: np.ndarray,
+    meter_f: np.ndarray,
+    meter_i: np.ndarray,
+    scratch_index: np.ndarray,
+    scratch_alpha: np.ndarray,
+) -> int:
+    """`crank_sensor_step` over a chunk: theta_deg[k] is the crank angle at the end of step first_step - 1 + k
+    (theta_deg[0] at the chunk start), so a plant can record the angle per step and feed the meter after
+    the chunk. Returns the falling crank edges taken."""
+    falling = 0
+    for k in range(1, theta_deg.shape[0]):
+        falling += crank_sensor_step(
+            theta_deg[k - 1],
+            theta_deg[k],
+            first_step + k - 1,
+            step_s,
+            compensate,
+            crank_edge_angle_deg,
+            crank_edge_level,
+            cam_edge_angle_deg,
+            cam_edge_level,
+            params,
+            meter_f,
+            meter_i,
+            scratch_index,
+            scratch_alpha,
+        )
+    return falling
+
+
+@njit(cache=True, nogil=True)
 def meter_crank_angle_deg(params: np.ndarray, meter_i: np.ndarray) -> float:
     """The ECU's crank angle (0..720 deg) at the last falling edge; -1 until wheel sync and cam are seen."""
     if meter_i[I_SYNCED] == 0 or meter_i[I_CAM_SEEN] == 0:
