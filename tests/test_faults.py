@@ -302,3 +302,26 @@ def test_relay_and_diagnosis_snapshots_restore_the_same_future():
     )
     np.testing.assert_array_equal(np.array(first[0]), np.array(again[0]))
     assert first[1] == again[1] and len(first[1]) == 1
+
+
+def test_run_time_switching_by_name_is_recorded_and_checked():
+    from server.sim.faults import switch_fault
+
+    bench = Bench()
+    bench.run(0.5)
+    event = switch_fault(bench.relays, 0.5, "fuel_temperature_degc", "open_circuit")
+    assert (event.time_s, event.target, event.kind, event.active) == (
+        0.5,
+        "fuel_temperature_degc",
+        "open_circuit",
+        True,
+    )
+    bench.run(0.5)
+    assert [r.code for r in bench.diagnostics.active] == ["P0183"]  # NTC input pulled up: reads high
+    switch_fault(bench.relays, 1.0, "fuel_temperature_degc", "open_circuit", active=False)
+    bench.run(0.5)
+    assert bench.diagnostics.active == []
+    with pytest.raises(UserInputError, match="fault on pedal: kind must be one of"):
+        switch_fault(bench.relays, 1.5, "pedal", "unplugged")
+    with pytest.raises(UserInputError, match=r"cylinder must be within \[1, 8\], got cyl0"):
+        switch_fault(bench.relays, 1.5, "cyl0", "injector_off")

@@ -130,6 +130,39 @@ class FaultEvent:
     active: bool
 
 
+def check_fault(target: str, kind: str, value: float, relays: FaultRelays, where: str) -> None:
+    """Refuse a fault the relays cannot make, naming `where` it came from, the field and what is allowed."""
+    if kind == INJECTOR_OFF:
+        if not (target.startswith("cyl") and target[3:].isdigit()):
+            raise UserInputError(f"{where}: target of injector_off must be cyl1..cyl{relays.cylinders}")
+        if not 1 <= int(target[3:]) <= relays.cylinders:
+            raise UserInputError(f"{where}: cylinder must be within [1, {relays.cylinders}], got {target}")
+    elif kind in FAULT_KIND_NAMES:
+        relays.sensor_index(target)
+        if not math.isfinite(value):
+            raise UserInputError(f"{where}: value must be finite, got {value}")
+        if kind == "noise" and value <= 0.0:
+            raise UserInputError(f"{where}: noise needs value (standard deviation) > 0, got {value}")
+    else:
+        allowed = sorted([*FAULT_KIND_NAMES, INJECTOR_OFF])
+        raise UserInputError(f"{where}: kind must be one of {allowed}, got {kind!r}")
+
+
+def switch_fault(
+    relays: FaultRelays, time_s: float, target: str, kind: str, value: float = 0.0, active: bool = True
+) -> FaultEvent:
+    """Switch one fault on or off by name (a profile's schedule or a command at run time); returns the
+    switching for the recording. Switching off a sensor fault restores the healthy line."""
+    check_fault(target, kind, value, relays, f"fault on {target}")
+    if kind == INJECTOR_OFF:
+        relays.switch_injector(int(target[3:]), enabled=not active)
+    else:
+        relays.switch_sensor(
+            target, FAULT_KIND_NAMES[kind] if active else SensorFault.NONE, value if active else 0.0
+        )
+    return FaultEvent(time_s, target, kind, value, active)
+
+
 class FaultSchedule:
     """Scheduled faults turned into relay switchings at whole base steps."""
 
@@ -138,28 +171,15 @@ class FaultSchedule:
         self._switchings: list[tuple[int, int, ScheduledFault, bool]] = []
         for number, fault in enumerate(faults):
             where = f"fault {number + 1} ({fault.target})"
-            self._check(fault, relays, where)
+            check_fault(fault.target, fault.kind, fault.value, relays, where)
+            if not (math.isfinite(fault.start_s) and fault.start_s >= 0.0 and fault.end_s > fault.start_s):
+                raise UserInputError(
+                    f"{where}: need 0 <= start_s < end_s, got {fault.start_s}..{fault.end_s}"
+                )
             self._switchings.append((round(fault.start_s / step_s), number, fault, True))
             if math.isfinite(fault.end_s):
                 self._switchings.append((round(fault.end_s / step_s), number, fault, False))
         self._switchings.sort(key=lambda item: (item[0], not item[3], item[1]))
-
-    @staticmethod
-    def _check(fault: ScheduledFault, relays: FaultRelays, where: str) -> None:
-        if fault.kind == INJECTOR_OFF:
-            if not (fault.target.startswith("cyl") and fault.target[3:].isdigit()):
-                raise UserInputError(f"{where}: target of injector_off must be cyl1..cyl{relays.cylinders}")
-            if not 1 <= int(fault.target[3:]) <= relays.cylinders:
-                raise UserInputError(f"{where}: cylinder must be within [1, {relays.cylinders}]")
-        elif fault.kind in FAULT_KIND_NAMES:
-            relays.sensor_index(fault.target)
-            if fault.kind == "noise" and fault.value <= 0.0:
-                raise UserInputError(f"{where}: noise needs value (standard deviation) > 0")
-        else:
-            allowed = sorted([*FAULT_KIND_NAMES, INJECTOR_OFF])
-            raise UserInputError(f"{where}: kind must be one of {allowed}, got {fault.kind!r}")
-        if not (math.isfinite(fault.start_s) and fault.start_s >= 0.0 and fault.end_s > fault.start_s):
-            raise UserInputError(f"{where}: need 0 <= start_s < end_s, got {fault.start_s}..{fault.end_s}")
 
     def next_step(self, step: int) -> int | None:
         """The first step >= `step` at which a relay switches (a chunk of plant steps ends there)."""
@@ -168,17 +188,11 @@ class FaultSchedule:
 
     def apply(self, step: int, relays: FaultRelays) -> list[FaultEvent]:
         """Switch the relays due at `step`; returns the switchings for the recording."""
-        events = []
-        for at, _, fault, active in self._switchings:
-            if at != step:
-                continue
-            if fault.kind == INJECTOR_OFF:
-                relays.switch_injector(int(fault.target[3:]), enabled=not active)
-            else:
-                kind = FAULT_KIND_NAMES[fault.kind] if active else SensorFault.NONE
-                relays.switch_sensor(fault.target, kind, fault.value if active else 0.0)
-            events.append(FaultEvent(step * self.step_s, fault.target, fault.kind, fault.value, active))
-        return events
+        return [
+            switch_fault(relays, step * self.step_s, fault.target, fault.kind, fault.value, active)
+            for at, _, fault, active in self._switchings
+            if at == step
+        ]
 
 
 # Check slots per sensor, in the order of the diagnosis arrays.
