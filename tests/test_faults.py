@@ -11,9 +11,9 @@ from server.sim.faults import (
     ScheduledFault,
     SensorFault,
     apply_sensor_fault_v,
-    cross_check_references,
     debounce_step,
     dtc_number,
+    ecu_cross_checks,
     plausibility_step,
 )
 from server.sim.sensors import AnalogSensors
@@ -51,8 +51,7 @@ class Bench:
             self.step += 1
             relays = self.relays
             values = self.sensors.read(self.physical, relays.kind, relays.value, relays.stuck_v)
-            track_2 = values[self.names.index("pedal_redundant")]
-            reference = cross_check_references(self.names, {"charge_air_pressure_bar": 1.0, "pedal": track_2})
+            reference = ecu_cross_checks(self.names, values, ambient_pressure_bar=1.0, low_load=True)
             commanded = np.ones(CYLINDERS, dtype=np.int64)
             current = relays.injector_enabled.copy()
             used = self.diagnostics.update(
@@ -325,3 +324,13 @@ def test_run_time_switching_by_name_is_recorded_and_checked():
         switch_fault(bench.relays, 1.5, "pedal", "unplugged")
     with pytest.raises(UserInputError, match=r"cylinder must be within \[1, 8\], got cyl0"):
         switch_fault(bench.relays, 1.5, "cyl0", "injector_off")
+
+
+def test_charge_air_cross_check_only_at_low_load():
+    names = AnalogSensors().names
+    values = np.array([2.2, 35.0, 40.0, 85.0, 0.7, 0.69, 60.0])
+    under_boost = ecu_cross_checks(names, values, 1.0, low_load=False)
+    at_idle = ecu_cross_checks(names, values, 1.0, low_load=True)
+    assert np.isnan(under_boost[0]) and at_idle[0] == 1.0
+    assert under_boost[names.index("pedal")] == 0.69 == at_idle[names.index("pedal")]
+    assert np.isnan(at_idle[names.index("coolant_temperature_degc")])

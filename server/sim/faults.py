@@ -451,3 +451,16 @@ def cross_check_references(names: Sequence[str], known: Mapping[str, float]) -> 
     if unknown:
         raise UserInputError(f"cross-check references for unknown sensors {unknown}")
     return np.array([known.get(name, np.nan) for name in names])
+
+
+def ecu_cross_checks(
+    names: Sequence[str], values: np.ndarray, ambient_pressure_bar: float, low_load: bool
+) -> np.ndarray:
+    """The cross-checks an ECU has: pedal track 1 against track 2 always; charge-air pressure against the
+    ambient pressure sensor while the engine runs at low load (idle, overrun), where there is no boost."""
+    known = {}
+    if "pedal" in names and "pedal_redundant" in names:
+        known["pedal"] = float(values[list(names).index("pedal_redundant")])
+    if low_load and "charge_air_pressure_bar" in names:
+        known["charge_air_pressure_bar"] = ambient_pressure_bar
+    return cross_check_references(names, known)
