@@ -62,6 +62,20 @@ def test_recovers_a_piecewise_linear_function_and_splits_at_its_kink():
     np.testing.assert_allclose(compiled, model.predict(x_test[:100]), rtol=1e-12)
 
 
+def test_narx_regressors_follow_the_source_structure():
+    """p2(k) = f(u(k), u(k-1), n(k), n(k-1), p2(k-1), p2(k-2)): one row per k from the largest lag on."""
+    structure = NarxStructure(input_lags=((0, 1), (0, 1)), output_lags=(1, 2))
+    u = np.array([10.0, 11.0, 12.0, 13.0])
+    n = np.array([100.0, 101.0, 102.0, 103.0])
+    p2 = np.array([1.0, 1.1, 1.2, 1.3])
+    regressors, target = structure.regressors(np.column_stack([u, n]), p2)
+    np.testing.assert_array_equal(regressors, [[12.0, 11.0, 102.0, 101.0, 1.1, 1.0],
+                                               [13.0, 12.0, 103.0, 102.0, 1.2, 1.1]])
+    np.testing.assert_array_equal(target, [1.2, 1.3])
+    with pytest.raises(UserInputError, match="more than 2 samples"):
+        structure.regressors(np.column_stack([u, n])[:2], p2[:2])
+
+
 def test_training_is_deterministic():
     rng = np.random.default_rng(4)
     x = rng.uniform(-1.0, 1.0, (800, 2))
