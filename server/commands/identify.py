@@ -17,7 +17,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
         description="Without --data: train on an APRBS run of the physical turbocharger and validate in "
         "parallel mode on an urban-traffic-like run. With --data: a CSV or MDF4 recording with "
         "pulse_width_ms or injection_quantity_mg, engine_speed_rpm and charge_air_pressure_bar (optional "
-        "time_s in CSV); the first 70 %% trains, the rest validates.",
+        "time_s in CSV); the first 70 % trains, the rest validates.",
     )
     parser.add_argument("target", choices=("turbo",), help="what to identify")
     parser.add_argument("--data", metavar="RECORDING", type=Path, help="CSV or MDF4 (.mf4) recording")
