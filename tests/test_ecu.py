@@ -752,3 +752,17 @@ def test_map_and_controller_kernels_equal_their_python_twins():
         a = governor_step(600.0, speed, integrators[0], 4.0, 8.0, 900.0, 0.01, available)
         b = governor_step.py_func(600.0, speed, integrators[1], 4.0, 8.0, 900.0, 0.01, available)
         assert a == b and integrators[0][0] == integrators[1][0]
+
+
+def test_limp_home_caps_the_torque_and_cancels_cruise(codec):
+    loop = Loop(codec)
+    boosted = PldSensors(1300.0, 2.6, 40.0, 40.0, 85.0)
+    for _ in range(2):
+        loop.task(FmrInputs(1.0, 0.0, 50.0, 1300.0), boosted)
+    assert loop.pld.state_f[3] == pytest.approx(2600.0)  # full load at 1300 rpm
+    loop.pld.task(loop.step, boosted, limp_home=True)
+    assert loop.pld.state_f[3] == pytest.approx(loop.pld.params.limp_home_torque_nm)
+    fmr = Fmr(fmr_params(), codec, STEP_S)
+    cruise(fmr, BUTTON_SET)
+    out = fmr.task(FmrInputs(1.0, 0.0, 60.0, 1200.0, limp_home=True))
+    assert out.cruise_state == CRUISE_OFF and out.torque_demand_nm == fmr.params.limp_home_torque_nm
