@@ -22,8 +22,10 @@ from server.sim.ecu import (
     CRUISE_OFF,
     CRUISE_SUSPENDED,
     P_GOVERNOR_I,
+    P_QUANTITY_MG,
     P_SMOKE_LIMITED,
     P_SMOKE_MG,
+    P_TORQUE_NM,
     Fmr,
     FmrInputs,
     FmrParams,
@@ -313,7 +315,7 @@ def test_lost_fmr_frames_leave_the_engine_at_idle(codec):
 
 def test_crank_event_pulse_width_delivers_the_quantity_through_the_valve(codec):
     pld = Pld(pld_params(), codec, STEP_S)
-    pld.state_f[1] = 120.0
+    pld.state_f[P_QUANTITY_MG] = 120.0
     pld.sensors = PldSensors(1400.0, 2.0, 40.0, 40.0, 85.0)
     pld.crank_event(2)
     density = 830.0 * (1 - 0.00083 * 25.0)
@@ -648,7 +650,7 @@ def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
             )
             pld.transmit(n, loop.bus)
             tooth_rpm = meter_f[s.F_TOOTH_SPEED_RPM]
-            rows.append((n * STEP_S, speed_rad_s * RPM_PER_RAD_S, tooth_rpm, pld.state_f[1]))
+            rows.append((n * STEP_S, speed_rad_s * RPM_PER_RAD_S, tooth_rpm, pld.state_f[P_QUANTITY_MG]))
         drag = interp2(
             0.0,
             speed_rad_s * RPM_PER_RAD_S,
@@ -759,9 +761,9 @@ def test_limp_home_caps_the_torque_and_cancels_cruise(codec):
     boosted = PldSensors(1300.0, 2.6, 40.0, 40.0, 85.0)
     for _ in range(2):
         loop.task(FmrInputs(1.0, 0.0, 50.0, 1300.0), boosted)
-    assert loop.pld.state_f[3] == pytest.approx(2600.0)  # full load at 1300 rpm
+    assert loop.pld.state_f[P_TORQUE_NM] == pytest.approx(2600.0)  # full load at 1300 rpm
     loop.pld.task(loop.step, boosted, limp_home=True)
-    assert loop.pld.state_f[3] == pytest.approx(loop.pld.params.limp_home_torque_nm)
+    assert loop.pld.state_f[P_TORQUE_NM] == pytest.approx(loop.pld.params.limp_home_torque_nm)
     fmr = Fmr(fmr_params(), codec, STEP_S)
     cruise(fmr, BUTTON_SET)
     out = fmr.task(FmrInputs(1.0, 0.0, 60.0, 1200.0, limp_home=True))
