@@ -153,6 +153,13 @@ def test_mailbox_keeps_the_latest_value_and_its_age(codec):
     assert mailbox.values["PLD_EngineState"]["engine_speed_rpm"] == 600.0
     assert mailbox.age_steps("PLD_EngineState", 30) == 25
     assert mailbox.age_steps("FMR_VehicleState", 30) is None
+    fmr_side = CanMailbox(codec, listen_to=("PLD",))
+    pld_side = CanMailbox(codec, listen_to=("FMR",))
+    bus.send(40, 0x200, codec.encode("PLD_EngineState", values))
+    frames = bus.receive(50)
+    fmr_side.take(frames)
+    pld_side.take(frames)
+    assert list(fmr_side.values) == ["PLD_EngineState"] and pld_side.values == {}
 
 
 def test_bad_bus_names_are_user_errors(codec):

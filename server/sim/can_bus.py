@@ -263,15 +263,26 @@ def open_bus(name: str, step_s: float, codec: TruckCan) -> CanBus:
 
 
 class CanMailbox:
-    """A receiver's latest decoded value of each message and the step it arrived (for timeout checks)."""
+    """A receiver's latest decoded value of each message and the step it arrived (for timeout checks).
 
-    def __init__(self, codec: TruckCan) -> None:
+    `listen_to` names the sending nodes whose frames it takes (an acceptance filter, as a CAN controller
+    has); None takes every frame in the DBC.
+    """
+
+    def __init__(self, codec: TruckCan, listen_to: tuple[str, ...] | None = None) -> None:
         self.codec = codec
+        self.accepted_ids = frozenset(
+            message.frame_id
+            for message in codec.database.messages
+            if listen_to is None or message.senders[0] in listen_to
+        )
         self.values: dict[str, dict[str, float]] = {}
         self.arrived_step: dict[str, int] = {}
 
     def take(self, frames: list[CanFrame]) -> None:
         for frame in frames:
+            if frame.frame_id not in self.accepted_ids:
+                continue
             name, values = self.codec.decode(frame.frame_id, frame.data)
             self.values[name] = values
             self.arrived_step[name] = frame.deliver_step

@@ -442,7 +442,7 @@ class Pld:
         self.step_s = step_s
         self.task_steps = task_steps(params.task_s, step_s, "PldParams.task_s")
         self.timing = {name: t for name, t in codec.timing(step_s).items() if t.sender == "PLD"}
-        self.mailbox = CanMailbox(codec)
+        self.mailbox = CanMailbox(codec, listen_to=("FMR",))
         self.scalars = np.array(
             [
                 params.idle_speed_rpm,
@@ -740,7 +740,7 @@ class Fmr:
         self.step_s = step_s
         self.task_steps = task_steps(params.task_s, step_s, "FmrParams.task_s")
         self.timing = {name: t for name, t in codec.timing(step_s).items() if t.sender == "FMR"}
-        self.mailbox = CanMailbox(codec)
+        self.mailbox = CanMailbox(codec, listen_to=("PLD",))
         self.state_f = np.zeros(FMR_FLOATS)
         self.state_i = np.zeros(FMR_INTS, dtype=np.int64)
         self.outputs: FmrOutputs | None = None
