@@ -11,6 +11,7 @@ an efficiency gets the exact map (1 - eta) |T|. Losses oppose rotation through a
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -57,6 +58,7 @@ def gear_ratios(truck: Truck) -> np.ndarray:
     return np.array([0.0] + [g.ratio for g in truck.gearbox.gears])
 
 
+@functools.lru_cache(maxsize=64)
 def _grid_from_loss_map(loss_map: LossMap) -> tuple[np.ndarray, np.ndarray]:
     speed_rad_s = np.asarray(loss_map.input_speed_rpm) * math.pi / 30.0
     return resample_scattered(speed_rad_s, np.asarray(loss_map.input_torque_nm),
@@ -78,13 +80,13 @@ def loss_tables(truck: Truck) -> tuple[np.ndarray, np.ndarray]:
     axes = np.zeros((len(parts), 4))
     for i, part in enumerate(parts):
         if part.loss_map is not None:
-            grids[i], axes[i] = _grid_from_loss_map(part.loss_map)
+            grids[i], axes[i] = _grid_from_loss_map(part.loss_map)  # copied out of the cache
         else:
             grids[i], axes[i] = _grid_from_efficiency(part.efficiency)
     return grids, axes
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def saturation(speed_rad_s: float) -> float:
     """sign(speed), faded linearly to zero within +-SLIP_SPEED_RAD_S."""
     s = speed_rad_s / SLIP_SPEED_RAD_S
@@ -95,7 +97,7 @@ def saturation(speed_rad_s: float) -> float:
     return s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def loss_torque_nm(
     part: int, speed_rad_s: float, torque_nm: float, grids: np.ndarray, axes: np.ndarray
 ) -> float:
@@ -115,7 +117,7 @@ def loss_torque_nm(
     return max(low + wi * (high - low), 0.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def input_loss_torque_nm(
     part: int, speed_rad_s: float, output_torque_nm: float, grids: np.ndarray, axes: np.ndarray
 ) -> float:
@@ -127,7 +129,7 @@ def input_loss_torque_nm(
     return loss_torque_nm(part, speed_rad_s, output_torque_nm + drive * first, grids, axes)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def retarder_torque_nm(retarder: float, output_speed_rad_s: float, dp: np.ndarray) -> float:
     """Hydraulic retarder braking torque at the gearbox output, magnitude: quadratic in speed up to
     its maximum, times the retarder input 0..1."""
@@ -136,7 +138,7 @@ def retarder_torque_nm(retarder: float, output_speed_rad_s: float, dp: np.ndarra
     return retarder * dp[DP_RETARDER_MAX_TORQUE_NM] * min(ratio * ratio, 1.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def clutch_capacity_nm(clutch: float, shifting: bool, dp: np.ndarray) -> float:
     """Torque the clutch can transmit: clutch input 0..1 times its maximum; open while the AMT shifts."""
     if shifting:

@@ -89,7 +89,7 @@ def cylinder_offsets_rad(engine: Engine) -> np.ndarray:
     return offsets
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def interp1(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     """Piecewise-linear table lookup, held constant beyond the ends."""
     n = xs.shape[0]
@@ -109,7 +109,7 @@ def interp1(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     return ys[lo] + w * (ys[hi] - ys[lo])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _grid_index(x: float, x0: float, dx: float, n: int) -> tuple[int, float]:
     f = (x - x0) / dx
     if f <= 0.0:
@@ -120,7 +120,7 @@ def _grid_index(x: float, x0: float, dx: float, n: int) -> tuple[int, float]:
     return i, f - i
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def grid_lookup(x: float, y: float, grid: np.ndarray, axes: np.ndarray) -> float:
     """Bilinear lookup on a uniform grid, held at the edges; axes = (x0, x_step, y0, y_step)."""
     i, wi = _grid_index(x, axes[0], axes[1], grid.shape[0])
@@ -133,28 +133,38 @@ def grid_lookup(x: float, y: float, grid: np.ndarray, axes: np.ndarray) -> float
 def resample_scattered(
     x: np.ndarray, y: np.ndarray, values: np.ndarray, points: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Scattered (x, y, value) data on a uniform points x points grid over their bounding box: linear
-    inside the convex hull, nearest point outside. Returns (grid, axes) for grid_lookup."""
-    from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+    """(x, y, value) data on a uniform points x points grid over their bounding box, for grid_lookup.
 
-    xy = np.column_stack([x, y])
+    Data that already fill a rectangular grid (VECTO loss maps) are interpolated bilinearly on it;
+    scattered data (fuel maps) linearly inside their convex hull and from the nearest point outside.
+    Returns (grid, axes) with axes = (x0, x_step, y0, y_step)."""
+    from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator, RegularGridInterpolator
+
     gx = np.linspace(x.min(), x.max(), points)
     gy = np.linspace(y.min(), y.max(), points)
     mesh_x, mesh_y = np.meshgrid(gx, gy, indexing="ij")
+    axes = np.array([gx[0], gx[1] - gx[0], gy[0], gy[1] - gy[0]])
+    ux, ix = np.unique(x, return_inverse=True)
+    uy, iy = np.unique(y, return_inverse=True)
+    filled = np.full((ux.size, uy.size), np.nan)
+    filled[ix, iy] = values
+    if ux.size * uy.size == x.size and ux.size > 1 and uy.size > 1 and np.all(np.isfinite(filled)):
+        interpolate = RegularGridInterpolator((ux, uy), filled)
+        return interpolate(np.column_stack([mesh_x.ravel(), mesh_y.ravel()])).reshape(points, points), axes
+    xy = np.column_stack([x, y])
     linear = LinearNDInterpolator(xy, values)(mesh_x, mesh_y)
     nearest = NearestNDInterpolator(xy, values)(mesh_x, mesh_y)
-    grid = np.where(np.isfinite(linear), linear, nearest)
-    return grid, np.array([gx[0], gx[1] - gx[0], gy[0], gy[1] - gy[0]])
+    return np.where(np.isfinite(linear), linear, nearest), axes
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def piston_travel_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float) -> float:
     """s = r(1 - cos phi) + l(1 - sqrt(1 - lambda^2 sin^2 phi)), from TDC, given sin and cos of phi."""
     lam = radius / conrod
     return radius * (1.0 - cos_phi) + conrod * (1.0 - math.sqrt(1.0 - lam * lam * sin_phi * sin_phi))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def piston_lever_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float) -> float:
     """ds/dphi = r(sin phi + (lambda/2) sin 2 phi / sqrt(1 - lambda^2 sin^2 phi)), m/rad."""
     lam = radius / conrod
@@ -194,7 +204,7 @@ def cylinder_volume_m3(phi: float, ep: np.ndarray) -> float:
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def stroke_index(phi: float) -> int:
     """0 intake, 1 compression, 2 expansion, 3 exhaust, for phi in [0, 4 pi)."""
     k = int(phi / math.pi)
@@ -213,7 +223,7 @@ def effective_torque_nm(phi: float, indicated_torque_nm: float, ep: np.ndarray) 
     return a * x * x * math.exp(-ep[EP_EFFECTIVE_B_PER_RAD] * x)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def effective_work_from_tdc_j(x: float, indicated_torque_nm: float, ep: np.ndarray) -> float:
     """Integral of the effective torque from firing TDC to phi* = x (rad), J."""
     b = ep[EP_EFFECTIVE_B_PER_RAD]
@@ -257,14 +267,14 @@ def cylinder_torque_nm(
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _volume_from_trig(sin_phi: float, cos_phi: float, ep: np.ndarray) -> float:
     return ep[EP_CLEARANCE_VOLUME_M3] + ep[EP_PISTON_AREA_M2] * piston_travel_from_trig(
         sin_phi, cos_phi, ep[EP_CRANK_RADIUS_M], ep[EP_CONROD_M]
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _segment_work_j(
     stroke: int, phi_a: float, v_a: float, phi_b: float, v_b: float, indicated_torque_nm: float,
     charge_pressure_pa: float, ep: np.ndarray,
@@ -284,7 +294,7 @@ def _segment_work_j(
     return work
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def cylinder_work_trig_j(
     phi_start: float, dphi: float, sin_start: float, cos_start: float, sin_end: float, cos_end: float,
     omega_rad_s: float, indicated_torque_nm: float, charge_pressure_pa: float, friction_torque_nm: float,
@@ -334,7 +344,7 @@ def cylinder_work_j(
                                 friction_torque_nm, ep)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def indicated_torque_from_quantity_nm(quantity_mg: float, ep: np.ndarray) -> float:
     """M_ind = eta_i q H_u / (4 pi) of one cylinder for q mg per stroke."""
     return ep[EP_INDICATED_NM_PER_MG] * quantity_mg

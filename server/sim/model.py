@@ -198,10 +198,11 @@ def held_terms(x, modes, u, t, held):
     dp = t.dp
     vp = t.vp
     grade = vh.road_gradient_pct(x[X_DISTANCE_M], t.road_distance_m, t.road_gradient_pct)
+    sin_slope, cos_slope = vh.slope_sin_cos(grade)
     held[H_GRADIENT_PCT] = grade
-    held[H_SIN_SLOPE] = math.sin(math.atan(grade / 100.0))
-    held[H_CLIMBING_FORCE_N] = vh.climbing_force_n(grade, vp)
-    held[H_ROLLING_FORCE_N] = vh.rolling_force_n(grade, vp)
+    held[H_SIN_SLOPE] = sin_slope
+    held[H_CLIMBING_FORCE_N] = vh.climbing_force_n(sin_slope, vp)
+    held[H_ROLLING_FORCE_N] = vh.rolling_force_n(cos_slope, vp)
     we = x[X_ENGINE_SPEED_RAD_S]
     held[H_ENGINE_BRAKE_NM] = u[U_ENGINE_BRAKE] * en.interp1(we, t.engine_brake_speed_rad_s,
                                                              t.engine_brake_torque_nm)
@@ -233,6 +234,12 @@ def held_terms(x, modes, u, t, held):
 
 @njit(cache=True, nogil=True)
 def plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
+    """dx/dt of every state in the current modes: `_rhs`, which the RK4 stages inline."""
+    _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     """dx/dt of every state in the current modes, with the crankshaft torque given (step mean in the
     kernel, pointwise in the reference) and the slowly varying terms `held` (from `held_terms`);
     intermediate torques and forces go to aux. Parameters: PlantTables' ep, dp, vp and gear_ratio."""
@@ -419,7 +426,7 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
 # --- mode logic ---------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def clutch_event_g(x, modes, aux):
     """Zero-crossing function of the clutch lock: slip speed times slip direction (falls through 0);
     +1 (no event) while locked or when the clutch cannot transmit torque."""
@@ -428,7 +435,7 @@ def clutch_event_g(x, modes, aux):
     return modes[M_CLUTCH] * (x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def motion_event_g(x, modes):
     """Zero-crossing function of coming to rest: speed times motion direction (falls through 0)."""
     if modes[M_MOTION] == 0:
@@ -474,7 +481,7 @@ def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
         modes[M_MOTION] = 1 if drive > 0.0 else -1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def check_mode_holds(x, modes, aux):
     """At the step start: a locked clutch slips when the torque exceeds its capacity (or a shift opens
     it), a truck at rest
@@ -539,19 +546,19 @@ def end_shift(x, modes, t):
 # --- integration --------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, inline="always")
-def rk4_step(x, modes, u, engine_torque_nm, held, t, h, out, k1, k2, k3, k4, tmp, aux):
+@njit(cache=True, nogil=True)
+def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out, k1, k2, k3, k4, tmp, aux):
     """Classical Runge-Kutta step of length h in fixed modes, from x into out (k1 must hold f(x))."""
     n = x.shape[0]
     for i in range(n):
         tmp[i] = x[i] + 0.5 * h * k1[i]
-    plant_derivatives(tmp, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, k2, aux)
+    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k2, aux)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * h * k2[i]
-    plant_derivatives(tmp, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, k3, aux)
+    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k3, aux)
     for i in range(n):
         tmp[i] = x[i] + h * k3[i]
-    plant_derivatives(tmp, modes, u, engine_torque_nm, held, t.ep, t.dp, t.vp, t.gear_ratio, k4, aux)
+    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k4, aux)
     for i in range(n):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -576,7 +583,11 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     held_terms(x, modes, u, t, held)
     torque, n_events = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events,
                                              n_events)
-    plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, k1, aux)
+    ep = t.ep
+    dp = t.dp
+    vp = t.vp
+    gear_ratio = t.gear_ratio
+    _rhs(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
     if check_mode_holds(x, modes, aux):
         plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, k1, aux)
 
@@ -585,18 +596,21 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     for _ in range(MAX_EVENTS_PER_STEP):
         remaining = 1.0 - done
         h = remaining * step_s
-        rk4_step(x, modes, u, torque, held, t, h, trial, k1, k2, k3, k4, tmp, aux)
+        rk4_step(x, modes, u, torque, held, ep, dp, vp, gear_ratio, h, trial, k1, k2, k3, k4, tmp, aux)
         g_clutch_0 = clutch_event_g(x, modes, aux)
         g_motion_0 = motion_event_g(x, modes)
         # aux holds the last stage; the capacity does not change within the step
         g_clutch_1 = clutch_event_g(trial, modes, aux)
         g_motion_1 = motion_event_g(trial, modes)
+        # a falling crossing needs g <= 0 at the end; the cheap test spares the calls on most steps
+        clutch_crossed = g_clutch_1 <= 0.0 and crossed(g_clutch_0, g_clutch_1, 2)
+        motion_crossed = g_motion_1 <= 0.0 and crossed(g_motion_0, g_motion_1, 2)
         kind = 0
         alpha = 2.0
-        if crossed(g_clutch_0, g_clutch_1, 2):
+        if clutch_crossed:
             kind = 1
             alpha = crossing_alpha(g_clutch_0, g_clutch_1)
-        if crossed(g_motion_0, g_motion_1, 2):
+        if motion_crossed:
             a = crossing_alpha(g_motion_0, g_motion_1)
             if a < alpha:
                 kind = 2
@@ -612,16 +626,17 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
         if not compensate:
             # conventional: every transition detected in the step happens at its end, on the grid
             x[:] = trial
-            if crossed(g_clutch_0, g_clutch_1, 2):
+            if clutch_crossed:
                 apply_clutch_event(x, modes, u, t, torque, held, k1, aux)
-            if crossed(g_motion_0, g_motion_1, 2):
+            if motion_crossed:
                 apply_motion_event(x, modes, u, t, torque, held, k1, aux)
             if shift_here:
                 end_shift(x, modes, t)
                 shift_here = False
             break
         if alpha > 0.0:
-            rk4_step(x, modes, u, torque, held, t, alpha * h, trial, k1, k2, k3, k4, tmp, aux)
+            rk4_step(x, modes, u, torque, held, ep, dp, vp, gear_ratio, alpha * h, trial, k1, k2, k3, k4, tmp,
+                     aux)
             x[:] = trial
         if kind == 1:
             apply_clutch_event(x, modes, u, t, torque, held, k1, aux)

@@ -403,14 +403,16 @@ def indicated_fuel_map(
     curves: EngineCurves, cylinders: int, indicated_efficiency: float, heating_value_j_kg: float
 ) -> FuelMap:
     """A fuel map from the engine model itself (not measured): fuel = (M + M_friction) omega / (eta_i H_u),
-    on a grid of the curve speeds and 0..110 % of the highest full-load torque."""
+    zero at and below the drag torque, on a rectangular grid of the curve speeds and torques from
+    below the strongest drag to 110 % of the highest full-load torque."""
     del cylinders  # the mean-torque relation is the same for any cylinder count
     top = max(curves.full_load_torque_nm)
+    lowest = min(curves.drag_torque_nm) - 100.0
     speeds, torques, fuels = [], [], []
     for n, drag in zip(curves.speed_rpm, curves.drag_torque_nm, strict=True):
         omega = n * math.pi / 30.0
         for k in range(-1, 12):
-            torque = drag if k < 0 else top * 0.1 * k
+            torque = lowest if k < 0 else top * 0.1 * k
             indicated_power_w = max(torque - drag, 0.0) * omega
             speeds.append(n)
             torques.append(torque)
