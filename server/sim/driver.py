@@ -1,0 +1,479 @@
+"""The driver model (seeds/001 §3.5): follows a speed cycle by operating pedal, brake, clutch and gears.
+
+`Driver.update(obs)` is called by the closed loop at a fixed period (`DriverParams.period_s`) with what a
+driver sees (`controls.Observation`) and returns the `controls.DriverControls` to apply. It works in phases:
+
+- standing: at rest in neutral with the brake held; waits out a cycle stop, then starts off;
+- engaging: clutch pressed, the start gear requested, waiting for the gearbox to engage it;
+- releasing: the clutch released progressively until it locks; at a start-off the pedal holds a fixed
+  engine speed, after a shift the speed controller drives; the release pauses and the clutch goes back
+  down when the engine speed falls toward idle, so the engine never stalls;
+- driving: a PI on the speed error plus feed-forward of the grade, the driving resistances and the
+  acceleration (limited by the truck's acceleration limits, VECTO Truck.vacc) sets the wheel force;
+  the engine torque that gives it becomes the pedal through the engine's curves (the FMR's pedal map),
+  a force below what the engine's drag gives becomes service brake; up/downshifts by the truck's shift
+  polygon (speed lines over the engine torque the pedal asks for) or by engine-speed thresholds;
+- shifting: pedal released and clutch pressed while the gearbox changes gear (it interrupts the torque
+  for its shift time), then releasing;
+- stopping: clutch pressed near a stop (or the end of the cycle), braking with the planned deceleration
+  until the truck is at rest.
+
+The target speed is the lower of the cycle's speed and the look-ahead speed from which braking with the
+planned deceleration meets every lower speed and stop ahead (`SpeedCycle.lookahead_target_kmh`).
+
+All that changes is one frozen `DriverState`, so a snapshot is the state itself and a run is
+deterministic. A manual driver (`Driver.manual(truck)`) passes the controls given with `set_controls`
+through unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from server.errors import UserInputError
+from server.sim.controls import DriverControls, Observation
+from server.sim.cycles import SpeedCycle
+from server.sim.ecu import fmr_params_for_engine
+from server.sim.trucks import Truck
+from server.sim.vehicle import rolling_resistance_coefficient
+
+STANDING, ENGAGING, RELEASING, DRIVING, SHIFTING, STOPPING, FINISHED, MANUAL = range(8)
+PHASE_NAMES = ("standing", "engaging", "releasing", "driving", "shifting", "stopping", "finished", "manual")
+AT_REST_KMH = 0.3  # below this the truck counts as standing still
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Driver settings; every value is checked against its range, and against the truck by `Driver`."""
+
+    period_s: float = 0.05  # the closed loop calls `update` this often, s
+    speed_time_constant_s: float = 1.5  # P part: accelerate by speed error / this, 1/s
+    speed_ki_per_s2: float = 0.05  # I part: m/s^2 of force per (m/s error * s)
+    integral_limit_m_s2: float = 0.5  # anti-windup bound of the I part, m/s^2
+    follow_acceleration_limits: bool = True  # limit the accel/decel asked for to the truck's vacc table
+    brake_decel_m_s2: float = 0.5  # planned deceleration for stops and lower speeds ahead (<= vacc), m/s^2
+    drivetrain_efficiency: float = 0.95  # the driver's estimate of gearbox and axle efficiency
+    start_gear: int = 1
+    start_engine_speed_rpm: float = 900.0  # engine speed the pedal holds while the clutch slips at start-off
+    start_pedal_per_rpm: float = 0.002  # start-off pedal: P gain on the engine speed error, 1/rpm
+    start_pedal_ki_per_rpm_s: float = 0.004  # start-off pedal: I gain, 1/(rpm s)
+    start_max_pedal: float = 0.6
+    clutch_release_s: float = 2.0  # clutch from pressed to released at start-off, s
+    shift_clutch_release_s: float = 0.4  # the same after a shift, s
+    anti_stall_margin_rpm: float = 80.0  # clutch goes down when the engine falls below idle + this, rpm
+    upshift_speed_rpm: float = 1600.0  # thresholds used when the truck has no shift polygon, rpm
+    downshift_speed_rpm: float = 900.0
+    shift_margin_rpm: float = 100.0  # after an upshift the engine must stay this far above the down line
+    max_gear_step: int = 2  # gears skipped at most per shift
+    shift_hold_s: float = 3.0  # no new shift for this long after a shift or start-off, s
+    stopping_speed_kmh: float = 6.0  # below this, with a stop ahead, clutch down and brake to rest
+    stop_capture_m: float = 15.0  # at rest this close before a stop counts as at the stop, m
+    hold_brake: float = 0.4  # brake held while standing
+    start_threshold_kmh: float = 1.0  # start off when the target exceeds this, km/h
+
+    def __post_init__(self) -> None:
+        ranges = {
+            "period_s": (0.005, 1.0), "speed_time_constant_s": (0.1, 20.0), "speed_ki_per_s2": (0.0, 5.0),
+            "integral_limit_m_s2": (0.0, 5.0), "brake_decel_m_s2": (0.05, 5.0),
+            "drivetrain_efficiency": (0.5, 1.0), "start_engine_speed_rpm": (300.0, 3000.0),
+            "start_pedal_per_rpm": (0.0, 0.1), "start_pedal_ki_per_rpm_s": (0.0, 0.1),
+            "start_max_pedal": (0.05, 1.0), "clutch_release_s": (0.05, 20.0),
+            "shift_clutch_release_s": (0.01, 10.0), "anti_stall_margin_rpm": (0.0, 1000.0),
+            "upshift_speed_rpm": (300.0, 5000.0), "downshift_speed_rpm": (200.0, 5000.0),
+            "shift_margin_rpm": (0.0, 1000.0), "shift_hold_s": (0.0, 60.0), "stopping_speed_kmh": (0.5, 30.0),
+            "stop_capture_m": (0.0, 200.0), "hold_brake": (0.0, 1.0), "start_threshold_kmh": (0.1, 20.0),
+        }
+        for name, (lo, hi) in ranges.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not (
+                    math.isfinite(value) and lo <= value <= hi):
+                raise UserInputError(f"driver.{name} must be within [{lo:g}, {hi:g}], got {value!r}")
+        for name, lo, hi in (("start_gear", 1, 24), ("max_gear_step", 1, 6)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                raise UserInputError(f"driver.{name} must be an integer within [{lo}, {hi}], got {value!r}")
+        if not isinstance(self.follow_acceleration_limits, bool):
+            raise UserInputError(
+                f"driver.follow_acceleration_limits must be true or false, "
+                f"got {self.follow_acceleration_limits!r}"
+            )
+        if self.downshift_speed_rpm >= self.upshift_speed_rpm:
+            raise UserInputError(
+                f"driver.downshift_speed_rpm must be below driver.upshift_speed_rpm "
+                f"({self.upshift_speed_rpm:g}), got {self.downshift_speed_rpm:g}"
+            )
+
+    @classmethod
+    def from_mapping(cls, values: dict, where: str = "driver") -> DriverParams:
+        """Settings from a profile's mapping; an unknown key is an error naming `where` and the keys."""
+        if not isinstance(values, dict):
+            raise UserInputError(f"{where}: expected a mapping of driver settings")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise UserInputError(f"{where}: unknown key {unknown[0]!r}; keys are {', '.join(sorted(known))}")
+        try:
+            return cls(**values)
+        except UserInputError as exc:
+            raise UserInputError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class DriverState:
+    """Everything the driver remembers between updates (immutable: a snapshot is this value)."""
+
+    phase: int = STANDING
+    gear: int = 0  # gear requested from the gearbox
+    pedal: float = 0.0
+    brake: float = 0.0
+    clutch_pedal: float = 0.0
+    speed_integral_m_s2: float = 0.0
+    start_integral: float = 0.0  # start-off pedal integrator
+    start_off: bool = False  # releasing at a start-off (pedal holds engine speed) rather than after a shift
+    last_time_s: float = math.nan
+    last_shift_s: float = -math.inf
+    served_stop_m: float = -math.inf  # the last stop waited out
+    stop_until_s: float = math.nan  # end of the stop being waited out
+    manual_controls: DriverControls = DriverControls()
+
+
+class Driver:
+    """A driver for one truck along one cycle (or a manual pass-through when `cycle` is None)."""
+
+    def __init__(self, params: DriverParams, truck: Truck, cycle: SpeedCycle | None) -> None:
+        self.params = params
+        self.truck = truck
+        self.cycle = cycle
+        gears = truck.gearbox.gears
+        self.gear_count = len(gears)
+        if params.start_gear > self.gear_count:
+            raise UserInputError(
+                f"driver.start_gear must be within [1, {self.gear_count}] for truck {truck.name}, "
+                f"got {params.start_gear}"
+            )
+        engine = truck.engine
+        if params.start_engine_speed_rpm <= engine.idle_speed_rpm + params.anti_stall_margin_rpm:
+            raise UserInputError(
+                f"driver.start_engine_speed_rpm must exceed idle + anti_stall_margin_rpm "
+                f"({engine.idle_speed_rpm + params.anti_stall_margin_rpm:g} rpm), "
+                f"got {params.start_engine_speed_rpm:g}"
+            )
+        vehicle = truck.vehicle
+        radius = vehicle.dynamic_radius_m
+        self.ratios = np.array([1.0] + [g.ratio * truck.axle.ratio for g in gears])  # index 0: neutral
+        rotating = engine.inertia_kg_m2 + truck.gearbox.input_inertia_kg_m2
+        self.equivalent_mass_kg = (vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
+                                   + rotating * self.ratios**2 / radius**2)
+        self.equivalent_mass_kg[0] = vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
+        self.rolling_coefficient = rolling_resistance_coefficient(truck)
+        self.drag_factor_kg_m = 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2
+        curves = engine.curves
+        self._curve_speed = np.array(curves.speed_rpm)
+        self._full_nm = np.array(curves.full_load_torque_nm)
+        self._drag_nm = np.array(curves.drag_torque_nm)
+        limits = truck.acceleration_limits
+        self._limit_speed = np.array(limits.speed_kmh)
+        self._max_accel = np.array(limits.max_accel_m_s2)
+        self._max_decel = np.array(limits.max_decel_m_s2)
+        self.planned_decel_m_s2 = min(params.brake_decel_m_s2, float(np.min(np.abs(self._max_decel))))
+        polygon = truck.gearbox.shift_polygon
+        self._polygon = None if polygon is None else tuple(
+            np.array(a) for a in (polygon.torque_nm, polygon.downshift_speed_rpm, polygon.upshift_speed_rpm))
+        self.engine_brake_stages = fmr_params_for_engine(engine).engine_brake_stages
+        self.state = DriverState(phase=MANUAL if cycle is None else STANDING)
+
+    @classmethod
+    def manual(cls, truck: Truck, params: DriverParams | None = None) -> Driver:
+        """A driver whose controls come from outside (cockpit, API) and pass through unchanged."""
+        return cls(params or DriverParams(), truck, None)
+
+    @property
+    def is_manual(self) -> bool:
+        return self.cycle is None
+
+    @property
+    def phase_name(self) -> str:
+        return PHASE_NAMES[self.state.phase]
+
+    # --- snapshot ------------------------------------------------------------------------------------
+    def snapshot(self) -> DriverState:
+        """The driver's whole state (an immutable value)."""
+        return self.state
+
+    def restore(self, snapshot: DriverState) -> None:
+        if not isinstance(snapshot, DriverState):
+            raise UserInputError(f"driver snapshot must be a DriverState, got {type(snapshot).__name__}")
+        self.state = snapshot
+
+    # --- manual mode ---------------------------------------------------------------------------------
+    def set_controls(self, controls: DriverControls) -> None:
+        """Controls for a manual driver, checked against the truck."""
+        if not self.is_manual:
+            raise UserInputError("set_controls is for a manual driver; this driver follows a cycle")
+        controls.validate(self.gear_count, self.engine_brake_stages)
+        self.state = replace(self.state, manual_controls=controls)
+
+    # --- the truck as the driver knows it ------------------------------------------------------------
+    def full_load_nm(self, engine_speed_rpm: float) -> float:
+        return float(np.interp(engine_speed_rpm, self._curve_speed, self._full_nm))
+
+    def drag_nm(self, engine_speed_rpm: float) -> float:
+        return float(np.interp(engine_speed_rpm, self._curve_speed, self._drag_nm))
+
+    def pedal_torque_nm(self, pedal: float, engine_speed_rpm: float) -> float:
+        """Engine torque a pedal position asks for (the FMR's map: drag + pedal (full load - drag))."""
+        drag = self.drag_nm(engine_speed_rpm)
+        return drag + pedal * (self.full_load_nm(engine_speed_rpm) - drag)
+
+    def acceleration_limits(self, speed_kmh: float) -> tuple[float, float]:
+        """(strongest deceleration < 0, highest acceleration > 0) at a speed, m/s^2."""
+        return (float(np.interp(speed_kmh, self._limit_speed, self._max_decel)),
+                float(np.interp(speed_kmh, self._limit_speed, self._max_accel)))
+
+    def resistance_n(self, speed_kmh: float, gradient_pct: float) -> float:
+        """Rolling, climbing and air resistance at a speed and gradient, N."""
+        vehicle = self.truck.vehicle
+        g = gradient_pct / 100.0
+        root = math.sqrt(1.0 + g * g)
+        weight = vehicle.total_mass_kg * vehicle.gravity_m_s2
+        v = speed_kmh / 3.6
+        rolling = self.rolling_coefficient * weight / root if v > 0.0 else 0.0
+        return weight * g / root + rolling + self.drag_factor_kg_m * v * v
+
+    def shift_lines_rpm(self, engine_torque_nm: float) -> tuple[float, float]:
+        """(downshift, upshift) engine speeds at an engine torque: the polygon, else the thresholds."""
+        if self._polygon is None:
+            return self.params.downshift_speed_rpm, self.params.upshift_speed_rpm
+        torque, down, up = self._polygon
+        return (float(np.interp(engine_torque_nm, torque, down)),
+                float(np.interp(engine_torque_nm, torque, up)))
+
+    def gear_choice(self, gear: int, engine_speed_rpm: float, engine_torque_nm: float) -> int:
+        """The gear to shift to from `gear` (itself when no shift is due): up when the engine speed is
+        above the upshift line, to the highest gear within `max_gear_step` whose engine speed stays
+        `shift_margin_rpm` above the downshift line; down when below the downshift line, as far as the
+        engine speed stays below the upshift line."""
+        down, up = self.shift_lines_rpm(engine_torque_nm)
+        step = self.params.max_gear_step
+        if engine_speed_rpm > up and gear < self.gear_count:
+            for candidate in range(min(gear + step, self.gear_count), gear, -1):
+                speed = engine_speed_rpm * self.ratios[candidate] / self.ratios[gear]
+                torque = min(engine_torque_nm * self.ratios[gear] / self.ratios[candidate],
+                             self.full_load_nm(speed))
+                if speed >= self.shift_lines_rpm(torque)[0] + self.params.shift_margin_rpm:
+                    return candidate
+            return gear
+        if engine_speed_rpm < down and gear > 1:
+            choice = gear - 1
+            for candidate in range(gear - 1, max(gear - step, 1) - 1, -1):
+                speed = engine_speed_rpm * self.ratios[candidate] / self.ratios[gear]
+                if speed >= up - self.params.shift_margin_rpm:
+                    break
+                choice = candidate
+                if speed >= down:
+                    break
+            return choice
+        return gear
+
+    def gear_for_speed(self, speed_kmh: float) -> int:
+        """The highest gear whose engine speed at this vehicle speed lies above the downshift line at
+        drag torque plus the margin (where to engage after coasting with the clutch down); at least 1."""
+        wheel_rpm = speed_kmh / 3.6 / self.truck.vehicle.dynamic_radius_m * 30.0 / math.pi
+        floor = (max(self.shift_lines_rpm(0.0)[0], self.truck.engine.idle_speed_rpm)
+                 + self.params.shift_margin_rpm)
+        for gear in range(self.gear_count, 0, -1):
+            if wheel_rpm * self.ratios[gear] >= floor:
+                return gear
+        return 1
+
+    # --- the driver's task ---------------------------------------------------------------------------
+    def update(self, obs: Observation) -> DriverControls:
+        """One driver task: read the observation, return the controls to apply until the next one."""
+        s = self.state
+        if self.is_manual:
+            self.state = replace(s, last_time_s=obs.time_s)
+            return s.manual_controls
+        for name in ("time_s", "distance_m", "vehicle_speed_kmh", "engine_speed_rpm", "road_gradient_pct"):
+            if not math.isfinite(getattr(obs, name)):
+                raise UserInputError(f"observation.{name} must be finite, got {getattr(obs, name)!r}")
+        if math.isnan(s.last_time_s):
+            dt = self.params.period_s
+            s = self._first_state(s, obs)
+        else:
+            dt = min(max(obs.time_s - s.last_time_s, 0.0), 1.0)
+        s = replace(s, last_time_s=obs.time_s)
+        handler = (self._standing, self._engaging, self._releasing, self._driving, self._shifting,
+                   self._stopping, self._finished)[s.phase]
+        s = handler(s, obs, dt)
+        self.state = s
+        return DriverControls(pedal=_fraction(s.pedal), brake=_fraction(s.brake),
+                              clutch_pedal=_fraction(s.clutch_pedal), gear=s.gear)
+
+    def _first_state(self, s: DriverState, obs: Observation) -> DriverState:
+        """A truck that is already rolling in gear when the driver takes over is driven on, not stopped."""
+        if obs.vehicle_speed_kmh > AT_REST_KMH and obs.gear > 0:
+            return replace(s, phase=DRIVING, gear=obs.gear, last_shift_s=obs.time_s)
+        return s
+
+    def _reference_kmh(self, s: DriverState, obs: Observation) -> tuple[float, float]:
+        """(target speed km/h, its feed-forward acceleration m/s^2) at the truck's place in the cycle."""
+        cycle = self.cycle
+        position = cycle.position_of(obs.time_s, obs.distance_m)
+        if cycle.finished(position):
+            return 0.0, -self.planned_decel_m_s2
+        target = cycle.target_speed_at(position)
+        ahead = cycle.lookahead_target_kmh(position, self.planned_decel_m_s2, s.served_stop_m)
+        if ahead < target - 1e-6:
+            return ahead, -self.planned_decel_m_s2
+        if cycle.is_distance_based:
+            return target, 0.0
+        slope = (cycle.target_speed_at(position + 1.0) - target) / 3.6
+        return target, slope
+
+    def _stop_here(self, s: DriverState, obs: Observation):
+        """The stop the truck stands at (not yet served), or None."""
+        if not self.cycle.is_distance_based:
+            return None
+        stop = self.cycle.next_stop(s.served_stop_m)
+        if stop is not None and obs.distance_m >= stop.distance_m - self.params.stop_capture_m:
+            return stop
+        return None
+
+    def _standing(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        s = replace(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake,
+                    speed_integral_m_s2=0.0, start_integral=0.0)
+        stop = self._stop_here(s, obs)
+        if stop is not None:
+            if math.isnan(s.stop_until_s):
+                s = replace(s, stop_until_s=obs.time_s + stop.stop_time_s)
+            if obs.time_s + 1e-9 < s.stop_until_s:
+                return s
+            s = replace(s, served_stop_m=stop.distance_m, stop_until_s=math.nan)
+        position = self.cycle.position_of(obs.time_s, obs.distance_m)
+        if self.cycle.finished(position):
+            return replace(s, phase=FINISHED)
+        target, _ = self._reference_kmh(s, obs)
+        if target > self.params.start_threshold_kmh:
+            return replace(s, phase=ENGAGING, gear=self.params.start_gear, clutch_pedal=1.0)
+        return s
+
+    def _engaging(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        s = replace(s, clutch_pedal=1.0, pedal=0.0, brake=self.params.hold_brake)
+        if obs.gear == s.gear and not obs.shifting:
+            s = replace(s, phase=RELEASING, start_off=True, start_integral=0.0, last_shift_s=obs.time_s)
+            return self._releasing(s, obs, dt)
+        return s
+
+    def _release_rate(self, s: DriverState, obs: Observation, dt: float) -> float:
+        """New clutch pedal: released at the phase's rate, pressed back when the engine nears idle."""
+        p = self.params
+        duration = p.clutch_release_s if s.start_off else p.shift_clutch_release_s
+        if obs.engine_speed_rpm < self.truck.engine.idle_speed_rpm + p.anti_stall_margin_rpm:
+            return min(s.clutch_pedal + dt / duration, 1.0)
+        return max(s.clutch_pedal - dt / duration, 0.0)
+
+    def _releasing(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        p = self.params
+        clutch = self._release_rate(s, obs, dt)
+        if s.start_off:
+            error = p.start_engine_speed_rpm - obs.engine_speed_rpm
+            integral = s.start_integral + p.start_pedal_ki_per_rpm_s * error * dt
+            integral = min(max(integral, 0.0), p.start_max_pedal)
+            pedal = min(max(p.start_pedal_per_rpm * error + integral, 0.0), p.start_max_pedal)
+            s = replace(s, clutch_pedal=clutch, pedal=pedal, start_integral=integral,
+                        brake=p.hold_brake * clutch)
+        else:
+            s = self._speed_control(replace(s, clutch_pedal=clutch), obs, dt)
+        if (obs.clutch_locked and obs.gear == s.gear) or clutch <= 0.0:
+            return replace(s, phase=DRIVING, clutch_pedal=0.0, last_shift_s=obs.time_s)
+        return s
+
+    def _speed_control(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        """Pedal and brake from the PI on speed plus feed-forward, for the gear engaged."""
+        p = self.params
+        reference_kmh, accel_ff = self._reference_kmh(s, obs)
+        v = obs.vehicle_speed_kmh
+        error_m_s = (reference_kmh - v) / 3.6
+        integral = s.speed_integral_m_s2
+        wanted = accel_ff + error_m_s / p.speed_time_constant_s + integral
+        accel = wanted
+        if p.follow_acceleration_limits:
+            decel_limit, accel_limit = self.acceleration_limits(v)
+            accel = min(max(wanted, decel_limit), accel_limit)
+        # anti-windup: integrate only while neither the limits nor the pedal/brake stops hold the output
+        held = accel != wanted or (error_m_s > 0.0 and s.pedal >= 1.0) or (error_m_s < 0.0 and s.brake >= 1.0)
+        if not held:
+            limit = p.integral_limit_m_s2
+            integral = min(max(integral + p.speed_ki_per_s2 * error_m_s * dt, -limit), limit)
+        gear = obs.gear if obs.gear > 0 else 0
+        force_n = self.equivalent_mass_kg[gear] * accel + self.resistance_n(v, obs.road_gradient_pct)
+        radius = self.truck.vehicle.dynamic_radius_m
+        engaged = gear > 0 and s.clutch_pedal < 1.0
+        if engaged:
+            ratio = self.ratios[gear]
+            eta = p.drivetrain_efficiency
+            torque = force_n * radius / ratio / (eta if force_n > 0.0 else 1.0 / eta)
+            drag = self.drag_nm(obs.engine_speed_rpm)
+            full = self.full_load_nm(obs.engine_speed_rpm)
+            pedal = min(max((torque - drag) / (full - drag), 0.0), 1.0) if full > drag else 0.0
+            coast_force_n = drag * ratio * eta / radius
+        else:
+            pedal, coast_force_n = 0.0, 0.0
+        brake = max(coast_force_n - force_n, 0.0) / self.truck.vehicle.service_brake_max_force_n
+        return replace(s, pedal=pedal, brake=min(brake, 1.0), speed_integral_m_s2=integral)
+
+    def _braking_to_rest(self, reference_kmh: float, accel_ff: float, obs: Observation) -> bool:
+        """Slow, and the target is slow too and falling (a stop or the end ahead) or below the speed."""
+        limit = self.params.stopping_speed_kmh
+        v = obs.vehicle_speed_kmh
+        return reference_kmh < limit and v < limit and (reference_kmh <= v or accel_ff < 0.0)
+
+    def _driving(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        p = self.params
+        s = self._speed_control(s, obs, dt)
+        reference_kmh, accel_ff = self._reference_kmh(s, obs)
+        if self._braking_to_rest(reference_kmh, accel_ff, obs):
+            return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
+        torque_nm = self.pedal_torque_nm(s.pedal, obs.engine_speed_rpm)
+        if obs.engine_speed_rpm < self.truck.engine.idle_speed_rpm + p.anti_stall_margin_rpm:
+            # the engine falls toward idle: a lower gear, else the clutch down (coasting or slipping)
+            if s.gear > 1 and reference_kmh >= p.stopping_speed_kmh:
+                return self._shift(s, obs, min(self.gear_choice(s.gear, obs.engine_speed_rpm, torque_nm),
+                                               s.gear - 1))
+            if reference_kmh < obs.vehicle_speed_kmh:
+                return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
+            return replace(s, phase=RELEASING, start_off=True, clutch_pedal=max(s.clutch_pedal, 0.5),
+                           start_integral=s.pedal)
+        if obs.shifting or not obs.clutch_locked or obs.time_s - s.last_shift_s < p.shift_hold_s:
+            return s
+        target = self.gear_choice(s.gear, obs.engine_speed_rpm, torque_nm)
+        return self._shift(s, obs, target) if target != s.gear else s
+
+    def _shift(self, s: DriverState, obs: Observation, gear: int) -> DriverState:
+        return replace(s, phase=SHIFTING, gear=gear, pedal=0.0, clutch_pedal=1.0, last_shift_s=obs.time_s)
+
+    def _shifting(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        s = replace(s, pedal=0.0, clutch_pedal=1.0)
+        if obs.gear == s.gear and not obs.shifting:
+            return self._releasing(replace(s, phase=RELEASING, start_off=False), obs, dt)
+        return s
+
+    def _stopping(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        s = replace(self._speed_control(replace(s, clutch_pedal=1.0), obs, dt), pedal=0.0, clutch_pedal=1.0)
+        if obs.vehicle_speed_kmh < AT_REST_KMH:
+            return replace(s, phase=STANDING, gear=0, clutch_pedal=0.0, brake=self.params.hold_brake)
+        reference_kmh, _ = self._reference_kmh(s, obs)
+        if reference_kmh > obs.vehicle_speed_kmh + self.params.start_threshold_kmh:
+            gear = self.gear_for_speed(obs.vehicle_speed_kmh)
+            return replace(s, phase=SHIFTING, gear=gear, last_shift_s=obs.time_s)
+        return s
+
+    def _finished(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
+        return replace(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake)
+
+
+def _fraction(value: float) -> float:
+    return min(max(float(value), 0.0), 1.0)
