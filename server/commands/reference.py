@@ -1,0 +1,86 @@
+"""`hilbench reference PROFILE`: the variable-step reference run of a profile, to CSV and/or JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from server.commands.args import float_in, int_in
+from server.errors import UserInputError
+
+
+def register(verbs: argparse._SubParsersAction) -> None:
+    parser = verbs.add_parser("reference", help="run the variable-step reference (scipy DOP853) of a profile")
+    parser.add_argument("profile", help="profile name in driver_profiles/ or a YAML path")
+    parser.add_argument("--truck", help="preset name or VECTO job (.vecto); overrides the profile's truck")
+    parser.add_argument("--step", type=float_in(50e-6, 2e-3), default=500e-6,
+                        help="output grid step in seconds, as `hilbench run --step` (default 500e-6)")
+    parser.add_argument("--duration", type=float_in(0.0, 36000.0, lo_open=True),
+                        help="simulated seconds (default: the profile's duration_s)")
+    parser.add_argument("--decimate", type=int_in(1, 1_000_000), default=1,
+                        help="record every Nth grid step (default 1)")
+    parser.add_argument("--rtol", type=float_in(1e-13, 1e-6), default=1e-9,
+                        help="relative tolerance of the solver, 1e-13..1e-6 (default 1e-9)")
+    parser.add_argument("--out", help="write the recorded signals to this .csv file")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.commands.run import write_csv
+    from server.sim import profiles
+    from server.sim.reference import run_reference
+    from server.sim.runner import Plant
+    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+
+    if args.out is not None and not args.out.lower().endswith(".csv"):
+        raise UserInputError(f"--out must name a .csv file, got {args.out!r}")
+    profile = profiles.load_profile(args.profile)
+    truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
+    plant = Plant(truck, step_s=args.step, road=list(profile.road))
+    profiles.apply_initial(profile, plant)
+    profiles.check_schedule(profile, plant)
+    duration = args.duration if args.duration is not None else profile.duration_s
+    reference = run_reference(plant, list(profile.schedule), duration, args.decimate, args.rtol)
+    result = reference.run
+    if args.out is not None:
+        write_csv(Path(args.out), result.names, result.data)
+    events = reference.events
+    if args.json:
+        summary = {
+            "profile": str(profile.path),
+            "truck": truck.name,
+            "method": reference.method,
+            "rtol": reference.rtol,
+            "step_s": result.step_s,
+            "simulated_time_s": result.simulated_time_s,
+            "wall_time_s": result.wall_time_s,
+            "real_time_factor": result.real_time_factor,
+            "rhs_calls": reference.rhs_calls,
+            "segments": reference.segments,
+            "events": {
+                "firing_tdc": int(events.firing_tdc.shape[0]),
+                "shift_start_s": events.shift_start_s.tolist(),
+                "shift_end_s": events.shift_end_s.tolist(),
+                "clutch_lock_s": events.clutch_lock_s.tolist(),
+                "cycles": max(int(reference.cycle_start_s.size) - 1, 0),
+            },
+            "success": result.success,
+            "message": result.message,
+            "final": result.final_values(),
+        }
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    elif args.out is None:
+        final = result.final_values()
+        print(f"reference ({reference.method}, rtol {reference.rtol:g}): {result.simulated_time_s:g} s "
+              f"simulated in {result.wall_time_s:.2f} s ({result.real_time_factor:.3g}x real time), "
+              f"{reference.rhs_calls} right-hand-side calls, {reference.segments} segments; "
+              f"{events.firing_tdc.shape[0]} firing TDCs, {events.shift_end_s.size} shifts, "
+              f"{events.clutch_lock_s.size} clutch locks; final engine_speed_rpm "
+              f"{final['engine_speed_rpm']:.3f}, vehicle_speed_kmh {final['vehicle_speed_kmh']:.4f}")
+    if not result.success:
+        print(f"hilbench reference: {result.message}", file=sys.stderr)
+    return 0 if result.success else 1
