@@ -130,7 +130,7 @@ def test_advance_chunk_equals_its_python_twin(truck):
     for plant, kernel in ((compiled, md.advance_chunk), (twin, md.advance_chunk.py_func)):
         out = np.zeros((40, len(plant.signal_names)))
         kernel(plant.x, plant.modes, plant.z, plant.u, plant.tables, 40, plant.step_s, True, out, 0, 1,
-               np.zeros((64, 3)), False)
+               np.zeros((64, 3)), False, md.work_array(plant.cylinders))
         outputs.append(out)
     assert outputs[0].tobytes() == outputs[1].tobytes()
 

@@ -120,6 +120,8 @@ H_AXLE_LOSS_NM = 6
 H_RETARDER_NM = 7
 H_SIZE = 8
 
+WORK_ROWS = 10
+
 SIGNALS_FIXED = (
     "time_s", "engine_speed_rpm", "engine_torque_nm", "crank_angle_deg", "vehicle_speed_kmh", "distance_m",
     "road_gradient_pct", "gear", "clutch", "clutch_locked", "driveshaft_torque_nm", "fuel_rate_gph",
@@ -546,7 +548,7 @@ def end_shift(x, modes, t):
 # --- integration --------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out, k1, k2, k3, k4, tmp, aux):
     """Classical Runge-Kutta step of length h in fixed modes, from x into out (k1 must hold f(x))."""
     n = x.shape[0]
@@ -561,6 +563,24 @@ def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out
     _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k4, aux)
     for i in range(n):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _copy_into(target, source):
+    """target[:] = source element by element (no temporary, so it needs no allocation)."""
+    for i in range(target.shape[0]):
+        target[i] = source[i]
+
+
+@njit(cache=True, nogil=True)
+def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
+    """Apply transition kind (1 clutch lock, 2 coming to rest, 3 shift end) at the state x."""
+    if kind == 1:
+        apply_clutch_event(x, modes, u, t, torque, held, dx, aux)
+    elif kind == 2:
+        apply_motion_event(x, modes, u, t, torque, held, dx, aux)
+    else:
+        end_shift(x, modes, t)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -589,14 +609,27 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     gear_ratio = t.gear_ratio
     _rhs(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
     if check_mode_holds(x, modes, aux):
-        plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, k1, aux)
+        plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
 
     shift_here = modes[M_SHIFT_TARGET] >= 0 and modes[M_SHIFT_END_STEP] == modes[M_STEP]
     done = 0.0  # fraction of the step already integrated
-    for _ in range(MAX_EVENTS_PER_STEP):
+    pending = 0  # compensated: the event the next RK4 call integrates up to (0: a trial of the rest)
+    fraction = 1.0  # share of the rest of the step the next RK4 call covers
+    for _ in range(2 * MAX_EVENTS_PER_STEP + 1):
         remaining = 1.0 - done
-        h = remaining * step_s
+        h = fraction * remaining * step_s
         rk4_step(x, modes, u, torque, held, ep, dp, vp, gear_ratio, h, trial, k1, k2, k3, k4, tmp, aux)
+        if pending != 0:
+            _copy_into(x, trial)
+            _apply_event(pending, x, modes, u, t, torque, held, k1, aux)
+            shift_here = shift_here and pending != 3
+            done += fraction * remaining
+            pending = 0
+            fraction = 1.0
+            if done >= 1.0 - 1e-12:
+                break
+            plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
+            continue
         g_clutch_0 = clutch_event_g(x, modes, aux)
         g_motion_0 = motion_event_g(x, modes)
         # aux holds the last stage; the capacity does not change within the step
@@ -621,11 +654,11 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
                 kind = 3
                 alpha = max(a, 0.0)
         if kind == 0:
-            x[:] = trial
+            _copy_into(x, trial)
             break
         if not compensate:
             # conventional: every transition detected in the step happens at its end, on the grid
-            x[:] = trial
+            _copy_into(x, trial)
             if clutch_crossed:
                 apply_clutch_event(x, modes, u, t, torque, held, k1, aux)
             if motion_crossed:
@@ -635,20 +668,12 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
                 shift_here = False
             break
         if alpha > 0.0:
-            rk4_step(x, modes, u, torque, held, ep, dp, vp, gear_ratio, alpha * h, trial, k1, k2, k3, k4, tmp,
-                     aux)
-            x[:] = trial
-        if kind == 1:
-            apply_clutch_event(x, modes, u, t, torque, held, k1, aux)
-        elif kind == 2:
-            apply_motion_event(x, modes, u, t, torque, held, k1, aux)
-        else:
-            end_shift(x, modes, t)
-            shift_here = False
-        done += alpha * remaining
-        if done >= 1.0 - 1e-12:
-            break
-        plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, k1, aux)
+            pending = kind
+            fraction = alpha
+            continue
+        _apply_event(kind, x, modes, u, t, torque, held, k1, aux)
+        shift_here = shift_here and kind != 3
+        plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
     if shift_here:
         end_shift(x, modes, t)
 
@@ -705,20 +730,28 @@ def record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, row):
         row[18 + i] = cylinder_torque[i]
 
 
-@njit(cache=True, nogil=True)
+def work_array(cylinders: int) -> np.ndarray:
+    """The kernel's scratch, allocated once per plant: rows 0-5 Runge-Kutta stages and trial, 6 a
+    derivative, 7 aux, 8 held terms, 9 cylinder torques (see advance_chunk)."""
+    return np.zeros((WORK_ROWS, max(X_SIZE, A_SIZE, H_SIZE, cylinders)))
+
+
+# _nrt=False: the chunk allocates nothing (its scratch comes in), so it runs without numba's reference
+# counting, whose atomic increments on every array view and table access were half of the step time.
+@njit(cache=True, nogil=True, _nrt=False)
 def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, decimation, events,
-                  stop_on_crank_event):
+                  stop_on_crank_event, work):
     """Advance n_steps base steps with the inputs u held. After every step whose counter is a multiple
     of decimation a row goes to out[out_row + k] (while out has room). Firing-TDC crank events go to
     events (rows: step, cylinder index, alpha in the step). With stop_on_crank_event the chunk ends
-    after the first step that logged one. Returns (steps done, rows written, crank events)."""
-    n_state = x.shape[0]
+    after the first step that logged one. `work` is `work_array(cylinders)`. Returns (steps done,
+    rows written, crank events)."""
     n_cyl = t.cylinder_offset_rad.shape[0]
-    scratch = np.zeros((6, n_state))
-    cylinder_torque = np.zeros(n_cyl)
-    dx = np.zeros(n_state)
-    aux = np.zeros(A_SIZE)
-    held = np.zeros(H_SIZE)
+    scratch = work
+    dx = work[6]
+    aux = work[7]
+    held = work[8]
+    cylinder_torque = work[9]
     rows = 0
     n_events = 0
     steps = 0

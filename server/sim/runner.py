@@ -80,6 +80,7 @@ class Plant:
         self.u = np.zeros(n_u)
         self.signal_names = md.signal_names(self.cylinders)
         self._events = np.zeros((CRANK_EVENT_CAPACITY, 3))
+        self._work = md.work_array(self.cylinders)
         self.reset()
 
     # --- inputs ----------------------------------------------------------------------------------
@@ -209,7 +210,7 @@ class Plant:
             out = np.zeros((0, len(self.signal_names)))
         steps, rows, n_events = md.advance_chunk(
             self.x, self.modes, self.z, self.u, self.tables, int(n_steps), self.step_s, self.compensate,
-            out, int(out_row), int(decimation), self._events, bool(stop_on_crank_event),
+            out, int(out_row), int(decimation), self._events, bool(stop_on_crank_event), self._work,
         )
         kept = min(n_events, CRANK_EVENT_CAPACITY)
         return ChunkResult(int(steps), int(rows), self._events[:kept].copy())
