@@ -194,24 +194,38 @@ def test_acceleration_follows_the_trucks_limits_unless_switched_off():
     assert pedal_limited < 0.5 and pedal_free == 1.0
 
 
-def test_engine_near_idle_in_first_gear_gets_the_clutch_not_a_stall():
+def test_engine_dragged_toward_idle_in_first_gear_gets_the_clutch_not_a_stall():
+    # gear 1: 231 rpm per km/h at the gearbox input
     cycle = cycle_from_table([[0, 20], [600, 20]], "test")
-    climbing = driving_driver(cycle, gear=1, speed_kmh=2.0, engine_rpm=800.0)
-    c = climbing.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=1.5, gear=1,
+    climbing = driving_driver(cycle, gear=1, speed_kmh=3.5, engine_rpm=800.0)
+    c = climbing.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=2.6, gear=1,
                                 engine_speed_rpm=600.0, road_gradient_pct=10.0))
     assert climbing.state.phase == RELEASING and c.clutch_pedal >= 0.5  # slips the clutch again
-    slowing = driving_driver(cycle_from_table([[0, 0], [600, 0]], "test"), 1, 8.0, 800.0)
-    c = slowing.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=7.0, gear=1,
-                               engine_speed_rpm=610.0))
+    c2 = climbing.update(observe(time_s=100.1, distance_m=101.1, vehicle_speed_kmh=2.5, gear=1,
+                                 engine_speed_rpm=590.0, road_gradient_pct=10.0, clutch_locked=False))
+    assert c2.clutch_pedal > c.clutch_pedal  # pressed further while the engine stays dragged down
+    slowing = Driver(DriverParams(), TRUCK, cycle_from_table([[0, 0], [600, 0]], "test"))
+    c = slowing.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=2.6, gear=1,
+                               engine_speed_rpm=600.0))
     assert slowing.state.phase == STOPPING and c.clutch_pedal == 1.0
 
 
-def test_engine_near_idle_in_a_higher_gear_shifts_down():
+def test_engine_dragged_toward_idle_in_a_higher_gear_shifts_down():
     cycle = cycle_from_table([[0, 30], [600, 30]], "test")
-    driver = driving_driver(cycle, gear=8, speed_kmh=25.0, engine_rpm=700.0)
-    c = driver.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=20.0, gear=8,
+    driver = driving_driver(cycle, gear=8, speed_kmh=12.0, engine_rpm=775.0)  # gear 8: 64.5 rpm per km/h
+    c = driver.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=9.6, gear=8,
                               engine_speed_rpm=620.0))
     assert driver.state.phase == SHIFTING and c.gear < 8 and c.clutch_pedal == 1.0
+
+
+def test_after_a_shift_an_idling_engine_behind_a_faster_gearbox_gets_the_clutch():
+    cycle = cycle_from_table([[0, 40], [600, 40]], "test")
+    driver = driving_driver(cycle, gear=10, speed_kmh=30.0, engine_rpm=1270.0)  # gearbox 1267 rpm
+    driver.restore(dataclasses.replace(driver.snapshot(), phase=SHIFTING, clutch_pedal=1.0))
+    pedals = [driver.update(observe(time_s=100.0 + 0.05 * k, distance_m=101.0, vehicle_speed_kmh=30.0,
+                                    gear=10, engine_speed_rpm=560.0, clutch_locked=False)).clutch_pedal
+              for k in range(1, 4)]
+    assert driver.state.phase == RELEASING and pedals[0] > pedals[1] > pedals[2]
 
 
 def test_at_the_end_of_the_cycle_the_truck_stops_and_stays(stop_cycle):

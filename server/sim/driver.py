@@ -64,11 +64,13 @@ class DriverParams:
     clutch_release_s: float = 2.0  # clutch from pressed to released at start-off, s
     shift_clutch_release_s: float = 0.4  # the same after a shift, s
     anti_stall_margin_rpm: float = 80.0  # clutch goes down when the engine falls below idle + this, rpm
+    anti_stall_press_s: float = 0.3  # ... at this pace (pressed from released), s
+    brake_release_clutch: float = 0.8  # at start-off the brake is off once the clutch pedal is up to here
     upshift_speed_rpm: float = 1600.0  # thresholds used when the truck has no shift polygon, rpm
     downshift_speed_rpm: float = 900.0
     shift_margin_rpm: float = 100.0  # after an upshift the engine must stay this far above the down line
     max_gear_step: int = 2  # gears skipped at most per shift
-    shift_hold_s: float = 3.0  # no new shift for this long after a shift or start-off, s
+    shift_hold_s: float = 1.5  # no new shift for this long after a shift or start-off, s
     stopping_speed_kmh: float = 6.0  # below this, with a stop ahead, clutch down and brake to rest
     stop_capture_m: float = 15.0  # at rest this close before a stop counts as at the stop, m
     hold_brake: float = 0.4  # brake held while standing
@@ -82,6 +84,7 @@ class DriverParams:
             "start_pedal_per_rpm": (0.0, 0.1), "start_pedal_ki_per_rpm_s": (0.0, 0.1),
             "start_max_pedal": (0.05, 1.0), "clutch_release_s": (0.05, 20.0),
             "shift_clutch_release_s": (0.01, 10.0), "anti_stall_margin_rpm": (0.0, 1000.0),
+            "anti_stall_press_s": (0.01, 10.0), "brake_release_clutch": (0.0, 0.99),
             "upshift_speed_rpm": (300.0, 5000.0), "downshift_speed_rpm": (200.0, 5000.0),
             "shift_margin_rpm": (0.0, 1000.0), "shift_hold_s": (0.0, 60.0), "stopping_speed_kmh": (0.5, 30.0),
             "stop_capture_m": (0.0, 200.0), "hold_brake": (0.0, 1.0), "start_threshold_kmh": (0.1, 20.0),
@@ -278,6 +281,18 @@ class Driver:
             return choice
         return gear
 
+    def gearbox_speed_rpm(self, speed_kmh: float, gear: int) -> float:
+        """Gearbox input speed at a vehicle speed in a gear (0 in neutral), rpm."""
+        if gear <= 0:
+            return 0.0
+        return speed_kmh / 3.6 / self.truck.vehicle.dynamic_radius_m * 30.0 / math.pi * self.ratios[gear]
+
+    def stall_risk(self, obs: Observation, gear: int) -> bool:
+        """The engine near idle while the gearbox turns near idle or slower: a closing clutch would drag
+        the engine down (an idling engine behind a faster gearbox is pulled up, not down)."""
+        floor = self.truck.engine.idle_speed_rpm + self.params.anti_stall_margin_rpm
+        return obs.engine_speed_rpm < floor and self.gearbox_speed_rpm(obs.vehicle_speed_kmh, gear) < floor
+
     def gear_for_speed(self, speed_kmh: float) -> int:
         """The highest gear whose engine speed at this vehicle speed lies above the downshift line at
         drag torque plus the margin (where to engage after coasting with the clutch down); at least 1."""
@@ -371,20 +386,26 @@ class Driver:
         """New clutch pedal: released at the phase's rate, pressed back when the engine nears idle."""
         p = self.params
         duration = p.clutch_release_s if s.start_off else p.shift_clutch_release_s
-        if obs.engine_speed_rpm < self.truck.engine.idle_speed_rpm + p.anti_stall_margin_rpm:
-            return min(s.clutch_pedal + dt / duration, 1.0)
+        if self.stall_risk(obs, s.gear):
+            return min(s.clutch_pedal + dt / p.anti_stall_press_s, 1.0)
         return max(s.clutch_pedal - dt / duration, 0.0)
 
     def _releasing(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
         p = self.params
+        if not s.start_off:
+            reference_kmh, accel_ff = self._reference_kmh(s, obs)
+            if self._braking_to_rest(reference_kmh, accel_ff, obs):
+                return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
         clutch = self._release_rate(s, obs, dt)
         if s.start_off:
             error = p.start_engine_speed_rpm - obs.engine_speed_rpm
             integral = s.start_integral + p.start_pedal_ki_per_rpm_s * error * dt
             integral = min(max(integral, 0.0), p.start_max_pedal)
             pedal = min(max(p.start_pedal_per_rpm * error + integral, 0.0), p.start_max_pedal)
+            brake_share = (clutch - p.brake_release_clutch) / (1.0 - p.brake_release_clutch)
+            brake_share = min(max(brake_share, 0.0), 1.0)
             s = replace(s, clutch_pedal=clutch, pedal=pedal, start_integral=integral,
-                        brake=p.hold_brake * clutch)
+                        brake=p.hold_brake * brake_share)
         else:
             s = self._speed_control(replace(s, clutch_pedal=clutch), obs, dt)
         if (obs.clutch_locked and obs.gear == s.gear) or clutch <= 0.0:
@@ -438,13 +459,14 @@ class Driver:
         if self._braking_to_rest(reference_kmh, accel_ff, obs):
             return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
         torque_nm = self.pedal_torque_nm(s.pedal, obs.engine_speed_rpm)
-        if obs.engine_speed_rpm < self.truck.engine.idle_speed_rpm + p.anti_stall_margin_rpm:
-            # the engine falls toward idle: a lower gear, else the clutch down (coasting or slipping)
-            if s.gear > 1 and reference_kmh >= p.stopping_speed_kmh:
+        if self.stall_risk(obs, s.gear):
+            # the engine is dragged toward idle: coasting down with the clutch pressed, else a lower
+            # gear, else (first gear) the clutch slipping again
+            if reference_kmh < obs.vehicle_speed_kmh - p.start_threshold_kmh:
+                return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
+            if s.gear > 1:
                 return self._shift(s, obs, min(self.gear_choice(s.gear, obs.engine_speed_rpm, torque_nm),
                                                s.gear - 1))
-            if reference_kmh < obs.vehicle_speed_kmh:
-                return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
             return replace(s, phase=RELEASING, start_off=True, clutch_pedal=max(s.clutch_pedal, 0.5),
                            start_integral=s.pedal)
         if obs.shifting or not obs.clutch_locked or obs.time_s - s.last_shift_s < p.shift_hold_s:
