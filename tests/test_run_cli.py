@@ -96,3 +96,19 @@ def test_profile_without_duration_says_what_is_missing(tmp_path):
 
 def test_out_must_be_a_csv_path(tmp_path):
     _one_line_error(run_cli("open_loop_full_load", "--out", str(tmp_path / "x.mf4")), "--out", ".csv")
+
+
+@pytest.mark.parametrize("name", ["open_loop_full_load", "open_loop_idle_cylinder_cut", "open_loop_coast_to_stop",
+                                  "open_loop_cruise_hills"])
+def test_every_open_loop_profile_loads_and_runs(name):
+    from server.sim import profiles
+    from server.sim.runner import Plant, run_schedule
+    from server.sim.trucks import load_truck
+
+    profile = profiles.load_profile(name)
+    plant = Plant(load_truck(profile.truck), road=list(profile.road))
+    profiles.check_schedule(profile, plant)
+    profiles.apply_initial(profile, plant)
+    result = run_schedule(plant, list(profile.schedule), min(profile.duration_s, 1.0), decimation=100)
+    assert result.success
+    assert result.steps == round(min(profile.duration_s, 1.0) / plant.step_s)

@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
             "steps": result.steps,
             "simulated_time_s": result.simulated_time_s,
             "wall_time_s": result.wall_time_s,
+            "compile_time_s": result.compile_time_s,
             "real_time_factor": result.real_time_factor,
             "crank_events": result.crank_events,
             "success": result.success,

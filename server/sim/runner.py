@@ -271,6 +271,7 @@ class RunResult:
     success: bool
     message: str
     crank_events: int
+    compile_time_s: float = 0.0  # kernel compile or cache load before the timed run
 
     @property
     def simulated_time_s(self) -> float:
@@ -314,6 +315,9 @@ def run_schedule(
     _record_initial(plant, out[0])
     row = 1
     events = 0
+    compile_start = time.perf_counter()
+    plant.advance(0)  # compiles the kernel (or loads it from numba's cache) outside the timed run
+    compile_s = time.perf_counter() - compile_start
     wall = time.perf_counter()
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         _apply(plant, changes.get(a, []))
@@ -324,7 +328,7 @@ def run_schedule(
     finite = bool(np.all(np.isfinite(out[:row])))
     message = "ok" if finite else "state became non-finite"
     return RunResult(plant.signal_names, out[:row], plant.step_count - start, plant.step_s, wall, finite,
-                     message, events)
+                     message, events, compile_s)
 
 
 def _apply(plant: Plant, entries: list[ScheduleEntry]) -> None:
