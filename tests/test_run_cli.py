@@ -98,8 +98,11 @@ def test_out_must_be_a_csv_path(tmp_path):
     _one_line_error(run_cli("open_loop_full_load", "--out", str(tmp_path / "x.mf4")), "--out", ".csv")
 
 
-@pytest.mark.parametrize("name", ["open_loop_full_load", "open_loop_idle_cylinder_cut", "open_loop_coast_to_stop",
-                                  "open_loop_cruise_hills"])
+@pytest.mark.parametrize(
+    "name",
+    ["open_loop_full_load", "open_loop_idle_cylinder_cut", "open_loop_coast_to_stop",
+     "open_loop_cruise_hills"],
+)
 def test_every_open_loop_profile_loads_and_runs(name):
     from server.sim import profiles
     from server.sim.runner import Plant, run_schedule
