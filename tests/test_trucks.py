@@ -108,3 +108,25 @@ def test_imported_vecto_truck_full_load_and_drag_equal_the_file_at_every_point()
         at_full = en.mean_crank_torque_nm(engine, np.full(cylinders, q_full), n)
         assert at_full == pytest.approx(m_full, abs=1e-6)
         assert en.mean_crank_torque_nm(engine, np.zeros(cylinders), n) == pytest.approx(m_drag, abs=1e-9)
+
+
+@pytest.mark.parametrize("rpm", [1000.0, 1800.0])
+def test_imported_vecto_engine_in_the_kernel_gives_the_files_full_load_torque(rpm):
+    """The 6-cylinder VECTO engine at a held speed, full-load quantity: the kernel's mean crank torque
+    over whole cycles equals the .vfld value."""
+    from server.sim.runner import Plant
+
+    job = _vecto_job()
+    truck = load_truck(str(job))
+    speed, full, _ = _read_vfld(job.parent / "40t_Long_Haul_Truck.vfld")
+    expected = float(np.interp(rpm, speed, full))
+    q = en.full_load_quantity_mg(truck.engine, rpm)
+    plant = Plant(truck)
+    plant.reset(engine_speed_rpm=rpm, inputs={"engine_speed_hold_rpm": rpm, "injection_quantity_mg": q,
+                                              "clutch": 0.0})
+    steps = round(120.0 / rpm / plant.step_s)
+    plant.advance(steps)
+    out = np.zeros((4 * steps, len(plant.signal_names)))
+    plant.advance(4 * steps, out)
+    mean = out[:, plant.signal_names.index("engine_torque_nm")].mean()
+    assert mean == pytest.approx(expected, rel=0.01)

@@ -50,7 +50,8 @@ def test_coasting_in_neutral_decelerates_by_rolling_and_air_drag(truck):
     assert decel == pytest.approx(hand, rel=2e-3)
 
 
-def _hand_steady_speed_kmh(truck, gear, quantity_mg, gradient_pct):
+def _hand_full_load_speed_kmh(truck, gear, gradient_pct):
+    """Where full-load power through the chain's efficiencies meets rolling, climbing and air drag."""
     engine = truck.engine
     ratio = truck.gearbox.gears[gear - 1].ratio * truck.axle.ratio
     efficiency = truck.gearbox.gears[gear - 1].efficiency * truck.axle.efficiency
@@ -59,21 +60,25 @@ def _hand_steady_speed_kmh(truck, gear, quantity_mg, gradient_pct):
     slope = math.atan(gradient_pct / 100.0)
     rolling = vh.rolling_resistance_coefficient(truck) * mass * 9.81 * math.cos(slope)
     climbing = mass * 9.81 * math.sin(slope)
+    curves = engine.curves
 
     def surplus(v):
         rpm = v / radius * ratio * 30.0 / math.pi
-        engine_power = en.mean_crank_torque_nm(engine, np.full(8, quantity_mg), rpm) * v / radius * ratio
-        return engine_power * efficiency - (rolling + climbing + 0.5 * 1.188 * 6.2985 * v * v) * v
+        full_load_power_w = np.interp(rpm, curves.speed_rpm, curves.full_load_torque_nm) * v / radius * ratio
+        return full_load_power_w * efficiency - (rolling + climbing + 0.5 * 1.188 * 6.2985 * v * v) * v
 
-    return brentq(surplus, 5.0, 30.0, xtol=1e-10) * 3.6
+    v = brentq(surplus, 15.0, 35.0, xtol=1e-10)  # the stable crossing, above peak torque
+    rpm = v / radius * ratio * 30.0 / math.pi
+    return v * 3.6, rpm
 
 
-def test_steady_speed_on_a_constant_grade_equals_the_hand_power_balance(truck):
-    gear, quantity, grade = 13, 120.0, 2.0
-    v_hand = _hand_steady_speed_kmh(truck, gear, quantity, grade)
-    assert 40.0 < v_hand < 90.0
+def test_steady_speed_at_full_load_on_a_constant_grade_equals_the_hand_power_balance(truck):
+    gear, grade = 14, 3.0
+    v_hand, rpm = _hand_full_load_speed_kmh(truck, gear, grade)
+    assert 50.0 < v_hand < 100.0 and 1300.0 < rpm < 2200.0
+    quantity = en.full_load_quantity_mg(truck.engine, rpm)  # full load at the balance speed
     road = [(0.0, grade)]
-    inputs = {"injection_quantity_mg": quantity, "charge_air_pressure_bar": 2.0}
+    inputs = {"injection_quantity_mg": quantity, "charge_air_pressure_bar": 2.5}
     at = _speed_after(truck, 10.0, vehicle_speed_kmh=v_hand, gear=gear, inputs=inputs, road=road)
     speed = at.column("vehicle_speed_kmh")
     late = speed[at.column("time_s") > 2.0]

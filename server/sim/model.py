@@ -351,7 +351,8 @@ def crank_torque_nm(x, modes, z, u, t, cylinder_torque):
     theta = x[X_CRANK_ANGLE_RAD]
     we = x[X_ENGINE_SPEED_RAD_S]
     n_cyl = t.cylinder_offset_rad.shape[0]
-    friction = en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) / n_cyl
+    # friction opposes rotation and vanishes at standstill (the drag curve holds its first value below idle)
+    friction = en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) * dt.saturation(we) / n_cyl
     total = 0.0
     for i in range(n_cyl):
         phi = (theta - t.cylinder_offset_rad[i]) % FOUR_PI
@@ -384,7 +385,8 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
     we = x[X_ENGINE_SPEED_RAD_S]
     pressure = x[X_CHARGE_AIR_PRESSURE_PA]
     n_cyl = t.cylinder_offset_rad.shape[0]
-    friction = en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) / n_cyl
+    # friction opposes rotation and vanishes at standstill (the drag curve holds its first value below idle)
+    friction = en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) * dt.saturation(we) / n_cyl
     dtheta = we * step_s
     step = modes[M_STEP]
     sin_start = math.sin(theta)
