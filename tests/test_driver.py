@@ -315,3 +315,15 @@ def test_bad_observation_is_refused(stop_cycle):
     driver = Driver(DriverParams(), TRUCK, stop_cycle)
     with pytest.raises(UserInputError, match="observation.vehicle_speed_kmh must be finite"):
         driver.update(observe(vehicle_speed_kmh=math.nan))
+
+
+def test_coasting_with_the_clutch_down_ends_in_the_gear_for_the_speed_once_the_braking_curve_ends():
+    cycle = cycle_from_table([[0, 40], [600, 40]], "test")
+    driver = driving_driver(cycle, gear=12, speed_kmh=40.0, engine_rpm=1000.0)
+    driver.restore(dataclasses.replace(driver.snapshot(), phase=STOPPING, clutch_pedal=1.0))
+    c = driver.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=40.0, gear=12,
+                              engine_speed_rpm=560.0, clutch_locked=False))
+    expected = driver.gear_for_speed(40.0)
+    # the highest gear that keeps the engine above idle and the down line by the margin
+    assert driver.gearbox_speed_rpm(40.0, expected) >= 660.0 > driver.gearbox_speed_rpm(40.0, expected + 1)
+    assert driver.state.phase == SHIFTING and c.gear == expected and c.clutch_pedal == 1.0

@@ -460,13 +460,12 @@ class Driver:
             return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
         torque_nm = self.pedal_torque_nm(s.pedal, obs.engine_speed_rpm)
         if self.stall_risk(obs, s.gear):
-            # the engine is dragged toward idle: coasting down with the clutch pressed, else a lower
-            # gear, else (first gear) the clutch slipping again
-            if reference_kmh < obs.vehicle_speed_kmh - p.start_threshold_kmh:
+            # the engine is dragged toward idle: braking onto a stop or a lower speed ahead with the clutch
+            # pressed, else a lower gear, else (first gear) the clutch slipping again
+            if accel_ff < 0.0:
                 return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
             if s.gear > 1:
-                return self._shift(s, obs, min(self.gear_choice(s.gear, obs.engine_speed_rpm, torque_nm),
-                                               s.gear - 1))
+                return self._shift(s, obs, min(s.gear - 1, self.gear_for_speed(obs.vehicle_speed_kmh)))
             return replace(s, phase=RELEASING, start_off=True, clutch_pedal=max(s.clutch_pedal, 0.5),
                            start_integral=s.pedal)
         if obs.shifting or not obs.clutch_locked or obs.time_s - s.last_shift_s < p.shift_hold_s:
@@ -487,10 +486,12 @@ class Driver:
         s = replace(self._speed_control(replace(s, clutch_pedal=1.0), obs, dt), pedal=0.0, clutch_pedal=1.0)
         if obs.vehicle_speed_kmh < AT_REST_KMH:
             return replace(s, phase=STANDING, gear=0, clutch_pedal=0.0, brake=self.params.hold_brake)
-        reference_kmh, _ = self._reference_kmh(s, obs)
-        if reference_kmh > obs.vehicle_speed_kmh + self.params.start_threshold_kmh:
-            gear = self.gear_for_speed(obs.vehicle_speed_kmh)
-            return replace(s, phase=SHIFTING, gear=gear, last_shift_s=obs.time_s)
+        reference_kmh, accel_ff = self._reference_kmh(s, obs)
+        v = obs.vehicle_speed_kmh
+        speeding_up = reference_kmh > v + self.params.start_threshold_kmh
+        braking_curve_over = accel_ff >= 0.0 and min(v, reference_kmh) > self.params.stopping_speed_kmh
+        if speeding_up or braking_curve_over:  # back into the gear that suits the speed
+            return replace(s, phase=SHIFTING, gear=self.gear_for_speed(v), last_shift_s=obs.time_s)
         return s
 
     def _finished(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
