@@ -3,14 +3,17 @@
 Model apart from state: `compile_truck(truck, road)` turns a frozen `Truck` into `PlantTables` (a named
 tuple of numpy arrays, built once); the state is three arrays, `x` (float64, continuous states and
 energy accumulators), `modes` (int64: step counter, gear, clutch and motion modes, latch flags) and
-`z` (float64: latched per-cylinder indicated torque). `advance_chunk` moves them N steps with the
-inputs `u` held; it allocates its scratch once per call and nothing per step.
+`z` (float64: latched per-cylinder indicated torque, shift-end place). `advance_chunk` moves them N
+steps with the inputs `u` held; its scratch (`work_array`) is allocated once per plant, so the kernel
+allocates nothing and runs without numba's reference counting.
 
 One definition of each equation:
-- `plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)` is the dynamics of
-  every mode; the fixed-step kernel integrates it with RK4 over a step with the engine torque held at
-  its exact step mean, the variable-step reference integrates it with the pointwise
-  `crank_torque_nm`.
+- `plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)` is the
+  dynamics of every mode, given the crankshaft torque and the slowly varying terms `held_terms(...)`
+  (gradient forces, engine-brake, loss and retarder torques). The fixed-step kernel integrates it with
+  RK4 over a step, holding the engine torque at its exact step mean and the held terms at their
+  step-start values; the variable-step reference evaluates `crank_torque_nm` and `held_terms` at every
+  right-hand-side call.
 - The transitions are separate functions: `clutch_event_g`, `motion_event_g` (zero-crossing
   functions, falling through zero), `apply_clutch_event`, `apply_motion_event`, `start_gear_change`,
   `end_shift`, `check_mode_holds` (lock and rest holding checked at the step start).
