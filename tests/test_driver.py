@@ -324,6 +324,7 @@ def test_coasting_with_the_clutch_down_ends_in_the_gear_for_the_speed_once_the_b
     c = driver.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=40.0, gear=12,
                               engine_speed_rpm=560.0, clutch_locked=False))
     expected = driver.gear_for_speed(40.0)
-    # the highest gear that keeps the engine above idle and the down line by the margin
-    assert driver.gearbox_speed_rpm(40.0, expected) >= 660.0 > driver.gearbox_speed_rpm(40.0, expected + 1)
+    # the highest gear that keeps the engine 100 rpm above idle and the down line at zero torque (573 rpm)
+    floor = 573.33 + 100.0
+    assert driver.gearbox_speed_rpm(40.0, expected) >= floor > driver.gearbox_speed_rpm(40.0, expected + 1)
     assert driver.state.phase == SHIFTING and c.gear == expected and c.clutch_pedal == 1.0
