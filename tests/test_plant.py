@@ -162,3 +162,13 @@ def test_whole_plant_equals_its_pure_python_twin(compensate):
                               env=env, timeout=600, check=True)
         runs.append(np.array(json.loads(done.stdout)))
     np.testing.assert_allclose(runs[0], runs[1], rtol=1e-9, atol=1e-9)
+
+
+def test_observe_reports_the_present_state_by_signal_name(truck):
+    _, plant = _profile_plant(truck, "open_loop_full_load")
+    plant.advance(1000)
+    seen = plant.observe()
+    assert seen["time_s"] == pytest.approx(0.5)
+    assert seen["engine_speed_rpm"] == pytest.approx(plant.x[md.X_ENGINE_SPEED_RAD_S] * 30.0 / math.pi)
+    assert seen["gear"] == 8.0
+    assert set(seen) == set(plant.signal_names)

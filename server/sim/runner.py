@@ -215,6 +215,13 @@ class Plant:
         kept = min(n_events, CRANK_EVENT_CAPACITY)
         return ChunkResult(int(steps), int(rows), self._events[:kept].copy())
 
+    def observe(self) -> dict[str, float]:
+        """The present value of every recorded signal (torques pointwise at the present crank angle),
+        for code that samples the plant between chunks, such as an ECU task."""
+        row = np.zeros(len(self.signal_names))
+        _record_initial(self, row)
+        return {name: float(value) for name, value in zip(self.signal_names, row, strict=True)}
+
     def energy_balance_j(self) -> dict[str, float]:
         """Every energy account since reset, J: engine work and where it went."""
         x = self.x
