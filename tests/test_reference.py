@@ -207,15 +207,19 @@ def test_the_fixed_step_converges_to_the_reference_with_first_order(truck):
 
 @pytest.mark.slow
 def test_shift_ends_exactly_one_shift_time_after_it_starts(truck):
-    result, _ = _reference(truck, "open_loop_full_load", 3.3)
+    result, _ = _reference(truck, "open_loop_full_load", 3.2)
     shift_s = truck.gearbox.shift_time_s
     assert result.events.shift_start_s.tolist() == [2.0]
     assert result.events.shift_end_s == pytest.approx([2.0 + shift_s], abs=1e-12)
     gear = result.run.column("gear")
     time_s = result.run.column("time_s")
     assert set(gear[(time_s > 2.0) & (time_s < 2.0 + shift_s)]) == {0.0}
-    assert gear[-1] == 10.0
-    assert result.events.clutch_lock_s[-1] > 2.0 + shift_s
+    assert set(gear[time_s > 2.0 + shift_s]) == {10.0}
+    # after the synchronizer the clutch slips (engine faster) until it locks
+    after = time_s > 2.0 + shift_s
+    assert set(result.run.column("clutch_locked")[after][:100]) == {0.0}
+    slip = result.run.column("engine_speed_rpm") - result.run.column("gearbox_input_speed_rpm")
+    assert np.all(slip[after][:100] > 0.0)
 
 
 @pytest.mark.slow

@@ -10,8 +10,9 @@ step is a whole multiple of the run's step):
   cycles (between its exact crank-angle wraps). A fixed-step row's torque is what the kernel applied
   over the step before it, so the run's torque integral is exact on its grid and linear in between.
 Event times, paired in order (firing TDCs per cylinder): firing TDCs come from the kernel's crank-event
-log (step + alpha); shifts and clutch locks from the recording, at the start of the step in whose row
-they first show (so one step is their resolution in a fixed-step run).
+log (step + alpha); shifts and clutch locks from the recording, so one step is their resolution in a
+fixed-step run: a shift start (a gear request, applied at a step start) at the start of the step in
+whose row it first shows, a shift end or a clutch lock (located inside a step) at the end of it.
 """
 
 from __future__ import annotations
@@ -103,16 +104,17 @@ def run_fixed_step(plant: Plant, schedule: list[ScheduleEntry], duration_s: floa
 
 def recorded_events(result: RunResult, firing_tdc: np.ndarray) -> EventTimes:
     """Shifts and clutch locks from a recording at every step: the start of the step in whose row the
-    gear is first left (shift start), first engaged (shift end), the clutch first locked."""
+    gear is first left (shift start); the row time at which the gear is first engaged (shift end) or
+    the clutch first locked."""
     time_s = result.column("time_s")
     gear = result.column("gear")
     locked = result.column("clutch_locked")
-    step_start = time_s[1:] - result.step_s
+    step_end = time_s[1:]
     return EventTimes(
         firing_tdc=firing_tdc,
-        shift_start_s=step_start[(gear[:-1] > 0) & (gear[1:] == 0)],
-        shift_end_s=step_start[(gear[:-1] == 0) & (gear[1:] > 0)],
-        clutch_lock_s=step_start[(locked[:-1] == 0) & (locked[1:] == 1)],
+        shift_start_s=step_end[(gear[:-1] > 0) & (gear[1:] == 0)] - result.step_s,
+        shift_end_s=step_end[(gear[:-1] == 0) & (gear[1:] > 0)],
+        clutch_lock_s=step_end[(locked[:-1] == 0) & (locked[1:] == 1)],
     )
 
 
