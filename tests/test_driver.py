@@ -328,3 +328,33 @@ def test_coasting_with_the_clutch_down_ends_in_the_gear_for_the_speed_once_the_b
     floor = 573.33 + 100.0
     assert driver.gearbox_speed_rpm(40.0, expected) >= floor > driver.gearbox_speed_rpm(40.0, expected + 1)
     assert driver.state.phase == SHIFTING and c.gear == expected and c.clutch_pedal == 1.0
+
+
+def test_cruise_driver_presses_set_near_the_speed_then_leaves_the_pedals_to_the_fmr(stop_cycle):
+    from server.sim.ecu import BUTTON_SET
+
+    cycle = cycle_from_table([[0, 60], [600, 60]], "test")
+    driver = driving_driver(cycle, gear=14, speed_kmh=55.0, engine_rpm=1100.0, cruise_kmh=60.0)
+    far = driver.update(observe(time_s=100.05, distance_m=101.0, vehicle_speed_kmh=55.0, gear=14,
+                                engine_speed_rpm=1100.0))
+    assert far.cruise_buttons == 0 and far.pedal > 0.0
+    near = driver.update(observe(time_s=100.1, distance_m=102.0, vehicle_speed_kmh=59.5, gear=14,
+                                 engine_speed_rpm=1190.0))
+    assert near.cruise_buttons == BUTTON_SET
+    again = driver.update(observe(time_s=100.15, distance_m=103.0, vehicle_speed_kmh=59.5, gear=14,
+                                  engine_speed_rpm=1190.0))
+    assert again.cruise_buttons == 0  # one press, not one per task
+    held = driver.update(observe(time_s=100.2, distance_m=104.0, vehicle_speed_kmh=61.0, gear=14,
+                                 engine_speed_rpm=1220.0, road_gradient_pct=-4.0, cruise_set_kmh=60.0))
+    assert (held.pedal, held.brake, held.cruise_buttons) == (0.0, 0.0, 0)  # downhill too: the FMR brakes
+    # engine torque judged from the motion: 40 t climbing 4 % at 60 km/h in gear 14 needs about 2.6 kNm
+    climbing = observe(vehicle_speed_kmh=60.0, gear=14, road_gradient_pct=4.0)
+    expected = (driver.resistance_n(60.0, 4.0) * TRUCK.vehicle.dynamic_radius_m / driver.ratios[14] / 0.95)
+    assert driver.estimated_engine_torque_nm(climbing) == pytest.approx(expected)
+    assert 2400.0 < expected < 2700.0
+    # a stop ahead: the driver brakes on the braking curve (the brake switches cruise off)
+    stopping = driving_driver(stop_cycle, gear=14, speed_kmh=60.0, engine_rpm=1200.0, served_stop_m=0.0,
+                              cruise_kmh=60.0)
+    c = stopping.update(observe(time_s=100.05, distance_m=1000.0 - 150.0, vehicle_speed_kmh=40.0, gear=14,
+                                engine_speed_rpm=800.0, cruise_set_kmh=60.0))
+    assert c.brake > 0.0 and c.pedal == 0.0

@@ -18,6 +18,9 @@ driver sees (`controls.Observation`) and returns the `controls.DriverControls` t
 - stopping: clutch pressed near a stop (or the end of the cycle), braking with the planned deceleration
   until the truck is at rest.
 
+With `cruise_kmh` set the driver presses the FMR's SET button near that speed and, while the cruise
+control holds the speed, keeps its feet off the pedals (it still shifts and brakes for stops ahead).
+
 The target speed is the lower of the cycle's speed and the look-ahead speed from which braking with the
 planned deceleration meets every lower speed and stop ahead (`SpeedCycle.lookahead_target_kmh`).
 
@@ -36,7 +39,7 @@ import numpy as np
 from server.errors import UserInputError
 from server.sim.controls import DriverControls, Observation
 from server.sim.cycles import SpeedCycle
-from server.sim.ecu import fmr_params_for_engine
+from server.sim.ecu import BUTTON_SET, fmr_params_for_engine
 from server.sim.trucks import Truck
 from server.sim.vehicle import rolling_resistance_coefficient
 
@@ -75,6 +78,7 @@ class DriverParams:
     stop_capture_m: float = 15.0  # at rest this close before a stop counts as at the stop, m
     hold_brake: float = 0.4  # brake held while standing
     start_threshold_kmh: float = 1.0  # start off when the target exceeds this, km/h
+    cruise_kmh: float = 0.0  # > 0: press SET within 1 km/h of this speed, then leave the pedal to the FMR
 
     def __post_init__(self) -> None:
         ranges = {
@@ -88,6 +92,7 @@ class DriverParams:
             "upshift_speed_rpm": (300.0, 5000.0), "downshift_speed_rpm": (200.0, 5000.0),
             "shift_margin_rpm": (0.0, 1000.0), "shift_hold_s": (0.0, 60.0), "stopping_speed_kmh": (0.5, 30.0),
             "stop_capture_m": (0.0, 200.0), "hold_brake": (0.0, 1.0), "start_threshold_kmh": (0.1, 20.0),
+            "cruise_kmh": (0.0, 130.0),
         }
         for name, (lo, hi) in ranges.items():
             value = getattr(self, name)
@@ -140,6 +145,8 @@ class DriverState:
     last_shift_s: float = -math.inf
     served_stop_m: float = -math.inf  # the last stop waited out
     stop_until_s: float = math.nan  # end of the stop being waited out
+    cruise_buttons: int = 0  # FMR cruise buttons pressed at this task
+    cruise_pressed_s: float = -math.inf  # when SET was last pressed
     manual_controls: DriverControls = DriverControls()
 
 
@@ -319,13 +326,14 @@ class Driver:
             s = self._first_state(s, obs)
         else:
             dt = min(max(obs.time_s - s.last_time_s, 0.0), 1.0)
-        s = replace(s, last_time_s=obs.time_s)
+        s = replace(s, last_time_s=obs.time_s, cruise_buttons=0)
         handler = (self._standing, self._engaging, self._releasing, self._driving, self._shifting,
                    self._stopping, self._finished)[s.phase]
         s = handler(s, obs, dt)
         self.state = s
         return DriverControls(pedal=_fraction(s.pedal), brake=_fraction(s.brake),
-                              clutch_pedal=_fraction(s.clutch_pedal), gear=s.gear)
+                              clutch_pedal=_fraction(s.clutch_pedal), gear=s.gear,
+                              cruise_buttons=s.cruise_buttons)
 
     def _first_state(self, s: DriverState, obs: Observation) -> DriverState:
         """A truck that is already rolling in gear when the driver takes over is driven on, not stopped."""
@@ -459,6 +467,10 @@ class Driver:
         if self._braking_to_rest(reference_kmh, accel_ff, obs):
             return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
         torque_nm = self.pedal_torque_nm(s.pedal, obs.engine_speed_rpm)
+        if p.cruise_kmh > 0.0:
+            s = self._cruise(s, obs, accel_ff)
+            if obs.cruise_set_kmh > 0.0:
+                torque_nm = self.estimated_engine_torque_nm(obs)
         if self.stall_risk(obs, s.gear):
             # the engine is dragged toward idle: braking onto a stop or a lower speed ahead with the clutch
             # pressed, else a lower gear, else (first gear) the clutch slipping again
@@ -472,6 +484,30 @@ class Driver:
             return s
         target = self.gear_choice(s.gear, obs.engine_speed_rpm, torque_nm)
         return self._shift(s, obs, target) if target != s.gear else s
+
+    def _cruise(self, s: DriverState, obs: Observation, accel_ff: float) -> DriverState:
+        """With cruise control wanted: SET near the cruise speed; while it holds the speed, feet off the
+        pedals, except the brake on a braking curve ahead (which switches cruise off, as in a truck)."""
+        if accel_ff < 0.0:
+            return s
+        if obs.cruise_set_kmh > 0.0:
+            return replace(s, pedal=0.0, brake=0.0, speed_integral_m_s2=0.0)
+        near = abs(obs.vehicle_speed_kmh - self.params.cruise_kmh) <= 1.0
+        if near and obs.clutch_locked and not obs.shifting and obs.time_s - s.cruise_pressed_s >= 1.0:
+            return replace(s, cruise_buttons=BUTTON_SET, cruise_pressed_s=obs.time_s)
+        return s
+
+    def estimated_engine_torque_nm(self, obs: Observation) -> float:
+        """Engine torque from the truck's motion (mass times acceleration plus resistances through the
+        gear engaged): what the driver judges when the cruise control, not the pedal, sets the torque."""
+        gear = max(obs.gear, 0)
+        if gear == 0:
+            return 0.0
+        force_n = (self.equivalent_mass_kg[gear] * obs.vehicle_acceleration_m_s2
+                   + self.resistance_n(obs.vehicle_speed_kmh, obs.road_gradient_pct))
+        eta = self.params.drivetrain_efficiency
+        return force_n * self.truck.vehicle.dynamic_radius_m / self.ratios[gear] / (
+            eta if force_n > 0.0 else 1.0 / eta)
 
     def _shift(self, s: DriverState, obs: Observation, gear: int) -> DriverState:
         return replace(s, phase=SHIFTING, gear=gear, pedal=0.0, clutch_pedal=1.0, last_shift_s=obs.time_s)
