@@ -355,6 +355,7 @@ def test_cruise_driver_presses_set_near_the_speed_then_leaves_the_pedals_to_the_
     # a stop ahead: the driver brakes on the braking curve (the brake switches cruise off)
     stopping = driving_driver(stop_cycle, gear=14, speed_kmh=60.0, engine_rpm=1200.0, served_stop_m=0.0,
                               cruise_kmh=60.0)
-    c = stopping.update(observe(time_s=100.05, distance_m=1000.0 - 150.0, vehicle_speed_kmh=40.0, gear=14,
-                                engine_speed_rpm=800.0, cruise_set_kmh=60.0))
+    # 150 m before the stop the braking curve allows 44 km/h
+    c = stopping.update(observe(time_s=100.05, distance_m=1000.0 - 150.0, vehicle_speed_kmh=50.0, gear=14,
+                                engine_speed_rpm=1000.0, cruise_set_kmh=60.0))
     assert c.brake > 0.0 and c.pedal == 0.0
