@@ -268,12 +268,7 @@ def _apply_inputs(run: _Integration, now_s: float, step_s: float, shift_end_s: f
     ends (inf when none)."""
     p = run.plant
     y = run.y
-    y[md.X_CHARGE_AIR_PRESSURE_PA] = p.u[md.U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
-    hold_rpm = p.u[md.U_ENGINE_SPEED_HOLD_RPM]
-    if hold_rpm > 0.0:
-        y[md.X_ENGINE_SPEED_RAD_S] = hold_rpm / md.RPM_PER_RAD_S
-        if p.modes[md.M_CLUTCH] == 0:
-            y[md.X_GEARBOX_INPUT_SPEED_RAD_S] = y[md.X_ENGINE_SPEED_RAD_S]
+    _apply_held_inputs(run)
     gear_before = p.modes[md.M_GEAR]
     target_before = p.modes[md.M_SHIFT_TARGET]
     md.start_gear_change(y, p.modes, p.z, int(p.u[md.U_GEAR]), step_s, run.t)
@@ -288,6 +283,20 @@ def _apply_inputs(run: _Integration, now_s: float, step_s: float, shift_end_s: f
     if md.check_mode_holds(y, p.modes, run.aux):
         run.refresh_aux()
     return shift_end_s
+
+
+def _apply_held_inputs(run: _Integration) -> None:
+    """What the kernel imposes at every step start: the charge-air pressure input and, on the
+    dynamometer, the held engine speed (the reference imposes them after every input change and
+    transition; between those they cannot change)."""
+    p = run.plant
+    y = run.y
+    y[md.X_CHARGE_AIR_PRESSURE_PA] = p.u[md.U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
+    hold_rpm = p.u[md.U_ENGINE_SPEED_HOLD_RPM]
+    if hold_rpm > 0.0:
+        y[md.X_ENGINE_SPEED_RAD_S] = hold_rpm / md.RPM_PER_RAD_S
+        if p.modes[md.M_CLUTCH] == 0:
+            y[md.X_GEARBOX_INPUT_SPEED_RAD_S] = y[md.X_ENGINE_SPEED_RAD_S]
 
 
 def _integrate_segment(run: _Integration, start_s: float, stop_s: float, t_eval: np.ndarray):
@@ -378,4 +387,5 @@ def _apply_event(run: _Integration, kind: str, angle: float, now_s: float, log: 
         run.aux[md.A_HOLDING_FORCE_N] *= 1.0 - BREAKAWAY_MARGIN
         if not md.check_mode_holds(y, modes, run.aux):
             raise RuntimeError(f"breakaway located at t = {now_s} s but no mode changed")
+    _apply_held_inputs(run)
     run.refresh_aux()
