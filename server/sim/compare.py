@@ -13,6 +13,8 @@ Event times, paired in order (firing TDCs per cylinder): firing TDCs come from t
 log (step + alpha); shifts and clutch locks from the recording, so one step is their resolution in a
 fixed-step run: a shift start (a gear request, applied at a step start) at the start of the step in
 whose row it first shows, a shift end or a clutch lock (located inside a step) at the end of it.
+The reference applies scheduled inputs at their exact times, the fixed-step runner at the nearest grid
+point: a schedule time off the grid shows up as error of the fixed-step runs.
 """
 
 from __future__ import annotations
