@@ -89,7 +89,7 @@ def cylinder_offsets_rad(engine: Engine) -> np.ndarray:
     return offsets
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def interp1(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     """Piecewise-linear table lookup, held constant beyond the ends."""
     n = xs.shape[0]
@@ -109,7 +109,7 @@ def interp1(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     return ys[lo] + w * (ys[hi] - ys[lo])
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _grid_index(x: float, x0: float, dx: float, n: int) -> tuple[int, float]:
     f = (x - x0) / dx
     if f <= 0.0:
@@ -120,7 +120,7 @@ def _grid_index(x: float, x0: float, dx: float, n: int) -> tuple[int, float]:
     return i, f - i
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def grid_lookup(x: float, y: float, grid: np.ndarray, axes: np.ndarray) -> float:
     """Bilinear lookup on a uniform grid, held at the edges; axes = (x0, x_step, y0, y_step)."""
     i, wi = _grid_index(x, axes[0], axes[1], grid.shape[0])
@@ -157,14 +157,14 @@ def resample_scattered(
     return np.where(np.isfinite(linear), linear, nearest), axes
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def piston_travel_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float) -> float:
     """s = r(1 - cos phi) + l(1 - sqrt(1 - lambda^2 sin^2 phi)), from TDC, given sin and cos of phi."""
     lam = radius / conrod
     return radius * (1.0 - cos_phi) + conrod * (1.0 - math.sqrt(1.0 - lam * lam * sin_phi * sin_phi))
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def piston_lever_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float) -> float:
     """ds/dphi = r(sin phi + (lambda/2) sin 2 phi / sqrt(1 - lambda^2 sin^2 phi)), m/rad."""
     lam = radius / conrod
@@ -172,19 +172,19 @@ def piston_lever_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod
     return radius * (sin_phi + lam * sin_phi * cos_phi / root)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def piston_travel_m(phi: float, radius: float, conrod: float) -> float:
     """Piston travel from TDC at crank angle phi, m."""
     return piston_travel_from_trig(math.sin(phi), math.cos(phi), radius, conrod)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def piston_lever_m(phi: float, radius: float, conrod: float) -> float:
     """ds/dphi at crank angle phi, m/rad."""
     return piston_lever_from_trig(math.sin(phi), math.cos(phi), radius, conrod)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def piston_lever_slope_m(phi: float, radius: float, conrod: float) -> float:
     """d^2 s / dphi^2, m/rad^2."""
     lam = radius / conrod
@@ -196,7 +196,7 @@ def piston_lever_slope_m(phi: float, radius: float, conrod: float) -> float:
     return radius * (cos_phi + lam * math.cos(2.0 * phi) / root + 0.25 * lam**3 * sin2 * sin2 / (q * root))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def cylinder_volume_m3(phi: float, ep: np.ndarray) -> float:
     """V(phi) = V_c + A s(phi)."""
     return ep[EP_CLEARANCE_VOLUME_M3] + ep[EP_PISTON_AREA_M2] * piston_travel_m(
@@ -204,7 +204,7 @@ def cylinder_volume_m3(phi: float, ep: np.ndarray) -> float:
     )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def stroke_index(phi: float) -> int:
     """0 intake, 1 compression, 2 expansion, 3 exhaust, for phi in [0, 4 pi)."""
     k = int(phi / math.pi)
@@ -213,7 +213,7 @@ def stroke_index(phi: float) -> int:
     return k
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def effective_torque_nm(phi: float, indicated_torque_nm: float, ep: np.ndarray) -> float:
     """a phi*^2 exp(-b phi*) in the expansion stroke, zero elsewhere."""
     if phi < TWO_PI or phi >= 3.0 * math.pi:
@@ -223,7 +223,7 @@ def effective_torque_nm(phi: float, indicated_torque_nm: float, ep: np.ndarray) 
     return a * x * x * math.exp(-ep[EP_EFFECTIVE_B_PER_RAD] * x)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def effective_work_from_tdc_j(x: float, indicated_torque_nm: float, ep: np.ndarray) -> float:
     """Integral of the effective torque from firing TDC to phi* = x (rad), J."""
     b = ep[EP_EFFECTIVE_B_PER_RAD]
@@ -232,7 +232,7 @@ def effective_work_from_tdc_j(x: float, indicated_torque_nm: float, ep: np.ndarr
     return 2.0 * a / b**3 * (1.0 - math.exp(-bx) * (1.0 + bx + 0.5 * bx * bx))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def gas_pressure_pa(phi: float, charge_pressure_pa: float, ep: np.ndarray) -> float:
     """Basic (unfired) cylinder pressure, Pa absolute."""
     k = stroke_index(phi)
@@ -242,7 +242,7 @@ def gas_pressure_pa(phi: float, charge_pressure_pa: float, ep: np.ndarray) -> fl
     return charge_pressure_pa * ratio ** ep[EP_POLYTROPIC_EXPONENT]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def basic_torque_nm(phi: float, omega_rad_s: float, charge_pressure_pa: float, ep: np.ndarray) -> float:
     """Gauge gas pressure through the crank slider plus the oscillating-mass torque (zero mean)."""
     radius = ep[EP_CRANK_RADIUS_M]
@@ -254,7 +254,7 @@ def basic_torque_nm(phi: float, omega_rad_s: float, charge_pressure_pa: float, e
     return (gas + inertial) * lever
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def cylinder_torque_nm(
     phi: float, omega_rad_s: float, indicated_torque_nm: float, charge_pressure_pa: float,
     friction_torque_nm: float, ep: np.ndarray,
@@ -267,14 +267,14 @@ def cylinder_torque_nm(
     )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _volume_from_trig(sin_phi: float, cos_phi: float, ep: np.ndarray) -> float:
     return ep[EP_CLEARANCE_VOLUME_M3] + ep[EP_PISTON_AREA_M2] * piston_travel_from_trig(
         sin_phi, cos_phi, ep[EP_CRANK_RADIUS_M], ep[EP_CONROD_M]
     )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _segment_work_j(
     stroke: int, phi_a: float, v_a: float, phi_b: float, v_b: float, indicated_torque_nm: float,
     charge_pressure_pa: float, ep: np.ndarray,
@@ -294,7 +294,7 @@ def _segment_work_j(
     return work
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def cylinder_work_trig_j(
     phi_start: float, dphi: float, sin_start: float, cos_start: float, sin_end: float, cos_end: float,
     omega_rad_s: float, indicated_torque_nm: float, charge_pressure_pa: float, friction_torque_nm: float,
@@ -330,7 +330,7 @@ def cylinder_work_trig_j(
     return work
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def cylinder_work_j(
     phi_start: float, dphi: float, omega_rad_s: float, indicated_torque_nm: float,
     charge_pressure_pa: float, friction_torque_nm: float, ep: np.ndarray,
@@ -344,13 +344,13 @@ def cylinder_work_j(
                                 friction_torque_nm, ep)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def indicated_torque_from_quantity_nm(quantity_mg: float, ep: np.ndarray) -> float:
     """M_ind = eta_i q H_u / (4 pi) of one cylinder for q mg per stroke."""
     return ep[EP_INDICATED_NM_PER_MG] * quantity_mg
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def quantity_for_indicated_torque_mg(indicated_torque_nm: float, ep: np.ndarray) -> float:
     """The inverse of indicated_torque_from_quantity_nm."""
     return indicated_torque_nm / ep[EP_INDICATED_NM_PER_MG]

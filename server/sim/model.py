@@ -194,7 +194,7 @@ def state_sizes(cylinders: int) -> tuple[int, int, int, int]:
 # --- the continuous dynamics ---------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def held_terms(x, modes, u, t, held):
     """The slowly varying terms at the state x (indices H_*): gradient and the forces that follow from
     it, and the magnitudes of the engine-brake, gear-loss, axle-loss and retarder torques. The kernel
@@ -237,13 +237,13 @@ def held_terms(x, modes, u, t, held):
         held[H_GEAR_LOSS_NM] = 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     """dx/dt of every state in the current modes: `_rhs`, which the RK4 stages inline."""
     _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     """dx/dt of every state in the current modes, with the crankshaft torque given (step mean in the
     kernel, pointwise in the reference) and the slowly varying terms `held` (from `held_terms`);
@@ -346,7 +346,7 @@ def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     aux[A_CLUTCH_CAPACITY_NM] = capacity
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def crank_torque_nm(x, modes, z, u, t, cylinder_torque):
     """Instantaneous crankshaft torque (sum of cylinder torques less friction) at the state x; each
     cylinder's torque goes to cylinder_torque. The pointwise form the reference integrates."""
@@ -366,7 +366,7 @@ def crank_torque_nm(x, modes, z, u, t, cylinder_torque):
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
     modes[M_CRANK_EVENTS] += 1
     if n_events < events.shape[0]:
@@ -376,7 +376,7 @@ def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
     return n_events + 1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events, n_events):
     """Crankshaft torque applied over the coming step, and the quantity latch at each firing TDC.
 
@@ -433,7 +433,7 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
 # --- mode logic ---------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def clutch_event_g(x, modes, aux):
     """Zero-crossing function of the clutch lock: slip speed times slip direction (falls through 0);
     +1 (no event) while locked or when the clutch cannot transmit torque."""
@@ -442,7 +442,7 @@ def clutch_event_g(x, modes, aux):
     return modes[M_CLUTCH] * (x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S])
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def motion_event_g(x, modes):
     """Zero-crossing function of coming to rest: speed times motion direction (falls through 0)."""
     if modes[M_MOTION] == 0:
@@ -450,7 +450,7 @@ def motion_event_g(x, modes):
     return modes[M_MOTION] * x[X_VEHICLE_SPEED_M_S]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _merge_speeds(x, t):
     """Lock: engine and gearbox input take their common speed (angular momentum kept); the kinetic
     energy lost goes to the event account."""
@@ -464,7 +464,7 @@ def _merge_speeds(x, t):
     x[X_GEARBOX_INPUT_SPEED_RAD_S] = common
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def apply_clutch_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
     """Slip speed reached zero: lock when the clutch can hold the torque, else slip the other way."""
     _merge_speeds(x, t)
@@ -474,7 +474,7 @@ def apply_clutch_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
         modes[M_CLUTCH] = 1 if aux[A_CLUTCH_TORQUE_NM] > 0.0 else -1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
     """Speed reached zero: stay at rest when brake and rolling resistance hold the truck, else roll on
     the other way."""
@@ -488,7 +488,7 @@ def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
         modes[M_MOTION] = 1 if drive > 0.0 else -1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def check_mode_holds(x, modes, aux):
     """At the step start: a locked clutch slips when the torque exceeds its capacity (or a shift opens
     it), a truck at rest
@@ -508,7 +508,7 @@ def check_mode_holds(x, modes, aux):
     return changed
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def start_gear_change(x, modes, z, requested, step_s, t):
     """A new gear request at the step start: leave the gear (the shaft twist relaxes, its energy goes
     to the event account) and schedule the end of the shift after the shift time."""
@@ -533,7 +533,7 @@ def start_gear_change(x, modes, z, requested, step_s, t):
     z[Z_SHIFT_END_ALPHA] = min(max(shift_steps - (whole - 1), 1e-12), 1.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def end_shift(x, modes, t):
     """Engage the target gear: the synchronizer brings the gearbox input to the output speed (its
     energy goes to the event account); the clutch then slips until it locks."""
@@ -553,7 +553,7 @@ def end_shift(x, modes, t):
 # --- integration --------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False)
 def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out, k1, k2, k3, k4, tmp, aux):
     """Classical Runge-Kutta step of length h in fixed modes, from x into out (k1 must hold f(x))."""
     n = x.shape[0]
@@ -570,14 +570,14 @@ def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _copy_into(target, source):
     """target[:] = source element by element (no temporary, so it needs no allocation)."""
     for i in range(target.shape[0]):
         target[i] = source[i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
     """Apply transition kind (1 clutch lock, 2 coming to rest, 3 shift end) at the state x."""
     if kind == 1:
@@ -588,7 +588,7 @@ def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
         end_shift(x, modes, t)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False)
 def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylinder_torque, events, n_events):
     """Advance the whole plant by one base step with its events; returns the crank events logged."""
     k1 = scratch[0]
@@ -612,7 +612,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     dp = t.dp
     vp = t.vp
     gear_ratio = t.gear_ratio
-    _rhs(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
+    plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
     if check_mode_holds(x, modes, aux):
         plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
 
@@ -692,7 +692,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     return n_events
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def fuel_rate_gph(x, z, t):
     """Fuel flow from the fuel map at the engine speed and the mean torque of the latched quantities."""
     we = x[X_ENGINE_SPEED_RAD_S]
@@ -706,7 +706,7 @@ def fuel_rate_gph(x, z, t):
     return max(en.grid_lookup(we, mean, t.fuel_grid, t.fuel_axes), 0.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, row):
     """One output row (columns as signal_names) from the state and the last step's torques."""
     n_cyl = t.cylinder_offset_rad.shape[0]
