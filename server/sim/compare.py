@@ -53,7 +53,6 @@ class FixedStepRun:
     run: RunResult
     events: EventTimes
     torque_integral_nm_s: np.ndarray
-    compensate: bool
 
 
 class _EventLoggingPlant(Plant):
@@ -101,7 +100,7 @@ def run_fixed_step(plant: Plant, schedule: list[ScheduleEntry], duration_s: floa
     result = run_schedule(plant, schedule, duration_s, 1)
     integral = np.concatenate([[0.0], np.cumsum(result.column("engine_torque_nm")[1:]) * result.step_s])
     tdc = np.array(plant.tdc_times_s, dtype=float).reshape(-1, 2)
-    return FixedStepRun(result, recorded_events(result, tdc), integral, plant.compensate)
+    return FixedStepRun(result, recorded_events(result, tdc), integral)
 
 
 def recorded_events(result: RunResult, firing_tdc: np.ndarray) -> EventTimes:
