@@ -1,0 +1,561 @@
+"""The closed loop: plant, sensors, fault relays, ECU (FMR + PLD over CAN), injection valves, turbo, driver.
+
+Per base step (inside compiled plant chunks) the crankshaft, drive chain and truck move with the
+per-cylinder quantities held. A chunk ends at the next ECU task (every 10 ms), at the next scheduled
+fault switching, and just after the next cylinder's crank event (`event_before_tdc_deg` before its
+firing TDC), so the PLD's quantity for that cylinder reaches the plant before the plant latches it at
+firing TDC. After each chunk the recorded per-step crank angles drive the 60-2 crank wheel and the cam
+into the ECU's tooth-period speed meter (edges located inside the step, or on the grid without
+compensation), and the crank events found in the chunk's angles trigger the PLD's per-cylinder start
+and pulse width, the injection valves (a switched-off valve delivers nothing and shows no current)
+and the plant's quantity inputs.
+
+Every ECU task: the analog sensors are sampled through the fault relays, diagnosed (DTCs, substitutes,
+limp-home), FMR and PLD run on what arrived over the CAN bus and send their due frames; FMR's
+engine-brake and retarder requests and the driver's brake, clutch and gear go to the plant.
+
+The turbocharger is integrated here at the ECU task rate, not inside the plant kernel: per 10 ms one
+classical RK4 step of `turbo.turbo_derivatives` with the interval's step-weighted mean injection
+quantity per cylinder and mean engine speed (the fastest turbo dynamics, the manifold filling, has a
+time constant near 50 ms, so 10 ms RK4 is accurate to well under 1 %); the LOLIMOT surrogate runs at
+its own sample time on the mean input over that period. The pressure is the plant's
+`charge_air_pressure_bar` input, held until the next task.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from server.errors import UserInputError
+from server.sim import model as md
+from server.sim import sensors as sn
+from server.sim import turbo as tb
+from server.sim.can_bus import InProcessBus, TruckCan, open_bus
+from server.sim.controls import DriverControls, Observation
+from server.sim.cycles import SpeedCycle
+from server.sim.driver import Driver, DriverParams
+from server.sim.ecu import (
+    P_QUANTITY_MG,
+    P_SMOKE_LIMITED,
+    Fmr,
+    FmrInputs,
+    Pld,
+    PldSensors,
+    fmr_params_for_engine,
+    pld_params_for_engine,
+)
+from server.sim.faults import (
+    Diagnostics,
+    DtcRecord,
+    FaultEvent,
+    FaultRelays,
+    FaultSchedule,
+    ScheduledFault,
+    dtc_number,
+    ecu_cross_checks,
+    switch_fault,
+)
+from server.sim.runner import DEFAULT_STEP_S, Plant
+from server.sim.trucks import AMBIENT_PRESSURE_BAR, Truck
+
+RPM_PER_RAD_S = 30.0 / math.pi
+CHARGE_AIR_TEMPERATURE_DEGC = 47.0  # after the charge-air cooler (the turbo model's 320 K)
+FUEL_TEMPERATURE_DEGC = 40.0
+COOLANT_TEMPERATURE_DEGC = 85.0
+CHARGE_AIR_LIMITS_BAR = (0.5, 5.0)  # the plant's input range
+LOW_LOAD_QUANTITY_MG = 40.0  # below this (and below 1000 rpm) there is no boost to speak of
+LOW_LOAD_SPEED_RPM = 1000.0
+
+# the ECU and driver columns each recording carries after the plant's signals
+ECU_SIGNALS = (
+    "engine_speed_measured_rpm", "pedal", "pulse_width_ms", "injectors_active", "smoke_limited",
+    "speed_limit_kmh", "cruise_set_kmh", "torque_demand_nm", "engine_brake_request", "retarder_request",
+    "turbo_speed_rpm",
+)
+
+
+def turbo_params_for(truck: Truck) -> tb.TurboParams:
+    """The mean-value turbo sized to the truck's engine (displacement, cylinders); the rest as the V8's."""
+    engine = truck.engine
+    return tb.TurboParams(displacement_m3=engine.displacement_l * 1e-3, cylinders=float(engine.cylinders))
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """A finished run: time first, one named column per signal, the faults and DTCs with their times."""
+
+    names: tuple[str, ...]
+    data: np.ndarray
+    steps: int
+    step_s: float
+    wall_time_s: float
+    fault_events: tuple[FaultEvent, ...]
+    dtcs: tuple[DtcRecord, ...]
+    success: bool
+    message: str
+    compile_time_s: float = 0.0
+
+    @property
+    def simulated_time_s(self) -> float:
+        return self.steps * self.step_s
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.simulated_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    def column(self, name: str) -> np.ndarray:
+        """One signal over time."""
+        if name not in self.names:
+            raise UserInputError(f"no signal {name!r}; signals are {', '.join(self.names)}")
+        return self.data[:, self.names.index(name)]
+
+    def final_values(self) -> dict[str, float]:
+        """The last row by signal name."""
+        if self.data.shape[0] == 0:
+            return {}
+        return {n: float(v) for n, v in zip(self.names, self.data[-1], strict=True)}
+
+
+@dataclass(frozen=True)
+class ClosedLoopSnapshot:
+    """Everything the closed loop changes, as one value."""
+
+    plant: object
+    fmr: tuple
+    pld: tuple
+    bus: object
+    meter: tuple[np.ndarray, np.ndarray]
+    driver: object
+    relays: tuple
+    diagnostics: tuple
+    analog: tuple[np.ndarray, ...]
+    turbo: tuple[np.ndarray, np.ndarray, np.ndarray]
+    valves: tuple[np.ndarray, np.ndarray, np.ndarray]
+    controls: DriverControls
+    scalars: tuple
+    fault_events: tuple[FaultEvent, ...]
+
+
+@dataclass
+class _Accumulators:
+    """Sums over the running ECU and turbo intervals."""
+
+    quantity_steps: float = 0.0
+    speed_steps: float = 0.0
+    steps: int = 0
+    turbo_input: float = 0.0
+    turbo_speed: float = 0.0
+    turbo_tasks: int = 0
+
+
+class ClosedLoop:
+    """One truck in the loop with its ECU and a driver (following `cycle`, or manual when it is None)."""
+
+    def __init__(
+        self,
+        truck: Truck,
+        cycle: SpeedCycle | None = None,
+        *,
+        driver_params: DriverParams | None = None,
+        step_s: float = DEFAULT_STEP_S,
+        compensate: bool = True,
+        bus: str = "inprocess",
+        turbo: tb.LolimotTurbo | None = None,
+        faults: tuple[ScheduledFault, ...] = (),
+        seed: int = 1,
+        road: list[tuple[float, float]] | None = None,
+    ) -> None:
+        self.truck = truck
+        self.compensate = bool(compensate)
+        if road is None and cycle is not None:
+            road = cycle.road_points()
+        self.plant = Plant(truck, step_s=step_s, compensate=compensate, road=road)
+        self.step_s = self.plant.step_s
+        self.cylinders = truck.engine.cylinders
+        self.codec = TruckCan()
+        self.bus = open_bus(bus, self.step_s, self.codec)
+        self.fmr = Fmr(fmr_params_for_engine(truck.engine), self.codec, self.step_s)
+        self.pld = Pld(pld_params_for_engine(truck.engine), self.codec, self.step_s)
+        self.task_steps = self.fmr.task_steps
+        if self.pld.task_steps != self.task_steps:
+            raise UserInputError("FMR and PLD task periods must be equal")
+        self.driver = Driver(driver_params or DriverParams(), truck, cycle)
+        self.driver_steps = max(1, round(self.driver.params.period_s / self.step_s))
+        self.crank_edges = sn.table_edges(*sn.tooth_wheel_table())
+        self.cam_edges = sn.table_edges(*sn.cam_table())
+        self.meter_params = sn.ToothSpeedMeterParams().compile()
+        self.meter_f, self.meter_i = sn.new_meter_state()
+        self._scratch_i = np.zeros(sn.MAX_EDGES_PER_STEP, dtype=np.int64)
+        self._scratch_a = np.zeros(sn.MAX_EDGES_PER_STEP)
+        self.event_angles_deg = self.pld.params.crank_event_angles_deg()
+        self.analog = sn.AnalogSensors(seed=seed)
+        self.relays = FaultRelays(self.analog.names, self.cylinders)
+        self.diagnostics = Diagnostics(self.analog.names, self.cylinders, self.pld.params.task_s)
+        self.schedule = FaultSchedule(faults, self.relays, self.step_s)
+        self.valve = sn.InjectionValveParams()
+        self.delivered_mg = np.zeros(self.cylinders)
+        self.current_seen = np.zeros(self.cylinders, dtype=np.int64)
+        self.commanded = np.zeros(self.cylinders, dtype=np.int64)
+        self.lolimot = turbo
+        self.turbo_model = turbo_params_for(truck)
+        self.turbo_params = self.turbo_model.compile()
+        self.turbo_state = np.zeros(tb.STATE_SIZE)
+        self.turbo_work = tb.new_work()
+        self.turbo_out = np.zeros(tb.OUTPUT_SIZE)
+        self.narx_state = turbo.new_state() if turbo is not None else np.zeros(0)
+        self.turbo_sample_tasks = 1
+        if turbo is not None:
+            self.turbo_sample_tasks = round(turbo.sample_s / self.pld.params.task_s)
+            if self.turbo_sample_tasks < 1 or abs(
+                self.turbo_sample_tasks * self.pld.params.task_s - turbo.sample_s
+            ) > 1e-9:
+                raise UserInputError(
+                    f"LOLIMOT turbo sample time {turbo.sample_s:g} s must be a whole number of ECU tasks "
+                    f"of {self.pld.params.task_s:g} s"
+                )
+        self.physical = np.zeros(len(self.analog.names))
+        self.controls = DriverControls()
+        self.plant_names = self.plant.signal_names
+        self.names = (
+            *self.plant_names,
+            *ECU_SIGNALS,
+            *(f"cyl{i + 1}_pulse_width_ms" for i in range(self.cylinders)),
+        )
+        self._column = {name: i for i, name in enumerate(self.plant_names)}
+        self._buffer = np.zeros((self.task_steps + 1, len(self.plant_names)))
+        self._angles = np.zeros(self.task_steps + 1)
+        self.fault_events: list[FaultEvent] = []
+        self._acc = _Accumulators()
+        self._last_chunk_steps = 1
+        self._last_speed_kmh = 0.0
+        self._last_driver_time_s = 0.0
+        self.reset()
+
+    # --- state -------------------------------------------------------------------------------------
+    def reset(self, *, engine_speed_rpm: float | None = None, vehicle_speed_kmh: float = 0.0,
+              gear: int = 0) -> None:
+        """Time 0: the plant as `Plant.reset`, the turbo and the ECU's governor settled at that state."""
+        self.plant.reset(engine_speed_rpm=engine_speed_rpm, vehicle_speed_kmh=vehicle_speed_kmh, gear=gear)
+        speed_rpm = self.plant.x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+        self.controls = DriverControls(gear=gear)
+        idle_q = self._steady_quantity_mg(speed_rpm)
+        self.turbo_state[:] = tb.steady_state(self.turbo_model, idle_q, max(speed_rpm, 300.0))
+        pressure_bar = self._turbo_pressure_bar(idle_q, speed_rpm, settle=True)
+        self.plant.set_input("charge_air_pressure_bar", pressure_bar)
+        self.plant.x[md.X_CHARGE_AIR_PRESSURE_PA] = pressure_bar * 1e5
+        self.plant.u[md.U_QUANTITY_BASE : md.U_QUANTITY_BASE + self.cylinders] = idle_q
+        self.plant.latch_quantities()
+        self._last_speed_kmh = vehicle_speed_kmh
+        self._last_driver_time_s = 0.0
+
+    def _steady_quantity_mg(self, speed_rpm: float) -> float:
+        """The quantity that holds this speed unloaded (the drag torque's inverse), for a quiet start."""
+        from server.sim.ecu import inverse_torque_map
+
+        p = self.pld.params
+        return float(inverse_torque_map(0.0, max(speed_rpm, p.idle_speed_rpm), p.quantity_axis_mg,
+                                        p.speed_axis_rpm, p.torque_map_nm))
+
+    def snapshot(self) -> ClosedLoopSnapshot:
+        """The whole closed loop as one value (plant, ECU, bus queue, meter, driver, faults, RNG, turbo)."""
+        if not isinstance(self.bus, InProcessBus):
+            raise UserInputError("snapshot needs the in-process CAN bus (a real bus keeps its own frames)")
+        a = self._acc
+        return ClosedLoopSnapshot(
+            plant=self.plant.snapshot(),
+            fmr=self.fmr.snapshot(),
+            pld=self.pld.snapshot(),
+            bus=self.bus.snapshot(),
+            meter=(self.meter_f.copy(), self.meter_i.copy()),
+            driver=self.driver.snapshot(),
+            relays=self.relays.snapshot(),
+            diagnostics=self.diagnostics.snapshot(),
+            analog=(self.analog.rng_state.copy(), self.analog.voltage_v.copy(), self.analog.code.copy(),
+                    self.analog.value.copy()),
+            turbo=(self.turbo_state.copy(), self.narx_state.copy(), self.turbo_out.copy()),
+            valves=(self.delivered_mg.copy(), self.current_seen.copy(), self.commanded.copy()),
+            controls=self.controls,
+            scalars=(a.quantity_steps, a.speed_steps, a.steps, a.turbo_input, a.turbo_speed, a.turbo_tasks,
+                     self._last_speed_kmh, self._last_driver_time_s),
+            fault_events=tuple(self.fault_events),
+        )
+
+    def restore(self, snap: ClosedLoopSnapshot) -> None:
+        """Put a snapshot back; the run continues bit for bit as from the snapshot's moment."""
+        if not isinstance(snap, ClosedLoopSnapshot):
+            raise UserInputError(f"restore needs a ClosedLoopSnapshot, got {type(snap).__name__}")
+        self.plant.restore(snap.plant)
+        self.fmr.restore(snap.fmr)
+        self.pld.restore(snap.pld)
+        self.bus.restore(snap.bus)
+        self.meter_f[:], self.meter_i[:] = snap.meter
+        self.driver.restore(snap.driver)
+        self.relays.restore(snap.relays)
+        self.diagnostics.restore(snap.diagnostics)
+        for target, source in zip(
+            (self.analog.rng_state, self.analog.voltage_v, self.analog.code, self.analog.value),
+            snap.analog, strict=True,
+        ):
+            target[...] = source
+        turbo = (self.turbo_state, self.narx_state, self.turbo_out)
+        for target, source in zip(turbo, snap.turbo, strict=True):
+            target[...] = source
+        for target, source in zip((self.delivered_mg, self.current_seen, self.commanded), snap.valves,
+                                  strict=True):
+            target[...] = source
+        self.controls = snap.controls
+        (q, s, n, ti, ts, tt, self._last_speed_kmh, self._last_driver_time_s) = snap.scalars
+        self._acc = _Accumulators(q, s, n, ti, ts, tt)
+        self.fault_events = list(snap.fault_events)
+
+    # --- commands from outside -------------------------------------------------------------------------
+    def switch_fault(self, target: str, kind: str, value: float = 0.0, active: bool = True) -> FaultEvent:
+        """Switch a fault now (run time, e.g. from the cockpit); it goes into the recording."""
+        event = switch_fault(self.relays, self.plant.time_s, target, kind, value, active)
+        self.fault_events.append(event)
+        return event
+
+    def set_controls(self, controls: DriverControls) -> None:
+        """The manual driver's controls from outside (the driver must be manual)."""
+        self.driver.set_controls(controls)
+
+    # --- stepping --------------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.plant.time_s
+
+    def _turbo_pressure_bar(self, quantity_mg: float, speed_rpm: float, settle: bool = False) -> float:
+        """Advance the turbo by one ECU task (or settle it) and return the charge-air pressure."""
+        speed_rpm = max(speed_rpm, 0.0)
+        if self.lolimot is None:
+            if not settle:
+                tb.turbo_step_rk4(self.turbo_state, quantity_mg, speed_rpm, self.pld.params.task_s,
+                                  self.turbo_params, self.turbo_work)
+            tb.turbo_outputs(self.turbo_state, speed_rpm, self.turbo_params, self.turbo_out)
+            pressure = self.turbo_out[tb.OUT_CHARGE_AIR_PRESSURE_BAR]
+        else:
+            first = quantity_mg
+            if self.lolimot.input_name == "pulse_width_ms":
+                first = float(self.pld.pulse_width_ms.mean())
+            if settle:
+                pressure = self.lolimot.settle(self.narx_state, first, speed_rpm, AMBIENT_PRESSURE_BAR)
+            else:
+                a = self._acc
+                a.turbo_input += first
+                a.turbo_speed += speed_rpm
+                a.turbo_tasks += 1
+                pressure = self.plant.u[md.U_CHARGE_AIR_PRESSURE_BAR]
+                if a.turbo_tasks >= self.turbo_sample_tasks:
+                    pressure = tb.turbo_lolimot_step(self.lolimot.model_arr, self.narx_state,
+                                                     a.turbo_input / a.turbo_tasks, speed_rpm)
+                    a.turbo_input = a.turbo_speed = 0.0
+                    a.turbo_tasks = 0
+            self.turbo_out[tb.OUT_CHARGE_AIR_PRESSURE_BAR] = pressure
+        return min(max(float(pressure), CHARGE_AIR_LIMITS_BAR[0]), CHARGE_AIR_LIMITS_BAR[1])
+
+    def _steps_to_next_crank_event(self) -> int:
+        """Steps until just after the next crank event at the present speed (at least one)."""
+        x = self.plant.x
+        theta = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+        deg_per_step = math.degrees(abs(x[md.X_ENGINE_SPEED_RAD_S])) * self.step_s
+        if deg_per_step <= 1e-9:
+            return self.task_steps
+        ahead = (self.event_angles_deg - theta) % 720.0
+        ahead = float(np.min(np.where(ahead <= 1e-9, 720.0, ahead)))
+        return int(ahead / deg_per_step) + 1
+
+    def _plant_chunk(self, n_steps: int) -> None:
+        """Advance the plant, feed the speed meter from the per-step angles, run the crank events found."""
+        plant = self.plant
+        first_step = plant.step_count + 1
+        theta0 = math.degrees(plant.x[md.X_CRANK_ANGLE_RAD])
+        q_mean = float(plant.u[md.U_QUANTITY_BASE : md.U_QUANTITY_BASE + self.cylinders].mean())
+        chunk = plant.advance(n_steps, self._buffer, 0, 1)
+        steps = chunk.steps
+        angles = self._angles[: steps + 1]
+        angles[0] = theta0
+        angles[1:] = self._buffer[:steps, self._column["crank_angle_deg"]]
+        sn.crank_sensor_chunk(angles, first_step, self.step_s, self.compensate, *self.crank_edges,
+                              *self.cam_edges, self.meter_params, self.meter_f, self.meter_i,
+                              self._scratch_i, self._scratch_a)
+        a = self._acc
+        a.quantity_steps += q_mean * steps
+        a.speed_steps += float(self._buffer[:steps, self._column["engine_speed_rpm"]].sum())
+        a.steps += steps
+        self._last_chunk_steps = steps
+        for k in range(1, steps + 1):
+            count = sn.angle_events_in_step(angles[k - 1], angles[k], self.event_angles_deg, 720.0,
+                                            self.compensate, self._scratch_i, self._scratch_a)
+            for e in range(count):
+                self._crank_event(int(self._scratch_i[e]))
+
+    def _crank_event(self, cylinder: int) -> None:
+        """PLD start and pulse width for this cylinder, its valve, and the plant's quantity input."""
+        pld = self.pld
+        pld.crank_event(cylinder)
+        c = slice(cylinder, cylinder + 1)
+        sn.injection_valves(pld.pulse_width_ms[c], pld.pressure_bar[c], self.relays.injector_enabled[c],
+                            self.valve.flow_area_mm2, self.valve.opening_delay_ms,
+                            self.valve.fuel_density_kg_m3,
+                            self.delivered_mg[c], self.current_seen[c])
+        self.commanded[cylinder] = 1 if pld.pulse_width_ms[cylinder] > 0.0 else 0
+        self.plant.u[md.U_QUANTITY_BASE + cylinder] = min(self.delivered_mg[cylinder], 500.0)
+
+    def _observation(self) -> Observation:
+        x, modes = self.plant.x, self.plant.modes
+        speed_kmh = x[md.X_VEHICLE_SPEED_M_S] * 3.6
+        t = self.plant.time_s
+        dt_s = t - self._last_driver_time_s
+        accel = (speed_kmh - self._last_speed_kmh) / 3.6 / dt_s if dt_s > 0 else 0.0
+        self._last_speed_kmh, self._last_driver_time_s = speed_kmh, t
+        outputs = self.fmr.outputs
+        return Observation(
+            time_s=t,
+            distance_m=float(x[md.X_DISTANCE_M]),
+            vehicle_speed_kmh=float(speed_kmh),
+            vehicle_acceleration_m_s2=float(accel),
+            engine_speed_rpm=float(x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S),
+            gear=int(modes[md.M_GEAR]),
+            shifting=bool(modes[md.M_SHIFT_TARGET] >= 0),
+            clutch_locked=bool(modes[md.M_CLUTCH] == 0),
+            road_gradient_pct=float(self._buffer[0, self._column["road_gradient_pct"]]),
+            cruise_set_kmh=float(outputs.cruise_set_kmh) if outputs is not None else 0.0,
+        )
+
+    def _ecu_task(self, step: int) -> None:
+        """One 10 ms ECU period: sensors, relays, diagnosis, FMR and PLD over CAN; requests to the plant."""
+        plant, fmr, pld = self.plant, self.fmr, self.pld
+        frames = self.bus.receive(step)
+        fmr.mailbox.take(frames)
+        pld.mailbox.take(frames)
+        x = plant.x
+        speed_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+        a = self._acc
+        mean_q = a.quantity_steps / a.steps if a.steps else 0.0
+        mean_rpm = a.speed_steps / a.steps if a.steps else speed_rpm
+        a.quantity_steps = a.speed_steps = 0.0
+        a.steps = 0
+        pressure_bar = self._turbo_pressure_bar(mean_q, mean_rpm)
+        plant.u[md.U_CHARGE_AIR_PRESSURE_BAR] = pressure_bar
+        physical = self.physical
+        physical[:] = (pressure_bar, CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC,
+                       COOLANT_TEMPERATURE_DEGC,
+                       self.controls.pedal, self.controls.pedal, max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0))
+        values = self.analog.read(physical, self.relays.kind, self.relays.value, self.relays.stuck_v)
+        low_load = pld.state_f[P_QUANTITY_MG] < LOW_LOAD_QUANTITY_MG and speed_rpm < LOW_LOAD_SPEED_RPM
+        reference = ecu_cross_checks(self.analog.names, values, AMBIENT_PRESSURE_BAR, low_load)
+        used = self.diagnostics.update(step, self.step_s, self.analog.voltage_v, self.analog.code, values,
+                                       reference, self.commanded, self.current_seen)
+        limp_home = self.diagnostics.limp_home
+        state = fmr.mailbox.values.get("PLD_EngineState", {})
+        c = self.controls
+        fmr.task(FmrInputs(
+            pedal=float(used[4]), brake=c.brake, vehicle_speed_kmh=float(used[6]),
+            engine_speed_rpm=state.get("engine_speed_rpm", 0.0),
+            engine_torque_nm=state.get("engine_torque_nm", 0.0),
+            cruise_buttons=c.cruise_buttons, engine_brake_stage=c.engine_brake_stage, limp_home=limp_home,
+        ))
+        fmr.set_diagnostics(0, 0, limp_home)
+        fmr.transmit(step, self.bus)
+        measured_rpm = self.meter_f[sn.F_SEGMENT_SPEED_RPM]
+        pld.task(step, PldSensors(measured_rpm, used[0], used[1], used[2], used[3]), limp_home)
+        active = self.diagnostics.active
+        pld.set_diagnostics(len(active), dtc_number(active[-1].code) if active else 0, limp_home,
+                            self.diagnostics.injector_fault_mask)
+        pld.transmit(step, self.bus)
+        out = fmr.outputs
+        plant.u[md.U_ENGINE_BRAKE] = min(max(out.engine_brake_request, 0.0), 1.0)
+        plant.u[md.U_RETARDER] = min(max(max(out.retarder_request, c.retarder), 0.0), 1.0)
+        if c.cruise_buttons:  # a button press is taken by one FMR task
+            self.controls = replace(c, cruise_buttons=0)
+
+    def _driver_task(self) -> None:
+        controls = self.driver.update(self._observation())
+        self.controls = controls
+        plant = self.plant
+        plant.u[md.U_CLUTCH] = 1.0 - controls.clutch_pedal
+        plant.u[md.U_BRAKE] = controls.brake
+        if controls.gear != int(plant.u[md.U_GEAR]):
+            plant.set_input("gear", controls.gear)
+
+    def _ecu_row(self, row: np.ndarray) -> None:
+        """The ECU's columns of one recorded row."""
+        pld, out = self.pld, self.fmr.outputs
+        active = (self.relays.injector_enabled != 0) & (pld.pulse_width_ms > 0.0)
+        base = len(self.plant_names)
+        row[self._column["injection_quantity_mg"]] = pld.state_f[P_QUANTITY_MG]
+        row[self._column["brake"]] = self.controls.brake
+        row[base: base + len(ECU_SIGNALS)] = (
+            self.meter_f[sn.F_TOOTH_SPEED_RPM],
+            self.controls.pedal,
+            float(pld.pulse_width_ms[active].mean()) if active.any() else 0.0,
+            float(active.sum()),
+            float(pld.state_i[P_SMOKE_LIMITED]),
+            out.speed_limit_kmh if out is not None else self.fmr.params.speed_limit_kmh,
+            out.cruise_set_kmh if out is not None else 0.0,
+            out.torque_demand_nm if out is not None else 0.0,
+            out.engine_brake_request if out is not None else 0.0,
+            out.retarder_request if out is not None else 0.0,
+            self.turbo_out[tb.OUT_TURBO_SPEED_RPM] if self.lolimot is None else 0.0,
+        )
+        row[base + len(ECU_SIGNALS):] = pld.pulse_width_ms * (self.relays.injector_enabled != 0)
+
+    def advance_task(self, row: np.ndarray | None = None) -> None:
+        """One ECU period of plant steps (split at crank events and fault switchings), then the ECU task,
+        the driver when due and, if `row` is given, the recorded row at the period's end."""
+        plant = self.plant
+        end = (plant.step_count // self.task_steps + 1) * self.task_steps
+        while plant.step_count < end:
+            n = plant.step_count
+            self.fault_events.extend(self.schedule.apply(n, self.relays))
+            switch = self.schedule.next_step(n + 1)
+            stop = end if switch is None else min(end, switch)
+            plant_steps = min(stop - n, self._steps_to_next_crank_event())
+            self._plant_chunk(plant_steps)
+        step = plant.step_count
+        self._ecu_task(step)
+        if step % self.driver_steps == 0 or self.driver_steps < self.task_steps:
+            self._driver_task()
+        if row is not None:
+            row[: len(self.plant_names)] = self._buffer[self._last_chunk_steps - 1]
+            self._ecu_row(row)
+
+    def run(self, duration_s: float, *, stop_when_cycle_ends: bool = False) -> ClosedLoopResult:
+        """Run for duration_s (whole ECU periods) from the present state; one row per ECU period, the first
+        at the start. With `stop_when_cycle_ends` it ends once the driver has finished its cycle."""
+        if not (math.isfinite(duration_s) and 0.0 < duration_s <= 36000.0):
+            raise UserInputError(f"duration must be within (0, 36000] s, got {duration_s}")
+        tasks = max(1, round(duration_s / (self.task_steps * self.step_s)))
+        data = np.zeros((tasks + 1, len(self.names)))
+        self.plant.advance(0)
+        self._buffer[0, : len(self.plant_names)] = list(self.plant.observe().values())
+        data[0, : len(self.plant_names)] = self._buffer[0]
+        self._ecu_row(data[0])
+        start_step = self.plant.step_count
+        compile_start = time.perf_counter()
+        snap = self.snapshot() if isinstance(self.bus, InProcessBus) else None
+        self.advance_task()
+        if snap is not None:
+            self.restore(snap)
+        compile_s = time.perf_counter() - compile_start
+        wall = time.perf_counter()
+        rows = 1
+        message = "ok"
+        for _ in range(tasks):
+            self.advance_task(data[rows])
+            rows += 1
+            if not np.all(np.isfinite(data[rows - 1])):
+                message = "state became non-finite"
+                break
+            if stop_when_cycle_ends and self.driver.phase_name == "finished":
+                break
+        wall = time.perf_counter() - wall
+        steps = self.plant.step_count - start_step
+        return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
+                                tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
+                                message, compile_s)
+
