@@ -679,6 +679,12 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
         _apply_event(kind, x, modes, u, t, torque, held, k1, aux)
         shift_here = shift_here and kind != 3
         plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
+    else:
+        # more transitions in one step than the loop takes: the rest of the step in the last mode
+        if done < 1.0 - 1e-12:
+            rk4_step(x, modes, u, torque, held, ep, dp, vp, gear_ratio, (1.0 - done) * step_s, trial, k1, k2,
+                     k3, k4, tmp, aux)
+            _copy_into(x, trial)
     if shift_here:
         end_shift(x, modes, t)
 
