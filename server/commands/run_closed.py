@@ -1,0 +1,85 @@
+"""The closed-loop half of `hilbench run`: a driver profile, or `--truck T --cycle PATH`, through the ECU.
+
+`add_closed_loop_arguments` adds `--cycle` and `--out` by extension (.csv/.mf4) to the run verb;
+`run_closed_loop(args)` runs, writes the recording, prints the summary and returns the exit status
+(1 when an expectation fails or the state became non-finite).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from server.errors import UserInputError
+
+
+def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--cycle", help="a .vdri or .csv speed cycle for the driver to follow (with --truck)")
+
+
+def run_closed_loop(args: argparse.Namespace) -> int:
+    from server.sim import drive_profiles as dp
+    from server.sim.recording import events_from_dtcs, events_from_faults, write_recording
+
+    if args.profile is None and args.cycle is None:
+        raise UserInputError("run needs a PROFILE, or --truck and --cycle")
+    if args.profile is not None and args.cycle is not None:
+        raise UserInputError("run takes a PROFILE or --cycle, not both")
+    if args.profile is not None:
+        profile = dp.load_drive_profile(args.profile)
+    else:
+        profile = dp.cycle_profile(args.cycle)
+    run = dp.run_drive_profile(profile, truck=args.truck, step_s=args.step,
+                               compensate=not args.no_compensation, duration_s=args.duration)
+    result = run.result
+    if args.out is not None:
+        cylinders = sum(1 for n in result.names if n.startswith("cyl") and n.endswith("_pulse_width_ms"))
+        columns = dp.recorded_columns(result.names, profile.record, cylinders)
+        names = [result.names[i] for i in columns]
+        events = [*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)]
+        write_recording(args.out, result.data[:, columns[0]],
+                        {name: result.data[:, i] for name, i in zip(names[1:], columns[1:], strict=True)},
+                        events=events)
+    final = result.final_values()
+    if args.json:
+        summary = {
+            "profile": str(profile.path),
+            "truck": run.truck_name,
+            "step_s": result.step_s,
+            "compensation": not args.no_compensation,
+            "steps": result.steps,
+            "simulated_time_s": result.simulated_time_s,
+            "wall_time_s": result.wall_time_s,
+            "compile_time_s": result.compile_time_s,
+            "real_time_factor": result.real_time_factor,
+            "success": result.success,
+            "message": result.message,
+            "passed": run.passed,
+            "final": final,
+            "expectations": [_json_safe(e) for e in run.expectations],
+            "faults": [vars(e) for e in result.fault_events],
+            "dtcs": [vars(d) for d in result.dtcs],
+        }
+        json.dump(_json_safe(summary), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(f"{result.simulated_time_s:g} s simulated in {result.wall_time_s:.3f} s "
+              f"({result.real_time_factor:.1f}x real time); final vehicle_speed_kmh "
+              f"{final['vehicle_speed_kmh']:.2f}, engine_speed_rpm {final['engine_speed_rpm']:.1f}")
+        for e in run.expectations:
+            print(f"{'PASS' if e['passed'] else 'FAIL'} {e['expectation']}: {e['value']} "
+                  f"(allowed {e['min']}..{e['max']})")
+    return 0 if run.passed else 1
+
+
+def _json_safe(value):
+    """JSON has no infinities: unbounded limits and missing values become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
