@@ -140,3 +140,26 @@ def test_state_layout_keeps_the_turbo_block_apart():
     mechanical = {md.X_CRANK_ANGLE_RAD, md.X_ENGINE_SPEED_RAD_S, md.X_VEHICLE_SPEED_M_S, md.X_DISTANCE_M}
     assert all(i < md.X_TURBO_START for i in mechanical)
     assert md.X_ENGINE_WORK_J >= md.X_TURBO_END
+
+
+def test_a_chunk_can_stop_at_each_firing_so_an_ecu_sets_the_next_quantity(truck):
+    """The PLD pattern: stop at every firing TDC, set the quantity of the cylinder that fires next; each
+    cylinder burns exactly the quantity set for it."""
+    plant = Plant(truck)
+    hold = {"engine_speed_hold_rpm": 1200.0, "injection_quantity_mg": 50.0}
+    plant.reset(engine_speed_rpm=1200.0, inputs=hold)
+    order = [c - 1 for c in truck.engine.firing_order]
+    chosen = {}
+    for k in range(9):
+        chunk = plant.advance(1000, stop_on_crank_event=True)
+        assert chunk.crank_events.shape[0] == 1 and chunk.steps < 1000
+        fired = int(chunk.crank_events[0, 1])
+        if fired in chosen:
+            expected = en.indicated_torque_from_quantity_nm(chosen[fired], en.engine_params(truck.engine))
+            assert plant.z[md.Z_INDICATED_TORQUE_BASE + fired] == pytest.approx(expected, rel=1e-12)
+        following = order[(order.index(fired) + 1) % 8]
+        chosen[following] = 20.0 + 10.0 * k
+        quantities = plant.u[md.U_QUANTITY_BASE:md.U_QUANTITY_BASE + 8].copy()
+        quantities[following] = chosen[following]
+        plant.set_input("injection_quantity_mg", list(quantities))
+    assert len(chosen) == 8
