@@ -14,5 +14,5 @@ expectations:
   - {check: mean, signal: vehicle_speed_kmh, window_s: [90, 120], min: 57, max: 64, note: downhill}
   - {check: mean, signal: vehicle_speed_kmh, window_s: [150, 180], min: 56, max: 63, note: uphill}
   - {check: mean, signal: engine_torque_nm, window_s: [30, 60], min: 250, max: 700, note: flat}
-  - {check: mean, signal: engine_torque_nm, window_s: [80, 110], max: 0, note: downhill, engine brake}
+  - {check: mean, signal: engine_torque_nm, window_s: [80, 110], max: 0, note: "downhill: engine brake"}
   - {check: mean, signal: engine_torque_nm, window_s: [140, 180], min: 1500, note: uphill}

@@ -1,0 +1,86 @@
+"""The source's three experiments (Figs. 15-17) as closed-loop profiles; effects measured on the recording."""
+
+import numpy as np
+import pytest
+
+from server.sim.drive_profiles import load_drive_profile, run_drive_profile
+
+
+def run(name: str):
+    outcome = run_drive_profile(load_drive_profile(name))
+    failed = [e for e in outcome.expectations if not e["passed"]]
+    assert outcome.result.success and not failed, failed
+    return outcome.result
+
+
+def window(result, name: str, a: float, b: float) -> np.ndarray:
+    t = result.column("time_s")
+    return result.column(name)[(t >= a) & (t < b)]
+
+
+def dominant_frequency_hz(signal: np.ndarray, sample_s: float) -> float:
+    """The strongest frequency of a detrended signal (zero-padded FFT, 0.5..20 Hz)."""
+    k = np.arange(signal.size)
+    x = signal - np.polyval(np.polyfit(k, signal, 1), k)
+    spectrum = np.abs(np.fft.rfft(x * np.hanning(x.size), n=8192))
+    freq = np.fft.rfftfreq(8192, sample_s)
+    band = (freq >= 0.5) & (freq <= 20.0)
+    return float(freq[band][np.argmax(spectrum[band])])
+
+
+def amplitude_at(signal: np.ndarray, frequency_hz: float, sample_s: float) -> float:
+    """Amplitude of one frequency's component (lock-in: projection on the complex exponential)."""
+    t = np.arange(signal.size) * sample_s
+    return float(2.0 * abs(np.mean((signal - signal.mean()) * np.exp(-2j * np.pi * frequency_hz * t))))
+
+
+def test_idle_injector_cutoff_drops_once_per_cycle_and_the_governor_raises_the_others_by_8_7():
+    r = run("idle_injector_cutoff")
+    before = window(r, "injection_quantity_mg", 2.0, 3.0).mean()
+    after = window(r, "injection_quantity_mg", 7.0, 10.0).mean()
+    assert after / before == pytest.approx(8 / 7, rel=0.02)
+    speed = window(r, "engine_speed_rpm", 7.0, 10.0)
+    assert speed.mean() == pytest.approx(window(r, "engine_speed_rpm", 2.0, 3.0).mean(), abs=1.0)
+    # the dip repeats once per 720 deg: the speed's strongest ripple is at the cycle frequency
+    cycle_hz = speed.mean() / 120.0
+    assert dominant_frequency_hz(speed, 0.01) == pytest.approx(cycle_hz, rel=0.05)
+    # with all eight firing there is (almost) no ripple at the cycle frequency
+    healthy = window(r, "engine_speed_rpm", 0.5, 3.0)
+    assert amplitude_at(healthy, cycle_hz, 0.01) < 0.2 * amplitude_at(speed, cycle_hz, 0.01)
+    (dtc,) = r.dtcs
+    assert dtc.code == "P0204" and 3.0 < dtc.set_time_s < 3.2
+    assert [(e.target, e.kind, e.time_s) for e in r.fault_events] == [("cyl4", "injector_off", 3.0)]
+
+
+@pytest.mark.slow
+def test_full_power_acceleration_shifts_oscillates_smoke_limits_and_the_limiter_holds():
+    r = run("full_power_acceleration_40t")
+    t, gear, clutch = r.column("time_s"), r.column("gear"), r.column("clutch")
+    engaged = [k for k in np.nonzero((gear[1:] > 0) & (gear[:-1] == 0))[0] + 1]
+    upshifts = [k for k in engaged if k > 0 and gear[k] > gear[:k][gear[:k] > 0].max(initial=0)]
+    assert len(upshifts) >= 2
+    frequencies = []
+    for k in upshifts[1:4]:
+        closed = k + int(np.argmax(clutch[k:] >= 1.0))
+        torque = window(r, "driveshaft_torque_nm", t[closed], t[closed] + 1.5)
+        frequencies.append(dominant_frequency_hz(torque, 0.01))
+    assert any(1.5 <= f <= 6.0 for f in frequencies), frequencies
+    smoke = window(r, "smoke_limited", 0.0, 30.0)
+    assert smoke.max() == 1.0
+    boost = r.column("charge_air_pressure_bar")
+    first_smoke = t[np.argmax(r.column("smoke_limited") > 0)]
+    assert boost[t == first_smoke][0] < boost.max() - 0.5  # smoke limits while the boost is still building
+    assert window(r, "vehicle_speed_kmh", 70.0, 100.0).mean() == pytest.approx(85.0, abs=1.5)
+    assert r.column("vehicle_speed_kmh").max() < 87.0
+
+
+@pytest.mark.slow
+def test_cruise_control_on_gradients_orders_the_torque_and_holds_the_speed():
+    r = run("cruise_control_gradient")
+    flat = window(r, "engine_torque_nm", 30.0, 60.0).mean()
+    downhill = window(r, "engine_torque_nm", 80.0, 110.0).mean()
+    uphill = window(r, "engine_torque_nm", 140.0, 180.0).mean()
+    assert downhill < flat < uphill
+    for a, b in ((30, 60), (80, 110), (140, 180)):
+        assert window(r, "vehicle_speed_kmh", a, b).mean() == pytest.approx(60.0, abs=3.0)
+    assert window(r, "engine_brake_request", 80.0, 110.0).mean() > 0.3  # downhill the FMR brakes
