@@ -52,7 +52,8 @@ EP_INDICATED_NM_PER_MG = 9
 EP_AMBIENT_PRESSURE_PA = 10
 EP_INERTIA_KG_M2 = 11
 EP_CYLINDERS = 12
-EP_SIZE = 13
+EP_BDC_VOLUME_POW_N = 13  # V1^n, the polytropic constant per unit pressure
+EP_SIZE = 14
 
 
 def engine_params(engine: Engine) -> np.ndarray:
@@ -76,6 +77,7 @@ def engine_params(engine: Engine) -> np.ndarray:
     p[EP_AMBIENT_PRESSURE_PA] = AMBIENT_PRESSURE_BAR * PA_PER_BAR
     p[EP_INERTIA_KG_M2] = engine.inertia_kg_m2
     p[EP_CYLINDERS] = engine.cylinders
+    p[EP_BDC_VOLUME_POW_N] = p[EP_BDC_VOLUME_M3] ** engine.polytropic_exponent
     return p
 
 
@@ -225,11 +227,10 @@ def effective_torque_nm(phi: float, indicated_torque_nm: float, ep: np.ndarray) 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
 def effective_work_from_tdc_j(x: float, indicated_torque_nm: float, ep: np.ndarray) -> float:
-    """Integral of the effective torque from firing TDC to phi* = x (rad), J."""
-    b = ep[EP_EFFECTIVE_B_PER_RAD]
-    a = ep[EP_EFFECTIVE_A_PER_NM] * indicated_torque_nm
-    bx = b * x
-    return 2.0 * a / b**3 * (1.0 - math.exp(-bx) * (1.0 + bx + 0.5 * bx * bx))
+    """Integral of the effective torque from firing TDC to phi* = x (rad), J: with 2 a / b^3 = 4 pi M_ind,
+    4 pi M_ind (1 - exp(-b x) (1 + b x + (b x)^2 / 2))."""
+    bx = ep[EP_EFFECTIVE_B_PER_RAD] * x
+    return FOUR_PI * indicated_torque_nm * (1.0 - math.exp(-bx) * (1.0 + bx + 0.5 * bx * bx))
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -285,7 +286,7 @@ def _segment_work_j(
     if stroke == 0 or stroke == 3:
         return (charge_pressure_pa - ambient) * (v_b - v_a)
     n = ep[EP_POLYTROPIC_EXPONENT]
-    const = charge_pressure_pa * ep[EP_BDC_VOLUME_M3] ** n
+    const = charge_pressure_pa * ep[EP_BDC_VOLUME_POW_N]
     work = const * (v_b ** (1.0 - n) - v_a ** (1.0 - n)) / (1.0 - n) - ambient * (v_b - v_a)
     if stroke == 2:
         work += effective_work_from_tdc_j(phi_b - TWO_PI, indicated_torque_nm, ep)
