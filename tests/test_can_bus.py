@@ -2,6 +2,7 @@
 
 import uuid
 
+import numpy as np
 import pytest
 
 from server.errors import UserInputError
@@ -172,3 +173,18 @@ def test_bad_bus_names_are_user_errors(codec):
 def test_a_socketcan_channel_that_cannot_open_is_one_user_error(codec):
     with pytest.raises(UserInputError, match="cannot open CAN socketcan channel 'hilbench-none'"):
         open_bus("socketcan:hilbench-none", STEP_S, codec)
+
+
+def test_compiled_layout_gives_the_same_bytes_and_values_as_cantools():
+    compiled, reference = TruckCan(compiled=True), TruckCan(compiled=False)
+    stream = np.random.default_rng(11)
+    for name in compiled.message_names:
+        message = reference.database.get_message_by_name(name)
+        for _ in range(200):
+            values = {s.name: float(stream.uniform(s.minimum, s.maximum)) for s in message.signals}
+            data = reference.encode(name, values)
+            assert compiled.encode(name, values) == data
+            assert compiled.decode(message.frame_id, data) == reference.decode(message.frame_id, data)
+    values = mid_range_values(compiled, "FMR_EngineRequest") | {"torque_demand_nm": 1e6}
+    with pytest.raises(UserInputError, match="torque_demand_nm must be within"):
+        compiled.encode("FMR_EngineRequest", values)

@@ -53,13 +53,50 @@ class CanFrame:
     sent_step: int
 
 
-class TruckCan:
-    """Codec for the truck's engine CAN: encode and decode by message name, and the message timing."""
+@dataclass(frozen=True)
+class SignalLayout:
+    """Where one signal sits in its frame (from the DBC, as cantools parsed it)."""
 
-    def __init__(self, dbc_path: Path = DBC_PATH) -> None:
+    name: str
+    start_bit: int
+    length: int
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+
+
+def signal_layouts(message) -> tuple[SignalLayout, ...]:
+    """A cantools message's signals as layouts; only little-endian unsigned integer signals are
+    compiled (what truck.dbc uses), so a DBC with others is refused rather than packed wrongly."""
+    layouts = []
+    for sig in message.signals:
+        if sig.byte_order != "little_endian" or sig.is_signed or sig.is_float:
+            raise UserInputError(
+                f"CAN signal {message.name}.{sig.name}: only little-endian unsigned integer signals are "
+                f"compiled (got {sig.byte_order}, signed={sig.is_signed}, float={sig.is_float})"
+            )
+        layouts.append(SignalLayout(sig.name, sig.start, sig.length, float(sig.scale), float(sig.offset),
+                                    float(sig.minimum), float(sig.maximum)))
+    return tuple(layouts)
+
+
+class TruckCan:
+    """Codec for the truck's engine CAN: encode and decode by message name, and the message timing.
+
+    With `compiled=True` (the default) frames are packed and unpacked from the signal layout that
+    cantools parsed from truck.dbc, with integer shifts (about ten times faster than cantools' own
+    encode, which checks and converts through several layers per call); `compiled=False` uses cantools
+    for every frame. Both give the same bytes (tested).
+    """
+
+    def __init__(self, dbc_path: Path = DBC_PATH, compiled: bool = True) -> None:
         self.database = cantools.database.load_file(str(dbc_path))
+        self.compiled = compiled
         self._by_name = {message.name: message for message in self.database.messages}
         self._signals = {m.name: tuple(signal.name for signal in m.signals) for m in self.database.messages}
+        self._layouts = {m.name: signal_layouts(m) for m in self.database.messages}
+        self._by_id = {m.frame_id: (m.name, self._layouts[m.name], m.length) for m in self.database.messages}
 
     @property
     def message_names(self) -> tuple[str, ...]:
@@ -83,14 +120,39 @@ class TruckCan:
                 f"CAN message {message_name}: missing signals {missing}, unknown signals {unknown}; "
                 f"expected exactly {list(expected)}"
             )
+        if self.compiled:
+            return self._pack(message_name, message.length, values)
         try:
             physical = {name: float(value) for name, value in values.items()}
             return bytes(message.encode(physical, scaling=True, strict=True))
         except EncodeError as exc:
             raise UserInputError(f"CAN message {message_name}: {exc}") from None
 
+    def _pack(self, message_name: str, length: int, values: Mapping[str, float]) -> bytes:
+        word = 0
+        for sig in self._layouts[message_name]:
+            value = float(values[sig.name])
+            if not sig.minimum <= value <= sig.maximum:
+                raise UserInputError(
+                    f"CAN message {message_name}: signal {sig.name} must be within "
+                    f"[{sig.minimum:g}, {sig.maximum:g}], got {value!r}"
+                )
+            raw = round((value - sig.offset) / sig.scale)
+            word |= (raw & ((1 << sig.length) - 1)) << sig.start_bit
+        return word.to_bytes(length, "little")
+
     def decode(self, frame_id: int, data: bytes) -> tuple[str, dict[str, float]]:
         """Unpack a frame into (message name, physical values); enumerations come back as numbers."""
+        if self.compiled:
+            entry = self._by_id.get(frame_id)
+            if entry is None:
+                raise UserInputError(f"CAN frame id {frame_id:#x} is not in {DBC_PATH.name}")
+            name, layouts, _ = entry
+            word = int.from_bytes(data, "little")
+            return name, {
+                sig.name: ((word >> sig.start_bit) & ((1 << sig.length) - 1)) * sig.scale + sig.offset
+                for sig in layouts
+            }
         try:
             message = self.database.get_message_by_frame_id(frame_id)
         except KeyError:
