@@ -176,7 +176,7 @@ class ClosedLoop:
         self.plant = Plant(truck, step_s=step_s, compensate=compensate, road=road)
         self.step_s = self.plant.step_s
         self.cylinders = truck.engine.cylinders
-        self.codec = TruckCan()
+        self.codec = TruckCan(compiled=bus == "inprocess")  # cantools itself on a python-can bus
         self.bus = open_bus(bus, self.step_s, self.codec)
         self.fmr = Fmr(fmr_params_for_engine(truck.engine), self.codec, self.step_s)
         self.pld = Pld(pld_params_for_engine(truck.engine), self.codec, self.step_s)
@@ -192,6 +192,7 @@ class ClosedLoop:
         self._scratch_i = np.zeros(sn.MAX_EDGES_PER_STEP, dtype=np.int64)
         self._scratch_a = np.zeros(sn.MAX_EDGES_PER_STEP)
         self.event_angles_deg = self.pld.params.crank_event_angles_deg()
+        self._event_angles = self.event_angles_deg.tolist()
         self.analog = sn.AnalogSensors(seed=seed)
         self.relays = FaultRelays(self.analog.names, self.cylinders)
         self.diagnostics = Diagnostics(self.analog.names, self.cylinders, self.pld.params.task_s)
@@ -231,6 +232,8 @@ class ClosedLoop:
         self.fault_events: list[FaultEvent] = []
         self._acc = _Accumulators()
         self._last_chunk_steps = 1
+        self._quantity_sum_mg = 0.0
+        self._crank_angle_column = self._column["crank_angle_deg"]
         self._last_speed_kmh = 0.0
         self._last_driver_time_s = 0.0
         self.reset()
@@ -249,6 +252,7 @@ class ClosedLoop:
         self.plant.x[md.X_CHARGE_AIR_PRESSURE_PA] = pressure_bar * 1e5
         self.plant.u[md.U_QUANTITY_BASE : md.U_QUANTITY_BASE + self.cylinders] = idle_q
         self.plant.latch_quantities()
+        self._quantity_sum_mg = idle_q * self.cylinders
         self._last_speed_kmh = vehicle_speed_kmh
         self._last_driver_time_s = 0.0
 
@@ -280,7 +284,7 @@ class ClosedLoop:
             valves=(self.delivered_mg.copy(), self.current_seen.copy(), self.commanded.copy()),
             controls=self.controls,
             scalars=(a.quantity_steps, a.speed_steps, a.steps, a.turbo_input, a.turbo_speed, a.turbo_tasks,
-                     self._last_speed_kmh, self._last_driver_time_s),
+                     self._last_speed_kmh, self._last_driver_time_s, self._quantity_sum_mg),
             fault_events=tuple(self.fault_events),
         )
 
@@ -308,7 +312,8 @@ class ClosedLoop:
                                   strict=True):
             target[...] = source
         self.controls = snap.controls
-        (q, s, n, ti, ts, tt, self._last_speed_kmh, self._last_driver_time_s) = snap.scalars
+        (q, s, n, ti, ts, tt, self._last_speed_kmh, self._last_driver_time_s,
+         self._quantity_sum_mg) = snap.scalars
         self._acc = _Accumulators(q, s, n, ti, ts, tt)
         self.fault_events = list(snap.fault_events)
 
@@ -360,38 +365,42 @@ class ClosedLoop:
     def _steps_to_next_crank_event(self) -> int:
         """Steps until just after the next crank event at the present speed (at least one)."""
         x = self.plant.x
-        theta = math.degrees(x[md.X_CRANK_ANGLE_RAD])
         deg_per_step = math.degrees(abs(x[md.X_ENGINE_SPEED_RAD_S])) * self.step_s
         if deg_per_step <= 1e-9:
             return self.task_steps
-        ahead = (self.event_angles_deg - theta) % 720.0
-        ahead = float(np.min(np.where(ahead <= 1e-9, 720.0, ahead)))
+        theta = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+        ahead = 720.0
+        for angle in self._event_angles:
+            gap = (angle - theta) % 720.0
+            if 1e-9 < gap < ahead:
+                ahead = gap
         return int(ahead / deg_per_step) + 1
 
     def _plant_chunk(self, n_steps: int) -> None:
         """Advance the plant, feed the speed meter from the per-step angles, run the crank events found."""
         plant = self.plant
+        x = plant.x
         first_step = plant.step_count + 1
-        theta0 = math.degrees(plant.x[md.X_CRANK_ANGLE_RAD])
-        q_mean = float(plant.u[md.U_QUANTITY_BASE : md.U_QUANTITY_BASE + self.cylinders].mean())
-        chunk = plant.advance(n_steps, self._buffer, 0, 1)
-        steps = chunk.steps
+        theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+        speed0_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+        q_mean = self._quantity_sum_mg / self.cylinders
+        steps = plant.advance(n_steps, self._buffer, 0, 1).steps
         angles = self._angles[: steps + 1]
         angles[0] = theta0
-        angles[1:] = self._buffer[:steps, self._column["crank_angle_deg"]]
+        angles[1:] = self._buffer[:steps, self._crank_angle_column]
         sn.crank_sensor_chunk(angles, first_step, self.step_s, self.compensate, *self.crank_edges,
                               *self.cam_edges, self.meter_params, self.meter_f, self.meter_i,
                               self._scratch_i, self._scratch_a)
         a = self._acc
         a.quantity_steps += q_mean * steps
-        a.speed_steps += float(self._buffer[:steps, self._column["engine_speed_rpm"]].sum())
+        a.speed_steps += 0.5 * (speed0_rpm + x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S) * steps
         a.steps += steps
         self._last_chunk_steps = steps
-        for k in range(1, steps + 1):
-            count = sn.angle_events_in_step(angles[k - 1], angles[k], self.event_angles_deg, 720.0,
-                                            self.compensate, self._scratch_i, self._scratch_a)
-            for e in range(count):
-                self._crank_event(int(self._scratch_i[e]))
+        # the chunk turns less than 720 deg, so one pass over its span finds its crank events in order
+        count = sn.angle_events_in_step(theta0, angles[steps], self.event_angles_deg, 720.0, self.compensate,
+                                        self._scratch_i, self._scratch_a)
+        for cylinder in self._scratch_i[:count].tolist():
+            self._crank_event(cylinder)
 
     def _crank_event(self, cylinder: int) -> None:
         """PLD start and pulse width for this cylinder, its valve, and the plant's quantity input."""
@@ -403,7 +412,10 @@ class ClosedLoop:
                             self.valve.fuel_density_kg_m3,
                             self.delivered_mg[c], self.current_seen[c])
         self.commanded[cylinder] = 1 if pld.pulse_width_ms[cylinder] > 0.0 else 0
-        self.plant.u[md.U_QUANTITY_BASE + cylinder] = min(self.delivered_mg[cylinder], 500.0)
+        u = self.plant.u
+        q = min(float(self.delivered_mg[cylinder]), 500.0)
+        self._quantity_sum_mg += q - u[md.U_QUANTITY_BASE + cylinder]
+        u[md.U_QUANTITY_BASE + cylinder] = q
 
     def _observation(self) -> Observation:
         x, modes = self.plant.x, self.plant.modes
