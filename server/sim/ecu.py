@@ -759,12 +759,14 @@ class Fmr:
         p = self.params
         _check_inputs(inputs, p)
         # signal conditioning: sensor noise can read a little past the pedal's stops or below standstill
-        inputs = replace(
-            inputs,
-            pedal=min(max(inputs.pedal, 0.0), 1.0),
-            brake=min(max(inputs.brake, 0.0), 1.0),
-            vehicle_speed_kmh=max(inputs.vehicle_speed_kmh, 0.0),
-        )
+        in_range = 0.0 <= inputs.pedal <= 1.0 and 0.0 <= inputs.brake <= 1.0
+        if not (in_range and inputs.vehicle_speed_kmh >= 0.0):
+            inputs = replace(
+                inputs,
+                pedal=min(max(inputs.pedal, 0.0), 1.0),
+                brake=min(max(inputs.brake, 0.0), 1.0),
+                vehicle_speed_kmh=max(inputs.vehicle_speed_kmh, 0.0),
+            )
         v = inputs.vehicle_speed_kmh
         self.vehicle_speed_kmh = v
         drag_nm = self.pedal_torque_nm(0.0, inputs.engine_speed_rpm)
@@ -895,17 +897,19 @@ class Fmr:
         self.diagnostics_frame = dict(diagnostics)
 
 
+FMR_INPUT_RANGES = {
+    "pedal": (-0.1, 1.1),
+    "brake": (-0.1, 1.1),
+    "vehicle_speed_kmh": (-5.0, 250.0),
+    "engine_speed_rpm": (0.0, 4000.0),
+    "anti_slip_reduction": (0.0, 1.0),
+    "pto_speed_rpm": (0.0, 4000.0),
+}
+
+
 def _check_inputs(inputs: FmrInputs, params: FmrParams) -> None:
     """Refuse what no sensor could read; pedal, brake and speed may pass their ends by sensor noise."""
-    ranges = {
-        "pedal": (-0.1, 1.1),
-        "brake": (-0.1, 1.1),
-        "vehicle_speed_kmh": (-5.0, 250.0),
-        "engine_speed_rpm": (0.0, 4000.0),
-        "anti_slip_reduction": (0.0, 1.0),
-        "pto_speed_rpm": (0.0, 4000.0),
-    }
-    for name, (lo, hi) in ranges.items():
+    for name, (lo, hi) in FMR_INPUT_RANGES.items():
         value = getattr(inputs, name)
         if not (math.isfinite(value) and lo <= value <= hi):
             raise UserInputError(f"FMR input {name} must be within [{lo:g}, {hi:g}], got {value}")
