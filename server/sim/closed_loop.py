@@ -69,6 +69,7 @@ COOLANT_TEMPERATURE_DEGC = 85.0
 CHARGE_AIR_LIMITS_BAR = (0.5, 5.0)  # the plant's input range
 LOW_LOAD_QUANTITY_MG = 40.0  # below this (and below 1000 rpm) there is no boost to speak of
 LOW_LOAD_SPEED_RPM = 1000.0
+LOW_LOAD_SETTLE_S = 3.0  # the boost needs this long to decay before the ambient cross-check applies
 
 # the ECU and driver columns each recording carries after the plant's signals
 ECU_SIGNALS = (
@@ -233,6 +234,7 @@ class ClosedLoop:
         self._acc = _Accumulators()
         self._last_chunk_steps = 1
         self._quantity_sum_mg = 0.0
+        self._low_load_tasks = 0
         self._crank_angle_column = self._column["crank_angle_deg"]
         self._last_speed_kmh = 0.0
         self._last_driver_time_s = 0.0
@@ -253,6 +255,7 @@ class ClosedLoop:
         self.plant.u[md.U_QUANTITY_BASE : md.U_QUANTITY_BASE + self.cylinders] = idle_q
         self.plant.latch_quantities()
         self._quantity_sum_mg = idle_q * self.cylinders
+        self._low_load_tasks = 0
         self._last_speed_kmh = vehicle_speed_kmh
         self._last_driver_time_s = 0.0
 
@@ -284,7 +287,8 @@ class ClosedLoop:
             valves=(self.delivered_mg.copy(), self.current_seen.copy(), self.commanded.copy()),
             controls=self.controls,
             scalars=(a.quantity_steps, a.speed_steps, a.steps, a.turbo_input, a.turbo_speed, a.turbo_tasks,
-                     self._last_speed_kmh, self._last_driver_time_s, self._quantity_sum_mg),
+                     self._last_speed_kmh, self._last_driver_time_s, self._quantity_sum_mg,
+                     self._low_load_tasks),
             fault_events=tuple(self.fault_events),
         )
 
@@ -313,7 +317,7 @@ class ClosedLoop:
             target[...] = source
         self.controls = snap.controls
         (q, s, n, ti, ts, tt, self._last_speed_kmh, self._last_driver_time_s,
-         self._quantity_sum_mg) = snap.scalars
+         self._quantity_sum_mg, self._low_load_tasks) = snap.scalars
         self._acc = _Accumulators(q, s, n, ti, ts, tt)
         self.fault_events = list(snap.fault_events)
 
@@ -458,7 +462,11 @@ class ClosedLoop:
                        COOLANT_TEMPERATURE_DEGC,
                        self.controls.pedal, self.controls.pedal, max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0))
         values = self.analog.read(physical, self.relays.kind, self.relays.value, self.relays.stuck_v)
-        low_load = pld.state_f[P_QUANTITY_MG] < LOW_LOAD_QUANTITY_MG and speed_rpm < LOW_LOAD_SPEED_RPM
+        if pld.state_f[P_QUANTITY_MG] < LOW_LOAD_QUANTITY_MG and speed_rpm < LOW_LOAD_SPEED_RPM:
+            self._low_load_tasks += 1
+        else:
+            self._low_load_tasks = 0
+        low_load = self._low_load_tasks * pld.params.task_s >= LOW_LOAD_SETTLE_S
         reference = ecu_cross_checks(self.analog.names, values, AMBIENT_PRESSURE_BAR, low_load)
         used = self.diagnostics.update(step, self.step_s, self.analog.voltage_v, self.analog.code, values,
                                        reference, self.commanded, self.current_seen)
