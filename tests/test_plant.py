@@ -172,3 +172,23 @@ def test_observe_reports_the_present_state_by_signal_name(truck):
     assert seen["engine_speed_rpm"] == pytest.approx(plant.x[md.X_ENGINE_SPEED_RAD_S] * 30.0 / math.pi)
     assert seen["gear"] == 8.0
     assert set(seen) == set(plant.signal_names)
+
+
+def test_clutch_released_in_neutral_after_braking_to_rest_with_it_pressed_does_not_run_away():
+    """Braking to rest with the clutch pressed (it opened while the wheels dragged the engine), then
+    neutral and the clutch released at idle fuel: engine and gearbox input settle together near idle."""
+    plant = Plant(load_truck("v8_420kw_40t"))
+    plant.reset(vehicle_speed_kmh=8.0, gear=1, inputs={"injection_quantity_mg": 0.0})
+    plant.advance(400)  # the wheels drag the engine through the locked clutch
+    plant.set_input("clutch", 0.0)
+    plant.set_input("injection_quantity_mg", 12.0)
+    plant.set_input("brake", 0.8)
+    plant.advance(round(8.0 / plant.step_s))  # to rest; the engine runs free
+    assert plant.observe()["vehicle_speed_kmh"] == 0.0
+    plant.set_input("gear", 0)
+    plant.advance(round(1.5 / plant.step_s))
+    plant.set_input("clutch", 1.0)
+    plant.advance(round(3.0 / plant.step_s))
+    seen = plant.observe()
+    assert 300.0 < seen["engine_speed_rpm"] < 1500.0
+    assert seen["gearbox_input_speed_rpm"] == pytest.approx(seen["engine_speed_rpm"], abs=1.0)

@@ -94,8 +94,8 @@ def test_profile_without_duration_says_what_is_missing(tmp_path):
     _one_line_error(run_cli(str(bad)), "bad.yaml", "duration_s is missing")
 
 
-def test_out_must_be_a_csv_path(tmp_path):
-    _one_line_error(run_cli("open_loop_full_load", "--out", str(tmp_path / "x.mf4")), "--out", ".csv")
+def test_out_must_be_a_csv_or_mf4_path(tmp_path):
+    _one_line_error(run_cli("open_loop_full_load", "--out", str(tmp_path / "x.txt")), "--out", ".csv or .mf4")
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,5 @@
-"""`hilbench run PROFILE`: an open-loop plant run from a driver profile, to CSV and/or a JSON summary."""
+"""`hilbench run [PROFILE]`: a driver profile closed loop through the ECU (server.commands.run_closed), or an
+open-loop plant run when the profile has a `schedule:` and no `cycle:`; to CSV/MF4 and/or a JSON summary."""
 
 from __future__ import annotations
 
@@ -9,33 +10,40 @@ import sys
 from pathlib import Path
 
 from server.commands.args import float_in, int_in
+from server.commands.run_closed import add_closed_loop_arguments, run_closed_loop
 from server.errors import UserInputError
 
 
 def register(verbs: argparse._SubParsersAction) -> None:
-    parser = verbs.add_parser("run", help="run an open-loop profile of the truck plant")
-    parser.add_argument("profile", help="profile name in driver_profiles/ or a YAML path")
+    parser = verbs.add_parser("run", help="run a driver profile (closed loop, or open loop with a schedule)")
+    parser.add_argument("profile", nargs="?",
+                        help="profile name in driver_profiles/ or a YAML path (or give --truck and --cycle)")
     parser.add_argument("--truck", help="preset name or VECTO job (.vecto); overrides the profile's truck")
     parser.add_argument("--step", type=float_in(50e-6, 2e-3), default=500e-6,
                         help="fixed step in seconds, 50e-6..2e-3 (default 500e-6)")
     parser.add_argument("--duration", type=float_in(0.0, 36000.0, lo_open=True),
                         help="simulated seconds (default: the profile's duration_s)")
     parser.add_argument("--decimate", type=int_in(1, 1_000_000), default=1,
-                        help="record every Nth step (default 1)")
+                        help="open loop: record every Nth step (default 1); closed loop records every 10 ms")
     parser.add_argument("--no-compensation", action="store_true",
                         help="handle every event on the grid (conventional fixed step)")
-    parser.add_argument("--out", help="write the recorded signals to this .csv file")
+    parser.add_argument("--out", help="write the recording to this .csv or .mf4 file")
+    add_closed_loop_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from server.sim import profiles
+    from server.sim.drive_profiles import is_closed_loop
+    from server.sim.recording import write_recording
     from server.sim.runner import Plant, run_schedule
     from server.sim.trucks import DEFAULT_TRUCK, load_truck
 
-    if args.out is not None and not args.out.lower().endswith(".csv"):
-        raise UserInputError(f"--out must name a .csv file, got {args.out!r}")
+    if args.profile is None or args.cycle is not None or is_closed_loop(args.profile):
+        return run_closed_loop(args)
+    if args.out is not None and not args.out.lower().endswith((".csv", ".mf4")):
+        raise UserInputError(f"--out must name a .csv or .mf4 file, got {args.out!r}")
     profile = profiles.load_profile(args.profile)
     truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
     plant = Plant(truck, step_s=args.step, compensate=not args.no_compensation, road=list(profile.road))
@@ -43,7 +51,10 @@ def run(args: argparse.Namespace) -> int:
     profiles.apply_initial(profile, plant)
     duration = args.duration if args.duration is not None else profile.duration_s
     result = run_schedule(plant, list(profile.schedule), duration, args.decimate)
-    if args.out is not None:
+    if args.out is not None and args.out.lower().endswith(".mf4"):
+        write_recording(args.out, result.data[:, 0],
+                        {name: result.data[:, i + 1] for i, name in enumerate(result.names[1:])})
+    elif args.out is not None:
         write_csv(Path(args.out), result.names, result.data)
     if args.json:
         summary = {

@@ -491,8 +491,8 @@ def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
 def check_mode_holds(x, modes, aux):
     """At the step start: a locked clutch slips when the torque exceeds its capacity (or a shift opens
-    it), a truck at rest
-    moves when the drive force exceeds what holds it. Returns True when a mode changed."""
+    it), an open clutch's slip direction follows the speeds, a truck at rest moves when the drive force
+    exceeds what holds it. Returns True when a mode changed."""
     changed = False
     clutch = aux[A_CLUTCH_TORQUE_NM]
     capacity = aux[A_CLUTCH_CAPACITY_NM]
@@ -500,6 +500,13 @@ def check_mode_holds(x, modes, aux):
         slip = x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S]
         modes[M_CLUTCH] = 1 if (clutch > 0.0 or (clutch == 0.0 and slip >= 0.0)) else -1
         changed = True
+    elif modes[M_CLUTCH] != 0 and capacity <= 0.0:
+        # an open clutch has no lock event to correct its slip direction: take it from the speeds, so
+        # that when the capacity rises from 0 the friction pulls the two sides together, not apart
+        direction = 1 if x[X_ENGINE_SPEED_RAD_S] >= x[X_GEARBOX_INPUT_SPEED_RAD_S] else -1
+        if direction != modes[M_CLUTCH]:
+            modes[M_CLUTCH] = direction
+            changed = True
     if modes[M_MOTION] == 0:
         drive = aux[A_WHEEL_DRIVE_FORCE_N]
         if abs(drive) > aux[A_HOLDING_FORCE_N]:
