@@ -541,11 +541,17 @@ class Pld:
         }
 
     def transmit(self, step: int, bus: CanBus) -> None:
-        """Send the PLD's messages that are due at `step`."""
+        """Send the PLD's messages that are due at `step` (each frame built only when due)."""
+        for name, timing in self.timing.items():
+            if timing.due(step):
+                bus.send(step, timing.frame_id, self.codec.encode(name, self._frame(name)))
+        if self.timing["PLD_EngineState"].due(step):
+            self.state_i[P_COUNTER] += 1
+
+    def _frame(self, name: str) -> dict[str, float]:
         s, i = self.state_f, self.state_i
-        active = self.quantity_mg > 0
-        frames = {
-            "PLD_EngineState": {
+        if name == "PLD_EngineState":
+            return {
                 "engine_speed_rpm": min(max(self.sensors.engine_speed_rpm, 0.0), 8191.0),
                 "engine_torque_nm": s[P_TORQUE_NM],
                 "injection_quantity_mg": s[P_QUANTITY_MG],
@@ -554,21 +560,17 @@ class Pld:
                 "idle_governor_active": i[P_GOVERNOR_ACTIVE],
                 "engine_brake_active": i[P_ENGINE_BRAKE],
                 "state_counter": i[P_COUNTER] % 16,
-            },
-            "PLD_EngineSensors": {
+            }
+        if name == "PLD_EngineSensors":
+            active = self.quantity_mg > 0
+            return {
                 "charge_air_pressure_bar": min(max(self.sensors.charge_air_pressure_bar, 0.0), 65.0),
                 "fuel_temperature_degc": _byte_temperature(self.sensors.fuel_temperature_degc),
                 "coolant_temperature_degc": _byte_temperature(self.sensors.coolant_temperature_degc),
                 "charge_air_temperature_degc": _byte_temperature(self.sensors.charge_air_temperature_degc),
                 "pulse_width_ms": float(self.pulse_width_ms[active].mean()) if active.any() else 0.0,
-            },
-            "PLD_Diagnostics": self.diagnostics_frame,
-        }
-        for name, timing in self.timing.items():
-            if timing.due(step):
-                bus.send(step, timing.frame_id, self.codec.encode(name, frames[name]))
-        if self.timing["PLD_EngineState"].due(step):
-            i[P_COUNTER] += 1
+            }
+        return self.diagnostics_frame
 
     def _state_arrays(self) -> tuple[np.ndarray, ...]:
         return (
@@ -849,34 +851,36 @@ class Fmr:
         }
 
     def transmit(self, step: int, bus: CanBus) -> None:
-        """Send the FMR's messages due at `step` (after at least one task)."""
+        """Send the FMR's messages due at `step` (after at least one task; each frame built only when due)."""
         if self.outputs is None:
             return
+        for name, timing in self.timing.items():
+            if timing.due(step):
+                bus.send(step, timing.frame_id, self.codec.encode(name, self._frame(name)))
+        if self.timing["FMR_EngineRequest"].due(step):
+            self.state_i[F_COUNTER] += 1
+
+    def _frame(self, name: str) -> dict[str, float]:
         o = self.outputs
-        frames = {
-            "FMR_EngineRequest": {
+        if name == "FMR_EngineRequest":
+            return {
                 "torque_demand_nm": min(max(o.torque_demand_nm, -2000.0), 14000.0),
                 "engine_speed_reference_rpm": o.engine_speed_reference_rpm,
                 "engine_brake_request": o.engine_brake_request,
                 "retarder_request": o.retarder_request,
                 "torque_reduction_request": o.torque_reduction_request,
                 "request_counter": self.state_i[F_COUNTER] % 16,
-            },
-            "FMR_VehicleState": {
+            }
+        if name == "FMR_VehicleState":
+            return {
                 "vehicle_speed_kmh": min(max(self.vehicle_speed_kmh, 0.0), 255.0),
                 "speed_limit_kmh": o.speed_limit_kmh,
                 "cruise_set_kmh": o.cruise_set_kmh,
                 "cruise_state": o.cruise_state,
                 "pto_active": float(o.engine_speed_reference_rpm > 0),
                 "limp_home": float(o.limp_home),
-            },
-            "FMR_Diagnostics": self.diagnostics_frame,
-        }
-        for name, timing in self.timing.items():
-            if timing.due(step):
-                bus.send(step, timing.frame_id, self.codec.encode(name, frames[name]))
-        if self.timing["FMR_EngineRequest"].due(step):
-            self.state_i[F_COUNTER] += 1
+            }
+        return self.diagnostics_frame
 
     def snapshot(self) -> tuple:
         """A copy of everything the FMR changes; `restore` puts it back."""

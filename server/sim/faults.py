@@ -355,6 +355,9 @@ class Diagnostics:
         self.confirmed = np.zeros_like(self.detected)
         self.records: list[DtcRecord] = []
         self._open: dict[tuple[int, int], DtcRecord] = {}
+        self._limp_home_rows = np.array([spec.limp_home for spec in self.specs], dtype=bool)
+        self._injector_bits = np.array([1 << i for i in range(cylinders)], dtype=np.int64)
+        self._substitutes = np.array([spec.substitute for spec in self.specs])
 
     def _code(self, row: int, check: int) -> tuple[str, str, str]:
         if row >= len(self.specs):
@@ -396,8 +399,7 @@ class Diagnostics:
         self._record(step * step_s, before)
         suspicious = self.detected[:n].any(axis=1) | self.confirmed[:n].any(axis=1)
         self.last_good = np.where(suspicious, self.last_good, value)
-        substitutes = np.array([s.substitute for s in self.specs])
-        return np.where(self.confirmed[:n].any(axis=1), substitutes, self.last_good)
+        return np.where(self.confirmed[:n].any(axis=1), self._substitutes, self.last_good)
 
     def _record(self, time_s: float, before: np.ndarray) -> None:
         for row, check in zip(*np.nonzero(before != self.confirmed), strict=True):
@@ -418,14 +420,12 @@ class Diagnostics:
     @property
     def limp_home(self) -> bool:
         """True while a confirmed DTC is on an input whose loss puts the ECU in limp-home."""
-        n = len(self.specs)
-        return any(spec.limp_home and self.confirmed[i].any() for i, spec in enumerate(self.specs[:n]))
+        return bool(self.confirmed[: len(self.specs)][self._limp_home_rows].any())
 
     @property
     def injector_fault_mask(self) -> int:
         """Bit i set while the circuit-open DTC of cylinder i + 1 is confirmed."""
-        rows = self.confirmed[len(self.specs) :, 0]
-        return int(sum(1 << i for i in range(self.cylinders) if rows[i]))
+        return int(self.confirmed[len(self.specs) :, 0] @ self._injector_bits)
 
     def _state_arrays(self) -> tuple[np.ndarray, ...]:
         return self.last_code, self.same_count, self.last_value, self.last_good, self.counter, self.confirmed
