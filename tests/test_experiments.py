@@ -84,3 +84,37 @@ def test_cruise_control_on_gradients_orders_the_torque_and_holds_the_speed():
     for a, b in ((30, 60), (80, 110), (140, 180)):
         assert window(r, "vehicle_speed_kmh", a, b).mean() == pytest.approx(60.0, abs=3.0)
     assert window(r, "engine_brake_request", 80.0, 110.0).mean() > 0.3  # downhill the FMR brakes
+
+
+# cycle -> lowest speed it must reach, km/h. On the grades the 40 t truck's 324 kW limit it: its steady
+# top speed is about P * eta / (m g (grade + c_r)) = 50 km/h on 5 % and 26 km/h on 10 %, and within the
+# cycle's 1 km it gets most of the way there.
+VECTO_CYCLES = {
+    "Cycle_Accelerate_0_85_level": 82.0,
+    "Cycle_Accelerate_0_85_uphill_5": 40.0,
+    "Cycle_Accelerate_0_85_uphill_10": 18.0,
+    "Cycle_Drive_stop_85_stop_85_level": 82.0,
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cycle_name", VECTO_CYCLES)
+def test_the_vecto_truck_follows_vectos_cycles_to_the_end_without_stalling(cycle_name):
+    from server.paths import vecto_dir
+    from server.sim.drive_profiles import cycle_profile
+
+    job = vecto_dir() / "truck_40t_engineering" / "40t_Long_Haul_Truck.vecto"
+    cycle_path = vecto_dir() / "cycles_driver_strategy" / f"{cycle_name}.vdri"
+    if not (job.exists() and cycle_path.exists()):
+        pytest.skip(f"VECTO data not found at {vecto_dir()}")
+    profile = cycle_profile(str(cycle_path))
+    outcome = run_drive_profile(profile, truck=str(job))
+    r = outcome.result
+    t, speed = r.column("time_s"), r.column("vehicle_speed_kmh")
+    assert r.success and outcome.result.dtcs == ()
+    assert r.column("distance_m")[-1] >= profile.cycle.end  # to the end of the cycle
+    assert r.column("engine_speed_rpm")[t > 1.0].min() > 400.0  # never stalled (VECTO idle: 560 rpm)
+    reached = speed.max()
+    print(f"{cycle_name}: reached {reached:.1f} km/h of {profile.cycle.max_speed_kmh:g} "
+          f"at {t[np.argmax(speed)]:.1f} s, end at {t[-1]:.1f} s")
+    assert VECTO_CYCLES[cycle_name] <= reached <= profile.cycle.max_speed_kmh + 1.0
