@@ -113,6 +113,11 @@ class TruckCan:
         """Pack physical values (every signal of the message, within its DBC range) into the frame's bytes."""
         message = self._message(message_name)
         expected = self._signals[message_name]
+        if self.compiled and len(values) == len(expected):
+            try:
+                return self._pack(message_name, message.length, values)
+            except KeyError:
+                pass  # a signal is missing: reported below
         if len(values) != len(expected) or not all(name in values for name in expected):
             missing = [name for name in expected if name not in values]
             unknown = [name for name in values if name not in expected]
@@ -120,8 +125,6 @@ class TruckCan:
                 f"CAN message {message_name}: missing signals {missing}, unknown signals {unknown}; "
                 f"expected exactly {list(expected)}"
             )
-        if self.compiled:
-            return self._pack(message_name, message.length, values)
         try:
             physical = {name: float(value) for name, value in values.items()}
             return bytes(message.encode(physical, scaling=True, strict=True))

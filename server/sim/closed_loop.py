@@ -236,6 +236,8 @@ class ClosedLoop:
         self._quantity_sum_mg = 0.0
         self._low_load_tasks = 0
         self._crank_angle_column = self._column["crank_angle_deg"]
+        self._quantity_column = self._column["injection_quantity_mg"]
+        self._brake_column = self._column["brake"]
         self._last_speed_kmh = 0.0
         self._last_driver_time_s = 0.0
         self.reset()
@@ -388,7 +390,7 @@ class ClosedLoop:
         theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
         speed0_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
         q_mean = self._quantity_sum_mg / self.cylinders
-        steps = plant.advance(n_steps, self._buffer, 0, 1).steps
+        steps = plant.advance_rows(n_steps, self._buffer)
         angles = self._angles[: steps + 1]
         angles[0] = theta0
         angles[1:] = self._buffer[:steps, self._crank_angle_column]
@@ -505,16 +507,17 @@ class ClosedLoop:
     def _ecu_row(self, row: np.ndarray) -> None:
         """The ECU's columns of one recorded row."""
         pld, out = self.pld, self.fmr.outputs
-        active = (self.relays.injector_enabled != 0) & (pld.pulse_width_ms > 0.0)
+        widths = (pld.pulse_width_ms * self.relays.injector_enabled).tolist()
+        active = [w for w in widths if w > 0.0]
         base = len(self.plant_names)
-        row[self._column["injection_quantity_mg"]] = pld.state_f[P_QUANTITY_MG]
-        row[self._column["brake"]] = self.controls.brake
+        row[self._quantity_column] = pld.state_f[P_QUANTITY_MG]
+        row[self._brake_column] = self.controls.brake
         row[base: base + len(ECU_SIGNALS)] = (
             self.meter_f[sn.F_TOOTH_SPEED_RPM],
             self.controls.pedal,
-            float(pld.pulse_width_ms[active].mean()) if active.any() else 0.0,
-            float(active.sum()),
-            float(pld.state_i[P_SMOKE_LIMITED]),
+            sum(active) / len(active) if active else 0.0,
+            len(active),
+            pld.state_i[P_SMOKE_LIMITED],
             out.speed_limit_kmh if out is not None else self.fmr.params.speed_limit_kmh,
             out.cruise_set_kmh if out is not None else 0.0,
             out.torque_demand_nm if out is not None else 0.0,
@@ -522,7 +525,7 @@ class ClosedLoop:
             out.retarder_request if out is not None else 0.0,
             self.turbo_out[tb.OUT_TURBO_SPEED_RPM] if self.lolimot is None else 0.0,
         )
-        row[base + len(ECU_SIGNALS):] = pld.pulse_width_ms * (self.relays.injector_enabled != 0)
+        row[base + len(ECU_SIGNALS):] = widths
 
     def advance_task(self, row: np.ndarray | None = None) -> None:
         """One ECU period of plant steps (split at crank events and fault switchings), then the ECU task,

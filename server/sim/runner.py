@@ -215,6 +215,19 @@ class Plant:
         kept = min(n_events, CRANK_EVENT_CAPACITY)
         return ChunkResult(int(steps), int(rows), self._events[:kept].copy())
 
+    def advance_rows(self, n_steps: int, out: np.ndarray) -> int:
+        """Advance n_steps >= 1 recording every step into out (rows >= n_steps) and return the steps done;
+        the lean form of `advance` for a closed loop that calls it several times per ECU task (no
+        argument checks beyond the shape, no copy of the crank-event log)."""
+        if not 1 <= n_steps <= out.shape[0] or out.shape[1] != len(self.signal_names):
+            raise UserInputError(f"advance_rows needs 1 <= n_steps <= {out.shape[0]} rows of "
+                                 f"{len(self.signal_names)} signals, got n_steps={n_steps}, out {out.shape}")
+        steps, _, _ = md.advance_chunk(
+            self.x, self.modes, self.z, self.u, self.tables, n_steps, self.step_s, self.compensate,
+            out, 0, 1, self._events, False, self._work,
+        )
+        return steps
+
     def observe(self) -> dict[str, float]:
         """The present value of every recorded signal (torques pointwise at the present crank angle),
         for code that samples the plant between chunks, such as an ECU task."""
