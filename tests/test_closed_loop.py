@@ -97,3 +97,18 @@ def test_unknown_fault_kind_and_bad_bus_are_user_errors(truck):
         ClosedLoop(truck, faults=(ScheduledFault("pedal", "melted", 1.0),))
     with pytest.raises(UserInputError, match="CAN bus must be"):
         ClosedLoop(truck, bus="carrier-pigeon")
+
+
+def test_python_can_virtual_bus_carries_the_same_loop_as_the_in_process_one(truck):
+    import uuid
+
+    virtual = ClosedLoop(truck, bus=f"virtual:hilbench-{uuid.uuid4().hex}")
+    try:
+        over_can = virtual.run(0.5)
+        with pytest.raises(UserInputError, match="in-process CAN bus"):
+            virtual.snapshot()
+    finally:
+        virtual.bus.close()
+    in_process = ClosedLoop(truck).run(0.5)
+    # cantools on one side, the compiled layout on the other: the same frames, the same run
+    assert np.array_equal(over_can.data, in_process.data)

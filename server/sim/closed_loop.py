@@ -560,9 +560,9 @@ class ClosedLoop:
         self._ecu_row(data[0])
         start_step = self.plant.step_count
         compile_start = time.perf_counter()
-        snap = self.snapshot() if isinstance(self.bus, InProcessBus) else None
-        self.advance_task()
-        if snap is not None:
+        if isinstance(self.bus, InProcessBus):  # compile (or load) every kernel outside the timed run
+            snap = self.snapshot()
+            self.advance_task()
             self.restore(snap)
         compile_s = time.perf_counter() - compile_start
         wall = time.perf_counter()
