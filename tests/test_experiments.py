@@ -118,3 +118,26 @@ def test_the_vecto_truck_follows_vectos_cycles_to_the_end_without_stalling(cycle
     print(f"{cycle_name}: reached {reached:.1f} km/h of {profile.cycle.max_speed_kmh:g} "
           f"at {t[np.argmax(speed)]:.1f} s, end at {t[-1]:.1f} s")
     assert VECTO_CYCLES[cycle_name] <= reached <= profile.cycle.max_speed_kmh + 1.0
+
+
+@pytest.mark.slow
+def test_full_power_with_the_identified_lolimot_turbo_builds_boost_like_the_physical_one(tmp_path):
+    from server.sim.turbo import TurboParams
+    from server.sim.turbo_identify import identify_turbo, physical_training_data, physical_validation_data
+
+    params = TurboParams()
+    identified = identify_turbo(physical_training_data(params, 0.2), physical_validation_data(params, 0.2))
+    identified.model.save(tmp_path / "turbo.npz")
+    profile = tmp_path / "full_power_lolimot.yaml"
+    text = (load_drive_profile("full_power_acceleration_40t").path.read_text()
+            .replace("truck: v8_420kw_40t", "truck: v8_420kw_40t\nturbo: lolimot:turbo.npz"))
+    profile.write_text(text)
+    surrogate = run_drive_profile(load_drive_profile(str(profile)), duration_s=40.0).result
+    physical = run_drive_profile(load_drive_profile("full_power_acceleration_40t"), duration_s=40.0).result
+    t = physical.column("time_s")
+    later = t > 15.0
+    gap = np.abs(surrogate.column("charge_air_pressure_bar") - physical.column("charge_air_pressure_bar"))
+    assert np.median(gap[later]) < 0.1  # the source's 0.1 bar
+    assert surrogate.column("smoke_limited")[t < 30.0].max() == 1.0
+    final_kmh = physical.column("vehicle_speed_kmh")[-1]
+    assert surrogate.column("vehicle_speed_kmh")[-1] == pytest.approx(final_kmh, abs=3.0)
