@@ -265,6 +265,32 @@ def test_compiled_diagnosis_kernels_equal_their_python_twins():
         np.testing.assert_array_equal(a, b)
 
 
+def test_diagnosis_step_equals_its_python_twin():
+    from server.sim.faults import diagnosis_step
+
+    results = []
+    for kernel in (diagnosis_step, diagnosis_step.py_func):
+        stream = np.random.default_rng(9)
+        detected = np.zeros((5, 5), dtype=np.int64)
+        counter = np.zeros_like(detected)
+        confirmed = np.zeros_like(detected)
+        before = np.zeros_like(detected)
+        last_good = np.zeros(3)
+        used = np.zeros(3)
+        changes = []
+        for _ in range(300):
+            detected[:3] = stream.uniform(size=(3, 5)) < 0.3
+            commanded = stream.integers(0, 2, 2)
+            seen = stream.integers(0, 2, 2)
+            value = stream.normal(size=3)
+            changes.append(kernel(detected, counter, confirmed, before, 4, commanded, seen, value, last_good,
+                                  np.array([7.0, 8.0, 9.0]), used))
+        results.append((changes, detected, counter, confirmed, before, last_good, used))
+    assert results[0][0] == results[1][0] and any(results[0][0])
+    for a, b in zip(results[0][1:], results[1][1:], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("pedal", [0.0, 1.0])
 def test_healthy_sensors_at_their_range_ends_set_no_dtc(pedal):
     bench = Bench(seed=23)

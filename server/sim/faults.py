@@ -313,6 +313,45 @@ def debounce_step(detected: np.ndarray, counter: np.ndarray, confirmed: np.ndarr
             flat_confirmed[k] = 0
 
 
+@njit(cache=True, nogil=True)
+def diagnosis_step(
+    detected: np.ndarray,
+    counter: np.ndarray,
+    confirmed: np.ndarray,
+    before: np.ndarray,
+    limit: int,
+    injector_commanded: np.ndarray,
+    injector_current_seen: np.ndarray,
+    value: np.ndarray,
+    last_good: np.ndarray,
+    substitutes: np.ndarray,
+    used: np.ndarray,
+) -> bool:
+    """After `plausibility_step`: the valve checks (commanded but no current), the debounce, the last good
+    value of each input (held while anything is suspicious) and the values to use (substitutes once
+    confirmed). `before` receives the confirmations before this sample; returns True if any changed."""
+    n = value.shape[0]
+    for c in range(injector_commanded.shape[0]):
+        for check in range(detected.shape[1]):
+            detected[n + c, check] = 0
+        detected[n + c, 0] = 1 if injector_commanded[c] != 0 and injector_current_seen[c] == 0 else 0
+    before[:, :] = confirmed
+    debounce_step(detected, counter, confirmed, limit)
+    changed = False
+    for i in range(detected.shape[0]):
+        suspicious = False
+        any_confirmed = False
+        for check in range(detected.shape[1]):
+            changed = changed or before[i, check] != confirmed[i, check]
+            suspicious = suspicious or detected[i, check] != 0 or confirmed[i, check] != 0
+            any_confirmed = any_confirmed or confirmed[i, check] != 0
+        if i < n:
+            if not suspicious:
+                last_good[i] = value[i]
+            used[i] = substitutes[i] if any_confirmed else last_good[i]
+    return changed
+
+
 class Diagnostics:
     """The ECU's diagnosis of its analog inputs and injection valves, run every ECU task period.
 
@@ -358,6 +397,8 @@ class Diagnostics:
         self._limp_home_rows = np.array([spec.limp_home for spec in self.specs], dtype=bool)
         self._injector_bits = np.array([1 << i for i in range(cylinders)], dtype=np.int64)
         self._substitutes = np.array([spec.substitute for spec in self.specs])
+        self._before = np.zeros_like(self.confirmed)
+        self._used = np.zeros(n)
 
     def _code(self, row: int, check: int) -> tuple[str, str, str]:
         if row >= len(self.specs):
@@ -392,14 +433,12 @@ class Diagnostics:
             self.last_value,
             self.detected[:n],
         )
-        self.detected[n:] = 0
-        self.detected[n:, 0] = (injector_commanded != 0) & (injector_current_seen == 0)
-        before = self.confirmed.copy()
-        debounce_step(self.detected, self.counter, self.confirmed, self.debounce_count)
-        self._record(step * step_s, before)
-        suspicious = self.detected[:n].any(axis=1) | self.confirmed[:n].any(axis=1)
-        self.last_good = np.where(suspicious, self.last_good, value)
-        return np.where(self.confirmed[:n].any(axis=1), self._substitutes, self.last_good)
+        changed = diagnosis_step(self.detected, self.counter, self.confirmed, self._before,
+                                 self.debounce_count, injector_commanded, injector_current_seen, value,
+                                 self.last_good, self._substitutes, self._used)
+        if changed:
+            self._record(step * step_s, self._before)
+        return self._used.copy()
 
     def _record(self, time_s: float, before: np.ndarray) -> None:
         for row, check in zip(*np.nonzero(before != self.confirmed), strict=True):
