@@ -93,6 +93,27 @@ def test_results_converge_as_the_step_shrinks(truck):
     assert abs(finals[2][0] - reference[0]) < 0.05  # km/h at the default step
 
 
+def _engine_speed_every_ms(truck, step_s, compensate, duration_s=0.5):
+    profile, plant = _profile_plant(truck, "open_loop_full_load", step_s=step_s, compensate=compensate)
+    result = run_schedule(plant, list(profile.schedule), duration_s, decimation=round(1e-3 / step_s))
+    return result.column("engine_speed_rpm")
+
+
+@pytest.mark.parametrize("compensate, lowest, highest", [(True, 1.8, 4.0), (False, 0.8, 1.5)])
+def test_compensated_step_is_second_order_in_the_engine_speed_uncompensated_first(
+    truck, compensate, lowest, highest
+):
+    """Against a 62.5 us run, the RMS engine-speed error over 0.5 s of full load falls with the step to
+    the power 2 or more when the work runs over the angle the crank turns in the step and the held terms
+    are taken at the step's middle (measured 2.6), to the power 1 with the torque sampled on the grid
+    (measured 1.1)."""
+    steps = np.array([1e-3, 500e-6, 250e-6, 125e-6])
+    fine = _engine_speed_every_ms(truck, 62.5e-6, compensate)
+    errors = [np.sqrt(np.mean((_engine_speed_every_ms(truck, s, compensate) - fine) ** 2)) for s in steps]
+    order = float(np.polyfit(np.log(steps), np.log(errors), 1)[0])
+    assert lowest <= order <= highest, (order, errors)
+
+
 def test_uncompensated_crank_angle_walks_by_what_the_reset_integrator_predicts(truck):
     rpm = 1234.5
     step_s = 500e-6

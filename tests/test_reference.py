@@ -187,19 +187,20 @@ def _fitted_order(steps, errors):
 
 
 @pytest.mark.slow
-def test_the_fixed_step_converges_to_the_reference_with_first_order(truck):
-    """Predicted order 1: the compensated step applies the exact work of the crank torque over the angle
-    the crank would turn at its start speed (speed, friction and the held terms frozen for the step),
-    a local error O(h^2); the uncompensated step samples the torque at the grid angle (Euler in the
-    forcing) and puts every event on the grid, also O(h) but with a constant tens of times larger."""
+def test_the_fixed_step_converges_to_the_reference_with_second_order(truck):
+    """Predicted order 2: the compensated step applies the exact work of the crank torque over the angle
+    the crank turns in the step (omega h + a h^2 / 2, friction and oscillating masses at the mid-step
+    speed) and the held terms at the step's middle, a local error O(h^3); the uncompensated step samples
+    the torque at the grid angle (Euler in the forcing) and puts every event on the grid, O(h) with a
+    constant hundreds of times larger. Steps down to 125 us: below, the reference's own error shows."""
     name, duration = "open_loop_full_load", 1.0
     reference = _reference(truck, name, duration, step_s=2e-3)[0]
-    steps = np.array([1e-3, 500e-6, 250e-6, 125e-6, 62.5e-6])
+    steps = np.array([1e-3, 500e-6, 250e-6, 125e-6])
     good = _errors(reference, [_fixed(truck, name, s, duration) for s in steps])
     bad = _errors(reference, [_fixed(truck, name, s, duration, False) for s in steps])
     for key in ("engine_speed_rpm", "vehicle_speed_kmh", "crank_angle_deg", "firing_tdc_s"):
         order = _fitted_order(steps, [e[key]["rms"] for e in good])
-        assert 0.9 <= order <= 1.1, (key, order)
+        assert 1.8 <= order <= 4.0, (key, order)
     assert 0.8 <= _fitted_order(steps, [e["vehicle_speed_kmh"]["rms"] for e in bad]) <= 1.5
     for g, b in zip(good, bad, strict=True):
         assert g["engine_speed_rpm"]["rms"] * 20.0 < b["engine_speed_rpm"]["rms"]

@@ -14,6 +14,15 @@ One definition of each equation:
   RK4 over a step, holding the engine torque at its exact step mean and the held terms at their
   step-start values; the variable-step reference evaluates `crank_torque_nm` and `held_terms` at every
   right-hand-side call.
+- Second order (compensated): the step mean is the work over the angle the crank will turn in the
+  step, theta1 - theta0 = omega0 h + a h^2 / 2, with friction and the oscillating masses at the
+  mid-step speed omega0 + a h / 2; a, the step's mean acceleration, is extrapolated from the last two
+  steps' (2 a_last - a_earlier, stored in z). Integrating over omega0 h instead loses (or counts twice)
+  the work over a h^2 / 2 every step, which correlates with the torque ripple and drifts the crank phase.
+  The held terms are taken at the step's middle, 1.5 H(x0) - 0.5 H(x_-1) from this and the last step
+  start (stored in z), when the last step had no transition and the same gear and inputs; held at the
+  step start, the loss torques lag the shaft-torque ripple by h / 2. Both cost no extra evaluation; both
+  errors were first order.
 - The transitions are separate functions: `clutch_event_g`, `motion_event_g` (zero-crossing
   functions, falling through zero), `apply_clutch_event`, `apply_motion_event`, `start_gear_change`,
   `end_shift`, `check_mode_holds` (lock and rest holding checked at the step start).
@@ -81,13 +90,20 @@ M_SHIFT_END_STEP = 3  # the step (index n) inside which the shift ends
 M_CLUTCH = 4  # 0 locked, +1 slipping with the engine faster, -1 slower
 M_MOTION = 5  # +1 forward, 0 at rest, -1 backward
 M_CRANK_EVENTS = 6  # firing-TDC events so far
-M_FIRED_BASE = 7  # + cylinder index: quantity latched in this cycle
-M_FIXED_SIZE = 7
+M_HELD_GEAR = 7  # gear + 1 of the held terms stored in z at the last step start; 0: none to extrapolate from
+M_FIRED_BASE = 8  # + cylinder index: quantity latched in this cycle
+M_FIXED_SIZE = 8
 
 # --- discrete floats z -------------------------------------------------------------------------
 Z_SHIFT_END_ALPHA = 0  # place of the shift end inside its step, (0, 1]
-Z_INDICATED_TORQUE_BASE = 1  # + cylinder index: latched M_ind, Nm
-Z_FIXED_SIZE = 1
+Z_LAST_ACCEL_RAD_S2 = 1  # mean engine acceleration over the last step (speed change / step)
+Z_EARLIER_ACCEL_RAD_S2 = 2  # the same over the step before it
+Z_HELD_ENGINE_BRAKE = 3  # the inputs the stored held terms were computed with
+Z_HELD_RETARDER = 4
+Z_HELD_SPEED_HOLD_RPM = 5
+Z_HELD_BASE = 6  # + H_* index: the held terms at the last step start
+Z_INDICATED_TORQUE_BASE = 14  # + cylinder index: latched M_ind, Nm
+Z_FIXED_SIZE = 14
 
 # --- inputs u (held over a chunk) ----------------------------------------------------------------
 U_CLUTCH = 0  # 0 open .. 1 engaged
@@ -380,17 +396,25 @@ def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
 def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events, n_events):
     """Crankshaft torque applied over the coming step, and the quantity latch at each firing TDC.
 
-    Compensated: exact work over [theta, theta + omega h] per cylinder divided by the angle, the latch at
-    its exact crossing. Conventional: pointwise torque at the grid angle, latch at the grid point after
-    TDC. Returns (torque, number of crank events logged)."""
+    Compensated: exact work over [theta, theta + omega h + a h^2 / 2] per cylinder divided by the angle
+    (a extrapolated from the last two steps, friction and oscillating masses at the mid-step speed), the
+    latch at its exact crossing. Conventional: pointwise torque at the grid angle and speed, latch at the
+    grid point after TDC. Returns (torque, number of crank events logged)."""
     ep = t.ep
     theta = x[X_CRANK_ANGLE_RAD]
     we = x[X_ENGINE_SPEED_RAD_S]
     pressure = x[X_CHARGE_AIR_PRESSURE_PA]
     n_cyl = t.cylinder_offset_rad.shape[0]
+    if compensate:
+        accel = 2.0 * z[Z_LAST_ACCEL_RAD_S2] - z[Z_EARLIER_ACCEL_RAD_S2]
+        dtheta = (we + 0.5 * accel * step_s) * step_s
+        w_torque = we + 0.5 * accel * step_s
+    else:
+        dtheta = we * step_s
+        w_torque = we
     # friction opposes rotation and vanishes at standstill (the drag curve holds its first value below idle)
-    friction = en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) * dt.saturation(we) / n_cyl
-    dtheta = we * step_s
+    friction = (en.interp1(w_torque, t.friction_speed_rad_s, t.friction_torque_nm) * dt.saturation(w_torque)
+                / n_cyl)
     step = modes[M_STEP]
     sin_start = math.sin(theta)
     cos_start = math.cos(theta)
@@ -415,7 +439,7 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
             co = t.cylinder_offset_cos[i]
             work = en.cylinder_work_trig_j(
                 phi, dtheta, sin_start * co - cos_start * so, cos_start * co + sin_start * so,
-                sin_end * co - cos_end * so, cos_end * co + sin_end * so, we,
+                sin_end * co - cos_end * so, cos_end * co + sin_end * so, w_torque,
                 z[Z_INDICATED_TORQUE_BASE + i], pressure, friction, ep,
             )
             torque = work / dtheta
@@ -560,6 +584,25 @@ def end_shift(x, modes, t):
 # --- integration --------------------------------------------------------------------------------
 
 
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _held_at_mid_step(modes, z, u, held):
+    """Replace the step-start held terms by their extrapolation to the step's middle (when the values
+    stored at the last step start came from the same gear and inputs with no transition since) and
+    store the step-start values for the next step."""
+    valid = (modes[M_HELD_GEAR] == modes[M_GEAR] + 1 and z[Z_HELD_ENGINE_BRAKE] == u[U_ENGINE_BRAKE]
+             and z[Z_HELD_RETARDER] == u[U_RETARDER]
+             and z[Z_HELD_SPEED_HOLD_RPM] == u[U_ENGINE_SPEED_HOLD_RPM])
+    for j in range(H_SIZE):
+        start = held[j]
+        if valid:
+            held[j] = 1.5 * start - 0.5 * z[Z_HELD_BASE + j]
+        z[Z_HELD_BASE + j] = start
+    modes[M_HELD_GEAR] = modes[M_GEAR] + 1
+    z[Z_HELD_ENGINE_BRAKE] = u[U_ENGINE_BRAKE]
+    z[Z_HELD_RETARDER] = u[U_RETARDER]
+    z[Z_HELD_SPEED_HOLD_RPM] = u[U_ENGINE_SPEED_HOLD_RPM]
+
+
 @njit(cache=True, nogil=True, _nrt=False)
 def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out, k1, k2, k3, k4, tmp, aux):
     """Classical Runge-Kutta step of length h in fixed modes, from x into out (k1 must hold f(x))."""
@@ -611,8 +654,11 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
         if modes[M_CLUTCH] == 0:
             x[X_GEARBOX_INPUT_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
     start_gear_change(x, modes, z, int(u[U_GEAR]), step_s, t)
+    speed_start = x[X_ENGINE_SPEED_RAD_S]
 
     held_terms(x, modes, u, t, held)
+    if compensate:
+        _held_at_mid_step(modes, z, u, held)
     torque, n_events = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events,
                                              n_events)
     ep = t.ep
@@ -620,10 +666,13 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     vp = t.vp
     gear_ratio = t.gear_ratio
     plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
+    smooth = True  # no transition in this step: the next step may extrapolate the held terms
     if check_mode_holds(x, modes, aux):
+        smooth = False
         plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
 
     shift_here = modes[M_SHIFT_TARGET] >= 0 and modes[M_SHIFT_END_STEP] == modes[M_STEP]
+    locked_here = False  # a clutch lock merged the speeds: the step's speed change is no acceleration
     done = 0.0  # fraction of the step already integrated
     pending = 0  # compensated: the event the next RK4 call integrates up to (0: a trial of the rest)
     fraction = 1.0  # share of the rest of the step the next RK4 call covers
@@ -635,6 +684,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
             _copy_into(x, trial)
             _apply_event(pending, x, modes, u, t, torque, held, k1, aux)
             shift_here = shift_here and pending != 3
+            locked_here = locked_here or pending == 1
             done += fraction * remaining
             pending = 0
             fraction = 1.0
@@ -668,11 +718,13 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
         if kind == 0:
             _copy_into(x, trial)
             break
+        smooth = False
         if not compensate:
             # conventional: every transition detected in the step happens at its end, on the grid
             _copy_into(x, trial)
             if clutch_crossed:
                 apply_clutch_event(x, modes, u, t, torque, held, k1, aux)
+                locked_here = True
             if motion_crossed:
                 apply_motion_event(x, modes, u, t, torque, held, k1, aux)
             if shift_here:
@@ -685,6 +737,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
             continue
         _apply_event(kind, x, modes, u, t, torque, held, k1, aux)
         shift_here = shift_here and kind != 3
+        locked_here = locked_here or kind == 1
         plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
     else:
         # more transitions in one step than the loop takes: the rest of the step in the last mode
@@ -694,6 +747,9 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
             _copy_into(x, trial)
     if shift_here:
         end_shift(x, modes, t)
+        smooth = False
+    if not smooth:
+        modes[M_HELD_GEAR] = 0
 
     theta = x[X_CRANK_ANGLE_RAD]
     if theta >= FOUR_PI:
@@ -701,6 +757,10 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     elif theta < 0.0:
         x[X_CRANK_ANGLE_RAD] = theta + FOUR_PI
     x[X_FUEL_G] += fuel_rate_gph(x, z, t) * step_s / 3600.0
+    # the extrapolation restarts from zero after a speed merge
+    accel = 0.0 if locked_here else (x[X_ENGINE_SPEED_RAD_S] - speed_start) / step_s
+    z[Z_EARLIER_ACCEL_RAD_S2] = accel if locked_here else z[Z_LAST_ACCEL_RAD_S2]
+    z[Z_LAST_ACCEL_RAD_S2] = accel
     modes[M_STEP] += 1
     return n_events
 
