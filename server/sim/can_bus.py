@@ -96,7 +96,16 @@ class TruckCan:
         self._by_name = {message.name: message for message in self.database.messages}
         self._signals = {m.name: tuple(signal.name for signal in m.signals) for m in self.database.messages}
         self._layouts = {m.name: signal_layouts(m) for m in self.database.messages}
-        self._by_id = {m.frame_id: (m.name, self._layouts[m.name], m.length) for m in self.database.messages}
+        # the layouts as plain tuples (name, start bit, mask, scale, offset, min, max), read per frame
+        self._packers = {
+            name: tuple((sig.name, sig.start_bit, (1 << sig.length) - 1, sig.scale, sig.offset, sig.minimum,
+                         sig.maximum) for sig in layouts)
+            for name, layouts in self._layouts.items()
+        }
+        self._unpackers = {
+            m.frame_id: (m.name, tuple(entry[:5] for entry in self._packers[m.name]))
+            for m in self.database.messages
+        }
 
     @property
     def message_names(self) -> tuple[str, ...]:
@@ -111,13 +120,15 @@ class TruckCan:
 
     def encode(self, message_name: str, values: Mapping[str, float]) -> bytes:
         """Pack physical values (every signal of the message, within its DBC range) into the frame's bytes."""
+        if self.compiled:
+            packer = self._packers.get(message_name)
+            if packer is not None and len(values) == len(packer):
+                try:
+                    return self._pack(message_name, self._by_name[message_name].length, packer, values)
+                except KeyError:
+                    pass  # a signal is missing: reported below
         message = self._message(message_name)
         expected = self._signals[message_name]
-        if self.compiled and len(values) == len(expected):
-            try:
-                return self._pack(message_name, message.length, values)
-            except KeyError:
-                pass  # a signal is missing: reported below
         if len(values) != len(expected) or not all(name in values for name in expected):
             missing = [name for name in expected if name not in values]
             unknown = [name for name in values if name not in expected]
@@ -131,30 +142,30 @@ class TruckCan:
         except EncodeError as exc:
             raise UserInputError(f"CAN message {message_name}: {exc}") from None
 
-    def _pack(self, message_name: str, length: int, values: Mapping[str, float]) -> bytes:
+    @staticmethod
+    def _pack(message_name: str, length: int, packer: tuple, values: Mapping[str, float]) -> bytes:
         word = 0
-        for sig in self._layouts[message_name]:
-            value = float(values[sig.name])
-            if not sig.minimum <= value <= sig.maximum:
+        for name, start_bit, mask, scale, offset, minimum, maximum in packer:
+            value = float(values[name])
+            if not minimum <= value <= maximum:
                 raise UserInputError(
-                    f"CAN message {message_name}: signal {sig.name} must be within "
-                    f"[{sig.minimum:g}, {sig.maximum:g}], got {value!r}"
+                    f"CAN message {message_name}: signal {name} must be within "
+                    f"[{minimum:g}, {maximum:g}], got {value!r}"
                 )
-            raw = round((value - sig.offset) / sig.scale)
-            word |= (raw & ((1 << sig.length) - 1)) << sig.start_bit
+            word |= (round((value - offset) / scale) & mask) << start_bit
         return word.to_bytes(length, "little")
 
     def decode(self, frame_id: int, data: bytes) -> tuple[str, dict[str, float]]:
         """Unpack a frame into (message name, physical values); enumerations come back as numbers."""
         if self.compiled:
-            entry = self._by_id.get(frame_id)
+            entry = self._unpackers.get(frame_id)
             if entry is None:
                 raise UserInputError(f"CAN frame id {frame_id:#x} is not in {DBC_PATH.name}")
-            name, layouts, _ = entry
+            name, unpacker = entry
             word = int.from_bytes(data, "little")
             return name, {
-                sig.name: ((word >> sig.start_bit) & ((1 << sig.length) - 1)) * sig.scale + sig.offset
-                for sig in layouts
+                signal: ((word >> start_bit) & mask) * scale + offset
+                for signal, start_bit, mask, scale, offset in unpacker
             }
         try:
             message = self.database.get_message_by_frame_id(frame_id)

@@ -51,12 +51,12 @@ from server.sim.ecu import (
 from server.sim.faults import (
     Diagnostics,
     DtcRecord,
+    EcuCrossChecks,
     FaultEvent,
     FaultRelays,
     FaultSchedule,
     ScheduledFault,
     dtc_number,
-    ecu_cross_checks,
     switch_fault,
 )
 from server.sim.runner import DEFAULT_STEP_S, Plant
@@ -197,6 +197,7 @@ class ClosedLoop:
         self.analog = sn.AnalogSensors(seed=seed)
         self.relays = FaultRelays(self.analog.names, self.cylinders)
         self.diagnostics = Diagnostics(self.analog.names, self.cylinders, self.pld.params.task_s)
+        self.cross_checks = EcuCrossChecks(self.analog.names)
         self.schedule = FaultSchedule(faults, self.relays, self.step_s)
         self.valve = sn.InjectionValveParams()
         self.delivered_mg = np.zeros(self.cylinders)
@@ -469,7 +470,7 @@ class ClosedLoop:
         else:
             self._low_load_tasks = 0
         low_load = self._low_load_tasks * pld.params.task_s >= LOW_LOAD_SETTLE_S
-        reference = ecu_cross_checks(self.analog.names, values, AMBIENT_PRESSURE_BAR, low_load)
+        reference = self.cross_checks.references(values, AMBIENT_PRESSURE_BAR, low_load)
         used = self.diagnostics.update(step, self.step_s, self.analog.voltage_v, self.analog.code, values,
                                        reference, self.commanded, self.current_seen)
         limp_home = self.diagnostics.limp_home

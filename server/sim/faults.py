@@ -399,6 +399,7 @@ class Diagnostics:
         self._substitutes = np.array([spec.substitute for spec in self.specs])
         self._before = np.zeros_like(self.confirmed)
         self._used = np.zeros(n)
+        self._refresh_summary()
 
     def _code(self, row: int, check: int) -> tuple[str, str, str]:
         if row >= len(self.specs):
@@ -438,6 +439,7 @@ class Diagnostics:
                                  self.last_good, self._substitutes, self._used)
         if changed:
             self._record(step * step_s, self._before)
+            self._refresh_summary()
         return self._used.copy()
 
     def _record(self, time_s: float, before: np.ndarray) -> None:
@@ -451,20 +453,27 @@ class Diagnostics:
             else:
                 self._open.pop(key).clear_time_s = time_s
 
+    def _refresh_summary(self) -> None:
+        """Active DTCs, limp-home and the injector mask, recomputed only when a confirmation changed
+        (they are read every ECU task and change rarely)."""
+        self._active = [record for record in self.records if record.clear_time_s is None]
+        self._limp_home = bool(self.confirmed[: len(self.specs)][self._limp_home_rows].any())
+        self._injector_fault_mask = int(self.confirmed[len(self.specs) :, 0] @ self._injector_bits)
+
     @property
     def active(self) -> list[DtcRecord]:
         """DTCs confirmed and not yet healed, in the order they were set."""
-        return [record for record in self.records if record.clear_time_s is None]
+        return list(self._active)
 
     @property
     def limp_home(self) -> bool:
         """True while a confirmed DTC is on an input whose loss puts the ECU in limp-home."""
-        return bool(self.confirmed[: len(self.specs)][self._limp_home_rows].any())
+        return self._limp_home
 
     @property
     def injector_fault_mask(self) -> int:
         """Bit i set while the circuit-open DTC of cylinder i + 1 is confirmed."""
-        return int(self.confirmed[len(self.specs) :, 0] @ self._injector_bits)
+        return self._injector_fault_mask
 
     def _state_arrays(self) -> tuple[np.ndarray, ...]:
         return self.last_code, self.same_count, self.last_value, self.last_good, self.counter, self.confirmed
@@ -482,6 +491,7 @@ class Diagnostics:
             target[...] = source
         self.records = [DtcRecord(r.code, r.source, r.check, r.set_time_s, r.clear_time_s) for r in records]
         self._open = {key: self.records[index] for key, index in open_keys.items()}
+        self._refresh_summary()
 
 
 def cross_check_references(names: Sequence[str], known: Mapping[str, float]) -> np.ndarray:
@@ -492,14 +502,32 @@ def cross_check_references(names: Sequence[str], known: Mapping[str, float]) -> 
     return np.array([known.get(name, np.nan) for name in names])
 
 
+class EcuCrossChecks:
+    """The cross-checks an ECU has: pedal track 1 against track 2 always; charge-air pressure against the
+    ambient pressure sensor while the engine runs at low load (idle, overrun), where there is no boost.
+    The sensor positions are looked up once, as the ECU task runs it every 10 ms."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        names = list(names)
+        self.size = len(names)
+        both_pedals = "pedal" in names and "pedal_redundant" in names
+        self._pedal = names.index("pedal") if both_pedals else -1
+        self._pedal_redundant = names.index("pedal_redundant") if both_pedals else -1
+        charge_air = "charge_air_pressure_bar"
+        self._charge_air = names.index(charge_air) if charge_air in names else -1
+
+    def references(self, values: np.ndarray, ambient_pressure_bar: float, low_load: bool) -> np.ndarray:
+        """The reference array for `Diagnostics.update` (NaN where there is nothing to compare with)."""
+        reference = np.full(self.size, np.nan)
+        if self._pedal >= 0:
+            reference[self._pedal] = float(values[self._pedal_redundant])
+        if low_load and self._charge_air >= 0:
+            reference[self._charge_air] = ambient_pressure_bar
+        return reference
+
+
 def ecu_cross_checks(
     names: Sequence[str], values: np.ndarray, ambient_pressure_bar: float, low_load: bool
 ) -> np.ndarray:
-    """The cross-checks an ECU has: pedal track 1 against track 2 always; charge-air pressure against the
-    ambient pressure sensor while the engine runs at low load (idle, overrun), where there is no boost."""
-    known = {}
-    if "pedal" in names and "pedal_redundant" in names:
-        known["pedal"] = float(values[list(names).index("pedal_redundant")])
-    if low_load and "charge_air_pressure_bar" in names:
-        known["charge_air_pressure_bar"] = ambient_pressure_bar
-    return cross_check_references(names, known)
+    """`EcuCrossChecks(names).references(...)` in one call."""
+    return EcuCrossChecks(names).references(values, ambient_pressure_bar, low_load)
