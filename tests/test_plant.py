@@ -114,6 +114,27 @@ def test_compensated_step_is_second_order_in_the_engine_speed_uncompensated_firs
     assert lowest <= order <= highest, (order, errors)
 
 
+def test_held_terms_are_extrapolated_to_mid_step_only_when_the_inputs_stayed_the_same(truck):
+    """The step after a retarder change starts from its step-start held terms, as a plant with nothing
+    stored to extrapolate from does; with the inputs unchanged the extrapolation changes the step."""
+    profile, plant = _profile_plant(truck, "open_loop_coast_to_stop")
+    plant.advance(200)
+    start = plant.snapshot()
+
+    def one_step(retarder, forget_stored):
+        plant.restore(start)
+        plant.set_input("retarder", retarder)
+        if forget_stored:
+            plant.modes[md.M_HELD_GEAR] = 0
+        plant.advance(1)
+        return plant.x.copy()
+
+    kept = float(start.u[md.U_RETARDER])
+    changed = 1.0 if kept < 0.5 else 0.0
+    assert np.array_equal(one_step(changed, False), one_step(changed, True))
+    assert not np.array_equal(one_step(kept, False), one_step(kept, True))
+
+
 def test_uncompensated_crank_angle_walks_by_what_the_reset_integrator_predicts(truck):
     rpm = 1234.5
     step_s = 500e-6

@@ -11,9 +11,9 @@ One definition of each equation:
 - `plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)` is the
   dynamics of every mode, given the crankshaft torque and the slowly varying terms `held_terms(...)`
   (gradient forces, engine-brake, loss and retarder torques). The fixed-step kernel integrates it with
-  RK4 over a step, holding the engine torque at its exact step mean and the held terms at their
-  step-start values; the variable-step reference evaluates `crank_torque_nm` and `held_terms` at every
-  right-hand-side call.
+  RK4 over a step, holding the engine torque at its exact step mean and the held terms fixed (at the
+  step start without compensation, at the step's middle with it); the variable-step reference
+  evaluates `crank_torque_nm` and `held_terms` at every right-hand-side call.
 - Second order (compensated): the step mean is the work over the angle the crank will turn in the
   step, theta1 - theta0 = omega0 h + a h^2 / 2, with friction and the oscillating masses at the
   mid-step speed omega0 + a h / 2; a, the step's mean acceleration, is extrapolated from the last two
