@@ -353,3 +353,27 @@ def test_every_sensor_kernel_equals_its_python_twin():
         function(np.linspace(0, 2, 8), np.full(8, 900.0), enabled, 0.25, 0.25, 830.0, quantity, current)
     np.testing.assert_array_equal(outs[0][0], outs[1][0])
     np.testing.assert_array_equal(outs[0][1], outs[1][1])
+
+
+def test_the_quick_skip_of_far_events_finds_exactly_the_events_the_exact_placement_finds():
+    """Every crank-wheel edge the exact placement puts inside a step is found, on edges, just past them
+    and at the 720 deg wrap, so skipping the clearly-far ones changes nothing."""
+    edge_angles = CRANK_EDGES[0]
+    index, alpha = np.zeros(MAX_EDGES_PER_STEP, dtype=np.int64), np.zeros(MAX_EDGES_PER_STEP)
+    rng = np.random.default_rng(7)
+    starts = np.concatenate([edge_angles, edge_angles + 1e-12, edge_angles - 1e-9, [719.9, 359.99, 0.0],
+                             rng.uniform(0.0, 720.0, 400)])
+    for start in starts:
+        for span in (1e-9, 0.5, 3.0, 7.5, 100.0):
+            end = (start + span) % 720.0
+            count = angle_events_in_step(start, end, edge_angles, 360.0, True, index, alpha)
+            stop = end if end >= start else end + 720.0
+            expected = []
+            for k, edge in enumerate(edge_angles):
+                angle = edge + math.ceil((start - edge) / 360.0) * 360.0
+                if angle <= start:
+                    angle += 360.0
+                while angle <= stop:
+                    expected.append((angle, k))
+                    angle += 360.0
+            assert [k for _, k in sorted(expected)] == index[:count].tolist()

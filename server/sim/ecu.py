@@ -442,6 +442,8 @@ class Pld:
         self.step_s = step_s
         self.task_steps = task_steps(params.task_s, step_s, "PldParams.task_s")
         self.timing = {name: t for name, t in codec.timing(step_s).items() if t.sender == "PLD"}
+        self._sends = tuple((name, t.frame_id, t.period_steps) for name, t in self.timing.items())
+        self._counter_period_steps = self.timing["PLD_EngineState"].period_steps
         self.mailbox = CanMailbox(codec, listen_to=("FMR",))
         self.scalars = np.array(
             [
@@ -542,10 +544,10 @@ class Pld:
 
     def transmit(self, step: int, bus: CanBus) -> None:
         """Send the PLD's messages that are due at `step` (each frame built only when due)."""
-        for name, timing in self.timing.items():
-            if timing.due(step):
-                bus.send(step, timing.frame_id, self.codec.encode(name, self._frame(name)))
-        if self.timing["PLD_EngineState"].due(step):
+        for name, frame_id, period_steps in self._sends:
+            if step % period_steps == 0:
+                bus.send(step, frame_id, self.codec.encode(name, self._frame(name)))
+        if step % self._counter_period_steps == 0:
             self.state_i[P_COUNTER] += 1
 
     def _frame(self, name: str) -> dict[str, float]:
@@ -742,6 +744,8 @@ class Fmr:
         self.step_s = step_s
         self.task_steps = task_steps(params.task_s, step_s, "FmrParams.task_s")
         self.timing = {name: t for name, t in codec.timing(step_s).items() if t.sender == "FMR"}
+        self._sends = tuple((name, t.frame_id, t.period_steps) for name, t in self.timing.items())
+        self._counter_period_steps = self.timing["FMR_EngineRequest"].period_steps
         self.mailbox = CanMailbox(codec, listen_to=("PLD",))
         self.state_f = np.zeros(FMR_FLOATS)
         self.state_i = np.zeros(FMR_INTS, dtype=np.int64)
@@ -771,9 +775,11 @@ class Fmr:
             )
         v = inputs.vehicle_speed_kmh
         self.vehicle_speed_kmh = v
-        drag_nm = self.pedal_torque_nm(0.0, inputs.engine_speed_rpm)
-        full_nm = self.pedal_torque_nm(1.0, inputs.engine_speed_rpm)
-        driver_nm = self.pedal_torque_nm(inputs.pedal, inputs.engine_speed_rpm)
+        speed_rpm = inputs.engine_speed_rpm
+        axis, speeds, table = p.pedal_axis, p.speed_axis_rpm, p.pedal_map_nm
+        drag_nm = interp2(0.0, speed_rpm, axis, speeds, table)
+        full_nm = interp2(1.0, speed_rpm, axis, speeds, table)
+        driver_nm = interp2(inputs.pedal, speed_rpm, axis, speeds, table)  # the pedal is within [0, 1] here
         cruise_nm, brake_demand = self._cruise(inputs, drag_nm, full_nm)
         torque = driver_nm if cruise_nm is None else max(driver_nm, cruise_nm)
         ceiling = drag_nm + (full_nm - drag_nm) * min(
@@ -854,10 +860,10 @@ class Fmr:
         """Send the FMR's messages due at `step` (after at least one task; each frame built only when due)."""
         if self.outputs is None:
             return
-        for name, timing in self.timing.items():
-            if timing.due(step):
-                bus.send(step, timing.frame_id, self.codec.encode(name, self._frame(name)))
-        if self.timing["FMR_EngineRequest"].due(step):
+        for name, frame_id, period_steps in self._sends:
+            if step % period_steps == 0:
+                bus.send(step, frame_id, self.codec.encode(name, self._frame(name)))
+        if step % self._counter_period_steps == 0:
             self.state_i[F_COUNTER] += 1
 
     def _frame(self, name: str) -> dict[str, float]:

@@ -75,6 +75,9 @@ def table_edges(angle_deg: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, n
     return angle_deg[changes].astype(np.float64), level[changes].astype(np.int64)
 
 
+SKIP_MARGIN_DEG = 1e-6  # far above the rounding of angles below 1e4 deg (about 1e-12 deg)
+
+
 @njit(cache=True, nogil=True)
 def angle_events_in_step(
     theta_start_deg: float,
@@ -92,8 +95,19 @@ def angle_events_in_step(
     `crossing_alpha` with compensation, 1.0 (the grid) without.
     """
     end = theta_end_deg if theta_end_deg >= theta_start_deg else theta_end_deg + CAM_PERIOD_DEG
+    span = end - theta_start_deg
+    # a step turns much less than a period: an event whose gap ahead of the start (mod period) is clearly
+    # beyond the step's end is skipped without the exact placement below (which decides every other one)
+    quick = span < period_deg - 2.0 * SKIP_MARGIN_DEG
+    start_mod = theta_start_deg % period_deg
     count = 0
     for k in range(event_angle_deg.shape[0]):
+        if quick:
+            gap = event_angle_deg[k] - start_mod
+            if gap < 0.0:
+                gap += period_deg
+            if span + SKIP_MARGIN_DEG < gap < period_deg - SKIP_MARGIN_DEG:
+                continue
         angle = (
             event_angle_deg[k] + math.ceil((theta_start_deg - event_angle_deg[k]) / period_deg) * period_deg
         )
