@@ -254,7 +254,7 @@ def test_cli_reference_text(capsys):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--out", "x.txt"], "--out must name a .csv file, got 'x.txt'"),
+    (["--out", "x.txt"], "--out must name a .csv or .mf4 file, got 'x.txt'"),
     (["--rtol", "0"], "--rtol: must be a finite number within [1e-13, 1e-06], got 0"),
     (["--step", "5"], "--step: must be a finite number within [5e-05, 0.002], got 5"),
 ])

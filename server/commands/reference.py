@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 from server.commands.args import float_in, int_in
 from server.errors import UserInputError
@@ -23,20 +22,20 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="record every Nth grid step (default 1)")
     parser.add_argument("--rtol", type=float_in(1e-13, 1e-6), default=1e-9,
                         help="relative tolerance of the solver, 1e-13..1e-6 (default 1e-9)")
-    parser.add_argument("--out", help="write the recorded signals to this .csv file")
+    parser.add_argument("--out", help="write the recorded signals to this .csv or .mf4 file")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.commands.run import write_csv
     from server.sim import profiles
+    from server.sim.recording import write_recording
     from server.sim.reference import run_reference
     from server.sim.runner import Plant
     from server.sim.trucks import DEFAULT_TRUCK, load_truck
 
-    if args.out is not None and not args.out.lower().endswith(".csv"):
-        raise UserInputError(f"--out must name a .csv file, got {args.out!r}")
+    if args.out is not None and not args.out.lower().endswith((".csv", ".mf4")):
+        raise UserInputError(f"--out must name a .csv or .mf4 file, got {args.out!r}")
     profile = profiles.load_profile(args.profile)
     truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
     plant = Plant(truck, step_s=args.step, road=list(profile.road))
@@ -46,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     reference = run_reference(plant, list(profile.schedule), duration, args.decimate, args.rtol)
     result = reference.run
     if args.out is not None:
-        write_csv(Path(args.out), result.names, result.data)
+        write_recording(args.out, result.data[:, 0], result.signals())
     events = reference.events
     if args.json:
         summary = {

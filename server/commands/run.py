@@ -4,10 +4,8 @@ open-loop plant run when the profile has a `schedule:` and no `cycle:`; to CSV/M
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
-from pathlib import Path
 
 from server.commands.args import float_in, int_in
 from server.commands.run_closed import add_closed_loop_arguments, run_closed_loop
@@ -51,11 +49,8 @@ def run(args: argparse.Namespace) -> int:
     profiles.apply_initial(profile, plant)
     duration = args.duration if args.duration is not None else profile.duration_s
     result = run_schedule(plant, list(profile.schedule), duration, args.decimate)
-    if args.out is not None and args.out.lower().endswith(".mf4"):
-        write_recording(args.out, result.data[:, 0],
-                        {name: result.data[:, i + 1] for i, name in enumerate(result.names[1:])})
-    elif args.out is not None:
-        write_csv(Path(args.out), result.names, result.data)
+    if args.out is not None:
+        write_recording(args.out, result.data[:, 0], result.signals())
     if args.json:
         summary = {
             "profile": str(profile.path),
@@ -81,13 +76,3 @@ def run(args: argparse.Namespace) -> int:
               f"{final['engine_speed_rpm']:.1f}, vehicle_speed_kmh {final['vehicle_speed_kmh']:.2f}")
     return 0 if result.success else 1
 
-
-def write_csv(path: Path, names: tuple[str, ...], data) -> None:
-    """time_s first, one column per signal, full float precision."""
-    try:
-        with path.open("w", newline="", encoding="utf-8") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(names)
-            writer.writerows(data.tolist())
-    except OSError as exc:
-        raise UserInputError(f"--out {path}: cannot write ({exc.strerror})") from None

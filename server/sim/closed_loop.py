@@ -59,7 +59,7 @@ from server.sim.faults import (
     dtc_number,
     switch_fault,
 )
-from server.sim.runner import DEFAULT_STEP_S, Plant
+from server.sim.runner import DEFAULT_STEP_S, Plant, RecordedRun
 from server.sim.trucks import AMBIENT_PRESSURE_BAR, Truck
 
 RPM_PER_RAD_S = 30.0 / math.pi
@@ -86,7 +86,7 @@ def turbo_params_for(truck: Truck) -> tb.TurboParams:
 
 
 @dataclass(frozen=True)
-class ClosedLoopResult:
+class ClosedLoopResult(RecordedRun):
     """A finished run: time first, one named column per signal, the faults and DTCs with their times."""
 
     names: tuple[str, ...]
@@ -99,26 +99,6 @@ class ClosedLoopResult:
     success: bool
     message: str
     compile_time_s: float = 0.0
-
-    @property
-    def simulated_time_s(self) -> float:
-        return self.steps * self.step_s
-
-    @property
-    def real_time_factor(self) -> float:
-        return self.simulated_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
-
-    def column(self, name: str) -> np.ndarray:
-        """One signal over time."""
-        if name not in self.names:
-            raise UserInputError(f"no signal {name!r}; signals are {', '.join(self.names)}")
-        return self.data[:, self.names.index(name)]
-
-    def final_values(self) -> dict[str, float]:
-        """The last row by signal name."""
-        if self.data.shape[0] == 0:
-            return {}
-        return {n: float(v) for n, v in zip(self.names, self.data[-1], strict=True)}
 
 
 @dataclass(frozen=True)

@@ -279,19 +279,14 @@ class ScheduleEntry:
     cut_cylinders: tuple[int, ...] = ()
 
 
-@dataclass(frozen=True)
-class RunResult:
-    """A finished run: time first, one named column per signal, and how it went."""
+class RecordedRun:
+    """What every finished run offers: its `names` and `data` rows (time first), steps and wall time."""
 
     names: tuple[str, ...]
-    data: np.ndarray  # rows x len(names)
+    data: np.ndarray
     steps: int
     step_s: float
     wall_time_s: float
-    success: bool
-    message: str
-    crank_events: int
-    compile_time_s: float = 0.0  # kernel compile or cache load before the timed run
 
     @property
     def simulated_time_s(self) -> float:
@@ -307,11 +302,30 @@ class RunResult:
             raise UserInputError(f"no signal {name!r}; signals are {', '.join(self.names)}")
         return self.data[:, self.names.index(name)]
 
+    def signals(self) -> dict[str, np.ndarray]:
+        """Every column after time, by name: what `recording.write_recording` takes."""
+        return {name: self.data[:, i] for i, name in enumerate(self.names) if i > 0}
+
     def final_values(self) -> dict[str, float]:
         """The last row by signal name."""
         if self.data.shape[0] == 0:
             return {}
         return {n: float(v) for n, v in zip(self.names, self.data[-1], strict=True)}
+
+
+@dataclass(frozen=True)
+class RunResult(RecordedRun):
+    """A finished run: time first, one named column per signal, and how it went."""
+
+    names: tuple[str, ...]
+    data: np.ndarray  # rows x len(names)
+    steps: int
+    step_s: float
+    wall_time_s: float
+    success: bool
+    message: str
+    crank_events: int
+    compile_time_s: float = 0.0  # kernel compile or cache load before the timed run
 
 
 def run_schedule(
