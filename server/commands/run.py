@@ -55,16 +55,9 @@ def run(args: argparse.Namespace) -> int:
         summary = {
             "profile": str(profile.path),
             "truck": truck.name,
-            "step_s": result.step_s,
             "compensation": not args.no_compensation,
-            "steps": result.steps,
-            "simulated_time_s": result.simulated_time_s,
-            "wall_time_s": result.wall_time_s,
-            "compile_time_s": result.compile_time_s,
-            "real_time_factor": result.real_time_factor,
+            **result.timing_summary(),
             "crank_events": result.crank_events,
-            "success": result.success,
-            "message": result.message,
             "final": result.final_values(),
         }
         json.dump(summary, sys.stdout, indent=2)

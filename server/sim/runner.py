@@ -287,6 +287,9 @@ class RecordedRun:
     steps: int
     step_s: float
     wall_time_s: float
+    success: bool
+    message: str
+    compile_time_s: float
 
     @property
     def simulated_time_s(self) -> float:
@@ -301,6 +304,19 @@ class RecordedRun:
         if name not in self.names:
             raise UserInputError(f"no signal {name!r}; signals are {', '.join(self.names)}")
         return self.data[:, self.names.index(name)]
+
+    def timing_summary(self) -> dict[str, object]:
+        """The keys every `--json` run summary shares: step, steps, times, real-time factor, outcome."""
+        return {
+            "step_s": self.step_s,
+            "steps": self.steps,
+            "simulated_time_s": self.simulated_time_s,
+            "wall_time_s": self.wall_time_s,
+            "compile_time_s": self.compile_time_s,
+            "real_time_factor": self.real_time_factor,
+            "success": self.success,
+            "message": self.message,
+        }
 
     def signals(self) -> dict[str, np.ndarray]:
         """Every column after time, by name: what `recording.write_recording` takes."""
