@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -149,12 +150,15 @@ class ClosedLoop:
         faults: tuple[ScheduledFault, ...] = (),
         seed: int = 1,
         road: list[tuple[float, float]] | None = None,
+        plant_factory: Callable[..., Plant] = Plant,
     ) -> None:
         self.truck = truck
         self.compensate = bool(compensate)
         if road is None and cycle is not None:
             road = cycle.road_points()
-        self.plant = Plant(truck, step_s=step_s, compensate=compensate, road=road)
+        # plant_factory(truck, step_s=, compensate=, road=) builds the plant: `Plant` itself, a Plant with
+        # fine_step, or a subclass that integrates differently (the variable-step reference)
+        self.plant = plant_factory(truck, step_s=step_s, compensate=compensate, road=road)
         self.step_s = self.plant.step_s
         self.cylinders = truck.engine.cylinders
         self.codec = TruckCan(compiled=bus == "inprocess")  # cantools itself on a python-can bus

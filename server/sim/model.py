@@ -639,6 +639,19 @@ def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def apply_held_inputs(x, modes, u):
+    """What every step start imposes on the state from the inputs: the charge-air pressure input and, on
+    the dynamometer (engine_speed_hold_rpm > 0), the held engine speed. The reference calls it after
+    every input change and transition (between those the inputs cannot change)."""
+    x[X_CHARGE_AIR_PRESSURE_PA] = u[U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
+    hold_rpm = u[U_ENGINE_SPEED_HOLD_RPM]
+    if hold_rpm > 0.0:
+        x[X_ENGINE_SPEED_RAD_S] = hold_rpm / RPM_PER_RAD_S
+        if modes[M_CLUTCH] == 0:
+            x[X_GEARBOX_INPUT_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylinder_torque, events, n_events):
     """Advance the whole plant by one base step with its events; returns the crank events logged."""
     k1 = scratch[0]
@@ -647,12 +660,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     k4 = scratch[3]
     tmp = scratch[4]
     trial = scratch[5]
-    ep_hold = u[U_ENGINE_SPEED_HOLD_RPM]
-    x[X_CHARGE_AIR_PRESSURE_PA] = u[U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
-    if ep_hold > 0.0:
-        x[X_ENGINE_SPEED_RAD_S] = ep_hold / RPM_PER_RAD_S
-        if modes[M_CLUTCH] == 0:
-            x[X_GEARBOX_INPUT_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
+    apply_held_inputs(x, modes, u)
     start_gear_change(x, modes, z, int(u[U_GEAR]), step_s, t)
     speed_start = x[X_ENGINE_SPEED_RAD_S]
 

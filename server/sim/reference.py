@@ -286,17 +286,8 @@ def _apply_inputs(run: _Integration, now_s: float, step_s: float, shift_end_s: f
 
 
 def _apply_held_inputs(run: _Integration) -> None:
-    """What the kernel imposes at every step start: the charge-air pressure input and, on the
-    dynamometer, the held engine speed (the reference imposes them after every input change and
-    transition; between those they cannot change)."""
-    p = run.plant
-    y = run.y
-    y[md.X_CHARGE_AIR_PRESSURE_PA] = p.u[md.U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
-    hold_rpm = p.u[md.U_ENGINE_SPEED_HOLD_RPM]
-    if hold_rpm > 0.0:
-        y[md.X_ENGINE_SPEED_RAD_S] = hold_rpm / md.RPM_PER_RAD_S
-        if p.modes[md.M_CLUTCH] == 0:
-            y[md.X_GEARBOX_INPUT_SPEED_RAD_S] = y[md.X_ENGINE_SPEED_RAD_S]
+    """What the kernel imposes at every step start (`model.apply_held_inputs`)."""
+    md.apply_held_inputs(run.y, run.plant.modes, run.plant.u)
 
 
 def _integrate_segment(run: _Integration, start_s: float, stop_s: float, t_eval: np.ndarray):

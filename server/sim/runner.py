@@ -21,6 +21,7 @@ from server.sim import vehicle as vh
 from server.sim.trucks import AMBIENT_PRESSURE_BAR, Truck
 
 STEP_MIN_S = 50e-6
+FINE_STEP_MIN_S = 5e-6  # with fine_step: convergence studies, 100 times finer than the default step
 STEP_MAX_S = 2e-3
 DEFAULT_STEP_S = 500e-6
 CRANK_EVENT_CAPACITY = 4096
@@ -37,10 +38,11 @@ SCALAR_INPUTS = {
 QUANTITY_MAX_MG = 500.0
 
 
-def check_step_s(step_s: float) -> float:
-    """The base step, within 50 us .. 2 ms."""
-    if not (math.isfinite(step_s) and STEP_MIN_S <= step_s <= STEP_MAX_S):
-        raise UserInputError(f"step must be within [{STEP_MIN_S:g}, {STEP_MAX_S:g}] s, got {step_s}")
+def check_step_s(step_s: float, fine_step: bool = False) -> float:
+    """The base step, within 50 us .. 2 ms (from 5 us with `fine_step`, for convergence studies)."""
+    low = FINE_STEP_MIN_S if fine_step else STEP_MIN_S
+    if not (math.isfinite(step_s) and low <= step_s <= STEP_MAX_S):
+        raise UserInputError(f"step must be within [{low:g}, {STEP_MAX_S:g}] s, got {step_s}")
     return float(step_s)
 
 
@@ -67,9 +69,9 @@ class Plant:
     """One truck's plant at a fixed step, advanced in chunks with held inputs."""
 
     def __init__(self, truck: Truck, *, step_s: float = DEFAULT_STEP_S, compensate: bool = True,
-                 road: list[tuple[float, float]] | None = None) -> None:
+                 road: list[tuple[float, float]] | None = None, fine_step: bool = False) -> None:
         self.truck = truck
-        self.step_s = check_step_s(step_s)
+        self.step_s = check_step_s(step_s, fine_step)
         self.compensate = bool(compensate)
         self.tables = md.compile_truck(truck, road)
         self.cylinders = truck.engine.cylinders
