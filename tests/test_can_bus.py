@@ -188,3 +188,44 @@ def test_compiled_layout_gives_the_same_bytes_and_values_as_cantools():
     values = mid_range_values(compiled, "FMR_EngineRequest") | {"torque_demand_nm": 1e6}
     with pytest.raises(UserInputError, match="torque_demand_nm must be within"):
         compiled.encode("FMR_EngineRequest", values)
+
+
+def test_compiled_packers_equal_their_python_twins_and_round_ties_to_even(codec):
+    from server.sim.can_bus import pack_signals, round_half_even, unpack_signals
+
+    assert [round_half_even(x) for x in (0.5, 1.5, 2.5, -0.5, 2.4999999999999996, 65534.5)] == [
+        round(x) for x in (0.5, 1.5, 2.5, -0.5, 2.4999999999999996, 65534.5)]
+    stream = np.random.default_rng(5)
+    out_c, out_p = np.zeros(codec.layout_i.shape[1]), np.zeros(codec.layout_i.shape[1])
+    for m, message in enumerate(codec.database.messages):
+        for _ in range(50):
+            values = np.array([stream.uniform(s.minimum, s.maximum) for s in message.signals]
+                              + [0.0] * (codec.layout_i.shape[1] - len(message.signals)))
+            args = (values, m, codec.layout_i, codec.layout_f, codec.signal_count)
+            word, bad = pack_signals(*args)
+            assert (word, bad) == pack_signals.py_func(*args) and bad == -1
+            word = np.uint64(word)  # a Python int above 2**63 would not pass as int64
+            unpack_signals(word, m, codec.layout_i, codec.layout_f, codec.signal_count, out_c)
+            unpack_signals.py_func(word, m, codec.layout_i, codec.layout_f, codec.signal_count, out_p)
+            assert np.array_equal(out_c, out_p)
+    values[0] = 1e9
+    assert pack_signals(values, m, codec.layout_i, codec.layout_f, codec.signal_count)[1] == 0
+
+
+def test_frame_queue_kernels_equal_their_python_twins(codec):
+    from server.sim.can_bus import queue_pop_due, queue_push
+
+    results = []
+    for push, pop in ((queue_push, queue_pop_due), (queue_push.py_func, queue_pop_due.py_func)):
+        queue_i, queue_w = np.zeros((8, 5), dtype=np.int64), np.zeros(8, np.uint64)
+        queue_n = np.zeros(2, np.int64)
+        out_i, out_w = np.zeros_like(queue_i), np.zeros_like(queue_w)
+        pushed = [push(queue_i, queue_w, queue_n, 0, deliver, 0x100 + k, 8, np.uint64(k << 60))
+                  for k, deliver in enumerate((5, 3, 5, 20, 3, 9, 1, 2, 4))]
+        count = pop(queue_i, queue_w, queue_n, 5, out_i, out_w)
+        left = queue_i[: queue_n[0]].tolist()
+        results.append((pushed, out_i[:count].tolist(), out_w[:count].tolist(), left))
+    assert results[0] == results[1]
+    pushed, delivered, words, left = results[0]
+    assert pushed == [True] * 8 + [False]  # full at 8
+    assert [row[0] for row in delivered] == [1, 2, 3, 3, 5, 5] and [row[2] for row in left] == [0x103, 0x105]

@@ -768,3 +768,52 @@ def test_limp_home_caps_the_torque_and_cancels_cruise(codec):
     cruise(fmr, BUTTON_SET)
     out = fmr.task(FmrInputs(1.0, 0.0, 60.0, 1200.0, limp_home=True))
     assert out.cruise_state == CRUISE_OFF and out.torque_demand_nm == fmr.params.limp_home_torque_nm
+
+
+def test_fmr_and_pld_task_kernels_equal_their_python_twins(codec):
+    from server.sim.ecu import fmr_task_kernel, numpy_sum, pld_frame_values, pld_task_kernel
+
+    p = fmr_params()
+    presses = (0, BUTTON_SET, BUTTON_PLUS, BUTTON_MINUS, BUTTON_RESUME, BUTTON_OFF)
+    states = []
+    for kernel in (fmr_task_kernel, fmr_task_kernel.py_func):
+        stream = np.random.default_rng(3)
+        fmr = Fmr(p, codec, STEP_S)
+        rows = []
+        for k in range(300):
+            pedal, brake = float(stream.uniform(-0.05, 1.05)), float(stream.uniform(0, 0.2))
+            speed_kmh, speed_rpm = float(stream.uniform(-1, 95)), float(stream.uniform(500, 2300))
+            buttons = presses[k % 6] if k % 7 == 0 else 0
+            kernel(pedal, brake, speed_kmh, speed_rpm, 800.0, buttons, k % 4, 0.1, k % 50 == 0, 1000.0,
+                   k % 97 == 0, p.pedal_axis, p.speed_axis_rpm, p.pedal_map_nm, fmr.scalars, fmr.state_f,
+                   fmr.state_i, fmr.out)
+            rows.append(fmr.out.copy())
+        states.append(np.array(rows))
+    assert np.array_equal(states[0], states[1])
+
+    pld = Pld(pld_params(), codec, STEP_S)
+    q = pld.params
+    outs = []
+    twins = ((pld_task_kernel, pld_frame_values), (pld_task_kernel.py_func, pld_frame_values.py_func))
+    for kernel, frames in twins:
+        stream = np.random.default_rng(4)
+        state_f, state_i = np.zeros_like(pld.state_f), np.zeros_like(pld.state_i)
+        values, scratch = np.zeros(8), np.zeros(CYLINDERS)
+        rows = []
+        for k in range(200):
+            sensors = np.array([400.0 + 10 * k, 1.0 + 0.01 * k, 40.0, 40.0, 85.0])
+            request = np.array([50.0 * (k % 30) - 300.0, 0.0, 0.3 if k % 40 == 0 else 0.0])
+            arrived = -1 if k < 3 else k * 20 - (k % 300)
+            quantity = kernel(k * 20, STEP_S, 0.1, request, arrived, k % 50 == 0, sensors,
+                              q.quantity_axis_mg, q.speed_axis_rpm, q.torque_map_nm, q.full_load_speed_rpm,
+                              q.full_load_torque_nm, pld.scalars, state_f, state_i)
+            widths = stream.uniform(0.3, 3.0, CYLINDERS)
+            frames(1, state_f, state_i, sensors, np.full(CYLINDERS, quantity), widths, np.zeros(4), scratch,
+                   values)
+            rows.append([quantity, *state_f, *state_i, *values])
+        outs.append(np.array(rows))
+    assert np.array_equal(outs[0], outs[1])
+    stream = np.random.default_rng(5)
+    for n in range(0, 20):
+        terms = stream.uniform(0.1, 3.0, n) * 10.0 ** stream.uniform(-3, 3, n)
+        assert numpy_sum(terms, n) == numpy_sum.py_func(terms, n) == np.sum(terms)

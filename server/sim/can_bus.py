@@ -9,7 +9,6 @@ over python-can (its `virtual` interface in-process, or SocketCAN) so either uni
 
 from __future__ import annotations
 
-import heapq
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -18,7 +17,9 @@ from typing import Protocol
 
 import can
 import cantools
+import numpy as np
 from cantools.database.errors import EncodeError
+from numba import njit
 
 from server.errors import UserInputError
 
@@ -81,31 +82,80 @@ def signal_layouts(message) -> tuple[SignalLayout, ...]:
     return tuple(layouts)
 
 
+# the compiled layout: per message m and signal k, SIG_START/SIG_LENGTH in layout_i[m, k] and
+# SIG_SCALE/SIG_OFFSET/SIG_MINIMUM/SIG_MAXIMUM in layout_f[m, k]; signal_count[m] signals are used
+SIG_START, SIG_LENGTH = 0, 1
+SIG_SCALE, SIG_OFFSET, SIG_MINIMUM, SIG_MAXIMUM = 0, 1, 2, 3
+
+
+@njit(cache=True, nogil=True)
+def round_half_even(x: float) -> float:
+    """Python's round() of a float (ties to even), exact for any finite x."""
+    low = math.floor(x)
+    rest = x - low
+    if rest > 0.5 or (rest == 0.5 and low % 2.0 != 0.0):
+        return low + 1.0
+    return low
+
+
+@njit(cache=True, nogil=True)
+def pack_signals(
+    values: np.ndarray, message: int, layout_i: np.ndarray, layout_f: np.ndarray, signal_count: np.ndarray
+) -> tuple[np.uint64, int]:
+    """The frame word (little-endian, bit 0 of byte 0 first) of `message` with physical `values` in DBC
+    signal order; returns (word, -1), or (0, k) for the first signal k outside its DBC range."""
+    word = np.uint64(0)
+    for k in range(signal_count[message]):
+        value = values[k]
+        if not layout_f[message, k, SIG_MINIMUM] <= value <= layout_f[message, k, SIG_MAXIMUM]:
+            return np.uint64(0), k
+        raw = round_half_even((value - layout_f[message, k, SIG_OFFSET]) / layout_f[message, k, SIG_SCALE])
+        mask = (np.uint64(1) << np.uint64(layout_i[message, k, SIG_LENGTH])) - np.uint64(1)
+        word |= (np.uint64(raw) & mask) << np.uint64(layout_i[message, k, SIG_START])
+    return word, -1
+
+
+@njit(cache=True, nogil=True)
+def unpack_signals(
+    word: np.uint64, message: int, layout_i: np.ndarray, layout_f: np.ndarray, signal_count: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Physical values of `message`'s signals from its frame word into out[:signal_count[message]]."""
+    for k in range(signal_count[message]):
+        mask = (np.uint64(1) << np.uint64(layout_i[message, k, SIG_LENGTH])) - np.uint64(1)
+        raw = (word >> np.uint64(layout_i[message, k, SIG_START])) & mask
+        out[k] = float(raw) * layout_f[message, k, SIG_SCALE] + layout_f[message, k, SIG_OFFSET]
+
+
 class TruckCan:
     """Codec for the truck's engine CAN: encode and decode by message name, and the message timing.
 
     With `compiled=True` (the default) frames are packed and unpacked from the signal layout that
-    cantools parsed from truck.dbc, with integer shifts (about ten times faster than cantools' own
-    encode, which checks and converts through several layers per call); `compiled=False` uses cantools
-    for every frame. Both give the same bytes (tested).
+    cantools parsed from truck.dbc (`layout_i`, `layout_f`, `signal_count` by layout row = message index
+    in the DBC) by the compiled `pack_signals` / `unpack_signals`, which the compiled ECU task calls too;
+    `compiled=False` uses cantools for every frame. Both give the same bytes (tested).
     """
 
     def __init__(self, dbc_path: Path = DBC_PATH, compiled: bool = True) -> None:
         self.database = cantools.database.load_file(str(dbc_path))
         self.compiled = compiled
-        self._by_name = {message.name: message for message in self.database.messages}
-        self._signals = {m.name: tuple(signal.name for signal in m.signals) for m in self.database.messages}
-        self._layouts = {m.name: signal_layouts(m) for m in self.database.messages}
-        # the layouts as plain tuples (name, start bit, mask, scale, offset, min, max), read per frame
-        self._packers = {
-            name: tuple((sig.name, sig.start_bit, (1 << sig.length) - 1, sig.scale, sig.offset, sig.minimum,
-                         sig.maximum) for sig in layouts)
-            for name, layouts in self._layouts.items()
-        }
-        self._unpackers = {
-            m.frame_id: (m.name, tuple(entry[:5] for entry in self._packers[m.name]))
-            for m in self.database.messages
-        }
+        messages = self.database.messages
+        self._by_name = {message.name: message for message in messages}
+        self._signals = {m.name: tuple(signal.name for signal in m.signals) for m in messages}
+        self._layouts = {m.name: signal_layouts(m) for m in messages}
+        self.index = {m.name: k for k, m in enumerate(messages)}  # message name -> layout row
+        self.index_by_id = {m.frame_id: k for k, m in enumerate(messages)}
+        self.frame_ids = np.array([m.frame_id for m in messages], dtype=np.int64)
+        self.lengths = np.array([m.length for m in messages], dtype=np.int64)
+        self.signal_count = np.array([len(m.signals) for m in messages], dtype=np.int64)
+        width = int(self.signal_count.max())
+        self.layout_i = np.zeros((len(messages), width, 2), dtype=np.int64)
+        self.layout_f = np.zeros((len(messages), width, 4))
+        for m, message in enumerate(messages):
+            for k, sig in enumerate(self._layouts[message.name]):
+                self.layout_i[m, k] = (sig.start_bit, sig.length)
+                self.layout_f[m, k] = (sig.scale, sig.offset, sig.minimum, sig.maximum)
+        self._scratch = np.zeros(width)
 
     @property
     def message_names(self) -> tuple[str, ...]:
@@ -120,13 +170,6 @@ class TruckCan:
 
     def encode(self, message_name: str, values: Mapping[str, float]) -> bytes:
         """Pack physical values (every signal of the message, within its DBC range) into the frame's bytes."""
-        if self.compiled:
-            packer = self._packers.get(message_name)
-            if packer is not None and len(values) == len(packer):
-                try:
-                    return self._pack(message_name, self._by_name[message_name].length, packer, values)
-                except KeyError:
-                    pass  # a signal is missing: reported below
         message = self._message(message_name)
         expected = self._signals[message_name]
         if len(values) != len(expected) or not all(name in values for name in expected):
@@ -136,37 +179,45 @@ class TruckCan:
                 f"CAN message {message_name}: missing signals {missing}, unknown signals {unknown}; "
                 f"expected exactly {list(expected)}"
             )
+        if self.compiled:
+            m = self.index[message_name]
+            scratch = self._scratch
+            for k, name in enumerate(expected):
+                scratch[k] = float(values[name])
+            return self.pack(m, scratch)
         try:
             physical = {name: float(value) for name, value in values.items()}
             return bytes(message.encode(physical, scaling=True, strict=True))
         except EncodeError as exc:
             raise UserInputError(f"CAN message {message_name}: {exc}") from None
 
-    @staticmethod
-    def _pack(message_name: str, length: int, packer: tuple, values: Mapping[str, float]) -> bytes:
-        word = 0
-        for name, start_bit, mask, scale, offset, minimum, maximum in packer:
-            value = float(values[name])
-            if not minimum <= value <= maximum:
-                raise UserInputError(
-                    f"CAN message {message_name}: signal {name} must be within "
-                    f"[{minimum:g}, {maximum:g}], got {value!r}"
-                )
-            word |= (round((value - offset) / scale) & mask) << start_bit
-        return word.to_bytes(length, "little")
+    def pack(self, message: int, values: np.ndarray) -> bytes:
+        """The bytes of layout row `message` from its values in DBC signal order (the compiled packer)."""
+        word, bad = pack_signals(values, message, self.layout_i, self.layout_f, self.signal_count)
+        if bad >= 0:
+            self.raise_out_of_range(message, bad, float(values[bad]))
+        return int(word).to_bytes(int(self.lengths[message]), "little")
+
+    def raise_out_of_range(self, message: int, signal: int, value: float) -> None:
+        """The error for a signal value outside its DBC range (what the compiled packer reports)."""
+        name = self.database.messages[message].name
+        low, high = self.layout_f[message, signal, SIG_MINIMUM], self.layout_f[message, signal, SIG_MAXIMUM]
+        raise UserInputError(
+            f"CAN message {name}: signal {self._signals[name][signal]} must be within "
+            f"[{low:g}, {high:g}], got {value!r}"
+        )
 
     def decode(self, frame_id: int, data: bytes) -> tuple[str, dict[str, float]]:
         """Unpack a frame into (message name, physical values); enumerations come back as numbers."""
         if self.compiled:
-            entry = self._unpackers.get(frame_id)
-            if entry is None:
+            m = self.index_by_id.get(frame_id)
+            if m is None:
                 raise UserInputError(f"CAN frame id {frame_id:#x} is not in {DBC_PATH.name}")
-            name, unpacker = entry
-            word = int.from_bytes(data, "little")
-            return name, {
-                signal: ((word >> start_bit) & mask) * scale + offset
-                for signal, start_bit, mask, scale, offset in unpacker
-            }
+            name = self.database.messages[m].name
+            scratch = self._scratch
+            unpack_signals(np.uint64(int.from_bytes(data, "little")), m, self.layout_i, self.layout_f,
+                           self.signal_count, scratch)
+            return name, {signal: float(scratch[k]) for k, signal in enumerate(self._signals[name])}
         try:
             message = self.database.get_message_by_frame_id(frame_id)
         except KeyError:
@@ -217,16 +268,76 @@ class CanBus(Protocol):
     def close(self) -> None: ...
 
 
-class _DeliveryQueue:
-    """Frames waiting for their delivery step, released in (deliver_step, send order)."""
+# frames in flight as arrays: one row of queue_i (Q_* columns) and one word of queue_w per frame, in send
+# order; queue_n = (frames held, next sequence number)
+Q_DELIVER, Q_SEQUENCE, Q_FRAME_ID, Q_SENT, Q_LENGTH = range(5)
+QUEUE_COLUMNS = 5
 
-    def __init__(self, latency_steps_by_id: Mapping[int, int]) -> None:
+
+@njit(cache=True, nogil=True)
+def queue_push(queue_i: np.ndarray, queue_w: np.ndarray, queue_n: np.ndarray, sent_step: int,
+               deliver_step: int, frame_id: int, length: int, word: np.uint64) -> bool:
+    """Append a frame; False (nothing changed) when the arrays are full."""
+    n = queue_n[0]
+    if n >= queue_i.shape[0]:
+        return False
+    queue_i[n, Q_DELIVER] = deliver_step
+    queue_i[n, Q_SEQUENCE] = queue_n[1]
+    queue_i[n, Q_FRAME_ID] = frame_id
+    queue_i[n, Q_SENT] = sent_step
+    queue_i[n, Q_LENGTH] = length
+    queue_w[n] = word
+    queue_n[0] = n + 1
+    queue_n[1] += 1
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _later(a: np.ndarray, b: np.ndarray) -> bool:
+    """Frame row a is delivered after frame row b (by delivery step, then send order)."""
+    return a[Q_DELIVER] > b[Q_DELIVER] or (a[Q_DELIVER] == b[Q_DELIVER] and a[Q_SEQUENCE] > b[Q_SEQUENCE])
+
+
+@njit(cache=True, nogil=True)
+def queue_pop_due(queue_i: np.ndarray, queue_w: np.ndarray, queue_n: np.ndarray, step: int,
+                  out_i: np.ndarray, out_w: np.ndarray) -> int:
+    """Move the frames delivered by `step` into out_i/out_w in (deliver step, send order); returns how many.
+    The frames still in flight keep their order."""
+    n = queue_n[0]
+    count = 0
+    kept = 0
+    for k in range(n):
+        if queue_i[k, Q_DELIVER] <= step and count < out_i.shape[0]:
+            position = count
+            while position > 0 and _later(out_i[position - 1], queue_i[k]):
+                out_i[position] = out_i[position - 1]
+                out_w[position] = out_w[position - 1]
+                position -= 1
+            out_i[position] = queue_i[k]
+            out_w[position] = queue_w[k]
+            count += 1
+        else:
+            queue_i[kept] = queue_i[k]
+            queue_w[kept] = queue_w[k]
+            kept += 1
+    queue_n[0] = kept
+    return count
+
+
+class _DeliveryQueue:
+    """Frames waiting for their delivery step, released in (deliver_step, send order), held in arrays
+    that the compiled ECU task reads and writes directly."""
+
+    def __init__(self, latency_steps_by_id: Mapping[int, int], capacity: int = 64) -> None:
         for frame_id, latency in latency_steps_by_id.items():
             if latency < 1:
                 raise UserInputError(f"latency of CAN frame {frame_id:#x} must be >= 1 step, got {latency}")
         self.latency_steps_by_id = dict(latency_steps_by_id)
-        self._pending: list[CanFrame] = []
-        self._sequence = 0
+        self.queue_i = np.zeros((capacity, QUEUE_COLUMNS), dtype=np.int64)
+        self.queue_w = np.zeros(capacity, dtype=np.uint64)
+        self.queue_n = np.zeros(2, dtype=np.int64)
+        self._out_i = np.zeros_like(self.queue_i)
+        self._out_w = np.zeros_like(self.queue_w)
 
     def latency(self, frame_id: int) -> int:
         try:
@@ -235,23 +346,44 @@ class _DeliveryQueue:
             raise UserInputError(f"CAN frame id {frame_id:#x} has no latency on this bus") from None
 
     def push(self, sent_step: int, deliver_step: int, frame_id: int, data: bytes) -> None:
-        frame = CanFrame(deliver_step, self._sequence, frame_id, bytes(data), sent_step)
-        heapq.heappush(self._pending, frame)
-        self._sequence += 1
+        if len(data) > 8:
+            raise UserInputError(f"CAN frame {frame_id:#x} carries at most 8 bytes, got {len(data)}")
+        word = np.uint64(int.from_bytes(data, "little"))
+        if not queue_push(self.queue_i, self.queue_w, self.queue_n, sent_step, deliver_step, frame_id,
+                          len(data), word):
+            self._grow()
+            queue_push(self.queue_i, self.queue_w, self.queue_n, sent_step, deliver_step, frame_id,
+                       len(data), word)
+
+    def _grow(self) -> None:
+        """Twice the room (frames sent from Python faster than they are received)."""
+        self.queue_i = np.concatenate([self.queue_i, np.zeros_like(self.queue_i)])
+        self.queue_w = np.concatenate([self.queue_w, np.zeros_like(self.queue_w)])
+        self._out_i = np.zeros_like(self.queue_i)
+        self._out_w = np.zeros_like(self.queue_w)
 
     def pop_until(self, step: int) -> list[CanFrame]:
-        arrived = []
-        while self._pending and self._pending[0].deliver_step <= step:
-            arrived.append(heapq.heappop(self._pending))
-        return arrived
+        count = queue_pop_due(self.queue_i, self.queue_w, self.queue_n, step, self._out_i, self._out_w)
+        return [
+            CanFrame(int(row[Q_DELIVER]), int(row[Q_SEQUENCE]), int(row[Q_FRAME_ID]),
+                     int(word).to_bytes(int(row[Q_LENGTH]), "little"), int(row[Q_SENT]))
+            for row, word in zip(self._out_i[:count].tolist(), self._out_w[:count].tolist(), strict=True)
+        ]
 
-    def snapshot(self) -> tuple[tuple[CanFrame, ...], int]:
-        return tuple(sorted(self._pending)), self._sequence
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = int(self.queue_n[0])
+        return self.queue_i[:n].copy(), self.queue_w[:n].copy(), self.queue_n.copy()
 
-    def restore(self, snapshot: tuple[tuple[CanFrame, ...], int]) -> None:
-        frames, self._sequence = snapshot
-        self._pending = list(frames)
-        heapq.heapify(self._pending)
+    def restore(self, snapshot: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        rows, words, counts = snapshot
+        while self.queue_i.shape[0] < rows.shape[0]:
+            self._grow()
+        self.queue_i[: rows.shape[0]] = rows
+        self.queue_w[: rows.shape[0]] = words
+        self.queue_n[:] = counts
+
+    def clear(self) -> None:
+        self.queue_n[:] = 0
 
 
 class InProcessBus:
@@ -260,21 +392,26 @@ class InProcessBus:
     def __init__(self, latency_steps_by_id: Mapping[int, int]) -> None:
         self._queue = _DeliveryQueue(latency_steps_by_id)
 
+    @property
+    def queue(self) -> _DeliveryQueue:
+        """The frames in flight as arrays (for the compiled ECU task)."""
+        return self._queue
+
     def send(self, step: int, frame_id: int, data: bytes) -> None:
         self._queue.push(step, step + self._queue.latency(frame_id), frame_id, data)
 
     def receive(self, step: int) -> list[CanFrame]:
         return self._queue.pop_until(step)
 
-    def snapshot(self) -> tuple[tuple[CanFrame, ...], int]:
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Frames in flight; `restore` puts them back (part of the bench snapshot)."""
         return self._queue.snapshot()
 
-    def restore(self, snapshot: tuple[tuple[CanFrame, ...], int]) -> None:
+    def restore(self, snapshot: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
         self._queue.restore(snapshot)
 
     def close(self) -> None:
-        self._queue.restore(((), 0))
+        self._queue.clear()
 
 
 class PythonCanBus:
@@ -338,40 +475,70 @@ def open_bus(name: str, step_s: float, codec: TruckCan) -> CanBus:
     )
 
 
+@njit(cache=True, nogil=True)
+def mailbox_take(frames_i: np.ndarray, frames_w: np.ndarray, count: int, frame_ids: np.ndarray,
+                 layout_i: np.ndarray, layout_f: np.ndarray, signal_count: np.ndarray, accepted: np.ndarray,
+                 values: np.ndarray, arrived_step: np.ndarray) -> None:
+    """Decode the first `count` frames (in delivery order) into a mailbox: the values of each accepted
+    message (values[m]) and the step it arrived; frames of other messages are ignored."""
+    for f in range(count):
+        frame_id = frames_i[f, Q_FRAME_ID]
+        for m in range(frame_ids.shape[0]):
+            if frame_ids[m] == frame_id and accepted[m] != 0:
+                unpack_signals(frames_w[f], m, layout_i, layout_f, signal_count, values[m])
+                arrived_step[m] = frames_i[f, Q_DELIVER]
+
+
 class CanMailbox:
     """A receiver's latest decoded value of each message and the step it arrived (for timeout checks).
 
     `listen_to` names the sending nodes whose frames it takes (an acceptance filter, as a CAN controller
-    has); None takes every frame in the DBC.
+    has); None takes every frame in the DBC. The values live in arrays (values[m, k] of layout row m,
+    arrived_step[m] = -1 until it first arrives) that the compiled ECU task fills directly.
     """
 
     def __init__(self, codec: TruckCan, listen_to: tuple[str, ...] | None = None) -> None:
         self.codec = codec
-        self.accepted_ids = frozenset(
-            message.frame_id
-            for message in codec.database.messages
-            if listen_to is None or message.senders[0] in listen_to
+        messages = codec.database.messages
+        self.accepted = np.array(
+            [1 if listen_to is None or m.senders[0] in listen_to else 0 for m in messages], dtype=np.int64
         )
-        self.values: dict[str, dict[str, float]] = {}
-        self.arrived_step: dict[str, int] = {}
+        self.accepted_ids = frozenset(m.frame_id for m, ok in zip(messages, self.accepted, strict=True) if ok)
+        self.value_array = np.zeros((len(messages), codec.layout_i.shape[1]))
+        self.arrived = np.full(len(messages), -1, dtype=np.int64)
 
     def take(self, frames: list[CanFrame]) -> None:
         for frame in frames:
             if frame.frame_id not in self.accepted_ids:
                 continue
             name, values = self.codec.decode(frame.frame_id, frame.data)
-            self.values[name] = values
-            self.arrived_step[name] = frame.deliver_step
+            m = self.codec.index[name]
+            for k, signal in enumerate(self.codec.signal_names(name)):
+                self.value_array[m, k] = values[signal]
+            self.arrived[m] = frame.deliver_step
 
-    def snapshot(self) -> tuple[dict[str, dict[str, float]], dict[str, int]]:
-        return {name: dict(values) for name, values in self.values.items()}, dict(self.arrived_step)
+    @property
+    def values(self) -> dict[str, dict[str, float]]:
+        """The latest values of each message that has arrived, by message and signal name."""
+        codec = self.codec
+        return {
+            name: {signal: float(self.value_array[m, k]) for k, signal in enumerate(codec.signal_names(name))}
+            for name, m in codec.index.items()
+            if self.arrived[m] >= 0
+        }
 
-    def restore(self, snapshot: tuple[dict[str, dict[str, float]], dict[str, int]]) -> None:
-        values, arrived = snapshot
-        self.values = {name: dict(v) for name, v in values.items()}
-        self.arrived_step = dict(arrived)
+    @property
+    def arrived_step(self) -> dict[str, int]:
+        return {name: int(self.arrived[m]) for name, m in self.codec.index.items() if self.arrived[m] >= 0}
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.value_array.copy(), self.arrived.copy()
+
+    def restore(self, snapshot: tuple[np.ndarray, np.ndarray]) -> None:
+        self.value_array[...], self.arrived[...] = snapshot
 
     def age_steps(self, message_name: str, step: int) -> int | None:
         """Steps since the message last arrived, None if it never did."""
-        arrived = self.arrived_step.get(message_name)
-        return None if arrived is None else step - arrived
+        m = self.codec.index.get(message_name)
+        arrived = -1 if m is None else int(self.arrived[m])
+        return None if arrived < 0 else step - arrived

@@ -18,7 +18,7 @@ is a copy. The map and controller arithmetic are numba kernels with plain-Python
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -433,6 +433,122 @@ class PldSensors:
             object.__setattr__(self, name, float(getattr(self, name)))
 
 
+# the PLD's sensor values in `Pld.sensor_values`, in PldSensors order
+S_SPEED_RPM, S_CHARGE_AIR_BAR, S_CHARGE_AIR_DEGC, S_FUEL_DEGC, S_COOLANT_DEGC = range(5)
+PLD_SENSORS = 5
+MAX_SUM_TERMS = 128  # numpy_sum reproduces numpy's pairwise summation up to this many terms
+
+
+@njit(cache=True, nogil=True)
+def pld_task_kernel(
+    step: int,
+    step_s: float,
+    fmr_timeout_s: float,
+    request_values: np.ndarray,
+    request_arrived_step: int,
+    limp_home: bool,
+    sensors: np.ndarray,
+    quantity_axis_mg: np.ndarray,
+    speed_axis_rpm: np.ndarray,
+    torque_map_nm: np.ndarray,
+    full_load_speed_rpm: np.ndarray,
+    full_load_torque_nm: np.ndarray,
+    scalars: np.ndarray,
+    state_f: np.ndarray,
+    state_i: np.ndarray,
+) -> float:
+    """The PLD's 10 ms task on the latest FMR_EngineRequest (values in FMR_FRAMES order, arrived at
+    `request_arrived_step`, -1 if never): no request for `fmr_timeout_s` means no torque demand."""
+    timed_out = request_arrived_step < 0 or (step - request_arrived_step) * step_s > fmr_timeout_s
+    state_i[P_FMR_TIMEOUT] = 1 if timed_out else 0
+    demand_nm, reference_rpm, brake = -1e9, 0.0, 0.0
+    if not timed_out:
+        demand_nm, reference_rpm, brake = request_values[0], request_values[1], request_values[2]
+    return pld_quantity_task(
+        demand_nm, reference_rpm, brake, limp_home, sensors[S_SPEED_RPM], sensors[S_CHARGE_AIR_BAR],
+        sensors[S_CHARGE_AIR_DEGC], quantity_axis_mg, speed_axis_rpm, torque_map_nm, full_load_speed_rpm,
+        full_load_torque_nm, scalars, state_f, state_i,
+    )
+
+
+@njit(cache=True, nogil=True)
+def numpy_sum(values: np.ndarray, count: int) -> float:
+    """values[:count].sum() exactly as numpy adds (pairwise: eight partial sums from eight terms on), so
+    compiled and numpy code agree bit for bit; count <= MAX_SUM_TERMS."""
+    if count < 8:
+        total = 0.0
+        for k in range(count):
+            total += values[k]
+        return total
+    r0, r1, r2, r3 = values[0], values[1], values[2], values[3]
+    r4, r5, r6, r7 = values[4], values[5], values[6], values[7]
+    k = 8
+    while k < count - count % 8:
+        r0 += values[k]
+        r1 += values[k + 1]
+        r2 += values[k + 2]
+        r3 += values[k + 3]
+        r4 += values[k + 4]
+        r5 += values[k + 5]
+        r6 += values[k + 6]
+        r7 += values[k + 7]
+        k += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while k < count:
+        total += values[k]
+        k += 1
+    return total
+
+
+@njit(cache=True, nogil=True)
+def byte_temperature(value_degc: float) -> float:
+    """A temperature kept to the one-byte CAN signal's range."""
+    return min(max(value_degc, -40.0), 215.0)
+
+
+# frames the PLD sends and their signal order
+PLD_FRAMES = {
+    "PLD_EngineState": ("engine_speed_rpm", "engine_torque_nm", "injection_quantity_mg", "smoke_limited",
+                        "full_load_limited", "idle_governor_active", "engine_brake_active", "state_counter"),
+    "PLD_EngineSensors": ("charge_air_pressure_bar", "fuel_temperature_degc", "coolant_temperature_degc",
+                          "charge_air_temperature_degc", "pulse_width_ms"),
+    "PLD_Diagnostics": ("active_dtc_count", "latest_dtc_code", "limp_home", "injector_fault_mask"),
+}
+
+
+@njit(cache=True, nogil=True)
+def pld_frame_values(which: int, state_f: np.ndarray, state_i: np.ndarray, sensors: np.ndarray,
+                     quantity_mg: np.ndarray, pulse_width_ms: np.ndarray, diagnostics: np.ndarray,
+                     scratch: np.ndarray, values: np.ndarray) -> None:
+    """The physical values of PLD frame `which` (0 EngineState, 1 EngineSensors, 2 Diagnostics) in
+    PLD_FRAMES order; diagnostics = (active DTC count, latest DTC number, limp-home, injector mask)."""
+    if which == 0:
+        values[0] = min(max(sensors[S_SPEED_RPM], 0.0), 8191.0)
+        values[1] = state_f[P_TORQUE_NM]
+        values[2] = state_f[P_QUANTITY_MG]
+        values[3] = state_i[P_SMOKE_LIMITED]
+        values[4] = state_i[P_FULL_LOAD_LIMITED]
+        values[5] = state_i[P_GOVERNOR_ACTIVE]
+        values[6] = state_i[P_ENGINE_BRAKE]
+        values[7] = state_i[P_COUNTER] % 16
+    elif which == 1:
+        active = 0
+        for c in range(quantity_mg.shape[0]):
+            if quantity_mg[c] > 0:
+                scratch[active] = pulse_width_ms[c]
+                active += 1
+        values[0] = min(max(sensors[S_CHARGE_AIR_BAR], 0.0), 65.0)
+        values[1] = byte_temperature(sensors[S_FUEL_DEGC])
+        values[2] = byte_temperature(sensors[S_COOLANT_DEGC])
+        values[3] = byte_temperature(sensors[S_CHARGE_AIR_DEGC])
+        values[4] = numpy_sum(scratch, active) / active if active > 0 else 0.0
+    else:
+        values[0] = min(diagnostics[0], 255.0)
+        values[1] = diagnostics[1]
+        values[2] = diagnostics[2]
+        values[3] = diagnostics[3]
+
+
 class Pld:
     """Injection unit: 10 ms task on the FMR's latest frames and its sensors, and the crank events."""
 
@@ -441,9 +557,15 @@ class Pld:
         self.codec = codec
         self.step_s = step_s
         self.task_steps = task_steps(params.task_s, step_s, "PldParams.task_s")
+        if params.cylinders > MAX_SUM_TERMS:
+            raise UserInputError(f"PldParams.firing_tdc_deg: at most {MAX_SUM_TERMS} cylinders, "
+                                 f"got {params.cylinders}")
         self.timing = {name: t for name, t in codec.timing(step_s).items() if t.sender == "PLD"}
-        self._sends = tuple((name, t.frame_id, t.period_steps) for name, t in self.timing.items())
-        self._counter_period_steps = self.timing["PLD_EngineState"].period_steps
+        self.sends = frame_sends(codec, step_s, PLD_FRAMES)
+        self._names = tuple(PLD_FRAMES)
+        frame_sends(codec, step_s, {"FMR_EngineRequest": FMR_FRAMES["FMR_EngineRequest"]})
+        self.request_message = codec.index["FMR_EngineRequest"]
+        self.counter_period_steps = self.timing["PLD_EngineState"].period_steps
         self.mailbox = CanMailbox(codec, listen_to=("FMR",))
         self.scalars = np.array(
             [
@@ -466,47 +588,31 @@ class Pld:
         self.soi_deg = np.zeros(n)
         self.pressure_bar = np.zeros(n)
         self.pulse_width_ms = np.zeros(n)
-        self.sensors = PldSensors(0.0, 1.0, 25.0, 25.0, 80.0)
-        self.diagnostics_frame = {
-            "active_dtc_count": 0.0,
-            "latest_dtc_code": 0.0,
-            "limp_home": 0.0,
-            "injector_fault_mask": 0.0,
-        }
+        self.sensor_values = np.array([0.0, 1.0, 25.0, 25.0, 80.0])
+        self.diagnostics = np.zeros(4)  # what PLD_Diagnostics reports: count, latest DTC, limp-home, mask
+        self._values = np.zeros(codec.layout_i.shape[1])
+        self._scratch = np.zeros(n)
+
+    @property
+    def sensors(self) -> PldSensors:
+        """The sensor values of the last task."""
+        return PldSensors(*self.sensor_values.tolist())
+
+    @sensors.setter
+    def sensors(self, sensors: PldSensors) -> None:
+        self.sensor_values[:] = (sensors.engine_speed_rpm, sensors.charge_air_pressure_bar,
+                                 sensors.charge_air_temperature_degc, sensors.fuel_temperature_degc,
+                                 sensors.coolant_temperature_degc)
 
     def task(self, step: int, sensors: PldSensors, limp_home: bool = False) -> float:
         """Every 10 ms: governor, torque -> quantity with full-load and smoke limits; returns mg/cylinder."""
-        request = self.mailbox.values.get("FMR_EngineRequest")
-        age = self.mailbox.age_steps("FMR_EngineRequest", step)
-        timed_out = request is None or age * self.step_s > self.params.fmr_timeout_s
-        self.state_i[P_FMR_TIMEOUT] = 1 if timed_out else 0
-        demand_nm, reference_rpm, brake = (
-            (-1e9, 0.0, 0.0)
-            if timed_out
-            else (
-                request["torque_demand_nm"],
-                request["engine_speed_reference_rpm"],
-                request["engine_brake_request"],
-            )
-        )
         self.sensors = sensors
         p = self.params
-        return pld_quantity_task(
-            demand_nm,
-            reference_rpm,
-            brake,
-            limp_home,
-            sensors.engine_speed_rpm,
-            sensors.charge_air_pressure_bar,
-            sensors.charge_air_temperature_degc,
-            p.quantity_axis_mg,
-            p.speed_axis_rpm,
-            p.torque_map_nm,
-            p.full_load_speed_rpm,
-            p.full_load_torque_nm,
-            self.scalars,
-            self.state_f,
-            self.state_i,
+        m = self.request_message
+        return pld_task_kernel(
+            step, self.step_s, p.fmr_timeout_s, self.mailbox.value_array[m], int(self.mailbox.arrived[m]),
+            bool(limp_home), self.sensor_values, p.quantity_axis_mg, p.speed_axis_rpm, p.torque_map_nm,
+            p.full_load_speed_rpm, p.full_load_torque_nm, self.scalars, self.state_f, self.state_i,
         )
 
     def crank_event(self, cylinder: int) -> None:
@@ -514,12 +620,13 @@ class Pld:
         p = self.params
         if not 0 <= cylinder < p.cylinders:
             raise UserInputError(f"cylinder index must be within [0, {p.cylinders - 1}], got {cylinder}")
+        s = self.sensor_values
         pld_cylinder_event(
             cylinder,
-            self.sensors.engine_speed_rpm,
+            s[S_SPEED_RPM],
             self.state_f[P_QUANTITY_MG],
-            self.sensors.coolant_temperature_degc,
-            self.sensors.fuel_temperature_degc,
+            s[S_COOLANT_DEGC],
+            s[S_FUEL_DEGC],
             p.quantity_axis_mg,
             p.speed_axis_rpm,
             p.soi_map_deg,
@@ -535,44 +642,20 @@ class Pld:
         self, active_dtc_count: int, latest_dtc_number: int, limp_home: bool, injector_fault_mask: int
     ) -> None:
         """What the PLD_Diagnostics frame reports (from `server.sim.faults.Diagnostics`)."""
-        self.diagnostics_frame = {
-            "active_dtc_count": float(min(active_dtc_count, 255)),
-            "latest_dtc_code": float(latest_dtc_number),
-            "limp_home": float(limp_home),
-            "injector_fault_mask": float(injector_fault_mask),
-        }
+        self.diagnostics[:] = (active_dtc_count, latest_dtc_number, 1.0 if limp_home else 0.0,
+                               injector_fault_mask)
 
     def transmit(self, step: int, bus: CanBus) -> None:
         """Send the PLD's messages that are due at `step` (each frame built only when due)."""
-        for name, frame_id, period_steps in self._sends:
+        for which, (message, period_steps, _) in enumerate(self.sends.tolist()):
             if step % period_steps == 0:
-                bus.send(step, frame_id, self.codec.encode(name, self._frame(name)))
-        if step % self._counter_period_steps == 0:
+                pld_frame_values(which, self.state_f, self.state_i, self.sensor_values, self.quantity_mg,
+                                 self.pulse_width_ms, self.diagnostics, self._scratch, self._values)
+                name = self._names[which]
+                values = dict(zip(PLD_FRAMES[name], self._values.tolist(), strict=False))
+                bus.send(step, int(self.codec.frame_ids[message]), self.codec.encode(name, values))
+        if step % self.counter_period_steps == 0:
             self.state_i[P_COUNTER] += 1
-
-    def _frame(self, name: str) -> dict[str, float]:
-        s, i = self.state_f, self.state_i
-        if name == "PLD_EngineState":
-            return {
-                "engine_speed_rpm": min(max(self.sensors.engine_speed_rpm, 0.0), 8191.0),
-                "engine_torque_nm": s[P_TORQUE_NM],
-                "injection_quantity_mg": s[P_QUANTITY_MG],
-                "smoke_limited": i[P_SMOKE_LIMITED],
-                "full_load_limited": i[P_FULL_LOAD_LIMITED],
-                "idle_governor_active": i[P_GOVERNOR_ACTIVE],
-                "engine_brake_active": i[P_ENGINE_BRAKE],
-                "state_counter": i[P_COUNTER] % 16,
-            }
-        if name == "PLD_EngineSensors":
-            active = self.quantity_mg > 0
-            return {
-                "charge_air_pressure_bar": min(max(self.sensors.charge_air_pressure_bar, 0.0), 65.0),
-                "fuel_temperature_degc": _byte_temperature(self.sensors.fuel_temperature_degc),
-                "coolant_temperature_degc": _byte_temperature(self.sensors.coolant_temperature_degc),
-                "charge_air_temperature_degc": _byte_temperature(self.sensors.charge_air_temperature_degc),
-                "pulse_width_ms": float(self.pulse_width_ms[active].mean()) if active.any() else 0.0,
-            }
-        return self.diagnostics_frame
 
     def _state_arrays(self) -> tuple[np.ndarray, ...]:
         return (
@@ -582,19 +665,19 @@ class Pld:
             self.soi_deg,
             self.pressure_bar,
             self.pulse_width_ms,
+            self.sensor_values,
+            self.diagnostics,
         )
 
     def snapshot(self) -> tuple:
         """A copy of everything the PLD changes; `restore` puts it back."""
-        arrays = tuple(a.copy() for a in self._state_arrays())
-        return arrays, self.mailbox.snapshot(), self.sensors, dict(self.diagnostics_frame)
+        return tuple(a.copy() for a in self._state_arrays()), self.mailbox.snapshot()
 
     def restore(self, snapshot: tuple) -> None:
-        arrays, mailbox, self.sensors, diagnostics = snapshot
+        arrays, mailbox = snapshot
         for target, source in zip(self._state_arrays(), arrays, strict=True):
             target[...] = source
         self.mailbox.restore(mailbox)
-        self.diagnostics_frame = dict(diagnostics)
 
 
 def task_steps(task_s: float, step_s: float, name: str) -> int:
@@ -603,10 +686,6 @@ def task_steps(task_s: float, step_s: float, name: str) -> int:
     if steps < 1 or abs(steps * step_s - task_s) > 1e-9 * task_s:
         raise UserInputError(f"{name}={task_s:g} s must be a whole number of base steps of {step_s:g} s")
     return steps
-
-
-def _byte_temperature(value_degc: float) -> float:
-    return min(max(value_degc, -40.0), 215.0)
 
 
 # FMR ------------------------------------------------------------------------------------------------
@@ -733,6 +812,165 @@ F_CRUISE_SET_KMH, F_CRUISE_I_NM = range(2)
 FMR_FLOATS = 2
 F_CRUISE_MODE, F_COUNTER = range(2)
 FMR_INTS = 2
+# FMR calibration scalars, in `Fmr.scalars`
+(FS_SPEED_LIMIT_KMH, FS_LIMITER_BAND_KMH, FS_CRUISE_MIN_KMH, FS_CRUISE_STEP_KMH, FS_CRUISE_KP, FS_CRUISE_KI,
+ FS_BRAKE_OFFSET_KMH, FS_BRAKE_PER_KMH, FS_BRAKE_PEDAL_THRESHOLD, FS_ENGINE_BRAKE_MIN_RPM,
+ FS_ENGINE_BRAKE_STAGES, FS_PEDAL_RELEASED, FS_PTO_MIN_RPM, FS_PTO_MAX_RPM, FS_PTO_MAX_VEHICLE_KMH,
+ FS_LIMP_HOME_NM, FS_TASK_S) = range(17)
+# FMR outputs, in `Fmr.out` (O_VALID is 0 until the first task)
+(O_TORQUE_DEMAND_NM, O_SPEED_REFERENCE_RPM, O_ENGINE_BRAKE, O_RETARDER, O_TORQUE_REDUCTION, O_SPEED_LIMIT_KMH,
+ O_CRUISE_SET_KMH, O_CRUISE_STATE, O_SPEED_LIMITED, O_LIMP_HOME, O_VEHICLE_SPEED_KMH, O_VALID) = range(12)
+FMR_OUTPUTS = 12
+
+
+def fmr_scalars(p: FmrParams) -> np.ndarray:
+    """The FMR calibration scalars in FS_* order, for `fmr_task_kernel`."""
+    return np.array([
+        p.speed_limit_kmh, p.limiter_band_kmh, p.cruise_min_kmh, p.cruise_step_kmh, p.cruise_kp_nm_per_kmh,
+        p.cruise_ki_nm_per_kmh_s, p.cruise_brake_offset_kmh, p.cruise_brake_per_kmh, p.brake_pedal_threshold,
+        p.engine_brake_min_rpm, p.engine_brake_stages, p.pedal_released, p.pto_min_rpm, p.pto_max_rpm,
+        p.pto_max_vehicle_kmh, p.limp_home_torque_nm, p.task_s,
+    ])
+
+
+@njit(cache=True, nogil=True)
+def fmr_cruise(v: float, brake: float, buttons: int, engine_torque_nm: float, limp_home: bool, drag_nm: float,
+               full_nm: float, scalars: np.ndarray, state_f: np.ndarray, state_i: np.ndarray
+               ) -> tuple[bool, float, float]:
+    """Cruise control: mode logic on the buttons and brake, then PI on speed and the brake request;
+    returns (active, torque, brake demand 0..2: above 1 the retarder joins the engine brake)."""
+    s, i = state_f, state_i
+    mode = i[F_CRUISE_MODE]
+    if limp_home or buttons & BUTTON_OFF:
+        mode, s[F_CRUISE_SET_KMH] = CRUISE_OFF, 0.0
+    elif brake > scalars[FS_BRAKE_PEDAL_THRESHOLD]:
+        mode = CRUISE_SUSPENDED if mode == CRUISE_ACTIVE else mode
+    elif buttons & BUTTON_SET and v >= scalars[FS_CRUISE_MIN_KMH]:
+        mode, s[F_CRUISE_SET_KMH] = CRUISE_ACTIVE, min(v, scalars[FS_SPEED_LIMIT_KMH])
+        s[F_CRUISE_I_NM] = engine_torque_nm
+    elif buttons & BUTTON_RESUME and mode == CRUISE_SUSPENDED and s[F_CRUISE_SET_KMH] > 0.0:
+        mode = CRUISE_ACTIVE
+        s[F_CRUISE_I_NM] = engine_torque_nm
+    elif mode == CRUISE_ACTIVE and buttons & (BUTTON_PLUS | BUTTON_MINUS):
+        step = scalars[FS_CRUISE_STEP_KMH] if buttons & BUTTON_PLUS else -scalars[FS_CRUISE_STEP_KMH]
+        s[F_CRUISE_SET_KMH] = min(max(s[F_CRUISE_SET_KMH] + step, scalars[FS_CRUISE_MIN_KMH]),
+                                  scalars[FS_SPEED_LIMIT_KMH])
+    i[F_CRUISE_MODE] = mode
+    if mode != CRUISE_ACTIVE:
+        return False, 0.0, 0.0
+    error = s[F_CRUISE_SET_KMH] - v
+    proportional = scalars[FS_CRUISE_KP] * error
+    candidate = s[F_CRUISE_I_NM] + scalars[FS_CRUISE_KI] * error * scalars[FS_TASK_S]
+    unsaturated = proportional + candidate
+    if not ((unsaturated > full_nm and error > 0) or (unsaturated < drag_nm and error < 0)):
+        s[F_CRUISE_I_NM] = min(max(candidate, drag_nm), full_nm)
+    torque = min(max(proportional + s[F_CRUISE_I_NM], drag_nm), full_nm)
+    overspeed = v - s[F_CRUISE_SET_KMH] - scalars[FS_BRAKE_OFFSET_KMH]
+    brake_demand = min(max(scalars[FS_BRAKE_PER_KMH] * overspeed, 0.0), 2.0)
+    return True, torque, brake_demand
+
+
+@njit(cache=True, nogil=True)
+def fmr_task_kernel(
+    pedal: float, brake: float, vehicle_speed_kmh: float, engine_speed_rpm: float, engine_torque_nm: float,
+    cruise_buttons: int, engine_brake_stage: int, anti_slip_reduction: float, pto_active: bool,
+    pto_speed_rpm: float, limp_home: bool, pedal_axis: np.ndarray, speed_axis_rpm: np.ndarray,
+    pedal_map_nm: np.ndarray, scalars: np.ndarray, state_f: np.ndarray, state_i: np.ndarray, out: np.ndarray,
+) -> None:
+    """One 10 ms FMR task (inputs already range-checked): pedal, cruise control, limiter, engine brake,
+    anti-slip and PTO; the decisions go to out[O_*]."""
+    # signal conditioning: sensor noise can read a little past the pedal's stops or below standstill
+    if not (0.0 <= pedal <= 1.0 and 0.0 <= brake <= 1.0 and vehicle_speed_kmh >= 0.0):
+        pedal = min(max(pedal, 0.0), 1.0)
+        brake = min(max(brake, 0.0), 1.0)
+        vehicle_speed_kmh = max(vehicle_speed_kmh, 0.0)
+    v = vehicle_speed_kmh
+    drag_nm = interp2(0.0, engine_speed_rpm, pedal_axis, speed_axis_rpm, pedal_map_nm)
+    full_nm = interp2(1.0, engine_speed_rpm, pedal_axis, speed_axis_rpm, pedal_map_nm)
+    driver_nm = interp2(pedal, engine_speed_rpm, pedal_axis, speed_axis_rpm, pedal_map_nm)
+    cruising, cruise_nm, brake_demand = fmr_cruise(v, brake, cruise_buttons, engine_torque_nm, limp_home,
+                                                   drag_nm, full_nm, scalars, state_f, state_i)
+    torque = max(driver_nm, cruise_nm) if cruising else driver_nm
+    limit_kmh = scalars[FS_SPEED_LIMIT_KMH]
+    band = min(max((limit_kmh - v) / scalars[FS_LIMITER_BAND_KMH], 0.0), 1.0)
+    ceiling = drag_nm + (full_nm - drag_nm) * band
+    speed_limited = torque > ceiling
+    torque = min(torque, ceiling)
+    reduction = min(max(anti_slip_reduction, 0.0), 1.0)
+    if torque > 0.0:
+        torque *= 1.0 - reduction
+    if limp_home:
+        torque = min(torque, scalars[FS_LIMP_HOME_NM])
+    lever = engine_brake_stage / scalars[FS_ENGINE_BRAKE_STAGES]
+    engine_brake = max(lever, min(brake_demand, 1.0))
+    if pedal > scalars[FS_PEDAL_RELEASED] or engine_speed_rpm < scalars[FS_ENGINE_BRAKE_MIN_RPM]:
+        engine_brake = 0.0
+    retarder = min(max(brake_demand - 1.0, 0.0), 1.0)
+    if engine_brake > 0.0:
+        torque = drag_nm
+    reference = 0.0
+    if pto_active and v <= scalars[FS_PTO_MAX_VEHICLE_KMH]:
+        reference = min(max(pto_speed_rpm, scalars[FS_PTO_MIN_RPM]), scalars[FS_PTO_MAX_RPM])
+    out[O_TORQUE_DEMAND_NM] = torque
+    out[O_SPEED_REFERENCE_RPM] = reference
+    out[O_ENGINE_BRAKE] = engine_brake
+    out[O_RETARDER] = retarder
+    out[O_TORQUE_REDUCTION] = reduction
+    out[O_SPEED_LIMIT_KMH] = limit_kmh
+    out[O_CRUISE_SET_KMH] = state_f[F_CRUISE_SET_KMH]
+    out[O_CRUISE_STATE] = state_i[F_CRUISE_MODE]
+    out[O_SPEED_LIMITED] = 1.0 if speed_limited else 0.0
+    out[O_LIMP_HOME] = 1.0 if limp_home else 0.0
+    out[O_VEHICLE_SPEED_KMH] = v
+    out[O_VALID] = 1.0
+
+
+# frames the FMR sends (rows of `Fmr.sends`: layout row, period steps) and their signal order
+FMR_FRAMES = {
+    "FMR_EngineRequest": ("torque_demand_nm", "engine_speed_reference_rpm", "engine_brake_request",
+                          "retarder_request", "torque_reduction_request", "request_counter"),
+    "FMR_VehicleState": ("vehicle_speed_kmh", "speed_limit_kmh", "cruise_set_kmh", "cruise_state",
+                         "pto_active", "limp_home"),
+    "FMR_Diagnostics": ("active_dtc_count", "latest_dtc_code", "limp_home"),
+}
+
+
+@njit(cache=True, nogil=True)
+def fmr_frame_values(which: int, out: np.ndarray, state_i: np.ndarray, diagnostics: np.ndarray,
+                     values: np.ndarray) -> None:
+    """The physical values of FMR frame `which` (0 EngineRequest, 1 VehicleState, 2 Diagnostics) in
+    FMR_FRAMES order; diagnostics = (active DTC count, latest DTC number, limp-home)."""
+    if which == 0:
+        values[0] = min(max(out[O_TORQUE_DEMAND_NM], -2000.0), 14000.0)
+        values[1] = out[O_SPEED_REFERENCE_RPM]
+        values[2] = out[O_ENGINE_BRAKE]
+        values[3] = out[O_RETARDER]
+        values[4] = out[O_TORQUE_REDUCTION]
+        values[5] = state_i[F_COUNTER] % 16
+    elif which == 1:
+        values[0] = min(max(out[O_VEHICLE_SPEED_KMH], 0.0), 255.0)
+        values[1] = out[O_SPEED_LIMIT_KMH]
+        values[2] = out[O_CRUISE_SET_KMH]
+        values[3] = out[O_CRUISE_STATE]
+        values[4] = 1.0 if out[O_SPEED_REFERENCE_RPM] > 0 else 0.0
+        values[5] = out[O_LIMP_HOME]
+    else:
+        values[0] = min(diagnostics[0], 255.0)
+        values[1] = diagnostics[1]
+        values[2] = diagnostics[2]
+
+
+def frame_sends(codec: TruckCan, step_s: float, frames: dict[str, tuple[str, ...]]) -> np.ndarray:
+    """Rows (layout row, period steps, latency steps) of the frames a unit sends, in `frames` order; the DBC
+    must carry exactly these signals in this order (the frame kernels write them so)."""
+    timing = codec.timing(step_s)
+    rows = []
+    for name, signals in frames.items():
+        if codec.signal_names(name) != signals:
+            raise UserInputError(f"CAN message {name} in the DBC must carry {list(signals)}, "
+                                 f"got {list(codec.signal_names(name))}")
+        rows.append((codec.index[name], timing[name].period_steps, timing[name].latency_steps))
+    return np.array(rows, dtype=np.int64)
 
 
 class Fmr:
@@ -744,14 +982,39 @@ class Fmr:
         self.step_s = step_s
         self.task_steps = task_steps(params.task_s, step_s, "FmrParams.task_s")
         self.timing = {name: t for name, t in codec.timing(step_s).items() if t.sender == "FMR"}
-        self._sends = tuple((name, t.frame_id, t.period_steps) for name, t in self.timing.items())
-        self._counter_period_steps = self.timing["FMR_EngineRequest"].period_steps
+        self.sends = frame_sends(codec, step_s, FMR_FRAMES)
+        self._names = tuple(FMR_FRAMES)
+        self.counter_period_steps = self.timing["FMR_EngineRequest"].period_steps
         self.mailbox = CanMailbox(codec, listen_to=("PLD",))
+        self.scalars = fmr_scalars(params)
         self.state_f = np.zeros(FMR_FLOATS)
         self.state_i = np.zeros(FMR_INTS, dtype=np.int64)
-        self.outputs: FmrOutputs | None = None
-        self.vehicle_speed_kmh = 0.0
-        self.diagnostics_frame = {"active_dtc_count": 0.0, "latest_dtc_code": 0.0, "limp_home": 0.0}
+        self.out = np.zeros(FMR_OUTPUTS)
+        self.diagnostics = np.zeros(3)  # what FMR_Diagnostics reports: count, latest DTC number, limp-home
+        self._values = np.zeros(codec.layout_i.shape[1])
+
+    @property
+    def outputs(self) -> FmrOutputs | None:
+        """What the last task decided (None before the first task)."""
+        o = self.out
+        if o[O_VALID] == 0.0:
+            return None
+        return FmrOutputs(
+            torque_demand_nm=float(o[O_TORQUE_DEMAND_NM]),
+            engine_speed_reference_rpm=float(o[O_SPEED_REFERENCE_RPM]),
+            engine_brake_request=float(o[O_ENGINE_BRAKE]),
+            retarder_request=float(o[O_RETARDER]),
+            torque_reduction_request=float(o[O_TORQUE_REDUCTION]),
+            speed_limit_kmh=float(o[O_SPEED_LIMIT_KMH]),
+            cruise_set_kmh=float(o[O_CRUISE_SET_KMH]),
+            cruise_state=int(o[O_CRUISE_STATE]),
+            speed_limited=bool(o[O_SPEED_LIMITED]),
+            limp_home=bool(o[O_LIMP_HOME]),
+        )
+
+    @property
+    def vehicle_speed_kmh(self) -> float:
+        return float(self.out[O_VEHICLE_SPEED_KMH])
 
     def pedal_torque_nm(self, pedal: float, engine_speed_rpm: float) -> float:
         """The accelerator pedal map."""
@@ -764,147 +1027,43 @@ class Fmr:
         """One 10 ms task: pedal, cruise control, limiter, engine brake, anti-slip and PTO."""
         p = self.params
         _check_inputs(inputs, p)
-        # signal conditioning: sensor noise can read a little past the pedal's stops or below standstill
-        in_range = 0.0 <= inputs.pedal <= 1.0 and 0.0 <= inputs.brake <= 1.0
-        if not (in_range and inputs.vehicle_speed_kmh >= 0.0):
-            inputs = replace(
-                inputs,
-                pedal=min(max(inputs.pedal, 0.0), 1.0),
-                brake=min(max(inputs.brake, 0.0), 1.0),
-                vehicle_speed_kmh=max(inputs.vehicle_speed_kmh, 0.0),
-            )
-        v = inputs.vehicle_speed_kmh
-        self.vehicle_speed_kmh = v
-        speed_rpm = inputs.engine_speed_rpm
-        axis, speeds, table = p.pedal_axis, p.speed_axis_rpm, p.pedal_map_nm
-        drag_nm = interp2(0.0, speed_rpm, axis, speeds, table)
-        full_nm = interp2(1.0, speed_rpm, axis, speeds, table)
-        driver_nm = interp2(inputs.pedal, speed_rpm, axis, speeds, table)  # the pedal is within [0, 1] here
-        cruise_nm, brake_demand = self._cruise(inputs, drag_nm, full_nm)
-        torque = driver_nm if cruise_nm is None else max(driver_nm, cruise_nm)
-        ceiling = drag_nm + (full_nm - drag_nm) * min(
-            max((p.speed_limit_kmh - v) / p.limiter_band_kmh, 0.0), 1.0
-        )
-        speed_limited = torque > ceiling
-        torque = min(torque, ceiling)
-        reduction = min(max(inputs.anti_slip_reduction, 0.0), 1.0)
-        if torque > 0.0:
-            torque *= 1.0 - reduction
-        if inputs.limp_home:
-            torque = min(torque, p.limp_home_torque_nm)
-        lever = inputs.engine_brake_stage / p.engine_brake_stages
-        engine_brake = max(lever, min(brake_demand, 1.0))
-        if inputs.pedal > p.pedal_released or inputs.engine_speed_rpm < p.engine_brake_min_rpm:
-            engine_brake = 0.0
-        retarder = min(max(brake_demand - 1.0, 0.0), 1.0)
-        if engine_brake > 0.0:
-            torque = drag_nm
-        reference = 0.0
-        if inputs.pto_active and v <= p.pto_max_vehicle_kmh:
-            reference = min(max(inputs.pto_speed_rpm, p.pto_min_rpm), p.pto_max_rpm)
-        self.outputs = FmrOutputs(
-            torque_demand_nm=torque,
-            engine_speed_reference_rpm=reference,
-            engine_brake_request=engine_brake,
-            retarder_request=retarder,
-            torque_reduction_request=reduction,
-            speed_limit_kmh=p.speed_limit_kmh,
-            cruise_set_kmh=float(self.state_f[F_CRUISE_SET_KMH]),
-            cruise_state=int(self.state_i[F_CRUISE_MODE]),
-            speed_limited=speed_limited,
-            limp_home=inputs.limp_home,
+        fmr_task_kernel(
+            float(inputs.pedal), float(inputs.brake), float(inputs.vehicle_speed_kmh),
+            float(inputs.engine_speed_rpm), float(inputs.engine_torque_nm), int(inputs.cruise_buttons),
+            int(inputs.engine_brake_stage), float(inputs.anti_slip_reduction), bool(inputs.pto_active),
+            float(inputs.pto_speed_rpm), bool(inputs.limp_home), p.pedal_axis, p.speed_axis_rpm,
+            p.pedal_map_nm, self.scalars, self.state_f, self.state_i, self.out,
         )
         return self.outputs
 
-    def _cruise(self, inputs: FmrInputs, drag_nm: float, full_nm: float) -> tuple[float | None, float]:
-        """Cruise control: mode logic on the buttons and brake, then PI on speed and the brake request."""
-        p, s, i = self.params, self.state_f, self.state_i
-        v = inputs.vehicle_speed_kmh
-        buttons = inputs.cruise_buttons
-        mode = i[F_CRUISE_MODE]
-        if inputs.limp_home or buttons & BUTTON_OFF:
-            mode, s[F_CRUISE_SET_KMH] = CRUISE_OFF, 0.0
-        elif inputs.brake > p.brake_pedal_threshold:
-            mode = CRUISE_SUSPENDED if mode == CRUISE_ACTIVE else mode
-        elif buttons & BUTTON_SET and v >= p.cruise_min_kmh:
-            mode, s[F_CRUISE_SET_KMH] = CRUISE_ACTIVE, min(v, p.speed_limit_kmh)
-            s[F_CRUISE_I_NM] = inputs.engine_torque_nm
-        elif buttons & BUTTON_RESUME and mode == CRUISE_SUSPENDED and s[F_CRUISE_SET_KMH] > 0.0:
-            mode = CRUISE_ACTIVE
-            s[F_CRUISE_I_NM] = inputs.engine_torque_nm
-        elif mode == CRUISE_ACTIVE and buttons & (BUTTON_PLUS | BUTTON_MINUS):
-            step = p.cruise_step_kmh if buttons & BUTTON_PLUS else -p.cruise_step_kmh
-            s[F_CRUISE_SET_KMH] = min(max(s[F_CRUISE_SET_KMH] + step, p.cruise_min_kmh), p.speed_limit_kmh)
-        i[F_CRUISE_MODE] = mode
-        if mode != CRUISE_ACTIVE:
-            return None, 0.0
-        error = s[F_CRUISE_SET_KMH] - v
-        proportional = p.cruise_kp_nm_per_kmh * error
-        candidate = s[F_CRUISE_I_NM] + p.cruise_ki_nm_per_kmh_s * error * p.task_s
-        unsaturated = proportional + candidate
-        if not ((unsaturated > full_nm and error > 0) or (unsaturated < drag_nm and error < 0)):
-            s[F_CRUISE_I_NM] = min(max(candidate, drag_nm), full_nm)
-        torque = min(max(proportional + s[F_CRUISE_I_NM], drag_nm), full_nm)
-        overspeed = v - s[F_CRUISE_SET_KMH] - p.cruise_brake_offset_kmh
-        brake_demand = min(max(p.cruise_brake_per_kmh * overspeed, 0.0), 2.0)
-        return torque, brake_demand
-
     def set_diagnostics(self, active_dtc_count: int, latest_dtc_number: int, limp_home: bool) -> None:
-        self.diagnostics_frame = {
-            "active_dtc_count": float(min(active_dtc_count, 255)),
-            "latest_dtc_code": float(latest_dtc_number),
-            "limp_home": float(limp_home),
-        }
+        self.diagnostics[:] = (active_dtc_count, latest_dtc_number, 1.0 if limp_home else 0.0)
 
     def transmit(self, step: int, bus: CanBus) -> None:
         """Send the FMR's messages due at `step` (after at least one task; each frame built only when due)."""
-        if self.outputs is None:
+        if self.out[O_VALID] == 0.0:
             return
-        for name, frame_id, period_steps in self._sends:
+        for which, (message, period_steps, _) in enumerate(self.sends.tolist()):
             if step % period_steps == 0:
-                bus.send(step, frame_id, self.codec.encode(name, self._frame(name)))
-        if step % self._counter_period_steps == 0:
+                fmr_frame_values(which, self.out, self.state_i, self.diagnostics, self._values)
+                name = self._names[which]
+                values = dict(zip(FMR_FRAMES[name], self._values.tolist(), strict=False))
+                bus.send(step, int(self.codec.frame_ids[message]), self.codec.encode(name, values))
+        if step % self.counter_period_steps == 0:
             self.state_i[F_COUNTER] += 1
 
-    def _frame(self, name: str) -> dict[str, float]:
-        o = self.outputs
-        if name == "FMR_EngineRequest":
-            return {
-                "torque_demand_nm": min(max(o.torque_demand_nm, -2000.0), 14000.0),
-                "engine_speed_reference_rpm": o.engine_speed_reference_rpm,
-                "engine_brake_request": o.engine_brake_request,
-                "retarder_request": o.retarder_request,
-                "torque_reduction_request": o.torque_reduction_request,
-                "request_counter": self.state_i[F_COUNTER] % 16,
-            }
-        if name == "FMR_VehicleState":
-            return {
-                "vehicle_speed_kmh": min(max(self.vehicle_speed_kmh, 0.0), 255.0),
-                "speed_limit_kmh": o.speed_limit_kmh,
-                "cruise_set_kmh": o.cruise_set_kmh,
-                "cruise_state": o.cruise_state,
-                "pto_active": float(o.engine_speed_reference_rpm > 0),
-                "limp_home": float(o.limp_home),
-            }
-        return self.diagnostics_frame
+    def _state_arrays(self) -> tuple[np.ndarray, ...]:
+        return self.state_f, self.state_i, self.out, self.diagnostics
 
     def snapshot(self) -> tuple:
         """A copy of everything the FMR changes; `restore` puts it back."""
-        return (
-            self.state_f.copy(),
-            self.state_i.copy(),
-            self.outputs,
-            self.mailbox.snapshot(),
-            self.vehicle_speed_kmh,
-            dict(self.diagnostics_frame),
-        )
+        return tuple(a.copy() for a in self._state_arrays()), self.mailbox.snapshot()
 
     def restore(self, snapshot: tuple) -> None:
-        state_f, state_i, self.outputs, mailbox, self.vehicle_speed_kmh, diagnostics = snapshot
-        self.state_f[...] = state_f
-        self.state_i[...] = state_i
+        arrays, mailbox = snapshot
+        for target, source in zip(self._state_arrays(), arrays, strict=True):
+            target[...] = source
         self.mailbox.restore(mailbox)
-        self.diagnostics_frame = dict(diagnostics)
 
 
 FMR_INPUT_RANGES = {
