@@ -1026,7 +1026,7 @@ class Fmr:
     def task(self, inputs: FmrInputs) -> FmrOutputs:
         """One 10 ms task: pedal, cruise control, limiter, engine brake, anti-slip and PTO."""
         p = self.params
-        _check_inputs(inputs, p)
+        check_fmr_inputs(inputs, p)
         fmr_task_kernel(
             float(inputs.pedal), float(inputs.brake), float(inputs.vehicle_speed_kmh),
             float(inputs.engine_speed_rpm), float(inputs.engine_torque_nm), int(inputs.cruise_buttons),
@@ -1076,7 +1076,7 @@ FMR_INPUT_RANGES = {
 }
 
 
-def _check_inputs(inputs: FmrInputs, params: FmrParams) -> None:
+def check_fmr_inputs(inputs: FmrInputs, params: FmrParams) -> None:
     """Refuse what no sensor could read; pedal, brake and speed may pass their ends by sensor noise."""
     for name, (lo, hi) in FMR_INPUT_RANGES.items():
         value = getattr(inputs, name)

@@ -352,6 +352,86 @@ def diagnosis_step(
     return changed
 
 
+# the diagnosis summary in `Diagnostics.summary`, kept up to date by `dtc_summary_step`
+D_LIMP_HOME, D_INJECTOR_MASK, D_ACTIVE_COUNT, D_LATEST_DTC, D_SEQUENCE = range(5)
+SUMMARY_SIZE = 5
+
+
+@njit(cache=True, nogil=True)
+def dtc_summary_step(before: np.ndarray, confirmed: np.ndarray, set_order: np.ndarray,
+                     limp_home_rows: np.ndarray, dtc_numbers: np.ndarray, summary: np.ndarray) -> None:
+    """After a change of the confirmations: number the new ones in row-major order (the order their DTC
+    records are made), and recompute limp-home, the injector mask, the active DTC count and the latest
+    active DTC's number (0 when none is active)."""
+    rows, checks = confirmed.shape
+    n = limp_home_rows.shape[0]
+    for i in range(rows):
+        for c in range(checks):
+            if confirmed[i, c] != 0 and before[i, c] == 0:
+                summary[D_SEQUENCE] += 1
+                set_order[i, c] = summary[D_SEQUENCE]
+            elif confirmed[i, c] == 0 and before[i, c] != 0:
+                set_order[i, c] = 0
+    limp_home = 0
+    mask = 0
+    count = 0
+    latest = 0
+    latest_order = 0
+    for i in range(rows):
+        for c in range(checks):
+            if confirmed[i, c] != 0 and i < n and limp_home_rows[i] != 0:
+                limp_home = 1
+            if set_order[i, c] > 0:
+                count += 1
+                if set_order[i, c] > latest_order:
+                    latest_order = set_order[i, c]
+                    latest = dtc_numbers[i, c]
+        if i >= n and confirmed[i, 0] != 0:
+            mask += 1 << (i - n)
+    summary[D_LIMP_HOME] = limp_home
+    summary[D_INJECTOR_MASK] = mask
+    summary[D_ACTIVE_COUNT] = count
+    summary[D_LATEST_DTC] = latest
+
+
+@njit(cache=True, nogil=True)
+def diagnose(
+    voltage_v: np.ndarray,
+    code: np.ndarray,
+    value: np.ndarray,
+    reference: np.ndarray,
+    limits: np.ndarray,
+    dt_s: float,
+    last_code: np.ndarray,
+    same_count: np.ndarray,
+    last_value: np.ndarray,
+    detected: np.ndarray,
+    counter: np.ndarray,
+    confirmed: np.ndarray,
+    before: np.ndarray,
+    debounce_count: int,
+    injector_commanded: np.ndarray,
+    injector_current_seen: np.ndarray,
+    last_good: np.ndarray,
+    substitutes: np.ndarray,
+    used: np.ndarray,
+    set_order: np.ndarray,
+    limp_home_rows: np.ndarray,
+    dtc_numbers: np.ndarray,
+    summary: np.ndarray,
+) -> bool:
+    """One sample of the whole diagnosis: `plausibility_step`, `diagnosis_step` and, when a confirmation
+    changed (returns True; `before` holds the confirmations before), `dtc_summary_step`."""
+    n = value.shape[0]
+    plausibility_step(voltage_v, code, value, reference, limits, dt_s, last_code, same_count, last_value,
+                      detected[:n])
+    changed = diagnosis_step(detected, counter, confirmed, before, debounce_count, injector_commanded,
+                             injector_current_seen, value, last_good, substitutes, used)
+    if changed:
+        dtc_summary_step(before, confirmed, set_order, limp_home_rows, dtc_numbers, summary)
+    return changed
+
+
 class Diagnostics:
     """The ECU's diagnosis of its analog inputs and injection valves, run every ECU task period.
 
@@ -394,12 +474,16 @@ class Diagnostics:
         self.confirmed = np.zeros_like(self.detected)
         self.records: list[DtcRecord] = []
         self._open: dict[tuple[int, int], DtcRecord] = {}
-        self._limp_home_rows = np.array([spec.limp_home for spec in self.specs], dtype=bool)
-        self._injector_bits = np.array([1 << i for i in range(cylinders)], dtype=np.int64)
-        self._substitutes = np.array([spec.substitute for spec in self.specs])
-        self._before = np.zeros_like(self.confirmed)
-        self._used = np.zeros(n)
-        self._refresh_summary()
+        self.limp_home_rows = np.array([1 if spec.limp_home else 0 for spec in self.specs], dtype=np.int64)
+        self.substitutes = np.array([spec.substitute for spec in self.specs])
+        self.dtc_numbers = np.array(
+            [[dtc_number(self._code(row, check)[0]) for check in range(len(CHECKS))]
+             for row in range(n + cylinders)], dtype=np.int64)
+        self.before = np.zeros_like(self.confirmed)
+        self.set_order = np.zeros_like(self.confirmed)
+        self.summary = np.zeros(SUMMARY_SIZE, dtype=np.int64)
+        self.used = np.zeros(n)
+        self._refresh_active()
 
     def _code(self, row: int, check: int) -> tuple[str, str, str]:
         if row >= len(self.specs):
@@ -421,28 +505,18 @@ class Diagnostics:
         injector_current_seen: np.ndarray,
     ) -> np.ndarray:
         """Diagnose one sample; returns the values to use (held while pending, substitutes once confirmed)."""
-        n = len(self.specs)
-        plausibility_step(
-            voltage_v,
-            code,
-            value,
-            reference,
-            self.limits,
-            self.task_s,
-            self.last_code,
-            self.same_count,
-            self.last_value,
-            self.detected[:n],
-        )
-        changed = diagnosis_step(self.detected, self.counter, self.confirmed, self._before,
-                                 self.debounce_count, injector_commanded, injector_current_seen, value,
-                                 self.last_good, self._substitutes, self._used)
+        changed = diagnose(voltage_v, code, value, reference, self.limits, self.task_s, self.last_code,
+                           self.same_count, self.last_value, self.detected, self.counter, self.confirmed,
+                           self.before, self.debounce_count, injector_commanded, injector_current_seen,
+                           self.last_good, self.substitutes, self.used, self.set_order, self.limp_home_rows,
+                           self.dtc_numbers, self.summary)
         if changed:
-            self._record(step * step_s, self._before)
-            self._refresh_summary()
-        return self._used.copy()
+            self.record_changes(step * step_s)
+        return self.used.copy()
 
-    def _record(self, time_s: float, before: np.ndarray) -> None:
+    def record_changes(self, time_s: float) -> None:
+        """The DTC records of a sample whose confirmations changed (`before` holds the earlier ones)."""
+        before = self.before
         for row, check in zip(*np.nonzero(before != self.confirmed), strict=True):
             key = (int(row), int(check))
             if self.confirmed[row, check]:
@@ -452,13 +526,11 @@ class Diagnostics:
                 self._open[key] = record
             else:
                 self._open.pop(key).clear_time_s = time_s
+        self._refresh_active()
 
-    def _refresh_summary(self) -> None:
-        """Active DTCs, limp-home and the injector mask, recomputed only when a confirmation changed
-        (they are read every ECU task and change rarely)."""
+    def _refresh_active(self) -> None:
+        """The active DTCs, recomputed only when a confirmation changed (read every ECU task)."""
         self._active = [record for record in self.records if record.clear_time_s is None]
-        self._limp_home = bool(self.confirmed[: len(self.specs)][self._limp_home_rows].any())
-        self._injector_fault_mask = int(self.confirmed[len(self.specs) :, 0] @ self._injector_bits)
 
     @property
     def active(self) -> list[DtcRecord]:
@@ -468,15 +540,16 @@ class Diagnostics:
     @property
     def limp_home(self) -> bool:
         """True while a confirmed DTC is on an input whose loss puts the ECU in limp-home."""
-        return self._limp_home
+        return bool(self.summary[D_LIMP_HOME])
 
     @property
     def injector_fault_mask(self) -> int:
         """Bit i set while the circuit-open DTC of cylinder i + 1 is confirmed."""
-        return self._injector_fault_mask
+        return int(self.summary[D_INJECTOR_MASK])
 
     def _state_arrays(self) -> tuple[np.ndarray, ...]:
-        return self.last_code, self.same_count, self.last_value, self.last_good, self.counter, self.confirmed
+        return (self.last_code, self.same_count, self.last_value, self.last_good, self.counter,
+                self.confirmed, self.set_order, self.summary)
 
     def snapshot(self) -> tuple:
         """A copy of the diagnosis state and DTC history; `restore` puts it back."""
@@ -491,7 +564,7 @@ class Diagnostics:
             target[...] = source
         self.records = [DtcRecord(r.code, r.source, r.check, r.set_time_s, r.clear_time_s) for r in records]
         self._open = {key: self.records[index] for key, index in open_keys.items()}
-        self._refresh_summary()
+        self._refresh_active()
 
 
 def cross_check_references(names: Sequence[str], known: Mapping[str, float]) -> np.ndarray:
@@ -515,6 +588,8 @@ class EcuCrossChecks:
         self._pedal_redundant = names.index("pedal_redundant") if both_pedals else -1
         charge_air = "charge_air_pressure_bar"
         self._charge_air = names.index(charge_air) if charge_air in names else -1
+        # (pedal, redundant pedal, charge-air pressure) positions, -1 where absent, for compiled tasks
+        self.indices = np.array([self._pedal, self._pedal_redundant, self._charge_air], dtype=np.int64)
 
     def references(self, values: np.ndarray, ambient_pressure_bar: float, low_load: bool) -> np.ndarray:
         """The reference array for `Diagnostics.update` (NaN where there is nothing to compare with)."""

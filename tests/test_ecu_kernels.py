@@ -1,0 +1,134 @@
+"""The compiled ECU task against the units run one by one (the python-can path) and its Python twin."""
+
+import numpy as np
+import pytest
+
+from server.errors import UserInputError
+from server.sim import ecu_kernels as ek
+from server.sim.can_bus import InProcessBus, TruckCan
+from server.sim.ecu import Fmr, FmrInputs, Pld, PldSensors, fmr_params_for_engine, pld_params_for_engine
+from server.sim.faults import Diagnostics, EcuCrossChecks, FaultRelays, dtc_number, switch_fault
+from server.sim.sensors import AnalogSensors, injection_valves
+from server.sim.trucks import load_truck
+
+STEP_S = 500e-6
+TASK_STEPS = 20
+AMBIENT_BAR = 1.0
+
+
+class Ecu:
+    """Both units, their bus, sensors, relays and diagnosis, as the closed loop holds them."""
+
+    def __init__(self, codec: TruckCan):
+        engine = load_truck("v8_420kw_40t").engine
+        self.codec = codec
+        self.bus = InProcessBus(codec.latency_steps_by_id(STEP_S))
+        self.fmr = Fmr(fmr_params_for_engine(engine), codec, STEP_S)
+        self.pld = Pld(pld_params_for_engine(engine), codec, STEP_S)
+        self.analog = AnalogSensors(seed=3)
+        self.relays = FaultRelays(self.analog.names, engine.cylinders)
+        self.diagnostics = Diagnostics(self.analog.names, engine.cylinders, 0.01)
+        self.cross_checks = EcuCrossChecks(self.analog.names)
+        self.commanded = np.zeros(engine.cylinders, dtype=np.int64)
+        self.current_seen = np.zeros(engine.cylinders, dtype=np.int64)
+        self.delivered = np.zeros(engine.cylinders)
+        self.physical = np.zeros(len(self.analog.names))
+        self.error = np.zeros(ek.ERROR_SIZE, dtype=np.int64)
+
+    def unit_by_unit(self, step: int, brake: float, buttons: int, measured_rpm: float, low_load: bool):
+        fmr, pld = self.fmr, self.pld
+        frames = self.bus.receive(step)
+        fmr.mailbox.take(frames)
+        pld.mailbox.take(frames)
+        a = self.analog
+        values = a.read(self.physical, self.relays.kind, self.relays.value, self.relays.stuck_v)
+        reference = self.cross_checks.references(values, AMBIENT_BAR, low_load)
+        used = self.diagnostics.update(step, STEP_S, a.voltage_v, a.code, values, reference, self.commanded,
+                                       self.current_seen)
+        limp_home = self.diagnostics.limp_home
+        state = fmr.mailbox.values.get("PLD_EngineState", {})
+        fmr.task(FmrInputs(pedal=float(used[4]), brake=brake, vehicle_speed_kmh=float(used[6]),
+                           engine_speed_rpm=state.get("engine_speed_rpm", 0.0),
+                           engine_torque_nm=state.get("engine_torque_nm", 0.0), cruise_buttons=buttons,
+                           limp_home=limp_home))
+        fmr.set_diagnostics(0, 0, limp_home)
+        fmr.transmit(step, self.bus)
+        pld.task(step, PldSensors(measured_rpm, used[0], used[1], used[2], used[3]), limp_home)
+        active = self.diagnostics.active
+        pld.set_diagnostics(len(active), dtc_number(active[-1].code) if active else 0, limp_home,
+                            self.diagnostics.injector_fault_mask)
+        pld.transmit(step, self.bus)
+
+    def compiled(self, kernel, step: int, brake: float, buttons: int, measured_rpm: float, low_load: bool):
+        args = ek.ecu_task_arguments(self.bus, self.fmr, self.pld, self.analog, self.relays, self.diagnostics,
+                                     self.cross_checks, AMBIENT_BAR, self.commanded, self.current_seen,
+                                     self.physical, self.error)
+        if kernel(step, brake, buttons, 0, measured_rpm, low_load, *args):
+            self.diagnostics.record_changes(step * STEP_S)
+        return args
+
+    def crank_events(self) -> None:
+        pld = self.pld
+        for cylinder in range(pld.params.cylinders):
+            pld.crank_event(cylinder)
+        injection_valves(pld.pulse_width_ms, pld.pressure_bar, self.relays.injector_enabled, 0.25, 0.25,
+                         830.0, self.delivered, self.current_seen)
+        self.commanded[:] = pld.pulse_width_ms > 0.0
+
+    def state(self) -> list:
+        arrays = [*self.fmr.snapshot()[0], *self.fmr.mailbox.snapshot(), *self.pld.snapshot()[0],
+                  *self.pld.mailbox.snapshot(), *self.bus.snapshot(), self.analog.rng_state,
+                  self.analog.value, *self.diagnostics.snapshot()[0], self.relays.stuck_v]
+        records = [(r.code, r.check, r.set_time_s, r.clear_time_s) for r in self.diagnostics.records]
+        return [repr(a.tolist()) for a in arrays] + [records]  # repr: NaN equals NaN
+
+
+def drive(ecu: Ecu, run_task, tasks: int) -> list:
+    """A scripted drive: pedal up and down, boost, speed, a coolant short and an injector switched off."""
+    states = []
+    for k in range(tasks):
+        step = k * TASK_STEPS
+        if k == 40:
+            switch_fault(ecu.relays, step * STEP_S, "cyl3", "injector_off")
+        if k == 60:
+            switch_fault(ecu.relays, step * STEP_S, "coolant_temperature_degc", "short_to_ground")
+        if k == 130:
+            switch_fault(ecu.relays, step * STEP_S, "coolant_temperature_degc", "short_to_ground",
+                         active=False)
+        pedal = min(k / 50.0, 1.0) if k < 150 else 0.0
+        ecu.physical[:] = (1.0 + 1.5 * pedal, 47.0, 40.0, 85.0, pedal, pedal, 0.2 * k)
+        run_task(ecu, step, 0.3 if 150 <= k < 160 else 0.0, 1 if k == 100 else 0, 600.0 + 8.0 * k, k > 170)
+        ecu.crank_events()
+        states.append(ecu.state())
+    return states
+
+
+@pytest.fixture(scope="module")
+def codec():
+    return TruckCan()
+
+
+def test_compiled_task_equals_the_units_one_by_one_and_its_python_twin(codec):
+    reference = drive(Ecu(codec), Ecu.unit_by_unit, 200)
+    compiled = drive(Ecu(codec), lambda e, *a: e.compiled(ek.ecu_task, *a), 200)
+    twin = drive(Ecu(codec), lambda e, *a: e.compiled(ek.ecu_task.py_func, *a), 60)
+    assert compiled == reference
+    assert twin == compiled[:60]
+    codes = [(code, clear_time_s is None) for code, _, _, clear_time_s in reference[-1][-1]]
+    assert ("P0203", True) in codes and ("P0117", False) in codes  # the valve off, the short healed
+
+
+def test_a_bad_fmr_input_and_a_frame_out_of_range_raise_what_the_units_raise(codec):
+    ecu = Ecu(codec)
+    args = ecu.compiled(ek.ecu_task, 0, 0.0, 0, 600.0, False)
+    assert ecu.error[0] == ek.E_NONE
+    bad_brake = 2.0
+    ek.ecu_task(20, bad_brake, 0, 0, 600.0, False, *args)
+    assert ecu.error[0] == ek.E_FMR_INPUT
+    with pytest.raises(UserInputError, match="FMR input brake must be within"):
+        ek.raise_task_error(ecu.error, codec, args[-2], FmrInputs(0.0, bad_brake, 0.0, 600.0), ecu.fmr.params)
+    values = np.zeros(8)
+    values[1] = 1e6
+    ecu.error[:] = (ek.E_FRAME_RANGE, codec.index["PLD_EngineState"], 1, 0)
+    with pytest.raises(UserInputError, match="PLD_EngineState: signal engine_torque_nm must be within"):
+        ek.raise_task_error(ecu.error, codec, values, FmrInputs(0.0, 0.0, 0.0, 600.0), ecu.fmr.params)
