@@ -1,5 +1,6 @@
 """`hilbench compare PROFILE`: the reference, the compensated and the uncompensated fixed-step run of one
-profile at one step, with every error against the reference, wall times and real-time factors."""
+profile (open loop, or closed loop through ECU and driver) at one step, with every error against the
+reference, wall times and real-time factors."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 import sys
 
 from server.commands.args import float_in
+from server.errors import UserInputError
 
 SIGNAL_ROWS = (
     ("engine_speed_rpm", "engine_speed_rpm"),
@@ -31,21 +33,32 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="fixed step in seconds, 50e-6..2e-3 (default 500e-6)")
     parser.add_argument("--duration", type=float_in(0.0, 36000.0, lo_open=True),
                         help="simulated seconds (default: the profile's duration_s)")
-    parser.add_argument("--rtol", type=float_in(1e-13, 1e-6), default=1e-9,
-                        help="relative tolerance of the reference, 1e-13..1e-6 (default 1e-9)")
+    parser.add_argument("--rtol", type=float_in(1e-13, 1e-6),
+                        help="relative tolerance of the reference, 1e-13..1e-6 (default 1e-9 open loop, "
+                             "1e-10 closed loop)")
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.sim import profiles
-    from server.sim.compare import compare_profile
+    from server.sim import drive_profiles, profiles
+    from server.sim.compare import compare_drive_profile, compare_profile
+    from server.sim.reference import DEFAULT_RTOL
+    from server.sim.reference_plant import CLOSED_LOOP_RTOL
     from server.sim.trucks import DEFAULT_TRUCK, load_truck
 
-    profile = profiles.load_profile(args.profile)
-    truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
-    duration = args.duration if args.duration is not None else profile.duration_s
-    summary = compare_profile(profile, truck, args.step, duration, args.rtol)
+    if drive_profiles.is_closed_loop(args.profile):
+        profile = drive_profiles.load_drive_profile(args.profile)
+        duration = args.duration if args.duration is not None else profile.duration_s
+        if duration is None:
+            raise UserInputError(f"{profile.path}: compare needs a duration (--duration or duration_s)")
+        rtol = args.rtol or CLOSED_LOOP_RTOL
+        summary = compare_drive_profile(profile, args.step, duration, rtol, args.truck)
+    else:
+        profile = profiles.load_profile(args.profile)
+        truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
+        duration = args.duration if args.duration is not None else profile.duration_s
+        summary = compare_profile(profile, truck, args.step, duration, args.rtol or DEFAULT_RTOL)
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -85,6 +98,6 @@ def format_table(summary: dict) -> str:
         if "reference_count" in a:
             text += f"   (events: reference {a['reference_count']}, runs {a['count']} / {b['count']})"
         lines.append(text)
-    lines.append("shift and clutch-lock times of the fixed-step runs are read from the recording (one step "
-                 "resolution); firing TDCs from the kernel's event log")
+    lines.append("shift and clutch-lock times of the fixed-step runs are read from the rows of every step "
+                 "(one step resolution); firing TDCs from the kernel's event log")
     return "\n".join(lines)

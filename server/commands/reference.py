@@ -1,4 +1,5 @@
-"""`hilbench reference PROFILE`: the variable-step reference run of a profile, to CSV and/or JSON."""
+"""`hilbench reference PROFILE`: the variable-step reference run of an open- or closed-loop profile, to CSV
+or MF4 and/or JSON."""
 
 from __future__ import annotations
 
@@ -19,43 +20,38 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--duration", type=float_in(0.0, 36000.0, lo_open=True),
                         help="simulated seconds (default: the profile's duration_s)")
     parser.add_argument("--decimate", type=int_in(1, 1_000_000), default=1,
-                        help="record every Nth grid step (default 1)")
-    parser.add_argument("--rtol", type=float_in(1e-13, 1e-6), default=1e-9,
-                        help="relative tolerance of the solver, 1e-13..1e-6 (default 1e-9)")
+                        help="open loop: record every Nth grid step (default 1); closed loop: every 10 ms")
+    parser.add_argument("--rtol", type=float_in(1e-13, 1e-6),
+                        help="relative tolerance of the solver, 1e-13..1e-6 (default 1e-9 open loop, "
+                             "1e-10 closed loop)")
     parser.add_argument("--out", help="write the recorded signals to this .csv or .mf4 file")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.sim import profiles
-    from server.sim.recording import write_recording
-    from server.sim.reference import run_reference
-    from server.sim.runner import Plant
-    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+    from server.sim.drive_profiles import is_closed_loop
 
     if args.out is not None and not args.out.lower().endswith((".csv", ".mf4")):
         raise UserInputError(f"--out must name a .csv or .mf4 file, got {args.out!r}")
-    profile = profiles.load_profile(args.profile)
-    truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
-    plant = Plant(truck, step_s=args.step, road=list(profile.road))
-    profiles.apply_initial(profile, plant)
-    profiles.check_schedule(profile, plant)
-    duration = args.duration if args.duration is not None else profile.duration_s
-    reference = run_reference(plant, list(profile.schedule), duration, args.decimate, args.rtol)
+    closed = is_closed_loop(args.profile)
+    if closed:
+        reference, profile_path, truck_name = _closed_loop_reference(args)
+    else:
+        reference, profile_path, truck_name = _open_loop_reference(args)
     result = reference.run
-    if args.out is not None:
-        write_recording(args.out, result.data[:, 0], result.signals())
     events = reference.events
     if args.json:
         summary = {
-            "profile": str(profile.path),
-            "truck": truck.name,
+            "profile": profile_path,
+            "truck": truck_name,
+            "loop": "closed" if closed else "open",
             "method": reference.method,
             "rtol": reference.rtol,
             "step_s": result.step_s,
             "simulated_time_s": result.simulated_time_s,
             "wall_time_s": result.wall_time_s,
+            "compile_time_s": result.compile_time_s,
             "real_time_factor": result.real_time_factor,
             "rhs_calls": reference.rhs_calls,
             "segments": reference.segments,
@@ -83,3 +79,49 @@ def run(args: argparse.Namespace) -> int:
     if not result.success:
         print(f"hilbench reference: {result.message}", file=sys.stderr)
     return 0 if result.success else 1
+
+
+def _open_loop_reference(args: argparse.Namespace):
+    """The reference of an open-loop profile (schedule at exact times), written to --out."""
+    from server.sim import profiles
+    from server.sim.recording import write_recording
+    from server.sim.reference import DEFAULT_RTOL, run_reference
+    from server.sim.runner import Plant
+    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+
+    profile = profiles.load_profile(args.profile)
+    truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
+    plant = Plant(truck, step_s=args.step, road=list(profile.road))
+    profiles.apply_initial(profile, plant)
+    profiles.check_schedule(profile, plant)
+    duration = args.duration if args.duration is not None else profile.duration_s
+    rtol = args.rtol or DEFAULT_RTOL
+    reference = run_reference(plant, list(profile.schedule), duration, args.decimate, rtol)
+    if args.out is not None:
+        write_recording(args.out, reference.run.data[:, 0], reference.run.signals())
+    return reference, str(profile.path), truck.name
+
+
+def _closed_loop_reference(args: argparse.Namespace):
+    """The reference of a closed-loop drive profile (ECU, driver and faults around the reference's
+    plant), written to --out with the columns of `hilbench run`."""
+    from server.sim import drive_profiles as dp
+    from server.sim.recording import events_from_dtcs, events_from_faults, write_recording
+    from server.sim.reference_plant import CLOSED_LOOP_RTOL, run_closed_reference
+    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+
+    if args.decimate != 1:
+        raise UserInputError("--decimate applies to open-loop profiles; a closed loop records every ECU task")
+    profile = dp.load_drive_profile(args.profile)
+    reference = run_closed_reference(profile, truck=args.truck, step_s=args.step, duration_s=args.duration,
+                                     rtol=args.rtol or CLOSED_LOOP_RTOL)
+    result = reference.run
+    if args.out is not None:
+        cylinders = sum(1 for n in result.names if n.startswith("cyl") and n.endswith("_pulse_width_ms"))
+        columns = dp.recorded_columns(result.names, profile.record, cylinders)
+        names = [result.names[i] for i in columns]
+        events = [*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)]
+        write_recording(args.out, result.data[:, columns[0]],
+                        {name: result.data[:, i] for name, i in zip(names[1:], columns[1:], strict=True)},
+                        events=events)
+    return reference, str(profile.path), load_truck(args.truck or profile.truck or DEFAULT_TRUCK).name

@@ -1,7 +1,9 @@
 """Error metrics of a fixed-step run against the variable-step reference of the same profile.
 
-On the reference's time grid (every reference row must also be a row of the run: the reference grid
-step is a whole multiple of the run's step):
+Open loop (`compare_profile`: an open-loop schedule, rows at every step) and closed loop
+(`compare_drive_profile`: a drive profile through ECU and driver, `reference_plant.ReferencePlant` as
+the reference's plant, rows at every ECU task) are measured alike. On the reference's time grid (every
+reference row must also be a row of the run):
 - per-signal RMS and max of |run - reference| for engine_speed_rpm, vehicle_speed_kmh and
   charge_air_pressure_bar;
 - crank_angle_deg as a phase error wrapped into [-360, 360) deg, so a wrap at 720 deg that one run
@@ -10,11 +12,15 @@ step is a whole multiple of the run's step):
   cycles (between its exact crank-angle wraps). A fixed-step row's torque is what the kernel applied
   over the step before it, so the run's torque integral is exact on its grid and linear in between.
 Event times, paired in order (firing TDCs per cylinder): firing TDCs come from the kernel's crank-event
-log (step + alpha); shifts and clutch locks from the recording, so one step is their resolution in a
-fixed-step run: a shift start (a gear request, applied at a step start) at the start of the step in
+log (step + alpha); shifts and clutch locks from the rows of every step (in the closed loop read per
+plant chunk), so one step is their resolution in a fixed-step run:
+a shift start (a gear request, applied at a step start) at the start of the step in
 whose row it first shows, a shift end or a clutch lock (located inside a step) at the end of it.
 The reference applies scheduled inputs at their exact times, the fixed-step runner at the nearest grid
-point: a schedule time off the grid shows up as error of the fixed-step runs.
+point: a schedule time off the grid shows up as error of the fixed-step runs. In the closed loop every
+input comes from ECU or driver at grid instants, for the reference as for the fixed step; a discrete
+decision (a shift, the smoke limiter) that one run takes a task earlier than the other shows up as
+error too.
 """
 
 from __future__ import annotations
@@ -26,19 +32,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from server.errors import UserInputError
-from server.sim import profiles
+from server.sim import drive_profiles, profiles
+from server.sim import model as md
+from server.sim.drive_profiles import DriveProfile
 from server.sim.profiles import OpenLoopProfile
 from server.sim.reference import DEFAULT_RTOL, EventTimes, ReferenceResult, run_reference
+from server.sim.reference_plant import CLOSED_LOOP_RTOL, run_closed_reference
 from server.sim.runner import (
     CRANK_EVENT_CAPACITY,
     STEP_MAX_S,
     ChunkResult,
     Plant,
+    RecordedRun,
     RunResult,
     ScheduleEntry,
+    Snapshot,
     run_schedule,
 )
-from server.sim.trucks import Truck
+from server.sim.trucks import DEFAULT_TRUCK, Truck, load_truck
 
 ACCURACY_STEP_MIN_S = 1e-6  # the accuracy checks run steps below the bench's 50 us floor
 GRID_SIGNALS = ("engine_speed_rpm", "vehicle_speed_kmh", "charge_air_pressure_bar")
@@ -48,26 +59,92 @@ MAX_TDC_PER_S = 3000.0 / 60.0 / 2.0 * 16  # 3000 rpm, up to 16 cylinders: firing
 
 @dataclass(frozen=True)
 class FixedStepRun:
-    """A fixed-step run recorded at every step, with its event times and torque integral per row."""
+    """A fixed-step run with its event times and its torque integral at the times integral_time_s
+    (every step)."""
 
-    run: RunResult
+    run: RecordedRun
     events: EventTimes
     torque_integral_nm_s: np.ndarray
+    integral_time_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class LoggedSnapshot(Snapshot):
+    """A Plant snapshot plus how long the logs were, so a restore takes back what came after."""
+
+    log_sizes: tuple[int, ...]
 
 
 class _EventLoggingPlant(Plant):
     """A Plant that keeps every firing-TDC event the kernel logs (chunks are split so the log never
-    overflows) and accepts steps down to ACCURACY_STEP_MIN_S."""
+    overflows) and accepts steps down to ACCURACY_STEP_MIN_S. Driven through `advance_rows` (the closed
+    loop) it also keeps the torque integral at every step and the shift and clutch-lock times."""
 
     def __init__(self, truck: Truck, step_s: float, compensate: bool,
-                 road: list[tuple[float, float]]) -> None:
+                 road: list[tuple[float, float]] | None) -> None:
         if not (math.isfinite(step_s) and ACCURACY_STEP_MIN_S <= step_s <= STEP_MAX_S):
             raise UserInputError(
                 f"step must be within [{ACCURACY_STEP_MIN_S:g}, {STEP_MAX_S:g}] s, got {step_s}")
         super().__init__(truck, step_s=STEP_MAX_S, compensate=compensate, road=road)
         self.step_s = float(step_s)
         self.tdc_times_s: list[tuple[float, float]] = []
+        self.transitions: dict[str, list[float]] = {"shift_start": [], "shift_end": [], "lock": []}
+        self._integral = np.zeros(1024)  # torque integral at steps 0, 1, ... of the rows logged so far
+        self._integral_steps = 0
+        self._columns = (self.signal_names.index("engine_torque_nm"), self.signal_names.index("gear"),
+                         self.signal_names.index("clutch_locked"))
         self._max_chunk = max(1, int(CRANK_EVENT_CAPACITY / 2 / MAX_TDC_PER_S / self.step_s))
+
+    def snapshot(self) -> LoggedSnapshot:
+        base = super().snapshot()
+        sizes = (len(self.tdc_times_s), *(len(v) for v in self.transitions.values()), self._integral_steps)
+        return LoggedSnapshot(base.x, base.modes, base.z, base.u, sizes)
+
+    def restore(self, snap: Snapshot) -> None:
+        if not isinstance(snap, LoggedSnapshot):
+            raise UserInputError(f"a logging plant restores a LoggedSnapshot, got {type(snap).__name__}")
+        super().restore(snap)
+        del self.tdc_times_s[snap.log_sizes[0]:]
+        for times, size in zip(self.transitions.values(), snap.log_sizes[1:4], strict=True):
+            del times[size:]
+        self._integral_steps = snap.log_sizes[4]
+
+    def advance_rows(self, n_steps: int, out: np.ndarray) -> int:
+        """As Plant.advance_rows, logging firing TDCs, the torque integral and shifts and locks."""
+        start = self.step_count
+        gear_before = float(self.modes[md.M_GEAR])
+        locked_before = 1.0 if self.modes[md.M_CLUTCH] == 0 else 0.0
+        steps = self.advance(n_steps, out).steps
+        torque_col, gear_col, locked_col = self._columns
+        if start + steps >= self._integral.size:
+            self._integral = np.concatenate([self._integral, np.zeros(max(self._integral.size, steps))])
+        if start != self._integral_steps:
+            raise RuntimeError(f"the torque integral ends at step {self._integral_steps}, the plant is at "
+                               f"step {start}: the plant was advanced outside advance_rows")
+        chunk = self._integral[start + 1: start + 1 + steps]
+        np.cumsum(out[:steps, torque_col], out=chunk)
+        chunk *= self.step_s
+        chunk += self._integral[start]
+        self._integral_steps = start + steps
+        gear = out[:steps, gear_col]
+        locked = out[:steps, locked_col]
+        if not (gear.min() == gear.max() == gear_before and locked.min() == locked.max() == locked_before):
+            time_s = np.arange(start, start + steps + 1) * self.step_s
+            found = transition_times(time_s, np.concatenate([[gear_before], gear]),
+                                     np.concatenate([[locked_before], locked]), self.step_s)
+            for times, new in zip(self.transitions.values(), found, strict=True):
+                times.extend(new.tolist())
+        return steps
+
+    def torque_integral(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times, torque integral) at every step logged through advance_rows."""
+        n = self._integral_steps
+        return np.arange(n + 1) * self.step_s, self._integral[:n + 1].copy()
+
+    def logged_events(self) -> EventTimes:
+        """The event times logged through advance_rows."""
+        return EventTimes(np.array(self.tdc_times_s, dtype=float).reshape(-1, 2),
+                          *(np.array(v, dtype=float) for v in self.transitions.values()))
 
     def advance(self, n_steps: int, out: np.ndarray | None = None, out_row: int = 0, decimation: int = 1,
                 stop_on_crank_event: bool = False) -> ChunkResult:
@@ -100,23 +177,35 @@ def run_fixed_step(plant: Plant, schedule: list[ScheduleEntry], duration_s: floa
     result = run_schedule(plant, schedule, duration_s, 1)
     integral = np.concatenate([[0.0], np.cumsum(result.column("engine_torque_nm")[1:]) * result.step_s])
     tdc = np.array(plant.tdc_times_s, dtype=float).reshape(-1, 2)
-    return FixedStepRun(result, recorded_events(result, tdc), integral)
+    return FixedStepRun(result, recorded_events(result, tdc), integral, result.column("time_s"))
+
+
+def run_fixed_step_loop(profile: DriveProfile, step_s: float, compensate: bool, duration_s: float,
+                        truck: str | None = None) -> FixedStepRun:
+    """A closed-loop run of a drive profile on a logging fixed-step plant, with its event times and the
+    torque integral at every step."""
+    loop = drive_profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
+                                     plant_factory=_EventLoggingPlant)
+    result = loop.run(duration_s)
+    integral_time_s, integral = loop.plant.torque_integral()
+    return FixedStepRun(result, loop.plant.logged_events(), integral, integral_time_s)
+
+
+def transition_times(time_s: np.ndarray, gear: np.ndarray, locked: np.ndarray, step_s: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shift starts, shift ends and clutch locks from rows at every step: the start of the step in whose
+    row the gear is first left (shift start); the row time at which the gear is first engaged (shift
+    end) or the clutch first locked."""
+    step_end = time_s[1:]
+    return (step_end[(gear[:-1] > 0) & (gear[1:] == 0)] - step_s,
+            step_end[(gear[:-1] == 0) & (gear[1:] > 0)],
+            step_end[(locked[:-1] == 0) & (locked[1:] == 1)])
 
 
 def recorded_events(result: RunResult, firing_tdc: np.ndarray) -> EventTimes:
-    """Shifts and clutch locks from a recording at every step: the start of the step in whose row the
-    gear is first left (shift start); the row time at which the gear is first engaged (shift end) or
-    the clutch first locked."""
-    time_s = result.column("time_s")
-    gear = result.column("gear")
-    locked = result.column("clutch_locked")
-    step_end = time_s[1:]
-    return EventTimes(
-        firing_tdc=firing_tdc,
-        shift_start_s=step_end[(gear[:-1] > 0) & (gear[1:] == 0)] - result.step_s,
-        shift_end_s=step_end[(gear[:-1] == 0) & (gear[1:] > 0)],
-        clutch_lock_s=step_end[(locked[:-1] == 0) & (locked[1:] == 1)],
-    )
+    """Firing TDCs as given; shifts and clutch locks from a recording at every step (`transition_times`)."""
+    return EventTimes(firing_tdc, *transition_times(result.column("time_s"), result.column("gear"),
+                                                    result.column("clutch_locked"), result.step_s))
 
 
 def rms_max(errors: np.ndarray) -> dict[str, float]:
@@ -133,9 +222,8 @@ def phase_error_deg(angle_deg: np.ndarray, reference_deg: np.ndarray) -> np.ndar
 
 def aligned_rows(reference_time_s: np.ndarray, time_s: np.ndarray, step_s: float) -> np.ndarray:
     """Indices of the run's rows at the reference's times; every reference time must be a run row."""
-    index = np.rint(reference_time_s / step_s).astype(np.int64)
-    if index.size and (index[-1] >= time_s.size or np.max(np.abs(time_s[np.minimum(index, time_s.size - 1)]
-                                                                 - reference_time_s)) > 1e-3 * step_s):
+    index = np.clip(np.searchsorted(time_s, reference_time_s - 0.5 * step_s), 0, max(time_s.size - 1, 0))
+    if index.size and (time_s.size == 0 or np.max(np.abs(time_s[index] - reference_time_s)) > 1e-3 * step_s):
         raise UserInputError(
             f"the reference's grid must be a multiple of the run's step {step_s:g} s over the same duration"
         )
@@ -180,7 +268,7 @@ def errors_against_reference(reference: ReferenceResult, fixed: FixedStepRun) ->
                                                         ref.column("crank_angle_deg")))
     starts = reference.cycle_start_s
     ref_means = np.diff(reference.cycle_torque_integral_nm_s) / np.diff(starts)
-    run_means = cycle_mean_torques_nm(starts, run.column("time_s"), fixed.torque_integral_nm_s)
+    run_means = cycle_mean_torques_nm(starts, fixed.integral_time_s, fixed.torque_integral_nm_s)
     errors["engine_torque_nm"] = rms_max(run_means - ref_means)
     events = reference.events
     errors["firing_tdc_s"] = firing_tdc_errors(events.firing_tdc, fixed.events.firing_tdc)
@@ -192,9 +280,9 @@ def errors_against_reference(reference: ReferenceResult, fixed: FixedStepRun) ->
 
 def compare_profile(profile: OpenLoopProfile, truck: Truck, step_s: float, duration_s: float,
                     rtol: float = DEFAULT_RTOL) -> dict:
-    """The reference, the compensated and the uncompensated run of one profile at one step, with every
-    error against the reference, wall times, real-time factors and speed gains (JSON-ready). Numba's
-    compilation (or cache load) happens in a short warm-up first and is reported apart."""
+    """The reference, the compensated and the uncompensated run of one open-loop profile at one step,
+    with every error against the reference, wall times, real-time factors and speed gains (JSON-ready).
+    Numba's compilation (or cache load) happens in a short warm-up first and is reported apart."""
     road = list(profile.road)
     schedule = list(profile.schedule)
 
@@ -217,6 +305,27 @@ def compare_profile(profile: OpenLoopProfile, truck: Truck, step_s: float, durat
     compile_s = time.perf_counter() - warm_up
 
     reference = run_reference(reference_plant(), schedule, duration_s, 1, rtol)
+    fixed = [run_fixed_step(fixed_plant(compensate), schedule, duration_s) for compensate in (True, False)]
+    return comparison_summary(str(profile.path), truck.name, step_s, compile_s, reference, *fixed)
+
+
+def compare_drive_profile(profile: DriveProfile, step_s: float, duration_s: float,
+                          rtol: float = CLOSED_LOOP_RTOL, truck: str | None = None) -> dict:
+    """The same comparison for a closed-loop drive profile: the loop around the reference's plant, then
+    around the compensated and the uncompensated fixed-step plant. Each loop compiles (or loads) its
+    kernels in a warm-up task before its timed run; their sum is compile_s."""
+    reference = run_closed_reference(profile, truck=truck, step_s=step_s, duration_s=duration_s, rtol=rtol)
+    fixed = [run_fixed_step_loop(profile, step_s, compensate, duration_s, truck)
+             for compensate in (True, False)]
+    compile_s = reference.run.compile_time_s + sum(f.run.compile_time_s for f in fixed)
+    truck_name = load_truck(truck or profile.truck or DEFAULT_TRUCK).name
+    return comparison_summary(str(profile.path), truck_name, step_s, compile_s, reference, *fixed)
+
+
+def comparison_summary(profile: str, truck: str, step_s: float, compile_s: float, reference: ReferenceResult,
+                       compensated: FixedStepRun, uncompensated: FixedStepRun) -> dict:
+    """The JSON-ready comparison: one row per run (reference first) with wall time, real-time factor,
+    speed gain against the reference, outcome and, for the fixed-step runs, every error."""
     ref_run = reference.run
     rows = [{
         "configuration": "reference_variable_step",
@@ -230,10 +339,9 @@ def compare_profile(profile: OpenLoopProfile, truck: Truck, step_s: float, durat
         "success": ref_run.success,
         "message": ref_run.message,
     }]
-    for compensate in (True, False):
-        fixed = run_fixed_step(fixed_plant(compensate), schedule, duration_s)
+    for name, fixed in (("fixed_step_compensated", compensated), ("fixed_step_uncompensated", uncompensated)):
         rows.append({
-            "configuration": "fixed_step_compensated" if compensate else "fixed_step_uncompensated",
+            "configuration": name,
             "wall_time_s": fixed.run.wall_time_s,
             "realtime_factor": fixed.run.real_time_factor,
             "speed_gain": ref_run.wall_time_s / max(fixed.run.wall_time_s, 1e-9),
@@ -242,8 +350,8 @@ def compare_profile(profile: OpenLoopProfile, truck: Truck, step_s: float, durat
             "errors": errors_against_reference(reference, fixed),
         })
     return {
-        "profile": str(profile.path),
-        "truck": truck.name,
+        "profile": profile,
+        "truck": truck,
         "step_s": step_s,
         "sim_time_s": ref_run.simulated_time_s,
         "compile_s": compile_s,

@@ -23,6 +23,7 @@ Every error names the file, the key and what was expected.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,7 +36,7 @@ from server.sim.cycles import SpeedCycle, cycle_from_table, load_cycle
 from server.sim.driver import DriverParams
 from server.sim.faults import ScheduledFault
 from server.sim.profiles import resolve_profile_path
-from server.sim.runner import DEFAULT_STEP_S
+from server.sim.runner import DEFAULT_STEP_S, Plant
 from server.sim.trucks import DEFAULT_TRUCK, load_truck
 from server.sim.turbo import parse_turbo_setting
 
@@ -306,14 +307,15 @@ class DriveRun:
 
 
 def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
-               compensate: bool = True) -> ClosedLoop:
-    """The closed loop of a profile (truck overridable), reset to its initial state."""
+               compensate: bool = True, plant_factory: Callable[..., Plant] = Plant) -> ClosedLoop:
+    """The closed loop of a profile (truck overridable), reset to its initial state; plant_factory as
+    ClosedLoop's (the fixed-step Plant, or another integration of the same plant)."""
     where = str(profile.path)
     truck_model = load_truck(truck or profile.truck or DEFAULT_TRUCK)
     turbo = parse_turbo_setting(profile.turbo, profile.path.parent)
     loop = ClosedLoop(truck_model, profile.cycle, driver_params=profile.driver, step_s=step_s,
                       compensate=compensate, bus=profile.bus, turbo=turbo, faults=profile.faults,
-                      seed=profile.seed)
+                      seed=profile.seed, plant_factory=plant_factory)
     try:
         loop.reset(**profile.initial)
     except UserInputError as exc:
@@ -326,10 +328,11 @@ def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float
 
 
 def run_drive_profile(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
-                      compensate: bool = True, duration_s: float | None = None) -> DriveRun:
+                      compensate: bool = True, duration_s: float | None = None,
+                      plant_factory: Callable[..., Plant] = Plant) -> DriveRun:
     """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
     and check its expectations."""
-    loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate)
+    loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate, plant_factory=plant_factory)
     duration = duration_s if duration_s is not None else profile.duration_s
     until_cycle_end = duration is None
     if until_cycle_end:

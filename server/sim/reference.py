@@ -22,6 +22,9 @@ restarts from the new state (terminal events):
 - clutch lock (`model.clutch_event_g`), truck at rest (`model.motion_event_g`), and the breakaway of a
   locked clutch or of a truck at rest (the conditions of `model.check_mode_holds` as crossings);
 - scheduled inputs and the end of a shift at their exact times (integration stops there).
+
+`ReferenceIntegrator` is that integration advanced piece by piece; `run_reference` drives it through an
+open-loop schedule, `reference_plant.ReferencePlant` through the closed loop's plant chunks.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from scipy.integrate import solve_ivp
 from server.errors import UserInputError
 from server.sim import engine as en
 from server.sim import model as md
-from server.sim.runner import Plant, RunResult, ScheduleEntry
+from server.sim.runner import Plant, RecordedRun, RunResult, ScheduleEntry
 
 METHOD = "DOP853"
 DEFAULT_RTOL = 1e-9
@@ -75,7 +78,7 @@ class ReferenceResult:
     times, the 720 deg cycle starts (crank angle wraps) with the torque integral there (for cycle-mean
     torques), and what the solver did."""
 
-    run: RunResult
+    run: RecordedRun
     events: EventTimes
     cycle_start_s: np.ndarray
     cycle_torque_integral_nm_s: np.ndarray
@@ -143,14 +146,53 @@ def stroke_boundaries_rad(cylinder_offset_rad: np.ndarray) -> np.ndarray:
     return np.concatenate([one_cycle - four_pi, one_cycle, one_cycle + four_pi])
 
 
-class _Integration:
-    """The state of one reference run between events (the Plant's arrays, the torque integral)."""
+class EventLog:
+    """The transitions an integration has put so far, in order; `sizes()` and `truncate()` let a
+    snapshot and its restore take back what a run did after the snapshot."""
+
+    def __init__(self) -> None:
+        self.firing_tdc: list[tuple[float, int]] = []  # (time, cylinder number)
+        self.shift_start_s: list[float] = []
+        self.shift_end_s: list[float] = []
+        self.clutch_lock_s: list[float] = []
+        self.cycles: list[tuple[float, float]] = []  # (crank-angle wrap time, torque integral there)
+
+    def _lists(self) -> tuple[list, ...]:
+        return self.firing_tdc, self.shift_start_s, self.shift_end_s, self.clutch_lock_s, self.cycles
+
+    def sizes(self) -> tuple[int, ...]:
+        return tuple(len(entries) for entries in self._lists())
+
+    def truncate(self, sizes: tuple[int, ...]) -> None:
+        for entries, size in zip(self._lists(), sizes, strict=True):
+            del entries[size:]
+
+    def event_times(self) -> EventTimes:
+        return EventTimes(
+            firing_tdc=np.array(self.firing_tdc, dtype=float).reshape(-1, 2),
+            shift_start_s=np.array(self.shift_start_s, dtype=float),
+            shift_end_s=np.array(self.shift_end_s, dtype=float),
+            clutch_lock_s=np.array(self.clutch_lock_s, dtype=float),
+        )
+
+    def cycle_starts(self) -> tuple[np.ndarray, np.ndarray]:
+        """The crank-angle wrap times and the torque integral at each."""
+        cycles = np.array(self.cycles, dtype=float).reshape(-1, 2)
+        return cycles[:, 0].copy(), cycles[:, 1].copy()
+
+
+class ReferenceIntegrator:
+    """solve_ivp over the plant's equations, advanced piece by piece from `now_s`: the plant's own arrays
+    (modes, z, u) are the discrete state, `y` the continuous one (the plant's x and the torque
+    integral). A caller that changed the plant's inputs calls `take_inputs()` before the next piece,
+    as the kernel imposes its inputs at every step start; `advance(stop_s, ...)` then integrates to
+    stop_s, recording rows on the step grid, and leaves the plant's x at the new state."""
 
     def __init__(self, plant: Plant, rtol: float) -> None:
         self.plant = plant
         self.t = plant.tables
-        self.rtol = rtol
-        self.atol = rtol * ATOL_SCALE
+        self.rtol = check_rtol(rtol)
+        self.atol = self.rtol * ATOL_SCALE
         self.y = np.zeros(Y_SIZE)
         self.y[:md.X_SIZE] = plant.x
         self.held = np.zeros(md.H_SIZE)
@@ -158,6 +200,10 @@ class _Integration:
         self.aux = np.zeros(md.A_SIZE + Y_SIZE)  # aux, then room for a derivative vector
         self.boundaries = stroke_boundaries_rad(self.t.cylinder_offset_rad)
         self.firing_angle = (self.t.cylinder_offset_rad + 2.0 * math.pi) % (4.0 * math.pi)
+        self.now_s = plant.time_s
+        self.shift_end_s = math.inf  # when the shift in progress ends
+        self.log = EventLog()
+        self.failure = ""  # why the solver stopped ("" while it runs)
         self.rhs_calls = 0
         self.segments = 0
 
@@ -172,6 +218,82 @@ class _Integration:
     def pointwise_torque_nm(self) -> float:
         p = self.plant
         return md.crank_torque_nm(self.y, p.modes, p.z, p.u, self.t, self.cylinder_torque)
+
+    def take_inputs(self) -> None:
+        """After an input change, at now_s: what the kernel imposes at a step start (`apply_held_inputs`,
+        a gear request), then the mode holds."""
+        p = self.plant
+        y = self.y
+        md.apply_held_inputs(y, p.modes, p.u)
+        gear_before = p.modes[md.M_GEAR]
+        target_before = p.modes[md.M_SHIFT_TARGET]
+        md.start_gear_change(y, p.modes, p.z, int(p.u[md.U_GEAR]), p.step_s, self.t)
+        if gear_before > 0 and p.modes[md.M_GEAR] == 0:
+            self.log.shift_start_s.append(self.now_s)
+        if p.modes[md.M_SHIFT_TARGET] < 0:
+            self.shift_end_s = math.inf
+        elif p.modes[md.M_SHIFT_TARGET] != target_before:
+            steps = (p.modes[md.M_SHIFT_END_STEP] - p.modes[md.M_STEP]) + p.z[md.Z_SHIFT_END_ALPHA]
+            self.shift_end_s = self.now_s + steps * p.step_s
+        self.refresh_aux()
+        if md.check_mode_holds(y, p.modes, self.aux):
+            self.refresh_aux()
+
+    def record_now(self, out: np.ndarray, out_row: int, step: int) -> None:
+        """The row of the present state (at grid step `step`) into out[out_row]."""
+        p = self.plant
+        record_rows(self.y[:, None], step, 1, p.modes, p.z, p.u, self.t, p.step_s, self.held,
+                    self.cylinder_torque, self.aux, out, out_row)
+
+    def advance(self, stop_s: float, out: np.ndarray, out_row: int, first_row_step: int, decimation: int,
+                stop_after_tdc: bool = False) -> int:
+        """Integrate from now_s to stop_s with every event on the way; rows at the grid steps
+        first_row_step, + decimation, ... up to stop_s go to out[out_row:] (while it has room). With
+        stop_after_tdc the piece ends at the first grid point after a firing TDC. A solver failure or
+        a non-finite state ends it early with `failure` set. Returns the rows written."""
+        p = self.plant
+        step_s = p.step_s
+        rows = 0
+        next_step = first_row_step
+        while self.now_s < stop_s and not self.failure:
+            piece_stop_s = min(stop_s, self.shift_end_s)
+            last_step = int(round(piece_stop_s / step_s))
+            if last_step * step_s > piece_stop_s:
+                last_step -= 1
+            steps = np.arange(next_step, last_step + 1, decimation)[:max(out.shape[0] - out_row - rows, 0)]
+            on_grid = steps * step_s
+            t_eval = on_grid if on_grid.size and on_grid[-1] == piece_stop_s else np.append(on_grid,
+                                                                                              piece_stop_s)
+            sol, upper, lower = _integrate_segment(self, self.now_s, piece_stop_s, t_eval)
+            self.segments += 1
+            self.rhs_calls += sol.nfev
+            if sol.status < 0:
+                self.failure = f"solver failed at t = {self.now_s:.6f} s: {sol.message}"
+                break
+            samples = min(len(sol.t), on_grid.size)
+            if samples:
+                record_rows(sol.y[:, :samples], int(steps[0]), decimation, p.modes, p.z, p.u, self.t, step_s,
+                            self.held, self.cylinder_torque, self.aux, out, out_row + rows)
+                rows += samples
+                next_step += samples * decimation
+            if sol.status == 1:
+                kind, self.now_s, y_event = _first_event(sol)
+                self.y[:] = y_event
+                fired = _apply_event(self, kind, upper if kind == "crank_up" else lower)
+                if stop_after_tdc and fired:
+                    stop_s = min(stop_s, (math.floor(self.now_s / step_s) + 1) * step_s)
+            else:
+                self.now_s = piece_stop_s
+                self.y[:] = sol.y[:, -1]
+                if self.now_s >= self.shift_end_s:
+                    md.end_shift(self.y, p.modes, self.t)
+                    self.log.shift_end_s.append(self.now_s)
+                    self.shift_end_s = math.inf
+                    self.take_inputs()
+            if not np.all(np.isfinite(self.y)):
+                self.failure = f"state became non-finite at t = {self.now_s:.6f} s"
+        p.x[:] = self.y[:md.X_SIZE]
+        return rows
 
 
 def run_reference(plant: Plant, schedule: list[ScheduleEntry], duration_s: float, decimation: int = 1,
@@ -192,68 +314,37 @@ def run_reference(plant: Plant, schedule: list[ScheduleEntry], duration_s: float
     end_s = total_steps * step_s
     entries = sorted((e for e in schedule if e.time_s < end_s), key=lambda e: e.time_s)
     wall = time.perf_counter()
-    run = _Integration(plant, rtol)
-    log: dict[str, list] = {"tdc": [], "shift_start": [], "shift_end": [], "lock": [], "cycle": []}
+    run = ReferenceIntegrator(plant, rtol)
     n_rows = total_steps // decimation + 1
     out = np.zeros((n_rows, len(plant.signal_names)))
-
-    now_s = 0.0
-    pending = 0
-    while pending < len(entries) and entries[pending].time_s <= 0.0:
-        _apply_entry(plant, entries[pending])
-        pending += 1
+    stops = sorted({e.time_s for e in entries if e.time_s > 0.0} | {end_s})
+    for entry in entries:
+        if entry.time_s <= 0.0:
+            _apply_entry(plant, entry)
     plant.latch_quantities()
-    shift_end_s = _apply_inputs(run, now_s, step_s, math.inf, log)
-    record_rows(run.y[:, None], 0, decimation, plant.modes, plant.z, plant.u, run.t, step_s, run.held,
-                run.cylinder_torque, run.aux, out, 0)
+    run.take_inputs()
+    run.record_now(out, 0, 0)
     rows = 1
-    success, message = True, "ok"
-    while now_s < end_s:
-        stop_s = min(end_s, shift_end_s, entries[pending].time_s if pending < len(entries) else math.inf)
-        grid_s = np.arange(rows, n_rows) * (decimation * step_s)
-        on_grid = grid_s[(grid_s > now_s) & (grid_s <= stop_s)]
-        t_eval = on_grid if on_grid.size and on_grid[-1] == stop_s else np.append(on_grid, stop_s)
-        sol, upper, lower = _integrate_segment(run, now_s, stop_s, t_eval)
-        run.segments += 1
-        run.rhs_calls += sol.nfev
-        if sol.status < 0:
-            success, message = False, f"solver failed at t = {now_s:.6f} s: {sol.message}"
+    for stop_s in stops:
+        rows += run.advance(stop_s, out, rows, rows * decimation, decimation)
+        if run.failure:
             break
-        samples = min(len(sol.t), on_grid.size)
-        if samples:
-            record_rows(sol.y[:, :samples], rows * decimation, decimation, plant.modes, plant.z, plant.u,
-                        run.t, step_s, run.held, run.cylinder_torque, run.aux, out, rows)
-            rows += samples
-        if sol.status == 1:
-            kind, now_s, y_event = _first_event(sol)
-            run.y[:] = y_event
-            _apply_event(run, kind, upper if kind == "crank_up" else lower, now_s, log)
-        else:
-            now_s = stop_s
-            run.y[:] = sol.y[:, -1]
-            if now_s >= shift_end_s:
-                md.end_shift(run.y, plant.modes, run.t)
-                log["shift_end"].append(now_s)
-            while pending < len(entries) and entries[pending].time_s <= now_s:
-                _apply_entry(plant, entries[pending])
-                pending += 1
-            shift_end_s = _apply_inputs(run, now_s, step_s, shift_end_s, log)
-        if not np.all(np.isfinite(run.y)):
-            success, message = False, f"state became non-finite at t = {now_s:.6f} s"
-            break
-    plant.x[:] = run.y[:md.X_SIZE]
+        for entry in entries:
+            if entry.time_s == stop_s:
+                _apply_entry(plant, entry)
+        run.take_inputs()
     wall = time.perf_counter() - wall
-    events = EventTimes(
-        firing_tdc=np.array(log["tdc"], dtype=float).reshape(-1, 2),
-        shift_start_s=np.array(log["shift_start"]),
-        shift_end_s=np.array(log["shift_end"]),
-        clutch_lock_s=np.array(log["lock"]),
-    )
-    cycles = np.array(log["cycle"], dtype=float).reshape(-1, 2)
+    success = not run.failure
     result = RunResult(plant.signal_names, out[:rows], (rows - 1) * decimation, step_s, wall, success,
-                       message, len(log["tdc"]))
-    return ReferenceResult(result, events, cycles[:, 0], cycles[:, 1], rtol, METHOD, run.rhs_calls,
-                           run.segments)
+                       run.failure or "ok", len(run.log.firing_tdc))
+    return reference_result(result, run)
+
+
+def reference_result(run_result: RecordedRun, run: ReferenceIntegrator) -> ReferenceResult:
+    """A finished run's rows with the integrator's event times, cycle starts and solver figures."""
+    cycle_start_s, cycle_integral = run.log.cycle_starts()
+    return ReferenceResult(run_result, run.log.event_times(), cycle_start_s, cycle_integral, run.rtol, METHOD,
+                           run.rhs_calls, run.segments)
 
 
 def _apply_entry(plant: Plant, entry: ScheduleEntry) -> None:
@@ -262,35 +353,7 @@ def _apply_entry(plant: Plant, entry: ScheduleEntry) -> None:
     plant.cut_cylinders(list(entry.cut_cylinders))
 
 
-def _apply_inputs(run: _Integration, now_s: float, step_s: float, shift_end_s: float, log: dict) -> float:
-    """After an input change: the inputs the kernel applies at a step start (charge-air pressure, the
-    engine speed hold, a gear request), then the mode holds. Returns the time the shift in progress
-    ends (inf when none)."""
-    p = run.plant
-    y = run.y
-    _apply_held_inputs(run)
-    gear_before = p.modes[md.M_GEAR]
-    target_before = p.modes[md.M_SHIFT_TARGET]
-    md.start_gear_change(y, p.modes, p.z, int(p.u[md.U_GEAR]), step_s, run.t)
-    if gear_before > 0 and p.modes[md.M_GEAR] == 0:
-        log["shift_start"].append(now_s)
-    if p.modes[md.M_SHIFT_TARGET] < 0:
-        shift_end_s = math.inf
-    elif p.modes[md.M_SHIFT_TARGET] != target_before:
-        steps = (p.modes[md.M_SHIFT_END_STEP] - p.modes[md.M_STEP]) + p.z[md.Z_SHIFT_END_ALPHA]
-        shift_end_s = now_s + steps * step_s
-    run.refresh_aux()
-    if md.check_mode_holds(y, p.modes, run.aux):
-        run.refresh_aux()
-    return shift_end_s
-
-
-def _apply_held_inputs(run: _Integration) -> None:
-    """What the kernel imposes at every step start (`model.apply_held_inputs`)."""
-    md.apply_held_inputs(run.y, run.plant.modes, run.plant.u)
-
-
-def _integrate_segment(run: _Integration, start_s: float, stop_s: float, t_eval: np.ndarray):
+def _integrate_segment(run: ReferenceIntegrator, start_s: float, stop_s: float, t_eval: np.ndarray):
     """solve_ivp from start_s to stop_s in the present modes, stopping at the first event; returns the
     solution and the stroke boundaries above and below the crank angle at the start."""
     p = run.plant
@@ -338,36 +401,40 @@ def _first_event(sol) -> tuple[str, float, np.ndarray]:
     return best
 
 
-def _apply_event(run: _Integration, kind: str, angle: float, now_s: float, log: dict) -> None:
-    """The transition of a located event; `angle` is the stroke boundary a crank event reached."""
+def _apply_event(run: ReferenceIntegrator, kind: str, angle: float) -> bool:
+    """The transition of a located event at run.now_s; `angle` is the stroke boundary a crank event
+    reached. Returns True when a cylinder latched its quantity (a firing TDC)."""
     p = run.plant
     y = run.y
     modes = p.modes
+    now_s = run.now_s
     if kind in ("crank_up", "crank_down"):
         four_pi = 4.0 * math.pi
         boundary = angle
         if boundary >= four_pi - BOUNDARY_TOLERANCE_RAD:
             boundary -= four_pi
-            log["cycle"].append((now_s, y[Y_TORQUE_INTEGRAL_NM_S]))
+            run.log.cycles.append((now_s, y[Y_TORQUE_INTEGRAL_NM_S]))
         elif boundary < -BOUNDARY_TOLERANCE_RAD:
             boundary += four_pi
         past = BOUNDARY_OFFSET_RAD if kind == "crank_up" else -BOUNDARY_OFFSET_RAD
         y[md.X_CRANK_ANGLE_RAD] = (boundary + past) % four_pi
+        fired = False
         if kind == "crank_up":
             for i in range(p.cylinders):
                 if abs(run.firing_angle[i] - boundary) < BOUNDARY_TOLERANCE_RAD:
                     p.z[md.Z_INDICATED_TORQUE_BASE + i] = en.indicated_torque_from_quantity_nm(
                         p.u[md.U_QUANTITY_BASE + i], run.t.ep)
                     modes[md.M_CRANK_EVENTS] += 1
-                    log["tdc"].append((now_s, i + 1))
-        return
+                    run.log.firing_tdc.append((now_s, i + 1))
+                    fired = True
+        return fired
     torque = run.pointwise_torque_nm()
     md.held_terms(y, modes, p.u, run.t, run.held)
     scratch = run.aux[md.A_SIZE:]
     if kind == "clutch_lock":
         md.apply_clutch_event(y, modes, p.u, run.t, torque, run.held, scratch, run.aux)
         if modes[md.M_CLUTCH] == 0:
-            log["lock"].append(now_s)
+            run.log.clutch_lock_s.append(now_s)
     elif kind == "truck_at_rest":
         md.apply_motion_event(y, modes, p.u, run.t, torque, run.held, scratch, run.aux)
     else:
@@ -378,5 +445,6 @@ def _apply_event(run: _Integration, kind: str, angle: float, now_s: float, log: 
         run.aux[md.A_HOLDING_FORCE_N] *= 1.0 - BREAKAWAY_MARGIN
         if not md.check_mode_holds(y, modes, run.aux):
             raise RuntimeError(f"breakaway located at t = {now_s} s but no mode changed")
-    _apply_held_inputs(run)
+    md.apply_held_inputs(y, modes, p.u)
     run.refresh_aux()
+    return False
