@@ -32,7 +32,7 @@ through unchanged.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -224,7 +224,7 @@ class Driver:
         if not self.is_manual:
             raise UserInputError("set_controls is for a manual driver; this driver follows a cycle")
         controls.validate(self.gear_count, self.engine_brake_stages)
-        self.state = replace(self.state, manual_controls=controls)
+        self.state = _evolve(self.state, manual_controls=controls)
 
     # --- the truck as the driver knows it ------------------------------------------------------------
     def full_load_nm(self, engine_speed_rpm: float) -> float:
@@ -316,7 +316,7 @@ class Driver:
         """One driver task: read the observation, return the controls to apply until the next one."""
         s = self.state
         if self.is_manual:
-            self.state = replace(s, last_time_s=obs.time_s)
+            self.state = _evolve(s, last_time_s=obs.time_s)
             return s.manual_controls
         for name in ("time_s", "distance_m", "vehicle_speed_kmh", "engine_speed_rpm", "road_gradient_pct"):
             if not math.isfinite(getattr(obs, name)):
@@ -326,7 +326,7 @@ class Driver:
             s = self._first_state(s, obs)
         else:
             dt = min(max(obs.time_s - s.last_time_s, 0.0), 1.0)
-        s = replace(s, last_time_s=obs.time_s, cruise_buttons=0)
+        s = _evolve(s, last_time_s=obs.time_s, cruise_buttons=0)
         handler = (self._standing, self._engaging, self._releasing, self._driving, self._shifting,
                    self._stopping, self._finished)[s.phase]
         s = handler(s, obs, dt)
@@ -338,7 +338,7 @@ class Driver:
     def _first_state(self, s: DriverState, obs: Observation) -> DriverState:
         """A truck that is already rolling in gear when the driver takes over is driven on, not stopped."""
         if obs.vehicle_speed_kmh > AT_REST_KMH and obs.gear > 0:
-            return replace(s, phase=DRIVING, gear=obs.gear, last_shift_s=obs.time_s)
+            return _evolve(s, phase=DRIVING, gear=obs.gear, last_shift_s=obs.time_s)
         return s
 
     def _reference_kmh(self, s: DriverState, obs: Observation) -> tuple[float, float]:
@@ -366,27 +366,27 @@ class Driver:
         return None
 
     def _standing(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = replace(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake,
+        s = _evolve(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake,
                     speed_integral_m_s2=0.0, start_integral=0.0)
         stop = self._stop_here(s, obs)
         if stop is not None:
             if math.isnan(s.stop_until_s):
-                s = replace(s, stop_until_s=obs.time_s + stop.stop_time_s)
+                s = _evolve(s, stop_until_s=obs.time_s + stop.stop_time_s)
             if obs.time_s + 1e-9 < s.stop_until_s:
                 return s
-            s = replace(s, served_stop_m=stop.distance_m, stop_until_s=math.nan)
+            s = _evolve(s, served_stop_m=stop.distance_m, stop_until_s=math.nan)
         position = self.cycle.position_of(obs.time_s, obs.distance_m)
         if self.cycle.finished(position):
-            return replace(s, phase=FINISHED)
+            return _evolve(s, phase=FINISHED)
         target, _ = self._reference_kmh(s, obs)
         if target > self.params.start_threshold_kmh:
-            return replace(s, phase=ENGAGING, gear=self.params.start_gear, clutch_pedal=1.0)
+            return _evolve(s, phase=ENGAGING, gear=self.params.start_gear, clutch_pedal=1.0)
         return s
 
     def _engaging(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = replace(s, clutch_pedal=1.0, pedal=0.0, brake=self.params.hold_brake)
+        s = _evolve(s, clutch_pedal=1.0, pedal=0.0, brake=self.params.hold_brake)
         if obs.gear == s.gear and not obs.shifting:
-            s = replace(s, phase=RELEASING, start_off=True, start_integral=0.0, last_shift_s=obs.time_s)
+            s = _evolve(s, phase=RELEASING, start_off=True, start_integral=0.0, last_shift_s=obs.time_s)
             return self._releasing(s, obs, dt)
         return s
 
@@ -403,7 +403,7 @@ class Driver:
         if not s.start_off:
             reference_kmh, accel_ff = self._reference_kmh(s, obs)
             if self._braking_to_rest(reference_kmh, accel_ff, obs):
-                return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
+                return _evolve(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
         clutch = self._release_rate(s, obs, dt)
         if s.start_off:
             error = p.start_engine_speed_rpm - obs.engine_speed_rpm
@@ -412,12 +412,12 @@ class Driver:
             pedal = min(max(p.start_pedal_per_rpm * error + integral, 0.0), p.start_max_pedal)
             brake_share = (clutch - p.brake_release_clutch) / (1.0 - p.brake_release_clutch)
             brake_share = min(max(brake_share, 0.0), 1.0)
-            s = replace(s, clutch_pedal=clutch, pedal=pedal, start_integral=integral,
+            s = _evolve(s, clutch_pedal=clutch, pedal=pedal, start_integral=integral,
                         brake=p.hold_brake * brake_share)
         else:
-            s = self._speed_control(replace(s, clutch_pedal=clutch), obs, dt)
+            s = self._speed_control(_evolve(s, clutch_pedal=clutch), obs, dt)
         if (obs.clutch_locked and obs.gear == s.gear) or clutch <= 0.0:
-            return replace(s, phase=DRIVING, clutch_pedal=0.0, last_shift_s=obs.time_s)
+            return _evolve(s, phase=DRIVING, clutch_pedal=0.0, last_shift_s=obs.time_s)
         return s
 
     def _speed_control(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
@@ -452,7 +452,7 @@ class Driver:
         else:
             pedal, coast_force_n = 0.0, 0.0
         brake = max(coast_force_n - force_n, 0.0) / self.truck.vehicle.service_brake_max_force_n
-        return replace(s, pedal=pedal, brake=min(brake, 1.0), speed_integral_m_s2=integral)
+        return _evolve(s, pedal=pedal, brake=min(brake, 1.0), speed_integral_m_s2=integral)
 
     def _braking_to_rest(self, reference_kmh: float, accel_ff: float, obs: Observation) -> bool:
         """Slow, and the target is slow too and falling (a stop or the end ahead) or below the speed."""
@@ -465,7 +465,7 @@ class Driver:
         s = self._speed_control(s, obs, dt)
         reference_kmh, accel_ff = self._reference_kmh(s, obs)
         if self._braking_to_rest(reference_kmh, accel_ff, obs):
-            return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
+            return _evolve(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
         torque_nm = self.pedal_torque_nm(s.pedal, obs.engine_speed_rpm)
         if p.cruise_kmh > 0.0:
             s = self._cruise(s, obs, accel_ff)
@@ -475,10 +475,10 @@ class Driver:
             # the engine is dragged toward idle: braking onto a stop or a lower speed ahead with the clutch
             # pressed, else a lower gear, else (first gear) the clutch slipping again
             if accel_ff < 0.0:
-                return replace(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
+                return _evolve(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
             if s.gear > 1:
                 return self._shift(s, obs, min(s.gear - 1, self.gear_for_speed(obs.vehicle_speed_kmh)))
-            return replace(s, phase=RELEASING, start_off=True, clutch_pedal=max(s.clutch_pedal, 0.5),
+            return _evolve(s, phase=RELEASING, start_off=True, clutch_pedal=max(s.clutch_pedal, 0.5),
                            start_integral=s.pedal)
         if obs.shifting or not obs.clutch_locked or obs.time_s - s.last_shift_s < p.shift_hold_s:
             return s
@@ -491,10 +491,10 @@ class Driver:
         if accel_ff < 0.0:
             return s
         if obs.cruise_set_kmh > 0.0:
-            return replace(s, pedal=0.0, brake=0.0, speed_integral_m_s2=0.0)
+            return _evolve(s, pedal=0.0, brake=0.0, speed_integral_m_s2=0.0)
         near = abs(obs.vehicle_speed_kmh - self.params.cruise_kmh) <= 1.0
         if near and obs.clutch_locked and not obs.shifting and obs.time_s - s.cruise_pressed_s >= 1.0:
-            return replace(s, cruise_buttons=BUTTON_SET, cruise_pressed_s=obs.time_s)
+            return _evolve(s, cruise_buttons=BUTTON_SET, cruise_pressed_s=obs.time_s)
         return s
 
     def estimated_engine_torque_nm(self, obs: Observation) -> float:
@@ -510,28 +510,41 @@ class Driver:
             eta if force_n > 0.0 else 1.0 / eta)
 
     def _shift(self, s: DriverState, obs: Observation, gear: int) -> DriverState:
-        return replace(s, phase=SHIFTING, gear=gear, pedal=0.0, clutch_pedal=1.0, last_shift_s=obs.time_s)
+        return _evolve(s, phase=SHIFTING, gear=gear, pedal=0.0, clutch_pedal=1.0, last_shift_s=obs.time_s)
 
     def _shifting(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = replace(s, pedal=0.0, clutch_pedal=1.0)
+        s = _evolve(s, pedal=0.0, clutch_pedal=1.0)
         if obs.gear == s.gear and not obs.shifting:
-            return self._releasing(replace(s, phase=RELEASING, start_off=False), obs, dt)
+            return self._releasing(_evolve(s, phase=RELEASING, start_off=False), obs, dt)
         return s
 
     def _stopping(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = replace(self._speed_control(replace(s, clutch_pedal=1.0), obs, dt), pedal=0.0, clutch_pedal=1.0)
+        s = _evolve(self._speed_control(_evolve(s, clutch_pedal=1.0), obs, dt), pedal=0.0, clutch_pedal=1.0)
         if obs.vehicle_speed_kmh < AT_REST_KMH:
-            return replace(s, phase=STANDING, gear=0, clutch_pedal=0.0, brake=self.params.hold_brake)
+            return _evolve(s, phase=STANDING, gear=0, clutch_pedal=0.0, brake=self.params.hold_brake)
         reference_kmh, accel_ff = self._reference_kmh(s, obs)
         v = obs.vehicle_speed_kmh
         speeding_up = reference_kmh > v + self.params.start_threshold_kmh
         braking_curve_over = accel_ff >= 0.0 and min(v, reference_kmh) > self.params.stopping_speed_kmh
         if speeding_up or braking_curve_over:  # back into the gear that suits the speed
-            return replace(s, phase=SHIFTING, gear=self.gear_for_speed(v), last_shift_s=obs.time_s)
+            return _evolve(s, phase=SHIFTING, gear=self.gear_for_speed(v), last_shift_s=obs.time_s)
         return s
 
     def _finished(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        return replace(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake)
+        return _evolve(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake)
+
+
+def _evolve(state: DriverState, **changes) -> DriverState:
+    """`dataclasses.replace` for the driver's state without its per-call field checks (a DriverState has
+    no __post_init__, so copying its fields and setting the changed ones gives the same value), about
+    three times faster; the driver replaces its state several times per task."""
+    unknown = changes.keys() - state.__dict__.keys()
+    if unknown:
+        raise TypeError(f"DriverState has no fields {sorted(unknown)}")
+    evolved = object.__new__(DriverState)
+    evolved.__dict__.update(state.__dict__)
+    evolved.__dict__.update(changes)
+    return evolved
 
 
 def _fraction(value: float) -> float:
