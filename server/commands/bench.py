@@ -1,0 +1,96 @@
+"""`hilbench bench`: the first source's Table 1 on this bench (server.sim.bench), as JSON or a table with
+the source's own figures beside ours."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from server.commands.args import float_in
+
+TABLE_SIGNALS = (
+    ("engine_speed_rpm", "engine speed, rpm"),
+    ("vehicle_speed_kmh", "vehicle speed, km/h"),
+    ("engine_torque_nm", "cycle-mean torque, Nm"),
+    ("charge_air_pressure_bar", "charge-air pressure, bar"),
+    ("crank_angle_deg", "crank-angle phase, deg"),
+    ("firing_tdc_s", "firing TDC time, s"),
+)
+
+
+def steps_us_list(text: str) -> list[int]:
+    """`--steps-us 50,100,250`: whole microseconds, comma-separated (ranges checked by the bench)."""
+    try:
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be whole microseconds, comma-separated, got {text!r}"
+                                         ) from None
+
+
+def register(verbs: argparse._SubParsersAction) -> None:
+    from server.sim import bench
+
+    parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
+                                            "fixed step with and without compensation")
+    parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
+    parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
+                        default=bench.DURATION_S,
+                        help=f"simulated seconds (default {bench.DURATION_S:g}, as the source's scenario)")
+    parser.add_argument("--steps-us", type=steps_us_list,
+                        default=list(bench.SWEEP_STEPS_US),
+                        help="steps of the sweep in us, comma-separated, each dividing the 10 ms ECU "
+                             "period (default 50,100,250,500,1000)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.sim import bench
+
+    steps = bench.check_steps_us(args.steps_us)
+    progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
+    summary = bench.run_bench(args.duration, steps, progress=progress)
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_tables(summary, bench.source_table_1()))
+    failed = [row["message"] for row in summary["rows"] if not row["success"]]
+    for message in failed:
+        print(f"hilbench bench: {message}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def format_tables(summary: dict, source: list[list[str]] | None) -> str:
+    """Our Table 1, the source's beside it, then errors and the step sweep."""
+    lines = [
+        f"{summary['scenario']}: {summary['sim_time_s']:g} s simulated, closed loop, step "
+        f"{summary['step_us']} us (numba compile before timing: {summary['compile_time_s']:.1f} s)",
+        "",
+        "this bench (one core each, one after the other)",
+        f"{'configuration':<28}{'wall time s':>12}{'speed gain':>12}{'x real time':>13}{'peak MB':>10}",
+    ]
+    for row in summary["rows"]:
+        lines.append(f"{row['configuration']:<28}{row['wall_time_s']:>12.2f}{row['speed_gain']:>12.1f}"
+                     f"{row['realtime_factor']:>13.1f}{row['peak_memory_mb']:>10.0f}")
+    lines += ["", "the source's Table 1 (000, simulation execution speeds; 100 s, 500 us, V6 closed loop)"]
+    if source is None:
+        lines.append("(not found: set HILBENCH_SEEDS_DIR to the directory with the source's 000_*.txt)")
+    else:
+        widths = [max(len(row[i]) if i < len(row) else 0 for row in source) for i in range(len(source[0]))]
+        lines += ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)).rstrip()
+                  for row in source]
+    by_name = {row["configuration"]: row for row in summary["rows"]}
+    lines += ["", f"{'error against the reference':<28}{'compensated rms':>17}{'max':>11}"
+                  f"{'uncompensated rms':>19}{'max':>11}"]
+    for key, label in TABLE_SIGNALS:
+        a = by_name["fixed_step_compensated"]["errors"][key]
+        b = by_name["fixed_step_uncompensated"]["errors"][key]
+        lines.append(f"{label:<28}{a['rms']:>17.3e}{a['max']:>11.3e}{b['rms']:>19.3e}{b['max']:>11.3e}")
+    lines += ["", "step sweep: engine speed rms error, rpm (wall time, s)",
+              f"{'step us':>8}{'compensated':>24}{'uncompensated':>24}"]
+    for entry in summary["step_sweep"]:
+        cells = [f"{entry[m]['engine_speed_rpm']['rms']:.3e} ({entry[m]['wall_time_s']:.2f})"
+                 for m in ("compensated", "uncompensated")]
+        lines.append(f"{entry['step_us']:>8}{cells[0]:>24}{cells[1]:>24}")
+    return "\n".join(lines)
