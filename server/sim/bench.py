@@ -13,8 +13,9 @@ after the other, so the peak memory of a row is that run's own: the child's peak
 and, for a fixed-step run, the reference rows it is compared with). A first child runs every
 configuration for a few ECU tasks to compile the numba kernels into their on-disk cache
 (`compile_time_s`); each measured child then loads them and runs one ECU task before its clock starts
-(`ClosedLoop.run`), so `wall_time_s` is the simulation alone. The fixed-step runs carry the logging
-the errors need (firing-TDC log, torque integral at every step, shift and clutch-lock detection).
+(`ClosedLoop.run`), so `wall_time_s` is the simulation alone. A fixed-step child times the run on the
+plain Plant, then repeats it on the logging plant the errors need (firing-TDC log, torque integral at
+every step, shift and clutch-lock detection), which must give the same rows bit for bit.
 """
 
 from __future__ import annotations
@@ -108,12 +109,17 @@ def _measure_reference(profile_name: str, step_s: float, duration_s: float) -> d
 
 
 def _measure_fixed(profile_name: str, step_s: float, compensate: bool, duration_s: float, reference) -> dict:
+    """The timed run on the plain Plant (as `hilbench run` runs), then the same run on the logging plant
+    for the errors (its logs cost 10 to 30 % of the wall time, so it is not the one timed)."""
     from server.sim import compare, drive_profiles
 
     profile = drive_profiles.load_drive_profile(profile_name)
-    fixed = compare.run_fixed_step_loop(profile, step_s, compensate, duration_s)
-    errors = compare.errors_against_reference(reference, fixed)
-    run = fixed.run
+    run = drive_profiles.run_drive_profile(profile, step_s=step_s, compensate=compensate,
+                                           duration_s=duration_s).result
+    logged = compare.run_fixed_step_loop(profile, step_s, compensate, duration_s)
+    if logged.run.data.tobytes() != run.data.tobytes():
+        raise RuntimeError("the logging plant's run differs from the plain run")
+    errors = compare.errors_against_reference(reference, logged)
     return {"wall_time_s": run.wall_time_s, "realtime_factor": run.real_time_factor,
             "load_time_s": run.compile_time_s, "success": run.success, "message": run.message,
             "errors": errors, "peak_memory_mb": _peak_memory_mb()}
