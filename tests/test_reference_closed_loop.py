@@ -64,7 +64,8 @@ def test_reference_plant_rows_have_the_kernels_columns_and_grid_and_follow_it(tr
 
 def test_firing_tdcs_come_with_step_and_place_in_the_step_and_can_end_a_chunk(truck):
     plant = ReferencePlant(truck)
-    plant.reset(engine_speed_rpm=1400.0, inputs={"injection_quantity_mg": 40.0, "engine_speed_hold_rpm": 1400.0})
+    plant.reset(engine_speed_rpm=1400.0,
+                inputs={"injection_quantity_mg": 40.0, "engine_speed_hold_rpm": 1400.0})
     chunk = plant.advance(200, stop_on_crank_event=True)
     assert chunk.crank_events.shape == (1, 3)
     step, cylinder, alpha = chunk.crank_events[0]
@@ -232,3 +233,10 @@ def test_the_logging_plant_in_the_loop_records_like_the_plain_one(profile):
     # the torque integral's slope: a mean engine torque between the drag and the full-load torque
     mean_nm = logged.torque_integral_nm_s[-1] / 0.5
     assert -300.0 < mean_nm < 3000.0
+
+
+@pytest.mark.parametrize("verb", ["reference", "compare"])
+def test_cli_unknown_profile_is_one_line_and_status_2(capsys, verb):
+    assert main([verb, "no_such_profile", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert f"hilbench {verb}: error: profile 'no_such_profile' not found" in err and err.count("\n") == 1
