@@ -206,6 +206,29 @@ class ReferenceIntegrator:
         self.failure = ""  # why the solver stopped ("" while it runs)
         self.rhs_calls = 0
         self.segments = 0
+        self._load_kernels()
+
+    def _load_kernels(self) -> None:
+        """Call every compiled function the integration calls once, on scratch copies of the state, so
+        numba compiles (or loads) them here and not at the first clutch lock, stop or shift of a timed
+        run."""
+        p = self.plant
+        y, modes, z, u = self.y.copy(), p.modes.copy(), p.z.copy(), p.u.copy()
+        held, torques, aux = self.held.copy(), self.cylinder_torque.copy(), self.aux.copy()
+        reference_derivatives(y, modes, z, u, self.t, held, torques, aux)
+        breakaway_g(y, modes, z, u, self.t, held, torques, aux)
+        torque = md.crank_torque_nm(y, modes, z, u, self.t, torques)
+        md.held_terms(y, modes, u, self.t, held)
+        md.apply_held_inputs(y, modes, u)
+        md.check_mode_holds(y, modes, aux)
+        md.start_gear_change(y, modes, z, int(u[md.U_GEAR]), p.step_s, self.t)
+        md.apply_clutch_event(y, modes, u, self.t, torque, held, aux[md.A_SIZE:], aux)
+        md.apply_motion_event(y, modes, u, self.t, torque, held, aux[md.A_SIZE:], aux)
+        modes[md.M_SHIFT_TARGET] = 1
+        md.end_shift(y, modes, self.t)
+        en.indicated_torque_from_quantity_nm(u[md.U_QUANTITY_BASE], self.t.ep)
+        record_rows(y[:, None], 0, 1, modes, z, u, self.t, p.step_s, held, torques, aux,
+                    np.zeros((1, len(p.signal_names))), 0)
 
     def derivatives(self, _time_s: float, y: np.ndarray) -> np.ndarray:
         p = self.plant
