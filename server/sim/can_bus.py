@@ -310,14 +310,17 @@ def queue_pop_due(queue_i: np.ndarray, queue_w: np.ndarray, queue_n: np.ndarray,
         if queue_i[k, Q_DELIVER] <= step and count < out_i.shape[0]:
             position = count
             while position > 0 and _later(out_i[position - 1], queue_i[k]):
-                out_i[position] = out_i[position - 1]
+                for column in range(QUEUE_COLUMNS):
+                    out_i[position, column] = out_i[position - 1, column]
                 out_w[position] = out_w[position - 1]
                 position -= 1
-            out_i[position] = queue_i[k]
+            for column in range(QUEUE_COLUMNS):
+                out_i[position, column] = queue_i[k, column]
             out_w[position] = queue_w[k]
             count += 1
         else:
-            queue_i[kept] = queue_i[k]
+            for column in range(QUEUE_COLUMNS):
+                queue_i[kept, column] = queue_i[k, column]
             queue_w[kept] = queue_w[k]
             kept += 1
     queue_n[0] = kept

@@ -25,6 +25,8 @@ from server.sim import ecu
 from server.sim import faults as ft
 from server.sim import sensors as sn
 
+# _nrt=False: these kernels allocate nothing (every array comes in), so they run without numba's
+# reference counting on each array view, as the plant kernel does (about a fifth of the period's time).
 # the analog inputs in the order the task reads them (used[0..6])
 TASK_SENSORS = ("charge_air_pressure_bar", "charge_air_temperature_degc", "fuel_temperature_degc",
                 "coolant_temperature_degc", "pedal", "pedal_redundant", "vehicle_speed_kmh")
@@ -33,7 +35,7 @@ E_NONE, E_FMR_INPUT, E_FRAME_RANGE, E_BUS_FULL = range(4)
 ERROR_SIZE = 4  # (kind, layout row, signal, unused)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def fmr_inputs_in_range(pedal: float, brake: float, vehicle_speed_kmh: float, engine_speed_rpm: float,
                         engine_brake_stage: int, cruise_buttons: int, engine_brake_stages: float) -> bool:
     """The FMR's input check (`ecu.FMR_INPUT_RANGES`) for the inputs the closed loop gives it."""
@@ -47,7 +49,7 @@ def fmr_inputs_in_range(pedal: float, brake: float, vehicle_speed_kmh: float, en
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def pack_and_queue(
     step: int, sends: np.ndarray, frame: int, values: np.ndarray, layout_i: np.ndarray, layout_f: np.ndarray,
     signal_count: np.ndarray, frame_ids: np.ndarray, lengths: np.ndarray, queue_i: np.ndarray,
@@ -68,7 +70,7 @@ def pack_and_queue(
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def ecu_task(
     step: int, brake: float, cruise_buttons: int, engine_brake_stage: int, measured_speed_rpm: float,
     low_load: bool, physical: np.ndarray,

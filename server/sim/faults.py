@@ -299,18 +299,16 @@ def plausibility_step(
 @njit(cache=True, nogil=True)
 def debounce_step(detected: np.ndarray, counter: np.ndarray, confirmed: np.ndarray, limit: int) -> None:
     """Up/down debounce: a detection counts up, health counts down; full confirms, empty heals."""
-    flat_detected = detected.ravel()
-    flat_counter = counter.ravel()
-    flat_confirmed = confirmed.ravel()
-    for k in range(flat_detected.shape[0]):
-        if flat_detected[k]:
-            flat_counter[k] = min(flat_counter[k] + 1, limit)
-        else:
-            flat_counter[k] = max(flat_counter[k] - 1, 0)
-        if flat_counter[k] == limit:
-            flat_confirmed[k] = 1
-        elif flat_counter[k] == 0:
-            flat_confirmed[k] = 0
+    for i in range(detected.shape[0]):
+        for k in range(detected.shape[1]):
+            if detected[i, k]:
+                counter[i, k] = min(counter[i, k] + 1, limit)
+            else:
+                counter[i, k] = max(counter[i, k] - 1, 0)
+            if counter[i, k] == limit:
+                confirmed[i, k] = 1
+            elif counter[i, k] == 0:
+                confirmed[i, k] = 0
 
 
 @njit(cache=True, nogil=True)
@@ -335,7 +333,9 @@ def diagnosis_step(
         for check in range(detected.shape[1]):
             detected[n + c, check] = 0
         detected[n + c, 0] = 1 if injector_commanded[c] != 0 and injector_current_seen[c] == 0 else 0
-    before[:, :] = confirmed
+    for i in range(confirmed.shape[0]):
+        for check in range(confirmed.shape[1]):
+            before[i, check] = confirmed[i, check]
     debounce_step(detected, counter, confirmed, limit)
     changed = False
     for i in range(detected.shape[0]):

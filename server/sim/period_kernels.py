@@ -1,0 +1,236 @@
+"""The closed loop's plant steps between two ECU tasks as one compiled call.
+
+`plant_until` advances the plant to a given step in sub-chunks that end just after each cylinder's crank
+event (`event_before_tdc_deg` before its firing TDC, at the present speed), exactly as the closed loop
+does chunk by chunk in Python: after each sub-chunk the recorded crank angles drive the crank wheel and
+cam into the ECU's tooth-period meter, and the crank events found in the sub-chunk's span fix the PLD's
+start and pulse width for that cylinder, its injection valve and the plant's quantity input. Only
+arrays and scalars cross into it, and it calls the same kernels as the Python path (`model.advance_chunk`,
+`sensors.crank_sensor_chunk`, `sensors.angle_events_in_step`, `ecu.pld_cylinder_event`,
+`sensors.injection_valves`), so both give the same run bit for bit (tested).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from server.sim import ecu, ecu_kernels
+from server.sim import model as md
+from server.sim import sensors as sn
+
+# _nrt=False: these kernels allocate nothing (every array comes in), so they run without numba's
+# reference counting on each array view, as the plant kernel does (about a fifth of the period's time).
+# the closed loop's running sums, in `loop_f` and `loop_i`
+L_QUANTITY_SUM_MG, L_QUANTITY_STEPS = 0, 1  # sum of the plant's quantity inputs; its step-weighted sum
+LOOP_FLOATS = 2
+L_STEPS, L_LAST_CHUNK_STEPS, L_LOW_LOAD_TASKS = 0, 1, 2  # steps summed in L_QUANTITY_STEPS; steps of the
+LOOP_INTS = 3  # last sub-chunk; ECU tasks in a row at low load
+QUANTITY_MAX_MG = 500.0  # the plant's quantity input range
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def steps_to_next_crank_event(x: np.ndarray, step_s: float, event_angles_deg: np.ndarray,
+                              idle_steps: int) -> int:
+    """Steps until just after the next crank event at the present speed (at least one; `idle_steps`
+    when the crankshaft stands)."""
+    deg_per_step = math.degrees(abs(x[md.X_ENGINE_SPEED_RAD_S])) * step_s
+    if deg_per_step <= 1e-9:
+        return idle_steps
+    theta = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+    ahead = 720.0
+    for k in range(event_angles_deg.shape[0]):
+        gap = (event_angles_deg[k] - theta) % 720.0
+        if 1e-9 < gap < ahead:
+            ahead = gap
+    return int(ahead / deg_per_step) + 1
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def crank_event(
+    cylinder: int, u: np.ndarray, pld_sensors: np.ndarray, pld_state_f: np.ndarray,
+    quantity_axis_mg: np.ndarray, speed_axis_rpm: np.ndarray, soi_map_deg: np.ndarray,
+    pressure_map_bar: np.ndarray, calibration: np.ndarray, pld_quantity_mg: np.ndarray,
+    pld_soi_deg: np.ndarray,
+    pld_pressure_bar: np.ndarray, pld_pulse_width_ms: np.ndarray, injector_enabled: np.ndarray,
+    valve: np.ndarray, delivered_mg: np.ndarray, current_seen: np.ndarray, commanded: np.ndarray,
+    loop_f: np.ndarray,
+) -> None:
+    """PLD start and pulse width for this cylinder, its valve (valve = flow area mm2, opening delay ms,
+    fuel density kg/m3), and the plant's quantity input."""
+    ecu.pld_cylinder_event(cylinder, pld_sensors[ecu.S_SPEED_RPM], pld_state_f[ecu.P_QUANTITY_MG],
+                           pld_sensors[ecu.S_COOLANT_DEGC], pld_sensors[ecu.S_FUEL_DEGC], quantity_axis_mg,
+                           speed_axis_rpm, soi_map_deg, pressure_map_bar, calibration, pld_quantity_mg,
+                           pld_soi_deg, pld_pressure_bar, pld_pulse_width_ms)
+    c0, c1 = cylinder, cylinder + 1
+    sn.injection_valves(pld_pulse_width_ms[c0:c1], pld_pressure_bar[c0:c1], injector_enabled[c0:c1],
+                        valve[0], valve[1], valve[2], delivered_mg[c0:c1], current_seen[c0:c1])
+    commanded[cylinder] = 1 if pld_pulse_width_ms[cylinder] > 0.0 else 0
+    q = min(delivered_mg[cylinder], QUANTITY_MAX_MG)
+    loop_f[L_QUANTITY_SUM_MG] += q - u[md.U_QUANTITY_BASE + cylinder]
+    u[md.U_QUANTITY_BASE + cylinder] = q
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def plant_until(
+    stop_step: int, idle_steps: int, sum_quantity: bool,
+    # the plant
+    x: np.ndarray, modes: np.ndarray, z: np.ndarray, u: np.ndarray, tables, step_s: float, compensate: bool,
+    buffer: np.ndarray, angles: np.ndarray, events: np.ndarray, work: np.ndarray, crank_angle_column: int,
+    # crank wheel, cam and the tooth-period meter
+    crank_edge_angle_deg: np.ndarray, crank_edge_level: np.ndarray, cam_edge_angle_deg: np.ndarray,
+    cam_edge_level: np.ndarray, meter_params: np.ndarray, meter_f: np.ndarray, meter_i: np.ndarray,
+    scratch_index: np.ndarray, scratch_alpha: np.ndarray, event_angles_deg: np.ndarray,
+    # PLD crank events and the valves
+    pld_sensors: np.ndarray, pld_state_f: np.ndarray, quantity_axis_mg: np.ndarray,
+    speed_axis_rpm: np.ndarray, soi_map_deg: np.ndarray, pressure_map_bar: np.ndarray,
+    calibration: np.ndarray, pld_quantity_mg: np.ndarray, pld_soi_deg: np.ndarray,
+    pld_pressure_bar: np.ndarray, pld_pulse_width_ms: np.ndarray, injector_enabled: np.ndarray,
+    valve: np.ndarray, delivered_mg: np.ndarray, current_seen: np.ndarray, commanded: np.ndarray,
+    loop_f: np.ndarray, loop_i: np.ndarray,
+) -> None:
+    """Advance the plant to `stop_step` in sub-chunks ending just after each crank event; each sub-chunk's
+    rows go to buffer[:steps] (loop_i[L_LAST_CHUNK_STEPS] tells how many the last one wrote). With
+    `sum_quantity` the step-weighted quantity input is summed for a sampled turbo model."""
+    n_cylinders = pld_quantity_mg.shape[0]
+    while modes[md.M_STEP] < stop_step:
+        n_steps = min(stop_step - modes[md.M_STEP],
+                      steps_to_next_crank_event(x, step_s, event_angles_deg, idle_steps))
+        first_step = modes[md.M_STEP] + 1
+        theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+        q_mean = loop_f[L_QUANTITY_SUM_MG] / n_cylinders
+        steps, _, _ = md.advance_chunk(x, modes, z, u, tables, n_steps, step_s, compensate, buffer, 0, 1,
+                                       events, False, work)
+        angles[0] = theta0
+        for k in range(steps):
+            angles[k + 1] = buffer[k, crank_angle_column]
+        sn.crank_sensor_chunk(angles[: steps + 1], first_step, step_s, compensate, crank_edge_angle_deg,
+                              crank_edge_level, cam_edge_angle_deg, cam_edge_level, meter_params, meter_f,
+                              meter_i, scratch_index, scratch_alpha)
+        if sum_quantity:
+            loop_f[L_QUANTITY_STEPS] += q_mean * steps
+            loop_i[L_STEPS] += steps
+        loop_i[L_LAST_CHUNK_STEPS] = steps
+        # the sub-chunk turns less than 720 deg, so one pass over its span finds its crank events in order
+        count = sn.angle_events_in_step(theta0, angles[steps], event_angles_deg, 720.0, compensate,
+                                        scratch_index, scratch_alpha)
+        for e in range(count):
+            crank_event(scratch_index[e], u, pld_sensors, pld_state_f, quantity_axis_mg, speed_axis_rpm,
+                        soi_map_deg, pressure_map_bar, calibration, pld_quantity_mg, pld_soi_deg,
+                        pld_pressure_bar, pld_pulse_width_ms, injector_enabled, valve, delivered_mg,
+                        current_seen, commanded, loop_f)
+
+
+# ECU columns of a recorded row after the plant's, in closed_loop.ECU_SIGNALS order, then one pulse
+# width per cylinder
+RPM_PER_RAD_S = 30.0 / math.pi
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def ecu_row(row: np.ndarray, plant_columns: int, quantity_column: int, brake_column: int, pedal: float,
+            brake: float, turbo_speed_rpm: float, speed_limit_kmh: float, meter_f: np.ndarray,
+            pld_state_f: np.ndarray, pld_state_i: np.ndarray, pld_pulse_width_ms: np.ndarray,
+            injector_enabled: np.ndarray, fmr_out: np.ndarray) -> None:
+    """The ECU's columns of one recorded row (and the ECU's quantity and the brake pedal in the plant's
+    columns); `speed_limit_kmh` is the FMR's own limit, shown until its first task."""
+    valid = fmr_out[ecu.O_VALID] != 0.0
+    width_sum = 0.0
+    active = 0
+    base = plant_columns + 11
+    for c in range(pld_pulse_width_ms.shape[0]):
+        width = pld_pulse_width_ms[c] * injector_enabled[c]
+        row[base + c] = width
+        if width > 0.0:
+            width_sum += width
+            active += 1
+    row[quantity_column] = pld_state_f[ecu.P_QUANTITY_MG]
+    row[brake_column] = brake
+    row[plant_columns] = meter_f[sn.F_TOOTH_SPEED_RPM]
+    row[plant_columns + 1] = pedal
+    row[plant_columns + 2] = width_sum / active if active > 0 else 0.0
+    row[plant_columns + 3] = active
+    row[plant_columns + 4] = pld_state_i[ecu.P_SMOKE_LIMITED]
+    row[plant_columns + 5] = fmr_out[ecu.O_SPEED_LIMIT_KMH] if valid else speed_limit_kmh
+    row[plant_columns + 6] = fmr_out[ecu.O_CRUISE_SET_KMH] if valid else 0.0
+    row[plant_columns + 7] = fmr_out[ecu.O_TORQUE_DEMAND_NM] if valid else 0.0
+    row[plant_columns + 8] = fmr_out[ecu.O_ENGINE_BRAKE] if valid else 0.0
+    row[plant_columns + 9] = fmr_out[ecu.O_RETARDER] if valid else 0.0
+    row[plant_columns + 10] = turbo_speed_rpm
+
+
+# the closed loop's constants for `run_periods`, in `period_constants` order
+(C_CHARGE_AIR_DEGC, C_FUEL_DEGC, C_COOLANT_DEGC, C_LOW_LOAD_QUANTITY_MG, C_LOW_LOAD_SPEED_RPM,
+ C_LOW_LOAD_SETTLE_S, C_TASK_S, C_SPEED_LIMIT_KMH) = range(8)
+# what stopped `run_periods` (bits of its second result)
+R_DTC_CHANGED, R_TASK_ERROR, R_NOT_FINITE = 1, 2, 4
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def low_load_task(x: np.ndarray, pld_state_f: np.ndarray, constants: np.ndarray, loop_i: np.ndarray) -> bool:
+    """Count the ECU tasks in a row at low load (small quantity, low speed); True once they have lasted
+    long enough for the boost to decay (the charge-air pressure's ambient cross-check applies)."""
+    speed_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+    if pld_state_f[ecu.P_QUANTITY_MG] < constants[C_LOW_LOAD_QUANTITY_MG] and \
+            speed_rpm < constants[C_LOW_LOAD_SPEED_RPM]:
+        loop_i[L_LOW_LOAD_TASKS] += 1
+    else:
+        loop_i[L_LOW_LOAD_TASKS] = 0
+    return loop_i[L_LOW_LOAD_TASKS] * constants[C_TASK_S] >= constants[C_LOW_LOAD_SETTLE_S]
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def run_periods(
+    n_periods: int, record_last: bool, data: np.ndarray, first_row: int, task_steps: int, pedal: float,
+    brake: float, retarder: float, cruise_buttons: int, engine_brake_stage: int, constants: np.ndarray,
+    row_columns: np.ndarray, x: np.ndarray, modes: np.ndarray, u: np.ndarray, buffer: np.ndarray,
+    physical: np.ndarray, meter_f: np.ndarray, pld_state_f: np.ndarray, pld_state_i: np.ndarray,
+    pld_pulse_width_ms: np.ndarray, injector_enabled: np.ndarray, fmr_out: np.ndarray, error: np.ndarray,
+    loop_i: np.ndarray, plant_args: tuple, ecu_args: tuple,
+) -> tuple[int, int]:
+    """ECU periods with the driver's controls held and the physical turbo: per period the plant to the
+    period's end (`plant_until`), the ECU task (`ecu_kernels.ecu_task`) on the analog inputs, its
+    requests to the plant and the recorded row data[first_row + k] (all but the last unless
+    `record_last`: the driver acts before that one is recorded). A pressed cruise button is taken by
+    the first task. Stops after a period whose task changed a DTC confirmation or recorded a non-finite
+    value, or inside a task that stopped; returns (periods run, R_* bits of what stopped it).
+    row_columns = (plant columns, quantity column, brake column, index in x of the turbo shaft speed or
+    -1 when the plant has none)."""
+    for k in range(n_periods):
+        end = (modes[md.M_STEP] // task_steps + 1) * task_steps
+        plant_until(end, task_steps, False, *plant_args)
+        physical[0] = x[md.X_CHARGE_AIR_PRESSURE_PA] / 1e5
+        physical[1] = constants[C_CHARGE_AIR_DEGC]
+        physical[2] = constants[C_FUEL_DEGC]
+        physical[3] = constants[C_COOLANT_DEGC]
+        physical[4] = pedal
+        physical[5] = pedal
+        physical[6] = max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0)
+        low_load = low_load_task(x, pld_state_f, constants, loop_i)
+        changed = ecu_kernels.ecu_task(end, brake, cruise_buttons, engine_brake_stage,
+                                       meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, *ecu_args)
+        stopped = R_DTC_CHANGED if changed else 0
+        if error[0] != ecu_kernels.E_NONE:
+            return k, stopped | R_TASK_ERROR
+        u[md.U_ENGINE_BRAKE] = min(max(fmr_out[ecu.O_ENGINE_BRAKE], 0.0), 1.0)
+        u[md.U_RETARDER] = min(max(max(fmr_out[ecu.O_RETARDER], retarder), 0.0), 1.0)
+        cruise_buttons = 0
+        if k < n_periods - 1 or record_last:
+            row = data[first_row + k]
+            plant_columns = row_columns[0]
+            last = loop_i[L_LAST_CHUNK_STEPS] - 1
+            for column in range(plant_columns):
+                row[column] = buffer[last, column]
+            turbo = row_columns[3]
+            turbo_rpm = x[turbo] * RPM_PER_RAD_S if turbo >= 0 else 0.0
+            ecu_row(row, plant_columns, row_columns[1], row_columns[2], pedal, brake, turbo_rpm,
+                    constants[C_SPEED_LIMIT_KMH], meter_f, pld_state_f, pld_state_i, pld_pulse_width_ms,
+                    injector_enabled, fmr_out)
+            for value in row:
+                if not math.isfinite(value):
+                    stopped |= R_NOT_FINITE
+                    break
+        if stopped:
+            return k + 1, stopped
+    return n_periods, 0

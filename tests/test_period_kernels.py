@@ -1,0 +1,85 @@
+"""The closed loop's compiled plant period: its kernels against their Python twins."""
+
+import numpy as np
+
+from server.sim import model as md
+from server.sim import period_kernels as pk
+from server.sim import sensors as sn
+from server.sim.can_bus import TruckCan
+from server.sim.ecu import Fmr, Pld, fmr_params_for_engine, pld_params_for_engine
+from server.sim.runner import CRANK_EVENT_CAPACITY, Plant
+from server.sim.trucks import load_truck
+
+STEP_S = 500e-6
+
+
+def period_setup():
+    """A plant at idle with the PLD's quantity and a fresh meter, and the arguments of `plant_until`."""
+    truck = load_truck("v8_420kw_40t")
+    plant = Plant(truck, step_s=STEP_S)
+    plant.reset()
+    pld = Pld(pld_params_for_engine(truck.engine), TruckCan(), STEP_S)
+    pld.state_f[1] = 30.0  # P_QUANTITY_MG
+    pld.sensor_values[:] = (600.0, 1.0, 47.0, 40.0, 85.0)
+    p = pld.params
+    meter_f, meter_i = sn.new_meter_state()
+    cylinders = truck.engine.cylinders
+    arrays = dict(delivered=np.zeros(cylinders), current=np.zeros(cylinders, dtype=np.int64),
+                  commanded=np.zeros(cylinders, dtype=np.int64), loop_f=np.zeros(pk.LOOP_FLOATS),
+                  loop_i=np.zeros(pk.LOOP_INTS, dtype=np.int64), meter_f=meter_f, meter_i=meter_i)
+    arrays["loop_f"][pk.L_QUANTITY_SUM_MG] = 30.0 * cylinders
+    buffer = np.zeros((21, len(plant.signal_names)))
+    args = (
+        plant.x, plant.modes, plant.z, plant.u, plant.tables, STEP_S, True, buffer, np.zeros(21),
+        np.zeros((CRANK_EVENT_CAPACITY, 3)), md.work_array(cylinders),
+        plant.signal_names.index("crank_angle_deg"), *sn.table_edges(*sn.tooth_wheel_table()),
+        *sn.table_edges(*sn.cam_table()), sn.ToothSpeedMeterParams().compile(), meter_f, meter_i,
+        np.zeros(sn.MAX_EDGES_PER_STEP, dtype=np.int64), np.zeros(sn.MAX_EDGES_PER_STEP),
+        p.crank_event_angles_deg(), pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm,
+        p.soi_map_deg, p.pressure_map_bar, pld.calibration, pld.quantity_mg, pld.soi_deg, pld.pressure_bar,
+        pld.pulse_width_ms, np.array([1, 1, 0, 1, 1, 1, 1, 1]), np.array([0.25, 0.25, 830.0]),
+        arrays["delivered"], arrays["current"], arrays["commanded"], arrays["loop_f"], arrays["loop_i"],
+    )
+    return plant, pld, arrays, args
+
+
+def test_plant_until_equals_its_python_twin_and_fires_every_cylinder_but_the_switched_off_one():
+    results = []
+    for kernel in (pk.plant_until, pk.plant_until.py_func):
+        plant, pld, arrays, args = period_setup()
+        for period in range(1, 41):
+            kernel(20 * period, 20, True, *args)
+        results.append([plant.x.tolist(), plant.modes.tolist(), plant.u.tolist(), pld.pulse_width_ms.tolist(),
+                        *(a.tolist() for a in arrays.values())])
+    assert results[0] == results[1]
+    u = np.array(results[0][2])
+    assert u[md.U_QUANTITY_BASE + 2] == 0.0 and np.all(np.delete(u[md.U_QUANTITY_BASE:][:8], 2) > 0.0)
+    assert results[0][-3][pk.L_STEPS] == 800  # 40 periods of 20 steps summed for a sampled turbo
+    assert results[0][-2][sn.F_SEGMENT_SPEED_RPM] > 0.0  # the meter has seen the wheel turn
+
+
+def test_small_period_kernels_equal_their_python_twins():
+    x = np.zeros(md.X_SIZE)
+    for speed in (0.0, 30.0, 62.8, 200.0):
+        x[md.X_ENGINE_SPEED_RAD_S] = speed
+        x[md.X_CRANK_ANGLE_RAD] = 1.3
+        angles = np.array([30.0, 120.0, 390.0, 700.0])
+        assert pk.steps_to_next_crank_event(x, STEP_S, angles, 20) == \
+            pk.steps_to_next_crank_event.py_func(x, STEP_S, angles, 20)
+    constants = np.array([47.0, 40.0, 85.0, 40.0, 1000.0, 0.05, 0.01, 85.0])
+    for kernel in (pk.low_load_task, pk.low_load_task.py_func):
+        loop_i = np.zeros(pk.LOOP_INTS, dtype=np.int64)
+        x[md.X_ENGINE_SPEED_RAD_S] = 62.8
+        flags = [kernel(x, np.array([0.0, 30.0 if k < 8 else 80.0]), constants, loop_i) for k in range(10)]
+        assert flags == [False] * 4 + [True] * 4 + [False] * 2
+    truck = load_truck("v8_420kw_40t")
+    fmr = Fmr(fmr_params_for_engine(truck.engine), TruckCan(), STEP_S)
+    fmr.out[:] = np.arange(fmr.out.size)
+    rows = []
+    for kernel in (pk.ecu_row, pk.ecu_row.py_func):
+        row = np.zeros(30)
+        kernel(row, 5, 1, 2, 0.4, 0.1, 12000.0, 85.0, np.arange(4.0), np.array([0.0, 55.0]),
+               np.array([1, 1]), np.array([1.5, 0.0, 1.2]), np.array([1, 1, 0]), fmr.out)
+        rows.append(row.tolist())
+    assert rows[0] == rows[1]
+    assert rows[0][5:8] == [2.0, 0.4, 1.5] and rows[0][8] == 1.0  # tooth speed, pedal, mean width, valves
