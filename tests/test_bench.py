@@ -14,11 +14,11 @@ from server.sim import bench
 
 @pytest.fixture(scope="module")
 def short_bench():
-    """`hilbench bench --json` on 0.3 s of the scenario, sweep 500 and 1000 us: every configuration in its
-    own process (about 20 s with the kernels in numba's cache)."""
+    """`hilbench bench --json` on 0.3 s of the scenario, sweep 50, 500 and 1000 us: every configuration in
+    its own process (about 30 s with the kernels in numba's cache)."""
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        assert main(["bench", "--json", "--duration", "0.3", "--steps-us", "1000,500"]) == 0
+        assert main(["bench", "--json", "--duration", "0.3", "--steps-us", "1000,50,500"]) == 0
     return json.loads(stdout.getvalue())
 
 
@@ -44,15 +44,15 @@ def test_bench_json_has_the_issues_shape(short_bench):
         assert all({"rms", "max"} <= set(e) for e in row["errors"].values())
     good, bad = rows[2]["errors"], rows[1]["errors"]
     assert good["engine_speed_rpm"]["rms"] * 5.0 < bad["engine_speed_rpm"]["rms"]
-    assert [entry["step_us"] for entry in summary["step_sweep"]] == [500, 1000]
+    assert [entry["step_us"] for entry in summary["step_sweep"]] == [50, 500, 1000]
     for entry in summary["step_sweep"]:
         for method in ("compensated", "uncompensated"):
             assert entry[method]["wall_time_s"] > 0.0
             assert {"rms", "max"} <= set(entry[method]["engine_speed_rpm"])
     # the 500 us entry of the sweep is the measured 500 us rows
-    assert summary["step_sweep"][0]["compensated"]["engine_speed_rpm"] == good["engine_speed_rpm"]
+    assert summary["step_sweep"][1]["compensated"]["engine_speed_rpm"] == good["engine_speed_rpm"]
     # a coarser step is less accurate, with or without compensation
-    fine, coarse = summary["step_sweep"]
+    fine, coarse = summary["step_sweep"][1:]
     for method in ("compensated", "uncompensated"):
         assert coarse[method]["engine_speed_rpm"]["rms"] > fine[method]["engine_speed_rpm"]["rms"]
 

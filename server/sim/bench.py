@@ -25,6 +25,7 @@ import multiprocessing
 import os
 import resource
 import time
+from functools import partial
 from pathlib import Path
 
 from server.errors import UserInputError
@@ -112,10 +113,12 @@ def _measure_fixed(profile_name: str, step_s: float, compensate: bool, duration_
     """The timed run on the plain Plant (as `hilbench run` runs), then the same run on the logging plant
     for the errors (its logs cost 10 to 30 % of the wall time, so it is not the one timed)."""
     from server.sim import compare, drive_profiles
+    from server.sim.runner import Plant
 
     profile = drive_profiles.load_drive_profile(profile_name)
     run = drive_profiles.run_drive_profile(profile, step_s=step_s, compensate=compensate,
-                                           duration_s=duration_s).result
+                                           duration_s=duration_s,
+                                           plant_factory=partial(Plant, fine_step=True)).result
     logged = compare.run_fixed_step_loop(profile, step_s, compensate, duration_s)
     if logged.run.data.tobytes() != run.data.tobytes():
         raise RuntimeError("the logging plant's run differs from the plain run")
@@ -139,7 +142,7 @@ def run_bench(duration_s: float = DURATION_S, steps_us: tuple[int, ...] = SWEEP_
     steps_us = check_steps_us(list(steps_us))
     resolve_profile_path(profile_name)
     say = progress or (lambda _text: None)
-    step_s = STEP_US * 1e-6
+    step_s = STEP_US / 1e6  # division: 50 / 1e6 is 5e-05 exactly, 50 * 1e-6 falls just below it
     say("compiling the kernels (numba cache)")
     start = time.perf_counter()
     _in_child(_warm_up, profile_name, step_s)
@@ -168,7 +171,7 @@ def run_bench(duration_s: float = DURATION_S, steps_us: tuple[int, ...] = SWEEP_
                                 *[(s, c) for s in steps_us if s != STEP_US for c in (True, False)]]:
         name = "fixed_step_compensated" if compensate else "fixed_step_uncompensated"
         say(f"{name} at {step_us} us, {duration_s:g} s")
-        fixed[step_us, compensate] = _in_child(_measure_fixed, profile_name, step_us * 1e-6, compensate,
+        fixed[step_us, compensate] = _in_child(_measure_fixed, profile_name, step_us / 1e6, compensate,
                                                duration_s, reference)
     for compensate in (False, True):
         run = fixed[STEP_US, compensate]
