@@ -31,6 +31,7 @@ through unchanged.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, fields
 
@@ -181,17 +182,18 @@ class Driver:
         self.rolling_coefficient = rolling_resistance_coefficient(truck)
         self.drag_factor_kg_m = 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2
         curves = engine.curves
-        self._curve_speed = np.array(curves.speed_rpm)
-        self._full_nm = np.array(curves.full_load_torque_nm)
-        self._drag_nm = np.array(curves.drag_torque_nm)
+        # the tables as lists of floats for `_interp` (the driver reads them a dozen times per task)
+        self._curve_speed = _floats(curves.speed_rpm)
+        self._full_nm = _floats(curves.full_load_torque_nm)
+        self._drag_nm = _floats(curves.drag_torque_nm)
         limits = truck.acceleration_limits
-        self._limit_speed = np.array(limits.speed_kmh)
-        self._max_accel = np.array(limits.max_accel_m_s2)
-        self._max_decel = np.array(limits.max_decel_m_s2)
-        self.planned_decel_m_s2 = min(params.brake_decel_m_s2, float(np.min(np.abs(self._max_decel))))
+        self._limit_speed = _floats(limits.speed_kmh)
+        self._max_accel = _floats(limits.max_accel_m_s2)
+        self._max_decel = _floats(limits.max_decel_m_s2)
+        self.planned_decel_m_s2 = min(params.brake_decel_m_s2, min(abs(a) for a in self._max_decel))
         polygon = truck.gearbox.shift_polygon
         self._polygon = None if polygon is None else tuple(
-            np.array(a) for a in (polygon.torque_nm, polygon.downshift_speed_rpm, polygon.upshift_speed_rpm))
+            _floats(a) for a in (polygon.torque_nm, polygon.downshift_speed_rpm, polygon.upshift_speed_rpm))
         self.engine_brake_stages = fmr_params_for_engine(engine).engine_brake_stages
         self.state = DriverState(phase=MANUAL if cycle is None else STANDING)
 
@@ -228,10 +230,10 @@ class Driver:
 
     # --- the truck as the driver knows it ------------------------------------------------------------
     def full_load_nm(self, engine_speed_rpm: float) -> float:
-        return float(np.interp(engine_speed_rpm, self._curve_speed, self._full_nm))
+        return _interp(engine_speed_rpm, self._curve_speed, self._full_nm)
 
     def drag_nm(self, engine_speed_rpm: float) -> float:
-        return float(np.interp(engine_speed_rpm, self._curve_speed, self._drag_nm))
+        return _interp(engine_speed_rpm, self._curve_speed, self._drag_nm)
 
     def pedal_torque_nm(self, pedal: float, engine_speed_rpm: float) -> float:
         """Engine torque a pedal position asks for (the FMR's map: drag + pedal (full load - drag))."""
@@ -240,8 +242,8 @@ class Driver:
 
     def acceleration_limits(self, speed_kmh: float) -> tuple[float, float]:
         """(strongest deceleration < 0, highest acceleration > 0) at a speed, m/s^2."""
-        return (float(np.interp(speed_kmh, self._limit_speed, self._max_decel)),
-                float(np.interp(speed_kmh, self._limit_speed, self._max_accel)))
+        return (_interp(speed_kmh, self._limit_speed, self._max_decel),
+                _interp(speed_kmh, self._limit_speed, self._max_accel))
 
     def resistance_n(self, speed_kmh: float, gradient_pct: float) -> float:
         """Rolling, climbing and air resistance at a speed and gradient, N."""
@@ -258,8 +260,7 @@ class Driver:
         if self._polygon is None:
             return self.params.downshift_speed_rpm, self.params.upshift_speed_rpm
         torque, down, up = self._polygon
-        return (float(np.interp(engine_torque_nm, torque, down)),
-                float(np.interp(engine_torque_nm, torque, up)))
+        return _interp(engine_torque_nm, torque, down), _interp(engine_torque_nm, torque, up)
 
     def gear_choice(self, gear: int, engine_speed_rpm: float, engine_torque_nm: float) -> int:
         """The gear to shift to from `gear` (itself when no shift is due): up when the engine speed is
@@ -532,6 +533,23 @@ class Driver:
 
     def _finished(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
         return _evolve(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake)
+
+
+def _floats(values) -> list[float]:
+    return np.asarray(values, dtype=np.float64).tolist()
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """`np.interp(x, xp, fp)` for one value (held beyond the ends), with numpy's arithmetic, so the same
+    number; a few times faster for the driver's short tables."""
+    last = len(xp) - 1
+    if x < xp[0]:
+        return fp[0]
+    if x >= xp[last]:
+        return fp[last]
+    j = bisect.bisect_right(xp, x) - 1
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
 
 
 def _evolve(state: DriverState, **changes) -> DriverState:
