@@ -14,12 +14,11 @@ Every ECU task: the analog sensors are sampled through the fault relays, diagnos
 limp-home), FMR and PLD run on what arrived over the CAN bus and send their due frames; FMR's
 engine-brake and retarder requests and the driver's brake, clutch and gear go to the plant.
 
-The turbocharger is integrated here at the ECU task rate, not inside the plant kernel: per 10 ms one
-classical RK4 step of `turbo.turbo_derivatives` with the interval's step-weighted mean injection
-quantity per cylinder and mean engine speed (the fastest turbo dynamics, the manifold filling, has a
-time constant near 50 ms, so 10 ms RK4 is accurate to well under 1 %); the LOLIMOT surrogate runs at
-its own sample time on the mean input over that period. The pressure is the plant's
-`charge_air_pressure_bar` input, held until the next task.
+The physical turbocharger is part of the plant (its states are integrated with the crankshaft in
+every base step, `Plant.set_turbo_model(physical=True)`); the ECU samples its charge-air pressure at
+each task. The LOLIMOT surrogate is a sampled-data model: it runs at its own sample time (a whole
+number of ECU tasks) on the task-mean input over that period, and its pressure is the plant's
+`charge_air_pressure_bar` input, held until its next sample.
 """
 
 from __future__ import annotations
@@ -80,12 +79,6 @@ ECU_SIGNALS = (
 )
 
 
-def turbo_params_for(truck: Truck) -> tb.TurboParams:
-    """The mean-value turbo sized to the truck's engine (displacement, cylinders); the rest as the V8's."""
-    engine = truck.engine
-    return tb.TurboParams(displacement_m3=engine.displacement_l * 1e-3, cylinders=float(engine.cylinders))
-
-
 @dataclass(frozen=True)
 class ClosedLoopResult(RecordedRun):
     """A finished run: time first, one named column per signal, the faults and DTCs with their times."""
@@ -115,7 +108,7 @@ class ClosedLoopSnapshot:
     relays: tuple
     diagnostics: tuple
     analog: tuple[np.ndarray, ...]
-    turbo: tuple[np.ndarray, np.ndarray, np.ndarray]
+    narx: np.ndarray
     valves: tuple[np.ndarray, np.ndarray, np.ndarray]
     controls: DriverControls
     scalars: tuple
@@ -124,13 +117,11 @@ class ClosedLoopSnapshot:
 
 @dataclass
 class _Accumulators:
-    """Sums over the running ECU and turbo intervals."""
+    """Sums over the running ECU interval and LOLIMOT sample period."""
 
     quantity_steps: float = 0.0
-    speed_steps: float = 0.0
     steps: int = 0
     turbo_input: float = 0.0
-    turbo_speed: float = 0.0
     turbo_tasks: int = 0
 
 
@@ -188,11 +179,7 @@ class ClosedLoop:
         self.current_seen = np.zeros(self.cylinders, dtype=np.int64)
         self.commanded = np.zeros(self.cylinders, dtype=np.int64)
         self.lolimot = turbo
-        self.turbo_model = turbo_params_for(truck)
-        self.turbo_params = self.turbo_model.compile()
-        self.turbo_state = np.zeros(tb.STATE_SIZE)
-        self.turbo_work = tb.new_work()
-        self.turbo_out = np.zeros(tb.OUTPUT_SIZE)
+        self.plant.set_turbo_model(physical=turbo is None)
         self.narx_state = turbo.new_state() if turbo is not None else np.zeros(0)
         self.turbo_sample_tasks = 1
         if turbo is not None:
@@ -235,12 +222,16 @@ class ClosedLoop:
         speed_rpm = self.plant.x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
         self.controls = DriverControls(gear=gear)
         idle_q = self._steady_quantity_mg(speed_rpm)
-        self.turbo_state[:] = tb.steady_state(self.turbo_model, idle_q, max(speed_rpm, 300.0))
-        pressure_bar = self._turbo_pressure_bar(idle_q, speed_rpm, settle=True)
-        self.plant.set_input("charge_air_pressure_bar", pressure_bar)
-        self.plant.x[md.X_CHARGE_AIR_PRESSURE_PA] = pressure_bar * 1e5
         self.plant.u[md.U_QUANTITY_BASE : md.U_QUANTITY_BASE + self.cylinders] = idle_q
         self.plant.latch_quantities()
+        if self.lolimot is None:
+            self.plant.settle_turbo()
+        else:
+            first = idle_q if self.lolimot.input_name == "injection_quantity_mg" else float(
+                self.pld.pulse_width_ms.mean())
+            pressure = self.lolimot.settle(self.narx_state, first, speed_rpm, AMBIENT_PRESSURE_BAR)
+            self._set_lolimot_pressure(pressure)
+            self.plant.x[md.X_CHARGE_AIR_PRESSURE_PA] = self.plant.u[md.U_CHARGE_AIR_PRESSURE_BAR] * 1e5
         self._quantity_sum_mg = idle_q * self.cylinders
         self._low_load_tasks = 0
         self._last_speed_kmh = vehicle_speed_kmh
@@ -270,10 +261,10 @@ class ClosedLoop:
             diagnostics=self.diagnostics.snapshot(),
             analog=(self.analog.rng_state.copy(), self.analog.voltage_v.copy(), self.analog.code.copy(),
                     self.analog.value.copy()),
-            turbo=(self.turbo_state.copy(), self.narx_state.copy(), self.turbo_out.copy()),
+            narx=self.narx_state.copy(),
             valves=(self.delivered_mg.copy(), self.current_seen.copy(), self.commanded.copy()),
             controls=self.controls,
-            scalars=(a.quantity_steps, a.speed_steps, a.steps, a.turbo_input, a.turbo_speed, a.turbo_tasks,
+            scalars=(a.quantity_steps, a.steps, a.turbo_input, a.turbo_tasks,
                      self._last_speed_kmh, self._last_driver_time_s, self._quantity_sum_mg,
                      self._low_load_tasks),
             fault_events=tuple(self.fault_events),
@@ -296,16 +287,14 @@ class ClosedLoop:
             snap.analog, strict=True,
         ):
             target[...] = source
-        turbo = (self.turbo_state, self.narx_state, self.turbo_out)
-        for target, source in zip(turbo, snap.turbo, strict=True):
-            target[...] = source
+        self.narx_state[...] = snap.narx
         for target, source in zip((self.delivered_mg, self.current_seen, self.commanded), snap.valves,
                                   strict=True):
             target[...] = source
         self.controls = snap.controls
-        (q, s, n, ti, ts, tt, self._last_speed_kmh, self._last_driver_time_s,
+        (q, n, ti, tt, self._last_speed_kmh, self._last_driver_time_s,
          self._quantity_sum_mg, self._low_load_tasks) = snap.scalars
-        self._acc = _Accumulators(q, s, n, ti, ts, tt)
+        self._acc = _Accumulators(q, n, ti, tt)
         self.fault_events = list(snap.fault_events)
 
     # --- commands from outside -------------------------------------------------------------------------
@@ -324,34 +313,26 @@ class ClosedLoop:
     def time_s(self) -> float:
         return self.plant.time_s
 
-    def _turbo_pressure_bar(self, quantity_mg: float, speed_rpm: float, settle: bool = False) -> float:
-        """Advance the turbo by one ECU task (or settle it) and return the charge-air pressure."""
-        speed_rpm = max(speed_rpm, 0.0)
-        if self.lolimot is None:
-            if not settle:
-                tb.turbo_step_rk4(self.turbo_state, quantity_mg, speed_rpm, self.pld.params.task_s,
-                                  self.turbo_params, self.turbo_work)
-            tb.turbo_outputs(self.turbo_state, speed_rpm, self.turbo_params, self.turbo_out)
-            pressure = self.turbo_out[tb.OUT_CHARGE_AIR_PRESSURE_BAR]
-        else:
-            first = quantity_mg
-            if self.lolimot.input_name == "pulse_width_ms":
-                first = float(self.pld.pulse_width_ms.mean())
-            if settle:
-                pressure = self.lolimot.settle(self.narx_state, first, speed_rpm, AMBIENT_PRESSURE_BAR)
-            else:
-                a = self._acc
-                a.turbo_input += first
-                a.turbo_speed += speed_rpm
-                a.turbo_tasks += 1
-                pressure = self.plant.u[md.U_CHARGE_AIR_PRESSURE_BAR]
-                if a.turbo_tasks >= self.turbo_sample_tasks:
-                    pressure = tb.turbo_lolimot_step(self.lolimot.model_arr, self.narx_state,
-                                                     a.turbo_input / a.turbo_tasks, speed_rpm)
-                    a.turbo_input = a.turbo_speed = 0.0
-                    a.turbo_tasks = 0
-            self.turbo_out[tb.OUT_CHARGE_AIR_PRESSURE_BAR] = pressure
-        return min(max(float(pressure), CHARGE_AIR_LIMITS_BAR[0]), CHARGE_AIR_LIMITS_BAR[1])
+    def _set_lolimot_pressure(self, pressure_bar: float) -> None:
+        """The LOLIMOT output as the plant's pressure input, kept to the input's range (the identified
+        model is only valid inside its training data, which lies well within it)."""
+        lo, hi = CHARGE_AIR_LIMITS_BAR
+        self.plant.u[md.U_CHARGE_AIR_PRESSURE_BAR] = min(max(float(pressure_bar), lo), hi)
+
+    def _lolimot_task(self, mean_quantity_mg: float, speed_rpm: float) -> None:
+        """One ECU task of the LOLIMOT turbo: accumulate its input, and at its sample instants evaluate
+        it on the mean input over the sample period and hold the pressure until the next sample."""
+        first = mean_quantity_mg
+        if self.lolimot.input_name == "pulse_width_ms":
+            first = float(self.pld.pulse_width_ms.mean())
+        a = self._acc
+        a.turbo_input += first
+        a.turbo_tasks += 1
+        if a.turbo_tasks >= self.turbo_sample_tasks:
+            self._set_lolimot_pressure(tb.turbo_lolimot_step(self.lolimot.model_arr, self.narx_state,
+                                                             a.turbo_input / a.turbo_tasks, speed_rpm))
+            a.turbo_input = 0.0
+            a.turbo_tasks = 0
 
     def _steps_to_next_crank_event(self) -> int:
         """Steps until just after the next crank event at the present speed (at least one)."""
@@ -373,7 +354,6 @@ class ClosedLoop:
         x = plant.x
         first_step = plant.step_count + 1
         theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
-        speed0_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
         q_mean = self._quantity_sum_mg / self.cylinders
         steps = plant.advance_rows(n_steps, self._buffer)
         angles = self._angles[: steps + 1]
@@ -382,10 +362,10 @@ class ClosedLoop:
         sn.crank_sensor_chunk(angles, first_step, self.step_s, self.compensate, *self.crank_edges,
                               *self.cam_edges, self.meter_params, self.meter_f, self.meter_i,
                               self._scratch_i, self._scratch_a)
-        a = self._acc
-        a.quantity_steps += q_mean * steps
-        a.speed_steps += 0.5 * (speed0_rpm + x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S) * steps
-        a.steps += steps
+        if self.lolimot is not None:
+            a = self._acc
+            a.quantity_steps += q_mean * steps
+            a.steps += steps
         self._last_chunk_steps = steps
         # the chunk turns less than 720 deg, so one pass over its span finds its crank events in order
         count = sn.angle_events_in_step(theta0, angles[steps], self.event_angles_deg, 720.0, self.compensate,
@@ -437,13 +417,14 @@ class ClosedLoop:
         pld.mailbox.take(frames)
         x = plant.x
         speed_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
-        a = self._acc
-        mean_q = a.quantity_steps / a.steps if a.steps else 0.0
-        mean_rpm = a.speed_steps / a.steps if a.steps else speed_rpm
-        a.quantity_steps = a.speed_steps = 0.0
-        a.steps = 0
-        pressure_bar = self._turbo_pressure_bar(mean_q, mean_rpm)
-        plant.u[md.U_CHARGE_AIR_PRESSURE_BAR] = pressure_bar
+        if self.lolimot is None:
+            pressure_bar = x[md.X_CHARGE_AIR_PRESSURE_PA] / 1e5
+        else:
+            a = self._acc
+            self._lolimot_task(a.quantity_steps / a.steps if a.steps else 0.0, speed_rpm)
+            a.quantity_steps = 0.0
+            a.steps = 0
+            pressure_bar = plant.u[md.U_CHARGE_AIR_PRESSURE_BAR]
         physical = self.physical
         physical[:] = (pressure_bar, CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC,
                        COOLANT_TEMPERATURE_DEGC,
@@ -508,7 +489,7 @@ class ClosedLoop:
             out.torque_demand_nm if out is not None else 0.0,
             out.engine_brake_request if out is not None else 0.0,
             out.retarder_request if out is not None else 0.0,
-            self.turbo_out[tb.OUT_TURBO_SPEED_RPM] if self.lolimot is None else 0.0,
+            self.plant.x[md.X_TURBO_SHAFT_SPEED_RAD_S] * RPM_PER_RAD_S if self.lolimot is None else 0.0,
         )
         row[base + len(ECU_SIGNALS):] = widths
 

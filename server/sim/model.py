@@ -46,6 +46,7 @@ from numba import njit
 
 from server.sim import drivetrain as dt
 from server.sim import engine as en
+from server.sim import turbo as tb
 from server.sim import vehicle as vh
 from server.sim.events import crossed, crossing_alpha
 from server.sim.trucks import Truck
@@ -64,23 +65,26 @@ X_SHAFT_TWIST_RAD = 3  # wheel-side twist of the elastic shaft
 X_VEHICLE_SPEED_M_S = 4
 X_DISTANCE_M = 5
 X_ALTITUDE_M = 6
-# turbocharger block [X_TURBO_START, X_TURBO_END): for now the charge-air pressure follows its input
+# turbocharger block [X_TURBO_START, X_TURBO_END): the mean-value turbo's states in turbo.py's order;
+# integrated with the rest when modes[M_TURBO_MODEL] is TURBO_PHYSICAL, else the pressure is the input
 X_TURBO_START = 7
-X_CHARGE_AIR_PRESSURE_PA = 7
-X_TURBO_END = 8
+X_TURBO_SHAFT_SPEED_RAD_S = X_TURBO_START + tb.OMEGA
+X_CHARGE_AIR_PRESSURE_PA = X_TURBO_START + tb.P2
+X_TURBO_EXHAUST_FUEL_KG_S = X_TURBO_START + tb.EXHAUST_FUEL  # fuel flow whose energy reached the turbine
+X_TURBO_END = X_TURBO_START + tb.STATE_SIZE
 # energy accumulators, J (integrated with the states, for the energy balance)
-X_ENGINE_WORK_J = 8  # crankshaft work (indicated minus friction)
-X_ENGINE_BRAKE_WORK_J = 9
-X_CLUTCH_LOSS_J = 10
-X_DRIVELINE_LOSS_J = 11  # gear and axle losses
-X_SHAFT_DAMPING_J = 12
-X_RETARDER_WORK_J = 13  # retarder braking and drag
-X_SERVICE_BRAKE_WORK_J = 14
-X_ROLLING_WORK_J = 15
-X_AERO_WORK_J = 16
-X_EVENT_LOSS_J = 17  # energy changed by instantaneous transitions (synchronizer, lock merge, stop)
-X_FUEL_G = 18
-X_SIZE = 19
+X_ENGINE_WORK_J = 10  # crankshaft work (indicated minus friction)
+X_ENGINE_BRAKE_WORK_J = 11
+X_CLUTCH_LOSS_J = 12
+X_DRIVELINE_LOSS_J = 13  # gear and axle losses
+X_SHAFT_DAMPING_J = 14
+X_RETARDER_WORK_J = 15  # retarder braking and drag
+X_SERVICE_BRAKE_WORK_J = 16
+X_ROLLING_WORK_J = 17
+X_AERO_WORK_J = 18
+X_EVENT_LOSS_J = 19  # energy changed by instantaneous transitions (synchronizer, lock merge, stop)
+X_FUEL_G = 20
+X_SIZE = 21
 
 # --- discrete modes (int64) --------------------------------------------------------------------
 M_STEP = 0  # step counter n; t = n * step_s
@@ -91,8 +95,11 @@ M_CLUTCH = 4  # 0 locked, +1 slipping with the engine faster, -1 slower
 M_MOTION = 5  # +1 forward, 0 at rest, -1 backward
 M_CRANK_EVENTS = 6  # firing-TDC events so far
 M_HELD_GEAR = 7  # gear + 1 of the held terms stored in z at the last step start; 0: none to extrapolate from
-M_FIRED_BASE = 8  # + cylinder index: quantity latched in this cycle
-M_FIXED_SIZE = 8
+M_TURBO_MODEL = 8  # TURBO_INPUT: charge-air pressure from u; TURBO_PHYSICAL: the mean-value turbo in x
+M_FIRED_BASE = 9  # + cylinder index: quantity latched in this cycle
+M_FIXED_SIZE = 9
+TURBO_INPUT = 0
+TURBO_PHYSICAL = 1
 
 # --- discrete floats z -------------------------------------------------------------------------
 Z_SHIFT_END_ALPHA = 0  # place of the shift end inside its step, (0, 1]
@@ -110,7 +117,7 @@ U_CLUTCH = 0  # 0 open .. 1 engaged
 U_BRAKE = 1  # service brake 0..1
 U_RETARDER = 2  # retarder 0..1
 U_ENGINE_BRAKE = 3  # engine brake 0..1
-U_CHARGE_AIR_PRESSURE_BAR = 4  # absolute
+U_CHARGE_AIR_PRESSURE_BAR = 4  # absolute; imposed only with modes[M_TURBO_MODEL] == TURBO_INPUT
 U_GEAR = 5  # requested gear 0..N (a change starts a shift)
 U_ENGINE_SPEED_HOLD_RPM = 6  # > 0: engine held at this speed, as on a dynamometer; 0: free
 U_QUANTITY_BASE = 7  # + cylinder index: injection quantity, mg per stroke
@@ -138,6 +145,9 @@ H_GEAR_LOSS_NM = 5
 H_AXLE_LOSS_NM = 6
 H_RETARDER_NM = 7
 H_SIZE = 8
+
+# the turbocharger's parameters (turbo.TurboParams.compile()) follow the engine's in PlantTables.ep
+EP_TURBO_BASE = en.EP_SIZE
 
 WORK_ROWS = 10
 
@@ -180,7 +190,7 @@ def compile_truck(truck: Truck, road: list[tuple[float, float]] | None = None) -
     retarder = truck.retarder
     offsets = en.cylinder_offsets_rad(engine)
     return PlantTables(
-        ep=en.engine_params(engine),
+        ep=np.concatenate([en.engine_params(engine), tb.turbo_params_for(engine).compile()]),
         dp=dt.drivetrain_params(truck),
         vp=vh.vehicle_params(truck),
         cylinder_offset_rad=offsets,
@@ -337,8 +347,16 @@ def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     dx[X_VEHICLE_SPEED_M_S] = dv
     dx[X_DISTANCE_M] = v
     dx[X_ALTITUDE_M] = v * held[H_SIN_SLOPE]
-    for i in range(X_TURBO_START, X_TURBO_END):
-        dx[i] = 0.0
+    if modes[M_TURBO_MODEL] == TURBO_PHYSICAL:
+        n_cyl = u.shape[0] - U_FIXED_SIZE
+        quantity = 0.0
+        for i in range(n_cyl):
+            quantity += u[U_QUANTITY_BASE + i]
+        tb.turbo_derivatives(x[X_TURBO_START:X_TURBO_END], quantity / n_cyl, we * RPM_PER_RAD_S,
+                             ep[EP_TURBO_BASE:], dx[X_TURBO_START:X_TURBO_END])
+    else:
+        for i in range(X_TURBO_START, X_TURBO_END):
+            dx[i] = 0.0
     dx[X_ENGINE_WORK_J] = engine_torque_nm * we
     dx[X_ENGINE_BRAKE_WORK_J] = engine_brake * we
     dx[X_CLUTCH_LOSS_J] = clutch_power
@@ -640,10 +658,12 @@ def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
 
 @njit(cache=True, nogil=True, _nrt=False)
 def apply_held_inputs(x, modes, u):
-    """What every step start imposes on the state from the inputs: the charge-air pressure input and, on
-    the dynamometer (engine_speed_hold_rpm > 0), the held engine speed. The reference calls it after
-    every input change and transition (between those the inputs cannot change)."""
-    x[X_CHARGE_AIR_PRESSURE_PA] = u[U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
+    """What every step start imposes on the state from the inputs: the charge-air pressure input (when
+    the turbo is input-driven) and, on the dynamometer (engine_speed_hold_rpm > 0), the held engine
+    speed. The reference calls it after every input change and transition (between those the inputs
+    cannot change)."""
+    if modes[M_TURBO_MODEL] == TURBO_INPUT:
+        x[X_CHARGE_AIR_PRESSURE_PA] = u[U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
     hold_rpm = u[U_ENGINE_SPEED_HOLD_RPM]
     if hold_rpm > 0.0:
         x[X_ENGINE_SPEED_RAD_S] = hold_rpm / RPM_PER_RAD_S

@@ -1,6 +1,8 @@
 """Open-loop driver profiles (YAML in driver_profiles/): truck, road, initial state, input schedule.
 
     truck: v8_420kw_40t          # optional: preset name or .vecto path (relative to the profile)
+    turbo: input                 # optional: input (charge_air_pressure_bar is scheduled, default) or
+                                 # physical (the mean-value turbocharger in the plant gives it)
     duration_s: 60
     road: [[0, 0.0], [500, 2.0]] # optional: [distance_m, gradient_pct] points, linear between
     initial: {vehicle_speed_kmh: 30, gear: 6}   # optional; also engine_speed_rpm
@@ -24,7 +26,8 @@ from server.errors import UserInputError
 from server.paths import PROFILES_DIR
 from server.sim.runner import SCALAR_INPUTS, Plant, ScheduleEntry
 
-TOP_KEYS = {"name", "description", "truck", "duration_s", "road", "initial", "schedule"}
+TOP_KEYS = {"name", "description", "truck", "turbo", "duration_s", "road", "initial", "schedule"}
+TURBO_MODELS = ("input", "physical")
 INITIAL_KEYS = {"vehicle_speed_kmh", "gear", "engine_speed_rpm"}
 ENTRY_INPUTS = {*SCALAR_INPUTS, "gear", "injection_quantity_mg"}
 DURATION_MAX_S = 36000.0
@@ -40,6 +43,7 @@ class OpenLoopProfile:
     road: tuple[tuple[float, float], ...]
     initial: dict
     schedule: tuple[ScheduleEntry, ...]
+    turbo: str = "input"
 
 
 def resolve_profile_path(name_or_path: str) -> Path:
@@ -88,13 +92,23 @@ def load_profile(name_or_path: str) -> OpenLoopProfile:
             raise UserInputError(f"{path}: truck: expected a preset name or a .vecto path, got {truck!r}")
         if truck.lower().endswith(".vecto") and not Path(truck).is_absolute():
             truck = str((path.parent / truck).resolve())
+    turbo = doc.get("turbo", "input")
+    if turbo not in TURBO_MODELS:
+        raise UserInputError(f"{path}: turbo: expected one of {', '.join(TURBO_MODELS)}, got {turbo!r}")
+    schedule = _schedule(path, doc.get("schedule"), duration)
+    if turbo == "physical":
+        for i, entry in enumerate(schedule):
+            if "charge_air_pressure_bar" in entry.inputs:
+                raise UserInputError(f"{path}: schedule[{i}].charge_air_pressure_bar: the physical turbo "
+                                     "gives the charge-air pressure (remove it, or set turbo: input)")
     return OpenLoopProfile(
         path=path,
         truck=truck,
         duration_s=duration,
         road=_road(path, doc.get("road")),
         initial=_initial(path, doc.get("initial")),
-        schedule=_schedule(path, doc.get("schedule"), duration),
+        schedule=schedule,
+        turbo=turbo,
     )
 
 
@@ -162,12 +176,14 @@ def _schedule(path: Path, schedule: object, duration_s: float) -> tuple[Schedule
 
 
 def apply_initial(profile: OpenLoopProfile, plant: Plant) -> None:
-    """Reset the plant to the profile's initial state with its first inputs (those at time 0)."""
+    """Reset the plant to the profile's initial state with its first inputs (those at time 0) and the
+    profile's turbo model (a physical turbo settled at those inputs)."""
     first = {}
     for entry in profile.schedule:
         if entry.time_s == 0.0:
             first.update(entry.inputs)
     initial = profile.initial
+    plant.set_turbo_model(physical=profile.turbo == "physical")
     try:
         plant.reset(
             engine_speed_rpm=initial.get("engine_speed_rpm"),

@@ -17,6 +17,7 @@ from server.errors import UserInputError
 from server.sim import drivetrain as dt
 from server.sim import engine as en
 from server.sim import model as md
+from server.sim import turbo as tb
 from server.sim import vehicle as vh
 from server.sim.trucks import AMBIENT_PRESSURE_BAR, Truck
 
@@ -75,6 +76,8 @@ class Plant:
         self.compensate = bool(compensate)
         self.tables = md.compile_truck(truck, road)
         self.cylinders = truck.engine.cylinders
+        self.turbo_params = tb.turbo_params_for(truck.engine)
+        self.turbo_model = md.TURBO_INPUT
         n_x, n_m, n_z, n_u = md.state_sizes(self.cylinders)
         self.x = np.zeros(n_x)
         self.modes = np.zeros(n_m, dtype=np.int64)
@@ -127,10 +130,33 @@ class Plant:
                 )
             self.u[md.U_QUANTITY_BASE + c - 1] = 0.0
 
+    def set_turbo_model(self, physical: bool) -> None:
+        """Physical: the mean-value turbocharger is integrated with the plant and gives the charge-air
+        pressure (settled now at the present quantity and speed); otherwise the pressure is the input
+        `charge_air_pressure_bar` (an open-loop profile, or a sampled model such as LOLIMOT)."""
+        self.turbo_model = md.TURBO_PHYSICAL if physical else md.TURBO_INPUT
+        self.modes[md.M_TURBO_MODEL] = self.turbo_model
+        if physical:
+            self.settle_turbo()
+        else:
+            self.x[md.X_TURBO_START:md.X_TURBO_END] = 0.0
+            self.x[md.X_CHARGE_AIR_PRESSURE_PA] = self.u[md.U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
+
+    def settle_turbo(self) -> None:
+        """The physical turbo's states at their equilibrium for the present mean quantity input and
+        engine speed (a quiet start); the engine speed counts from 300 rpm, the turbo model's floor."""
+        quantity = float(np.mean(self.u[md.U_QUANTITY_BASE:md.U_QUANTITY_BASE + self.cylinders]))
+        lo, hi = tb.QUANTITY_RANGE_MG
+        speed_rpm = self.x[md.X_ENGINE_SPEED_RAD_S] * md.RPM_PER_RAD_S
+        speed_rpm = min(max(speed_rpm, tb.SPEED_RANGE_RPM[0]), tb.SPEED_RANGE_RPM[1])
+        self.x[md.X_TURBO_START:md.X_TURBO_END] = tb.steady_state(
+            self.turbo_params, min(max(quantity, lo), hi), speed_rpm)
+
     # --- state -----------------------------------------------------------------------------------
     def reset(self, *, engine_speed_rpm: float | None = None, vehicle_speed_kmh: float = 0.0, gear: int = 0,
               inputs: dict | None = None) -> None:
-        """Time 0, crank angle 0. The inputs given are set first. With a gear engaged and the truck
+        """Time 0, crank angle 0 (the turbo model kept; a physical turbo settled). The inputs given are
+        set first. With a gear engaged and the truck
         moving the gearbox input turns with the wheels; the engine speed defaults to that speed (clutch
         locked) or, in neutral or at rest, to idle."""
         self.x[:] = 0.0
@@ -161,7 +187,11 @@ class Plant:
         self.x[md.X_ENGINE_SPEED_RAD_S] = engine
         self.x[md.X_GEARBOX_INPUT_SPEED_RAD_S] = gearbox
         self.x[md.X_VEHICLE_SPEED_M_S] = speed_m_s
-        self.x[md.X_CHARGE_AIR_PRESSURE_PA] = self.u[md.U_CHARGE_AIR_PRESSURE_BAR] * 1e5
+        self.modes[md.M_TURBO_MODEL] = self.turbo_model
+        if self.turbo_model == md.TURBO_PHYSICAL:
+            self.settle_turbo()
+        else:
+            self.x[md.X_CHARGE_AIR_PRESSURE_PA] = self.u[md.U_CHARGE_AIR_PRESSURE_BAR] * en.PA_PER_BAR
         self.modes[md.M_GEAR] = gear
         self.modes[md.M_SHIFT_TARGET] = -1
         self.modes[md.M_MOTION] = 1 if speed_m_s > 0.0 else 0

@@ -37,6 +37,7 @@ from scipy.optimize import root
 
 from server.errors import UserInputError
 from server.sim.lolimot import LolimotModel, narx_state_size, narx_steady_output, narx_step
+from server.sim.trucks import Engine
 
 # State layout.
 OMEGA = 0  # turbo shaft speed [rad/s]
@@ -96,6 +97,11 @@ class TurboParams:
         return values
 
 
+def turbo_params_for(engine: Engine) -> TurboParams:
+    """The mean-value turbo sized to an engine (displacement, cylinders); the rest as the V8's."""
+    return TurboParams(displacement_m3=engine.displacement_l * 1e-3, cylinders=float(engine.cylinders))
+
+
 _FIELD_INDEX = {f.name: i for i, f in enumerate(fields(TurboParams))}
 I_P1 = _FIELD_INDEX["ambient_pressure_pa"]
 I_T1 = _FIELD_INDEX["ambient_temperature_k"]
@@ -128,7 +134,7 @@ I_N_MIN = _FIELD_INDEX["min_engine_speed_rpm"]
 PARAM_SIZE = len(_FIELD_INDEX)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def compressor_flow_and_power(omega_rad_s: float, p2_pa: float, params: np.ndarray) -> tuple[float, float]:
     """Compressor mass flow [kg/s] and shaft power [W] at a shaft speed and outlet pressure."""
     p1 = params[I_P1]
@@ -146,20 +152,20 @@ def compressor_flow_and_power(omega_rad_s: float, p2_pa: float, params: np.ndarr
     return flow, flow * ideal_work / params[I_ETA_C]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def engine_air_flow(p2_pa: float, engine_speed_rpm: float, params: np.ndarray) -> float:
     """Air mass flow into the cylinders [kg/s], speed-density."""
     rho2 = p2_pa / (GAS_CONSTANT_J_KG_K * params[I_T2])
     return params[I_ETA_V] * rho2 * params[I_VD] * max(engine_speed_rpm, 0.0) / 120.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def fuel_flow(injection_quantity_mg: float, engine_speed_rpm: float, params: np.ndarray) -> float:
     """Fuel mass flow [kg/s] of all cylinders: quantity per cylinder and cycle times cycles per second."""
     return max(injection_quantity_mg, 0.0) * 1e-6 * params[I_CYL] * max(engine_speed_rpm, 0.0) / 120.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def turbine_power(air_flow_kg_s: float, exhaust_fuel_kg_s: float, params: np.ndarray) -> float:
     """Turbine shaft power [W] from the exhaust flow and energy, less what the waste gate bypasses."""
     exhaust_flow = air_flow_kg_s + max(exhaust_fuel_kg_s, 0.0)
@@ -179,7 +185,7 @@ def turbine_power(air_flow_kg_s: float, exhaust_fuel_kg_s: float, params: np.nda
     return turbine_flow * cpe * t3 * params[I_ETA_T] * expansion
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def turbo_derivatives(
     state: np.ndarray, injection_quantity_mg: float, engine_speed_rpm: float, params: np.ndarray,
     out: np.ndarray,
