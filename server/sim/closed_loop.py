@@ -19,6 +19,14 @@ every base step, `Plant.set_turbo_model(physical=True)`); the ECU samples its ch
 each task. The LOLIMOT surrogate is a sampled-data model: it runs at its own sample time (a whole
 number of ECU tasks) on the task-mean input over that period, and its pressure is the plant's
 `charge_air_pressure_bar` input, held until its next sample.
+
+Two paths compute the same run bit for bit (tested): on the in-process bus and the bench's own `Plant`
+each ECU period is two compiled calls, `period_kernels.plant_until` (plant sub-chunks, crank wheel, cam
+and crank events) and `ecu_kernels.ecu_task` (the whole ECU task), and `run` goes further: with the
+physical turbo, the periods from one driver task to the next (or to a fault switching) are one call of
+`period_kernels.run_periods`, rows included. On a python-can bus the ECU task runs unit by unit through
+the classes, and with a plant that integrates differently (`plant_factory`) the sub-chunks run one by
+one through its `advance_rows`.
 """
 
 from __future__ import annotations
@@ -31,7 +39,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from server.errors import UserInputError
+from server.sim import ecu_kernels as ek
 from server.sim import model as md
+from server.sim import period_kernels as pk
 from server.sim import sensors as sn
 from server.sim import turbo as tb
 from server.sim.can_bus import InProcessBus, TruckCan, open_bus
@@ -39,8 +49,10 @@ from server.sim.controls import DriverControls, Observation
 from server.sim.cycles import SpeedCycle
 from server.sim.driver import Driver, DriverParams
 from server.sim.ecu import (
-    P_QUANTITY_MG,
-    P_SMOKE_LIMITED,
+    O_CRUISE_SET_KMH,
+    O_ENGINE_BRAKE,
+    O_RETARDER,
+    O_VALID,
     Fmr,
     FmrInputs,
     Pld,
@@ -59,7 +71,7 @@ from server.sim.faults import (
     dtc_number,
     switch_fault,
 )
-from server.sim.runner import DEFAULT_STEP_S, Plant, RecordedRun
+from server.sim.runner import CRANK_EVENT_CAPACITY, DEFAULT_STEP_S, Plant, RecordedRun
 from server.sim.trucks import AMBIENT_PRESSURE_BAR, Truck
 
 RPM_PER_RAD_S = 30.0 / math.pi
@@ -117,10 +129,8 @@ class ClosedLoopSnapshot:
 
 @dataclass
 class _Accumulators:
-    """Sums over the running ECU interval and LOLIMOT sample period."""
+    """Sums over the running LOLIMOT sample period."""
 
-    quantity_steps: float = 0.0
-    steps: int = 0
     turbo_input: float = 0.0
     turbo_tasks: int = 0
 
@@ -175,6 +185,8 @@ class ClosedLoop:
         self.cross_checks = EcuCrossChecks(self.analog.names)
         self.schedule = FaultSchedule(faults, self.relays, self.step_s)
         self.valve = sn.InjectionValveParams()
+        self._valve = np.array([self.valve.flow_area_mm2, self.valve.opening_delay_ms,
+                                self.valve.fuel_density_kg_m3])
         self.delivered_mg = np.zeros(self.cylinders)
         self.current_seen = np.zeros(self.cylinders, dtype=np.int64)
         self.commanded = np.zeros(self.cylinders, dtype=np.int64)
@@ -204,15 +216,48 @@ class ClosedLoop:
         self._angles = np.zeros(self.task_steps + 1)
         self.fault_events: list[FaultEvent] = []
         self._acc = _Accumulators()
-        self._last_chunk_steps = 1
-        self._quantity_sum_mg = 0.0
-        self._low_load_tasks = 0
+        self.loop_f = np.zeros(pk.LOOP_FLOATS)
+        self.loop_i = np.zeros(pk.LOOP_INTS, dtype=np.int64)
+        self.loop_i[pk.L_LAST_CHUNK_STEPS] = 1
+        self._task_error = np.zeros(ek.ERROR_SIZE, dtype=np.int64)
+        self._constants = np.array([  # in period_kernels.C_* order
+            CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC, COOLANT_TEMPERATURE_DEGC,
+            LOW_LOAD_QUANTITY_MG, LOW_LOAD_SPEED_RPM, LOW_LOAD_SETTLE_S, self.pld.params.task_s,
+            self.fmr.params.speed_limit_kmh])
+        # the compiled paths: the bench's own plant kernel, the in-process bus
+        self._compiled_plant = type(self.plant).advance_rows is Plant.advance_rows
+        self._events = np.zeros((CRANK_EVENT_CAPACITY, 3))  # the plant kernel's scratch for the compiled path
+        self._work = md.work_array(self.cylinders)
+        self._compiled_ecu = isinstance(self.bus, InProcessBus)
         self._crank_angle_column = self._column["crank_angle_deg"]
         self._quantity_column = self._column["injection_quantity_mg"]
         self._brake_column = self._column["brake"]
+        self._row_columns = np.array([len(self.plant_names), self._quantity_column, self._brake_column,
+                                      md.X_TURBO_SHAFT_SPEED_RAD_S if turbo is None else -1], dtype=np.int64)
         self._last_speed_kmh = 0.0
         self._last_driver_time_s = 0.0
+        self._bind_kernel_arguments()
         self.reset()
+
+    def _bind_kernel_arguments(self) -> None:
+        """The argument tuples of the two compiled calls per period (views of the state arrays, so they
+        are built once, and again after a restore)."""
+        pld, p = self.pld, self.pld.params
+        plant = self.plant
+        self._plant_args = (
+            plant.x, plant.modes, plant.z, plant.u, plant.tables, self.step_s, self.compensate, self._buffer,
+            self._angles, self._events, self._work, self._crank_angle_column, *self.crank_edges,
+            *self.cam_edges,
+            self.meter_params, self.meter_f, self.meter_i, self._scratch_i, self._scratch_a,
+            self.event_angles_deg, pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm,
+            p.soi_map_deg, p.pressure_map_bar, pld.calibration, pld.quantity_mg, pld.soi_deg,
+            pld.pressure_bar, pld.pulse_width_ms, self.relays.injector_enabled, self._valve,
+            self.delivered_mg, self.current_seen, self.commanded, self.loop_f, self.loop_i,
+        ) if self._compiled_plant else ()
+        self._ecu_args = ek.ecu_task_arguments(
+            self.bus, self.fmr, pld, self.analog, self.relays, self.diagnostics, self.cross_checks,
+            AMBIENT_PRESSURE_BAR, self.commanded, self.current_seen, self.physical, self._task_error,
+        ) if self._compiled_ecu else ()
 
     # --- state -------------------------------------------------------------------------------------
     def reset(self, *, engine_speed_rpm: float | None = None, vehicle_speed_kmh: float = 0.0,
@@ -232,8 +277,8 @@ class ClosedLoop:
             pressure = self.lolimot.settle(self.narx_state, first, speed_rpm, AMBIENT_PRESSURE_BAR)
             self._set_lolimot_pressure(pressure)
             self.plant.x[md.X_CHARGE_AIR_PRESSURE_PA] = self.plant.u[md.U_CHARGE_AIR_PRESSURE_BAR] * 1e5
-        self._quantity_sum_mg = idle_q * self.cylinders
-        self._low_load_tasks = 0
+        self.loop_f[pk.L_QUANTITY_SUM_MG] = idle_q * self.cylinders
+        self.loop_i[pk.L_LOW_LOAD_TASKS] = 0
         self._last_speed_kmh = vehicle_speed_kmh
         self._last_driver_time_s = 0.0
 
@@ -264,9 +309,8 @@ class ClosedLoop:
             narx=self.narx_state.copy(),
             valves=(self.delivered_mg.copy(), self.current_seen.copy(), self.commanded.copy()),
             controls=self.controls,
-            scalars=(a.quantity_steps, a.steps, a.turbo_input, a.turbo_tasks,
-                     self._last_speed_kmh, self._last_driver_time_s, self._quantity_sum_mg,
-                     self._low_load_tasks),
+            scalars=(self.loop_f.copy(), self.loop_i.copy(), a.turbo_input, a.turbo_tasks,
+                     self._last_speed_kmh, self._last_driver_time_s),
             fault_events=tuple(self.fault_events),
         )
 
@@ -292,10 +336,11 @@ class ClosedLoop:
                                   strict=True):
             target[...] = source
         self.controls = snap.controls
-        (q, n, ti, tt, self._last_speed_kmh, self._last_driver_time_s,
-         self._quantity_sum_mg, self._low_load_tasks) = snap.scalars
-        self._acc = _Accumulators(q, n, ti, tt)
+        loop_f, loop_i, ti, tt, self._last_speed_kmh, self._last_driver_time_s = snap.scalars
+        self.loop_f[:], self.loop_i[:] = loop_f, loop_i
+        self._acc = _Accumulators(ti, tt)
         self.fault_events = list(snap.fault_events)
+        self._bind_kernel_arguments()
 
     # --- commands from outside -------------------------------------------------------------------------
     def switch_fault(self, target: str, kind: str, value: float = 0.0, active: bool = True) -> FaultEvent:
@@ -334,27 +379,13 @@ class ClosedLoop:
             a.turbo_input = 0.0
             a.turbo_tasks = 0
 
-    def _steps_to_next_crank_event(self) -> int:
-        """Steps until just after the next crank event at the present speed (at least one)."""
-        x = self.plant.x
-        deg_per_step = math.degrees(abs(x[md.X_ENGINE_SPEED_RAD_S])) * self.step_s
-        if deg_per_step <= 1e-9:
-            return self.task_steps
-        theta = math.degrees(x[md.X_CRANK_ANGLE_RAD])
-        ahead = 720.0
-        for angle in self._event_angles:
-            gap = (angle - theta) % 720.0
-            if 1e-9 < gap < ahead:
-                ahead = gap
-        return int(ahead / deg_per_step) + 1
-
     def _plant_chunk(self, n_steps: int) -> None:
         """Advance the plant, feed the speed meter from the per-step angles, run the crank events found."""
         plant = self.plant
         x = plant.x
         first_step = plant.step_count + 1
         theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
-        q_mean = self._quantity_sum_mg / self.cylinders
+        q_mean = self.loop_f[pk.L_QUANTITY_SUM_MG] / self.cylinders
         steps = plant.advance_rows(n_steps, self._buffer)
         angles = self._angles[: steps + 1]
         angles[0] = theta0
@@ -363,10 +394,9 @@ class ClosedLoop:
                               *self.cam_edges, self.meter_params, self.meter_f, self.meter_i,
                               self._scratch_i, self._scratch_a)
         if self.lolimot is not None:
-            a = self._acc
-            a.quantity_steps += q_mean * steps
-            a.steps += steps
-        self._last_chunk_steps = steps
+            self.loop_f[pk.L_QUANTITY_STEPS] += q_mean * steps
+            self.loop_i[pk.L_STEPS] += steps
+        self.loop_i[pk.L_LAST_CHUNK_STEPS] = steps
         # the chunk turns less than 720 deg, so one pass over its span finds its crank events in order
         count = sn.angle_events_in_step(theta0, angles[steps], self.event_angles_deg, 720.0, self.compensate,
                                         self._scratch_i, self._scratch_a)
@@ -375,18 +405,11 @@ class ClosedLoop:
 
     def _crank_event(self, cylinder: int) -> None:
         """PLD start and pulse width for this cylinder, its valve, and the plant's quantity input."""
-        pld = self.pld
-        pld.crank_event(cylinder)
-        c = slice(cylinder, cylinder + 1)
-        sn.injection_valves(pld.pulse_width_ms[c], pld.pressure_bar[c], self.relays.injector_enabled[c],
-                            self.valve.flow_area_mm2, self.valve.opening_delay_ms,
-                            self.valve.fuel_density_kg_m3,
-                            self.delivered_mg[c], self.current_seen[c])
-        self.commanded[cylinder] = 1 if pld.pulse_width_ms[cylinder] > 0.0 else 0
-        u = self.plant.u
-        q = min(float(self.delivered_mg[cylinder]), 500.0)
-        self._quantity_sum_mg += q - u[md.U_QUANTITY_BASE + cylinder]
-        u[md.U_QUANTITY_BASE + cylinder] = q
+        pld, p = self.pld, self.pld.params
+        pk.crank_event(cylinder, self.plant.u, pld.sensor_values, pld.state_f, p.quantity_axis_mg,
+                       p.speed_axis_rpm, p.soi_map_deg, p.pressure_map_bar, pld.calibration, pld.quantity_mg,
+                       pld.soi_deg, pld.pressure_bar, pld.pulse_width_ms, self.relays.injector_enabled,
+                       self._valve, self.delivered_mg, self.current_seen, self.commanded, self.loop_f)
 
     def _observation(self) -> Observation:
         x, modes = self.plant.x, self.plant.modes
@@ -395,7 +418,7 @@ class ClosedLoop:
         dt_s = t - self._last_driver_time_s
         accel = (speed_kmh - self._last_speed_kmh) / 3.6 / dt_s if dt_s > 0 else 0.0
         self._last_speed_kmh, self._last_driver_time_s = speed_kmh, t
-        outputs = self.fmr.outputs
+        out = self.fmr.out
         return Observation(
             time_s=t,
             distance_m=float(x[md.X_DISTANCE_M]),
@@ -406,60 +429,79 @@ class ClosedLoop:
             shifting=bool(modes[md.M_SHIFT_TARGET] >= 0),
             clutch_locked=bool(modes[md.M_CLUTCH] == 0),
             road_gradient_pct=float(self._buffer[0, self._column["road_gradient_pct"]]),
-            cruise_set_kmh=float(outputs.cruise_set_kmh) if outputs is not None else 0.0,
+            cruise_set_kmh=float(out[O_CRUISE_SET_KMH]) if out[O_VALID] else 0.0,
         )
 
     def _ecu_task(self, step: int) -> None:
         """One 10 ms ECU period: sensors, relays, diagnosis, FMR and PLD over CAN; requests to the plant."""
         plant, fmr, pld = self.plant, self.fmr, self.pld
-        frames = self.bus.receive(step)
-        fmr.mailbox.take(frames)
-        pld.mailbox.take(frames)
         x = plant.x
         speed_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
         if self.lolimot is None:
             pressure_bar = x[md.X_CHARGE_AIR_PRESSURE_PA] / 1e5
         else:
-            a = self._acc
-            self._lolimot_task(a.quantity_steps / a.steps if a.steps else 0.0, speed_rpm)
-            a.quantity_steps = 0.0
-            a.steps = 0
+            loop_f, loop_i = self.loop_f, self.loop_i
+            steps = loop_i[pk.L_STEPS]
+            self._lolimot_task(loop_f[pk.L_QUANTITY_STEPS] / steps if steps else 0.0, speed_rpm)
+            loop_f[pk.L_QUANTITY_STEPS] = 0.0
+            loop_i[pk.L_STEPS] = 0
             pressure_bar = plant.u[md.U_CHARGE_AIR_PRESSURE_BAR]
         physical = self.physical
         physical[:] = (pressure_bar, CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC,
                        COOLANT_TEMPERATURE_DEGC,
                        self.controls.pedal, self.controls.pedal, max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0))
-        values = self.analog.read(physical, self.relays.kind, self.relays.value, self.relays.stuck_v)
-        if pld.state_f[P_QUANTITY_MG] < LOW_LOAD_QUANTITY_MG and speed_rpm < LOW_LOAD_SPEED_RPM:
-            self._low_load_tasks += 1
-        else:
-            self._low_load_tasks = 0
-        low_load = self._low_load_tasks * pld.params.task_s >= LOW_LOAD_SETTLE_S
-        reference = self.cross_checks.references(values, AMBIENT_PRESSURE_BAR, low_load)
-        used = self.diagnostics.update(step, self.step_s, self.analog.voltage_v, self.analog.code, values,
-                                       reference, self.commanded, self.current_seen)
-        limp_home = self.diagnostics.limp_home
-        state = fmr.mailbox.values.get("PLD_EngineState", {})
+        low_load = pk.low_load_task(x, pld.state_f, self._constants, self.loop_i)
         c = self.controls
-        fmr.task(FmrInputs(
+        if self._compiled_ecu:
+            changed = ek.ecu_task(step, c.brake, c.cruise_buttons, c.engine_brake_stage,
+                                  self.meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, *self._ecu_args)
+            if changed:
+                self.diagnostics.record_changes(step * self.step_s)
+            if self._task_error[0] != ek.E_NONE:
+                self._raise_task_error()
+        else:
+            self._ecu_units(step, low_load)
+        out = fmr.out
+        plant.u[md.U_ENGINE_BRAKE] = min(max(out[O_ENGINE_BRAKE], 0.0), 1.0)
+        plant.u[md.U_RETARDER] = min(max(max(out[O_RETARDER], c.retarder), 0.0), 1.0)
+        if c.cruise_buttons:  # a button press is taken by one FMR task
+            self.controls = replace(c, cruise_buttons=0)
+
+    def _fmr_inputs(self, used: np.ndarray, limp_home: bool) -> FmrInputs:
+        state = self.fmr.mailbox.values.get("PLD_EngineState", {})
+        c = self.controls
+        return FmrInputs(
             pedal=float(used[4]), brake=c.brake, vehicle_speed_kmh=float(used[6]),
             engine_speed_rpm=state.get("engine_speed_rpm", 0.0),
             engine_torque_nm=state.get("engine_torque_nm", 0.0),
             cruise_buttons=c.cruise_buttons, engine_brake_stage=c.engine_brake_stage, limp_home=limp_home,
-        ))
+        )
+
+    def _raise_task_error(self) -> None:
+        """The compiled task stopped: raise what the units one by one raise."""
+        inputs = self._fmr_inputs(self.diagnostics.used, self.diagnostics.limp_home)
+        ek.raise_task_error(self._task_error, self.codec, self._ecu_args[-2], inputs, self.fmr.params)
+
+    def _ecu_units(self, step: int, low_load: bool) -> None:
+        """The ECU task unit by unit (a python-can bus): what `ecu_kernels.ecu_task` does in one call."""
+        fmr, pld = self.fmr, self.pld
+        frames = self.bus.receive(step)
+        fmr.mailbox.take(frames)
+        pld.mailbox.take(frames)
+        values = self.analog.read(self.physical, self.relays.kind, self.relays.value, self.relays.stuck_v)
+        reference = self.cross_checks.references(values, AMBIENT_PRESSURE_BAR, low_load)
+        used = self.diagnostics.update(step, self.step_s, self.analog.voltage_v, self.analog.code, values,
+                                       reference, self.commanded, self.current_seen)
+        limp_home = self.diagnostics.limp_home
+        fmr.task(self._fmr_inputs(used, limp_home))
         fmr.set_diagnostics(0, 0, limp_home)
         fmr.transmit(step, self.bus)
-        measured_rpm = self.meter_f[sn.F_SEGMENT_SPEED_RPM]
-        pld.task(step, PldSensors(measured_rpm, used[0], used[1], used[2], used[3]), limp_home)
+        pld.task(step, PldSensors(self.meter_f[sn.F_SEGMENT_SPEED_RPM], used[0], used[1], used[2], used[3]),
+                 limp_home)
         active = self.diagnostics.active
         pld.set_diagnostics(len(active), dtc_number(active[-1].code) if active else 0, limp_home,
                             self.diagnostics.injector_fault_mask)
         pld.transmit(step, self.bus)
-        out = fmr.outputs
-        plant.u[md.U_ENGINE_BRAKE] = min(max(out.engine_brake_request, 0.0), 1.0)
-        plant.u[md.U_RETARDER] = min(max(max(out.retarder_request, c.retarder), 0.0), 1.0)
-        if c.cruise_buttons:  # a button press is taken by one FMR task
-            self.controls = replace(c, cruise_buttons=0)
 
     def _driver_task(self) -> None:
         controls = self.driver.update(self._observation())
@@ -472,46 +514,84 @@ class ClosedLoop:
 
     def _ecu_row(self, row: np.ndarray) -> None:
         """The ECU's columns of one recorded row."""
-        pld, out = self.pld, self.fmr.outputs
-        widths = (pld.pulse_width_ms * self.relays.injector_enabled).tolist()
-        active = [w for w in widths if w > 0.0]
-        base = len(self.plant_names)
-        row[self._quantity_column] = pld.state_f[P_QUANTITY_MG]
-        row[self._brake_column] = self.controls.brake
-        row[base: base + len(ECU_SIGNALS)] = (
-            self.meter_f[sn.F_TOOTH_SPEED_RPM],
-            self.controls.pedal,
-            sum(active) / len(active) if active else 0.0,
-            len(active),
-            pld.state_i[P_SMOKE_LIMITED],
-            out.speed_limit_kmh if out is not None else self.fmr.params.speed_limit_kmh,
-            out.cruise_set_kmh if out is not None else 0.0,
-            out.torque_demand_nm if out is not None else 0.0,
-            out.engine_brake_request if out is not None else 0.0,
-            out.retarder_request if out is not None else 0.0,
-            self.plant.x[md.X_TURBO_SHAFT_SPEED_RAD_S] * RPM_PER_RAD_S if self.lolimot is None else 0.0,
-        )
-        row[base + len(ECU_SIGNALS):] = widths
+        pld, x = self.pld, self.plant.x
+        turbo_rpm = x[md.X_TURBO_SHAFT_SPEED_RAD_S] * RPM_PER_RAD_S if self.lolimot is None else 0.0
+        pk.ecu_row(row, len(self.plant_names), self._quantity_column, self._brake_column, self.controls.pedal,
+                   self.controls.brake, turbo_rpm, self.fmr.params.speed_limit_kmh, self.meter_f, pld.state_f,
+                   pld.state_i, pld.pulse_width_ms, self.relays.injector_enabled, self.fmr.out)
 
     def advance_task(self, row: np.ndarray | None = None) -> None:
         """One ECU period of plant steps (split at crank events and fault switchings), then the ECU task,
         the driver when due and, if `row` is given, the recorded row at the period's end."""
         plant = self.plant
         end = (plant.step_count // self.task_steps + 1) * self.task_steps
+        sum_quantity = self.lolimot is not None
         while plant.step_count < end:
             n = plant.step_count
             self.fault_events.extend(self.schedule.apply(n, self.relays))
             switch = self.schedule.next_step(n + 1)
             stop = end if switch is None else min(end, switch)
-            plant_steps = min(stop - n, self._steps_to_next_crank_event())
-            self._plant_chunk(plant_steps)
+            if self._compiled_plant:
+                pk.plant_until(stop, self.task_steps, sum_quantity, *self._plant_args)
+                continue
+            while plant.step_count < stop:
+                ahead = pk.steps_to_next_crank_event(plant.x, self.step_s, self.event_angles_deg,
+                                                     self.task_steps)
+                self._plant_chunk(min(stop - plant.step_count, ahead))
         step = plant.step_count
         self._ecu_task(step)
-        if step % self.driver_steps == 0 or self.driver_steps < self.task_steps:
+        if self._driver_due(step):
             self._driver_task()
         if row is not None:
-            row[: len(self.plant_names)] = self._buffer[self._last_chunk_steps - 1]
+            row[: len(self.plant_names)] = self._buffer[self.loop_i[pk.L_LAST_CHUNK_STEPS] - 1]
             self._ecu_row(row)
+
+    def _run_batch(self, data: np.ndarray, first_row: int, most: int) -> int:
+        """Up to `most` periods in one compiled call: to the next driver task (it runs after the call,
+        before the last period's row) or the period before a fault switching, whichever comes first;
+        returns the rows recorded (negated when the last became non-finite), 0 when the next period must
+        run on its own (a fault switches at its start or inside it)."""
+        plant = self.plant
+        n = plant.step_count
+        switch = self.schedule.next_step(n)
+        task = self.task_steps
+        first_end = (n // task + 1) * task
+        periods = 1
+        while periods < most and not self._driver_due(first_end + (periods - 1) * task):
+            periods += 1
+        if switch is not None:
+            if switch < first_end:
+                return 0
+            periods = min(periods, (switch - first_end) // task + 1)
+        driver_last = self._driver_due(first_end + (periods - 1) * task)
+        c = self.controls
+        pld = self.pld
+        done, stopped = pk.run_periods(
+            periods, not driver_last, data, first_row, task, c.pedal, c.brake, c.retarder, c.cruise_buttons,
+            c.engine_brake_stage, self._constants, self._row_columns, plant.x, plant.modes, plant.u,
+            self._buffer, self.physical, self.meter_f, pld.state_f, pld.state_i, pld.pulse_width_ms,
+            self.relays.injector_enabled, self.fmr.out, self._task_error, self.loop_i, self._plant_args,
+            self._ecu_args,
+        )
+        if c.cruise_buttons and done > 0:  # a button press is taken by one FMR task
+            self.controls = replace(c, cruise_buttons=0)
+        if stopped & pk.R_DTC_CHANGED:
+            self.diagnostics.record_changes(plant.step_count * self.step_s)
+        if stopped & pk.R_TASK_ERROR:
+            self._raise_task_error()
+        if stopped & pk.R_NOT_FINITE:
+            return -done
+        if done == periods and driver_last:
+            self._driver_task()
+            row = data[first_row + done - 1]
+            row[: len(self.plant_names)] = self._buffer[self.loop_i[pk.L_LAST_CHUNK_STEPS] - 1]
+            self._ecu_row(row)
+            if not np.isfinite(row).all():
+                return -done
+        return done
+
+    def _driver_due(self, step: int) -> bool:
+        return step % self.driver_steps == 0 or self.driver_steps < self.task_steps
 
     def run(self, duration_s: float, *, stop_when_cycle_ends: bool = False) -> ClosedLoopResult:
         """Run for duration_s (whole ECU periods) from the present state; one row per ECU period, the first
@@ -526,20 +606,31 @@ class ClosedLoop:
         self._ecu_row(data[0])
         start_step = self.plant.step_count
         compile_start = time.perf_counter()
+        batches = self._compiled_plant and self._compiled_ecu and self.lolimot is None
         if isinstance(self.bus, InProcessBus):  # compile (or load) every kernel outside the timed run
             snap = self.snapshot()
             self.advance_task()
+            if batches:
+                self._run_batch(np.zeros((2, len(self.names))), 0, 1)
             self.restore(snap)
         compile_s = time.perf_counter() - compile_start
         wall = time.perf_counter()
         rows = 1
         message = "ok"
-        for _ in range(tasks):
-            self.advance_task(data[rows])
-            rows += 1
-            if not np.all(np.isfinite(data[rows - 1])):
+        while rows <= tasks:
+            done = self._run_batch(data, rows, tasks + 1 - rows) if batches else 0
+            if done < 0:
+                rows -= done
                 message = "state became non-finite"
                 break
+            if done == 0:
+                self.advance_task(data[rows])
+                done = 1
+                if not np.isfinite(data[rows]).all():
+                    rows += 1
+                    message = "state became non-finite"
+                    break
+            rows += done
             if stop_when_cycle_ends and self.driver.phase_name == "finished":
                 break
         wall = time.perf_counter() - wall

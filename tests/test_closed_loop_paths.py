@@ -1,0 +1,51 @@
+"""The closed loop's compiled paths give the run of the unit-by-unit, chunk-by-chunk path bit for bit."""
+
+import numpy as np
+import pytest
+
+from server.sim import period_kernels as pk
+from server.sim.closed_loop import ClosedLoop
+from server.sim.cycles import cycle_from_table
+from server.sim.faults import ScheduledFault
+from server.sim.runner import Plant
+from server.sim.trucks import load_truck
+
+FAULTS = (ScheduledFault("cyl2", "injector_off", 0.7025, 1.4),
+          ScheduledFault("coolant_temperature_degc", "open_circuit", 0.3, 0.9))
+
+
+class ChunkByChunkPlant(Plant):
+    """The bench's plant driven through `advance_rows` one sub-chunk at a time (the path a plant that
+    integrates differently takes)."""
+
+    def advance_rows(self, n_steps: int, out: np.ndarray) -> int:
+        return super().advance_rows(n_steps, out)
+
+
+@pytest.fixture(scope="module")
+def truck():
+    return load_truck("v8_420kw_40t")
+
+
+@pytest.fixture(scope="module")
+def cycle():
+    return cycle_from_table([[0, 0], [1, 0], [12, 30], [60, 30]], "test cycle")
+
+
+def test_compiled_periods_equal_the_chunk_by_chunk_path_with_faults_and_a_driver(truck, cycle):
+    compiled = ClosedLoop(truck, cycle, faults=FAULTS, seed=3)
+    assert compiled._compiled_plant and compiled._compiled_ecu
+    by_chunk = ClosedLoop(truck, cycle, faults=FAULTS, seed=3, plant_factory=ChunkByChunkPlant)
+    assert not by_chunk._compiled_plant
+    fast, slow = compiled.run(4.0), by_chunk.run(4.0)
+    assert np.array_equal(fast.data, slow.data)
+    assert fast.fault_events == slow.fault_events and fast.dtcs == slow.dtcs
+    assert {d.code for d in fast.dtcs} >= {"P0202", "P0118"}  # the valve off, the open coolant sensor
+    assert fast.column("vehicle_speed_kmh")[-1] > 3.0  # the driver started off
+
+
+def test_run_periods_equals_its_python_twin(truck, cycle, monkeypatch):
+    reference = ClosedLoop(truck, cycle, faults=FAULTS).run(1.5)
+    monkeypatch.setattr(pk, "run_periods", pk.run_periods.py_func)
+    twin = ClosedLoop(truck, cycle, faults=FAULTS).run(1.5)
+    assert np.array_equal(reference.data, twin.data) and reference.dtcs == twin.dtcs
