@@ -132,3 +132,56 @@ def test_a_bad_fmr_input_and_a_frame_out_of_range_raise_what_the_units_raise(cod
     ecu.error[:] = (ek.E_FRAME_RANGE, codec.index["PLD_EngineState"], 1, 0)
     with pytest.raises(UserInputError, match="PLD_EngineState: signal engine_torque_nm must be within"):
         ek.raise_task_error(ecu.error, codec, values, FmrInputs(0.0, 0.0, 0.0, 600.0), ecu.fmr.params)
+
+
+def test_the_task_s_inner_kernels_equal_their_python_twins(codec):
+    from server.sim.can_bus import mailbox_take, queue_push
+    from server.sim.ecu import fmr_frame_values
+    from server.sim.faults import diagnose
+
+    ecu = Ecu(codec)
+    q = ecu.bus.queue
+    for k, name in enumerate(("PLD_EngineState", "FMR_EngineRequest", "PLD_EngineSensors")):
+        m = codec.index[name]
+        word = np.uint64(77 << (8 * k))
+        queue_push(q.queue_i, q.queue_w, q.queue_n, 0, 3 + k, int(codec.frame_ids[m]), 8, word)
+    mailboxes = []
+    for kernel in (mailbox_take, mailbox_take.py_func):
+        values, arrived = np.zeros_like(ecu.fmr.mailbox.value_array), np.full(codec.signal_count.size, -1)
+        kernel(q.queue_i, q.queue_w, 3, codec.frame_ids, codec.layout_i, codec.layout_f, codec.signal_count,
+               ecu.fmr.mailbox.accepted, values, arrived)
+        mailboxes.append((values.tolist(), arrived.tolist()))
+    assert mailboxes[0] == mailboxes[1] and sorted(mailboxes[0][1])[-2:] == [3, 5]  # the two PLD frames
+
+    d = ecu.diagnostics
+    n = len(ecu.analog.names)
+    summaries = []
+    for kernel in (diagnose, diagnose.py_func):
+        state = [a.copy() for a in (d.last_code, d.same_count, d.last_value, d.detected, d.counter,
+                                    d.confirmed, d.before, d.last_good, d.used, d.set_order, d.summary)]
+        last_code, same, last_value, detected, counter, confirmed, before, good, used, order, summary = state
+        for k in range(12):
+            volts = np.full(n, 2.0 if k < 6 else 0.0)  # every input shorted to ground from sample 6
+            kernel(volts, np.full(n, 1638 + k), volts, np.full(n, np.nan), d.limits, 0.01, last_code, same,
+                   last_value, detected, counter, confirmed, before, 5, np.ones(8, dtype=np.int64),
+                   np.ones(8, dtype=np.int64), good, d.substitutes, used, order, d.limp_home_rows,
+                   d.dtc_numbers, summary)
+        summaries.append([a.tolist() for a in state])
+    assert summaries[0] == summaries[1]
+    assert summaries[0][-1][:3] == [1, 0, n]  # limp-home, no valve fault, one range DTC per input
+
+    frames = []
+    for kernel in (fmr_frame_values, fmr_frame_values.py_func):
+        out = np.arange(12.0) * 3.0
+        rows = []
+        for which in range(3):
+            values = np.zeros(8)
+            kernel(which, out, np.array([0, 21]), np.array([3.0, 0x237, 1.0]), values)
+            rows.append(values.tolist())
+        frames.append(rows)
+    assert frames[0] == frames[1] and frames[0][0][5] == 5  # the request counter modulo 16
+    for args in ((0.5, 0.0, 50.0, 1200.0, 1, 0, 3.0), (1.2, 0.0, 50.0, 1200.0, 1, 0, 3.0),
+                 (0.5, 0.0, 50.0, 5000.0, 1, 0, 3.0), (0.5, 0.0, 50.0, 1200.0, 4, 0, 3.0)):
+        assert ek.fmr_inputs_in_range(*args) == ek.fmr_inputs_in_range.py_func(*args)
+    assert [ek.fmr_inputs_in_range(*a) for a in ((0.5, 0.0, 50.0, 1200.0, 1, 0, 3.0),
+                                               (0.5, 0.0, 50.0, 1200.0, 4, 0, 3.0))] == [True, False]

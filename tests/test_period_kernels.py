@@ -83,3 +83,19 @@ def test_small_period_kernels_equal_their_python_twins():
         rows.append(row.tolist())
     assert rows[0] == rows[1]
     assert rows[0][5:8] == [2.0, 0.4, 1.5] and rows[0][8] == 1.0  # tooth speed, pedal, mean width, valves
+
+
+def test_crank_event_equals_its_python_twin():
+    results = []
+    for kernel in (pk.crank_event, pk.crank_event.py_func):
+        plant, pld, arrays, args = period_setup()
+        p = pld.params
+        for cylinder in (0, 2, 5):
+            kernel(cylinder, plant.u, pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm,
+                   p.soi_map_deg, p.pressure_map_bar, pld.calibration, pld.quantity_mg, pld.soi_deg,
+                   pld.pressure_bar, pld.pulse_width_ms, args[-7], args[-6], arrays["delivered"],
+                   arrays["current"], arrays["commanded"], arrays["loop_f"])
+        state = [a.tolist() for a in arrays.values()]
+        results.append([plant.u.tolist(), pld.pulse_width_ms.tolist(), *state])
+    assert repr(results[0]) == repr(results[1])  # repr: the meter's NaN (no edge yet) equals itself
+    assert results[0][3][2] == 0 and results[0][3][0] == 1  # cylinder 3's valve is off: no current seen
