@@ -49,3 +49,30 @@ def test_run_periods_equals_its_python_twin(truck, cycle, monkeypatch):
     monkeypatch.setattr(pk, "run_periods", pk.run_periods.py_func)
     twin = ClosedLoop(truck, cycle, faults=FAULTS).run(1.5)
     assert np.array_equal(reference.data, twin.data) and reference.dtcs == twin.dtcs
+
+
+@pytest.fixture(scope="module")
+def lolimot_turbo(tmp_path_factory):
+    """A small identified LOLIMOT turbo (few local models: the test is about the paths, not accuracy)."""
+    from server.sim.turbo import TurboParams, load_lolimot_turbo
+    from server.sim.turbo_identify import identify_turbo, physical_training_data, physical_validation_data
+
+    params = TurboParams()
+    identified = identify_turbo(physical_training_data(params, 0.2), physical_validation_data(params, 0.2),
+                                max_models=6)
+    path = tmp_path_factory.mktemp("lolimot") / "turbo.npz"
+    identified.model.save(path)
+    return load_lolimot_turbo(path)
+
+
+def test_lolimot_turbo_runs_in_the_compiled_periods_as_chunk_by_chunk(truck, cycle, lolimot_turbo):
+    compiled = ClosedLoop(truck, cycle, turbo=lolimot_turbo, seed=3)
+    by_chunk = ClosedLoop(truck, cycle, turbo=lolimot_turbo, seed=3, plant_factory=ChunkByChunkPlant)
+    fast, slow = compiled.run(3.0), by_chunk.run(3.0)
+    assert np.array_equal(fast.data, slow.data)
+    pressure = fast.column("charge_air_pressure_bar")
+    changes = np.flatnonzero(np.diff(pressure)) + 1
+    # a sampled-data model: the pressure input changes only at its 0.2 s sample instants
+    assert changes.size >= 5
+    samples = np.diff(fast.column("time_s")[changes]) / 0.2
+    np.testing.assert_allclose(samples, np.round(samples), atol=1e-6)

@@ -127,14 +127,6 @@ class ClosedLoopSnapshot:
     fault_events: tuple[FaultEvent, ...]
 
 
-@dataclass
-class _Accumulators:
-    """Sums over the running LOLIMOT sample period."""
-
-    turbo_input: float = 0.0
-    turbo_tasks: int = 0
-
-
 class ClosedLoop:
     """One truck in the loop with its ECU and a driver (following `cycle`, or manual when it is None)."""
 
@@ -203,6 +195,12 @@ class ClosedLoop:
                     f"LOLIMOT turbo sample time {turbo.sample_s:g} s must be a whole number of ECU tasks "
                     f"of {self.pld.params.task_s:g} s"
                 )
+        lo, hi = CHARGE_AIR_LIMITS_BAR
+        # lolimot_task's arguments from model_arr on; an empty model: the physical turbo in the plant
+        self._lolimot_args = (
+            turbo.model_arr if turbo is not None else np.zeros(0), self.narx_state, self.turbo_sample_tasks,
+            turbo is not None and turbo.input_name == "pulse_width_ms", lo, hi,
+        )
         self.physical = np.zeros(len(self.analog.names))
         self.controls = DriverControls()
         self.plant_names = self.plant.signal_names
@@ -215,7 +213,6 @@ class ClosedLoop:
         self._buffer = np.zeros((self.task_steps + 1, len(self.plant_names)))
         self._angles = np.zeros(self.task_steps + 1)
         self.fault_events: list[FaultEvent] = []
-        self._acc = _Accumulators()
         self.loop_f = np.zeros(pk.LOOP_FLOATS)
         self.loop_i = np.zeros(pk.LOOP_INTS, dtype=np.int64)
         self.loop_i[pk.L_LAST_CHUNK_STEPS] = 1
@@ -294,7 +291,6 @@ class ClosedLoop:
         """The whole closed loop as one value (plant, ECU, bus queue, meter, driver, faults, RNG, turbo)."""
         if not isinstance(self.bus, InProcessBus):
             raise UserInputError("snapshot needs the in-process CAN bus (a real bus keeps its own frames)")
-        a = self._acc
         return ClosedLoopSnapshot(
             plant=self.plant.snapshot(),
             fmr=self.fmr.snapshot(),
@@ -309,8 +305,7 @@ class ClosedLoop:
             narx=self.narx_state.copy(),
             valves=(self.delivered_mg.copy(), self.current_seen.copy(), self.commanded.copy()),
             controls=self.controls,
-            scalars=(self.loop_f.copy(), self.loop_i.copy(), a.turbo_input, a.turbo_tasks,
-                     self._last_speed_kmh, self._last_driver_time_s),
+            scalars=(self.loop_f.copy(), self.loop_i.copy(), self._last_speed_kmh, self._last_driver_time_s),
             fault_events=tuple(self.fault_events),
         )
 
@@ -336,9 +331,8 @@ class ClosedLoop:
                                   strict=True):
             target[...] = source
         self.controls = snap.controls
-        loop_f, loop_i, ti, tt, self._last_speed_kmh, self._last_driver_time_s = snap.scalars
+        loop_f, loop_i, self._last_speed_kmh, self._last_driver_time_s = snap.scalars
         self.loop_f[:], self.loop_i[:] = loop_f, loop_i
-        self._acc = _Accumulators(ti, tt)
         self.fault_events = list(snap.fault_events)
         self._bind_kernel_arguments()
 
@@ -364,20 +358,10 @@ class ClosedLoop:
         lo, hi = CHARGE_AIR_LIMITS_BAR
         self.plant.u[md.U_CHARGE_AIR_PRESSURE_BAR] = min(max(float(pressure_bar), lo), hi)
 
-    def _lolimot_task(self, mean_quantity_mg: float, speed_rpm: float) -> None:
-        """One ECU task of the LOLIMOT turbo: accumulate its input, and at its sample instants evaluate
-        it on the mean input over the sample period and hold the pressure until the next sample."""
-        first = mean_quantity_mg
-        if self.lolimot.input_name == "pulse_width_ms":
-            first = float(self.pld.pulse_width_ms.mean())
-        a = self._acc
-        a.turbo_input += first
-        a.turbo_tasks += 1
-        if a.turbo_tasks >= self.turbo_sample_tasks:
-            self._set_lolimot_pressure(tb.turbo_lolimot_step(self.lolimot.model_arr, self.narx_state,
-                                                             a.turbo_input / a.turbo_tasks, speed_rpm))
-            a.turbo_input = 0.0
-            a.turbo_tasks = 0
+    def _lolimot_task(self, speed_rpm: float) -> None:
+        """One ECU task of the LOLIMOT turbo (`period_kernels.lolimot_task`, as in the compiled periods)."""
+        pk.lolimot_task(self.plant.u, speed_rpm, self.pld.pulse_width_ms, self.loop_f, self.loop_i,
+                        *self._lolimot_args)
 
     def _plant_chunk(self, n_steps: int) -> None:
         """Advance the plant, feed the speed meter from the per-step angles, run the crank events found."""
@@ -440,11 +424,7 @@ class ClosedLoop:
         if self.lolimot is None:
             pressure_bar = x[md.X_CHARGE_AIR_PRESSURE_PA] / 1e5
         else:
-            loop_f, loop_i = self.loop_f, self.loop_i
-            steps = loop_i[pk.L_STEPS]
-            self._lolimot_task(loop_f[pk.L_QUANTITY_STEPS] / steps if steps else 0.0, speed_rpm)
-            loop_f[pk.L_QUANTITY_STEPS] = 0.0
-            loop_i[pk.L_STEPS] = 0
+            self._lolimot_task(speed_rpm)
             pressure_bar = plant.u[md.U_CHARGE_AIR_PRESSURE_BAR]
         physical = self.physical
         physical[:] = (pressure_bar, CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC,
@@ -571,7 +551,7 @@ class ClosedLoop:
             c.engine_brake_stage, self._constants, self._row_columns, plant.x, plant.modes, plant.u,
             self._buffer, self.physical, self.meter_f, pld.state_f, pld.state_i, pld.pulse_width_ms,
             self.relays.injector_enabled, self.fmr.out, self._task_error, self.loop_i, self._plant_args,
-            self._ecu_args,
+            self._ecu_args, self._lolimot_args,
         )
         if c.cruise_buttons and done > 0:  # a button press is taken by one FMR task
             self.controls = replace(c, cruise_buttons=0)
@@ -606,7 +586,7 @@ class ClosedLoop:
         self._ecu_row(data[0])
         start_step = self.plant.step_count
         compile_start = time.perf_counter()
-        batches = self._compiled_plant and self._compiled_ecu and self.lolimot is None
+        batches = self._compiled_plant and self._compiled_ecu
         if isinstance(self.bus, InProcessBus):  # compile (or load) every kernel outside the timed run
             snap = self.snapshot()
             self.advance_task()

@@ -20,15 +20,44 @@ from numba import njit
 from server.sim import ecu, ecu_kernels
 from server.sim import model as md
 from server.sim import sensors as sn
+from server.sim import turbo as tb
 
 # _nrt=False: these kernels allocate nothing (every array comes in), so they run without numba's
 # reference counting on each array view, as the plant kernel does (about a fifth of the period's time).
 # the closed loop's running sums, in `loop_f` and `loop_i`
 L_QUANTITY_SUM_MG, L_QUANTITY_STEPS = 0, 1  # sum of the plant's quantity inputs; its step-weighted sum
-LOOP_FLOATS = 2
+L_TURBO_INPUT = 2  # a sampled turbo model's input summed over the ECU tasks of its running sample period
+LOOP_FLOATS = 3
 L_STEPS, L_LAST_CHUNK_STEPS, L_LOW_LOAD_TASKS = 0, 1, 2  # steps summed in L_QUANTITY_STEPS; steps of the
-LOOP_INTS = 3  # last sub-chunk; ECU tasks in a row at low load
+L_TURBO_TASKS = 3  # last sub-chunk; ECU tasks in a row at low load; ECU tasks summed in L_TURBO_INPUT
+LOOP_INTS = 4
 QUANTITY_MAX_MG = 500.0  # the plant's quantity input range
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def lolimot_task(u: np.ndarray, speed_rpm: float, pld_pulse_width_ms: np.ndarray, loop_f: np.ndarray,
+                 loop_i: np.ndarray, model_arr: np.ndarray, narx_state: np.ndarray, sample_tasks: int,
+                 pulse_width_input: bool, pressure_lo_bar: float, pressure_hi_bar: float) -> None:
+    """One ECU task of the LOLIMOT turbo, a sampled-data model: its input over this task (the
+    step-weighted mean quantity, or the mean pulse width) is summed, and at each sample instant (every
+    `sample_tasks` tasks) the model is evaluated on the sample period's mean input and the task-end
+    speed; its pressure, kept to the plant input's range, is the plant's charge-air pressure input until
+    the next sample."""
+    steps = loop_i[L_STEPS]
+    first = loop_f[L_QUANTITY_STEPS] / steps if steps else 0.0
+    loop_f[L_QUANTITY_STEPS] = 0.0
+    loop_i[L_STEPS] = 0
+    if pulse_width_input:
+        n = pld_pulse_width_ms.shape[0]
+        first = ecu.numpy_sum(pld_pulse_width_ms, n) / n
+    loop_f[L_TURBO_INPUT] += first
+    loop_i[L_TURBO_TASKS] += 1
+    if loop_i[L_TURBO_TASKS] >= sample_tasks:
+        pressure = tb.turbo_lolimot_step(model_arr, narx_state, loop_f[L_TURBO_INPUT] / loop_i[L_TURBO_TASKS],
+                                         speed_rpm)
+        u[md.U_CHARGE_AIR_PRESSURE_BAR] = min(max(pressure, pressure_lo_bar), pressure_hi_bar)
+        loop_f[L_TURBO_INPUT] = 0.0
+        loop_i[L_TURBO_TASKS] = 0
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -187,20 +216,27 @@ def run_periods(
     row_columns: np.ndarray, x: np.ndarray, modes: np.ndarray, u: np.ndarray, buffer: np.ndarray,
     physical: np.ndarray, meter_f: np.ndarray, pld_state_f: np.ndarray, pld_state_i: np.ndarray,
     pld_pulse_width_ms: np.ndarray, injector_enabled: np.ndarray, fmr_out: np.ndarray, error: np.ndarray,
-    loop_i: np.ndarray, plant_args: tuple, ecu_args: tuple,
+    loop_i: np.ndarray, plant_args: tuple, ecu_args: tuple, lolimot_args: tuple,
 ) -> tuple[int, int]:
-    """ECU periods with the driver's controls held and the physical turbo: per period the plant to the
+    """ECU periods with the driver's controls held: per period the plant to the
     period's end (`plant_until`), the ECU task (`ecu_kernels.ecu_task`) on the analog inputs, its
     requests to the plant and the recorded row data[first_row + k] (all but the last unless
     `record_last`: the driver acts before that one is recorded). A pressed cruise button is taken by
     the first task. Stops after a period whose task changed a DTC confirmation or recorded a non-finite
     value, or inside a task that stopped; returns (periods run, R_* bits of what stopped it).
     row_columns = (plant columns, quantity column, brake column, index in x of the turbo shaft speed or
-    -1 when the plant has none)."""
+    -1 when the plant has none). `lolimot_args` are `lolimot_task`'s from model_arr on (an empty
+    model_arr: the physical turbo in the plant gives the pressure)."""
+    sampled_turbo = lolimot_args[0].shape[0] > 0
     for k in range(n_periods):
         end = (modes[md.M_STEP] // task_steps + 1) * task_steps
-        plant_until(end, task_steps, False, *plant_args)
-        physical[0] = x[md.X_CHARGE_AIR_PRESSURE_PA] / 1e5
+        plant_until(end, task_steps, sampled_turbo, *plant_args)
+        if sampled_turbo:
+            lolimot_task(u, x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S, pld_pulse_width_ms, plant_args[-2],
+                         loop_i, *lolimot_args)
+            physical[0] = u[md.U_CHARGE_AIR_PRESSURE_BAR]
+        else:
+            physical[0] = x[md.X_CHARGE_AIR_PRESSURE_PA] / 1e5
         physical[1] = constants[C_CHARGE_AIR_DEGC]
         physical[2] = constants[C_FUEL_DEGC]
         physical[3] = constants[C_COOLANT_DEGC]
