@@ -725,9 +725,13 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
         # aux holds the last stage; the capacity does not change within the step
         g_clutch_1 = clutch_event_g(trial, modes, aux)
         g_motion_1 = motion_event_g(trial, modes)
-        # a falling crossing needs g <= 0 at the end; the cheap test spares the calls on most steps
-        clutch_crossed = g_clutch_1 <= 0.0 and crossed(g_clutch_0, g_clutch_1, 2)
-        motion_crossed = g_motion_1 <= 0.0 and crossed(g_motion_0, g_motion_1, 2)
+        # a falling crossing: from g > 0 to g <= 0, or from exactly 0 (speeds just merged and the clutch
+        # or the truck broke away at the step start) to g < 0, where the slip or motion developed against
+        # the direction it was given: unnoticed, it would grow in the wrong direction for good
+        clutch_crossed = g_clutch_1 < 0.0 and g_clutch_0 == 0.0 or crossed(g_clutch_0, g_clutch_1, 2)
+        motion_crossed = g_motion_1 < 0.0 and g_motion_0 == 0.0 or crossed(g_motion_0, g_motion_1, 2)
+        clutch_crossed = clutch_crossed and g_clutch_1 <= 0.0
+        motion_crossed = motion_crossed and g_motion_1 <= 0.0
         kind = 0
         alpha = 2.0
         if clutch_crossed:
