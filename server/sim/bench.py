@@ -14,8 +14,9 @@ and, for a fixed-step run, the reference rows it is compared with). A first chil
 configuration for a few ECU tasks to compile the numba kernels into their on-disk cache
 (`compile_time_s`); each measured child then loads them and runs one ECU task before its clock starts
 (`ClosedLoop.run`), so `wall_time_s` is the simulation alone. A fixed-step child times the run on the
-plain Plant, then repeats it on the logging plant the errors need (firing-TDC log, torque integral at
-every step, shift and clutch-lock detection), which must give the same rows bit for bit.
+plain Plant and reads its peak memory, then repeats it on the logging plant the errors need (firing-TDC
+log, torque integral at every step, shift and clutch-lock detection), which must give the same rows
+bit for bit.
 """
 
 from __future__ import annotations
@@ -119,13 +120,14 @@ def _measure_fixed(profile_name: str, step_s: float, compensate: bool, duration_
     run = drive_profiles.run_drive_profile(profile, step_s=step_s, compensate=compensate,
                                            duration_s=duration_s,
                                            plant_factory=partial(Plant, fine_step=True)).result
+    peak_mb = _peak_memory_mb()  # the run's own, before the logging repeat (measurement, not the run)
     logged = compare.run_fixed_step_loop(profile, step_s, compensate, duration_s)
     if logged.run.data.tobytes() != run.data.tobytes():
         raise RuntimeError("the logging plant's run differs from the plain run")
     errors = compare.errors_against_reference(reference, logged)
     return {"wall_time_s": run.wall_time_s, "realtime_factor": run.real_time_factor,
             "load_time_s": run.compile_time_s, "success": run.success, "message": run.message,
-            "errors": errors, "peak_memory_mb": _peak_memory_mb()}
+            "errors": errors, "peak_memory_mb": peak_mb}
 
 
 def _in_child(function, *args):
