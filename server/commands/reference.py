@@ -106,7 +106,6 @@ def _closed_loop_reference(args: argparse.Namespace):
     """The reference of a closed-loop drive profile (ECU, driver and faults around the reference's
     plant), written to --out with the columns of `hilbench run`."""
     from server.sim import drive_profiles as dp
-    from server.sim.recording import events_from_dtcs, events_from_faults, write_recording
     from server.sim.reference_plant import CLOSED_LOOP_RTOL, run_closed_reference
     from server.sim.trucks import DEFAULT_TRUCK, load_truck
 
@@ -117,11 +116,5 @@ def _closed_loop_reference(args: argparse.Namespace):
                                      rtol=args.rtol or CLOSED_LOOP_RTOL)
     result = reference.run
     if args.out is not None:
-        cylinders = sum(1 for n in result.names if n.startswith("cyl") and n.endswith("_pulse_width_ms"))
-        columns = dp.recorded_columns(result.names, profile.record, cylinders)
-        names = [result.names[i] for i in columns]
-        events = [*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)]
-        write_recording(args.out, result.data[:, columns[0]],
-                        {name: result.data[:, i] for name, i in zip(names[1:], columns[1:], strict=True)},
-                        events=events)
+        dp.write_loop_recording(args.out, result, profile.record)
     return reference, str(profile.path), load_truck(args.truck or profile.truck or DEFAULT_TRUCK).name

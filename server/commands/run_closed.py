@@ -21,7 +21,6 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_closed_loop(args: argparse.Namespace) -> int:
     from server.sim import drive_profiles as dp
-    from server.sim.recording import events_from_dtcs, events_from_faults, write_recording
 
     if args.profile is None and args.cycle is None:
         raise UserInputError("run needs a PROFILE, or --truck and --cycle")
@@ -35,13 +34,7 @@ def run_closed_loop(args: argparse.Namespace) -> int:
                                compensate=not args.no_compensation, duration_s=args.duration)
     result = run.result
     if args.out is not None:
-        cylinders = sum(1 for n in result.names if n.startswith("cyl") and n.endswith("_pulse_width_ms"))
-        columns = dp.recorded_columns(result.names, profile.record, cylinders)
-        names = [result.names[i] for i in columns]
-        events = [*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)]
-        write_recording(args.out, result.data[:, columns[0]],
-                        {name: result.data[:, i] for name, i in zip(names[1:], columns[1:], strict=True)},
-                        events=events)
+        dp.write_loop_recording(args.out, result, profile.record)
     final = result.final_values()
     if args.json:
         summary = {

@@ -36,6 +36,7 @@ from server.sim.cycles import SpeedCycle, cycle_from_table, load_cycle
 from server.sim.driver import DriverParams
 from server.sim.faults import ScheduledFault
 from server.sim.profiles import resolve_profile_path
+from server.sim.recording import events_from_dtcs, events_from_faults, write_recording
 from server.sim.runner import DEFAULT_STEP_S, Plant
 from server.sim.trucks import DEFAULT_TRUCK, load_truck
 from server.sim.turbo import parse_turbo_setting
@@ -358,3 +359,14 @@ def recorded_columns(names: tuple[str, ...], extra: tuple[str, ...], cylinders: 
               *(f"cyl{i + 1}_pulse_width_ms" for i in range(cylinders))]
     wanted += [name for name in extra if name not in wanted]
     return [names.index(name) for name in wanted]
+
+
+def write_loop_recording(path: str, result: ClosedLoopResult, record: tuple[str, ...]) -> None:
+    """A closed-loop run to a recording (.csv with its units sidecar, or .mf4): the recorded columns
+    (`recorded_columns`, with the profile's `record:` extras) and the faults and DTCs as events."""
+    names = result.names
+    cylinders = sum(1 for n in names if n.startswith("cyl") and n.endswith("_pulse_width_ms"))
+    columns = recorded_columns(names, record, cylinders)
+    events = [*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)]
+    write_recording(path, result.data[:, columns[0]],
+                    {names[i]: result.data[:, i] for i in columns[1:]}, events=events)
