@@ -89,12 +89,7 @@ class ReferencePlant(Plant):
                 stop_on_crank_event: bool = False) -> ChunkResult:
         """As `Plant.advance`: n_steps (or to the grid point after the first firing TDC), rows every
         `decimation` steps into out, the firing TDCs as (step, cylinder index, alpha in the step)."""
-        if n_steps < 0:
-            raise UserInputError(f"n_steps must be >= 0, got {n_steps}")
-        if decimation < 1:
-            raise UserInputError(f"decimation must be >= 1, got {decimation}")
-        if out is None:
-            out = np.zeros((0, len(self.signal_names)))
+        out = self._checked_advance(n_steps, out, decimation)
         logged = len(self.integrator.log.firing_tdc)
         steps, rows = self._integrate(n_steps, out, out_row, decimation, stop_on_crank_event)
         tdc = self.integrator.log.firing_tdc[logged:]

@@ -231,15 +231,18 @@ class Plant:
         return self.step_count * self.step_s
 
     # --- stepping --------------------------------------------------------------------------------
-    def advance(self, n_steps: int, out: np.ndarray | None = None, out_row: int = 0, decimation: int = 1,
-                stop_on_crank_event: bool = False) -> ChunkResult:
-        """Advance n_steps (or to the first firing-TDC event), recording rows into out."""
+    def _checked_advance(self, n_steps: int, out: np.ndarray | None, decimation: int) -> np.ndarray:
+        """`advance`'s argument checks (shared by every plant class); returns out, or no rows."""
         if n_steps < 0:
             raise UserInputError(f"n_steps must be >= 0, got {n_steps}")
         if decimation < 1:
             raise UserInputError(f"decimation must be >= 1, got {decimation}")
-        if out is None:
-            out = np.zeros((0, len(self.signal_names)))
+        return np.zeros((0, len(self.signal_names))) if out is None else out
+
+    def advance(self, n_steps: int, out: np.ndarray | None = None, out_row: int = 0, decimation: int = 1,
+                stop_on_crank_event: bool = False) -> ChunkResult:
+        """Advance n_steps (or to the first firing-TDC event), recording rows into out."""
+        out = self._checked_advance(n_steps, out, decimation)
         steps, rows, n_events = md.advance_chunk(
             self.x, self.modes, self.z, self.u, self.tables, int(n_steps), self.step_s, self.compensate,
             out, int(out_row), int(decimation), self._events, bool(stop_on_crank_event), self._work,
