@@ -1,12 +1,26 @@
 """Engine CAN: every DBC message round-trips, periods and latencies hold, python-can carries the same."""
 
+import json
+import subprocess
+import sys
 import uuid
 
 import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim.can_bus import CanMailbox, InProcessBus, PythonCanBus, TruckCan, open_bus
+from server.paths import PROJECT_ROOT
+from server.sim.can_bus import (
+    DBC_PATH,
+    CanMailbox,
+    InProcessBus,
+    PythonCanBus,
+    TruckCan,
+    load_cantools_database,
+    message_layout,
+    message_layouts,
+    open_bus,
+)
 
 STEP_S = 100e-6
 
@@ -229,3 +243,54 @@ def test_frame_queue_kernels_equal_their_python_twins(codec):
     pushed, delivered, words, left = results[0]
     assert pushed == [True] * 8 + [False]  # full at 8
     assert [row[0] for row in delivered] == [1, 2, 3, 3, 5, 5] and [row[2] for row in left] == [0x103, 0x105]
+
+
+def test_cached_layouts_are_what_cantools_parses_from_the_dbc(tmp_path):
+    from_cantools = tuple(message_layout(m) for m in load_cantools_database(DBC_PATH).messages)
+    first = message_layouts(DBC_PATH, tmp_path)
+    (cache_file,) = tmp_path.glob("truck-*.layout.json")
+    assert first == from_cantools and message_layouts(DBC_PATH, tmp_path) == from_cantools
+    assert from_cantools[0].cycle_time_ms == 10 and from_cantools[0].latency_us == 500
+    cache_file.write_text("{not json")  # a broken cache is parsed again and rewritten
+    assert message_layouts(DBC_PATH, tmp_path) == from_cantools
+    assert json.loads(cache_file.read_text())["messages"][0]["name"] == "FMR_EngineRequest"
+
+
+def test_a_changed_dbc_gets_its_own_cached_layouts(tmp_path):
+    changed = tmp_path / "truck.dbc"
+    changed.write_text(DBC_PATH.read_text().replace('BA_ "GenMsgCycleTime" BO_ 384 100;',
+                                                    'BA_ "GenMsgCycleTime" BO_ 384 50;'))
+    def vehicle_state_period_ms(dbc_path) -> int:
+        return {m.name: m.cycle_time_ms for m in message_layouts(dbc_path, tmp_path)}["FMR_VehicleState"]
+
+    assert vehicle_state_period_ms(DBC_PATH) == 100 and vehicle_state_period_ms(changed) == 50
+    assert len(list(tmp_path.glob("truck-*.layout.json"))) == 2
+    assert vehicle_state_period_ms(DBC_PATH) == 100  # from its own cache file
+
+
+def test_a_dbc_the_compiled_path_cannot_pack_or_cannot_read_is_a_user_error(tmp_path):
+    big_endian = tmp_path / "big_endian.dbc"
+    big_endian.write_text(DBC_PATH.read_text().replace(
+        "pulse_width_ms : 40|16@1+", "pulse_width_ms : 40|16@0+"))
+    with pytest.raises(UserInputError, match="PLD_EngineSensors.pulse_width_ms: only little-endian"):
+        message_layouts(big_endian, tmp_path)
+    with pytest.raises(UserInputError, match="CAN database .*missing.dbc: cannot read it"):
+        TruckCan(tmp_path / "missing.dbc")
+
+
+def test_the_in_process_loop_imports_neither_python_can_nor_asammdf_nor_pandas():
+    """In a fresh process (this one has python-can loaded by other tests): import the closed loop, run it
+    on the in-process bus for 0.2 s, and list which of python-can, cantools, asammdf, pandas got loaded."""
+    message_layouts(DBC_PATH)  # the layouts cached where the child finds them, as after any first run
+    script = (
+        "import sys\n"
+        "from server.sim.closed_loop import ClosedLoop\n"
+        "from server.sim.trucks import load_truck\n"
+        "result = ClosedLoop(load_truck('v8_420kw_40t')).run(0.2)\n"
+        "assert result.column('engine_speed_rpm').size > 0\n"
+        "print(sorted(m for m in ('can', 'cantools', 'asammdf', 'pandas') if m in sys.modules))\n"
+    )
+    child = subprocess.run([sys.executable, "-c", script], cwd=PROJECT_ROOT, capture_output=True, text=True,
+                           timeout=600)
+    assert child.returncode == 0, child.stderr
+    assert child.stdout.strip() == "[]"

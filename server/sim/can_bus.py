@@ -1,29 +1,39 @@
-"""The FMR <-> PLD engine CAN: frames from truck.dbc (cantools), their periods and latencies, and two buses.
+"""The FMR <-> PLD engine CAN: frames from truck.dbc, their periods and latencies, and two buses.
 
 Time is the bench's integer base step. A message's period (DBC `GenMsgCycleTime`, ms) must be a whole
 number of base steps; its transport latency (`HilTransportLatencyUs`) is rounded up to whole steps, at
 least one, so a frame sent in step n is never seen in step n and the order in which the two units run
 inside a step does not matter. The in-process bus is the default; `PythonCanBus` carries the same frames
 over python-can (its `virtual` interface in-process, or SocketCAN) so either unit can run elsewhere.
+
+The in-process path imports neither cantools nor python-can: cantools pulls in python-can (through
+cantools.tester) and python-can pulls in asammdf and pandas, about 90 MB of memory the default bus never
+uses. Its message layouts are parsed by cantools once per DBC content and kept in a small JSON file keyed
+on the DBC's sha256 beside the numba cache; python-can is imported only where a python-can bus opens.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import hashlib
+import json
 import math
+import os
+import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-import can
-import cantools
+import numba
 import numpy as np
-from cantools.database.errors import EncodeError
 from numba import njit
 
 from server.errors import UserInputError
 
 DBC_PATH = Path(__file__).with_name("truck.dbc")
+CYCLE_TIME_ATTRIBUTE = "GenMsgCycleTime"
 LATENCY_ATTRIBUTE = "HilTransportLatencyUs"
 PYTHON_CAN_INTERFACES = ("virtual", "socketcan")
 
@@ -67,9 +77,29 @@ class SignalLayout:
     maximum: float
 
 
+@dataclass(frozen=True)
+class MessageLayout:
+    """One DBC message as the compiled path needs it: id, length, sender, period (ms), transport latency
+    (us) and its signals in DBC order."""
+
+    name: str
+    frame_id: int
+    length: int
+    sender: str
+    cycle_time_ms: int
+    latency_us: int
+    signals: tuple[SignalLayout, ...]
+
+    @classmethod
+    def from_record(cls, record: Mapping) -> MessageLayout:
+        """The layout from its JSON record (`dataclasses.asdict` of one); TypeError or KeyError if not one."""
+        signals = tuple(SignalLayout(**signal) for signal in record["signals"])
+        return cls(**{**record, "signals": signals})
+
+
 def signal_layouts(message) -> tuple[SignalLayout, ...]:
-    """A cantools message's signals as layouts; only little-endian unsigned integer signals are
-    compiled (what truck.dbc uses), so a DBC with others is refused rather than packed wrongly."""
+    """A cantools message's signals as layouts; only little-endian unsigned integer signals with a range
+    are compiled (what truck.dbc uses), so a DBC with others is refused rather than packed wrongly."""
     layouts = []
     for sig in message.signals:
         if sig.byte_order != "little_endian" or sig.is_signed or sig.is_float:
@@ -77,9 +107,74 @@ def signal_layouts(message) -> tuple[SignalLayout, ...]:
                 f"CAN signal {message.name}.{sig.name}: only little-endian unsigned integer signals are "
                 f"compiled (got {sig.byte_order}, signed={sig.is_signed}, float={sig.is_float})"
             )
+        if sig.minimum is None or sig.maximum is None:
+            raise UserInputError(f"CAN signal {message.name}.{sig.name}: needs a [minimum|maximum] range")
         layouts.append(SignalLayout(sig.name, sig.start, sig.length, float(sig.scale), float(sig.offset),
                                     float(sig.minimum), float(sig.maximum)))
     return tuple(layouts)
+
+
+def message_layout(message) -> MessageLayout:
+    """A cantools message as a layout; refuses a message without sender, cycle time or latency attribute."""
+    attributes = message.dbc.attributes if message.dbc is not None else {}
+    if not message.senders:
+        raise UserInputError(f"CAN message {message.name}: needs a sending node")
+    if message.cycle_time is None:
+        raise UserInputError(f"CAN message {message.name}: needs a {CYCLE_TIME_ATTRIBUTE} attribute (ms)")
+    if LATENCY_ATTRIBUTE not in attributes:
+        raise UserInputError(f"CAN message {message.name}: needs a {LATENCY_ATTRIBUTE} attribute (us)")
+    return MessageLayout(message.name, message.frame_id, message.length, message.senders[0],
+                         message.cycle_time, attributes[LATENCY_ATTRIBUTE].value, signal_layouts(message))
+
+
+def load_cantools_database(dbc_path: Path):
+    """The DBC parsed by cantools (imports cantools, and with it python-can)."""
+    import cantools
+
+    return cantools.database.load_file(str(dbc_path))
+
+
+def layout_cache_dir() -> Path:
+    """Where compiled DBC layouts are kept: the numba cache directory (see server/sim/__init__.py)."""
+    return Path(numba.config.CACHE_DIR)
+
+
+def message_layouts(dbc_path: Path = DBC_PATH, cache_dir: Path | None = None) -> tuple[MessageLayout, ...]:
+    """The DBC's message layouts in DBC order: from `<cache_dir>/<stem>-<sha256>.layout.json` when it holds
+    this DBC content, else parsed by cantools and written there (a cache that cannot be written is skipped:
+    the layouts are the same either way)."""
+    try:
+        dbc_bytes = Path(dbc_path).read_bytes()
+    except OSError as exc:
+        raise UserInputError(f"CAN database {dbc_path}: cannot read it ({exc.strerror})") from None
+    digest = hashlib.sha256(dbc_bytes).hexdigest()
+    directory = layout_cache_dir() if cache_dir is None else Path(cache_dir)
+    cache_path = directory / f"{Path(dbc_path).stem}-{digest[:16]}.layout.json"
+    try:
+        cached = json.loads(cache_path.read_text())
+        if cached["dbc_sha256"] == digest:
+            return tuple(MessageLayout.from_record(record) for record in cached["messages"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    layouts = tuple(message_layout(message) for message in load_cantools_database(dbc_path).messages)
+    record = {"dbc_sha256": digest, "messages": [dataclasses.asdict(layout) for layout in layouts]}
+    _write_atomically(cache_path, json.dumps(record))
+    return layouts
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temporary file beside it, so a reader in another process sees the
+    old file or the whole new one; if the folder cannot be written, nothing is written."""
+    temporary = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as handle:
+            temporary = Path(handle.name)
+            handle.write(text)
+        os.replace(temporary, path)
+    except OSError:
+        if temporary is not None:
+            temporary.unlink(missing_ok=True)
 
 
 # the compiled layout: per message m and signal k, SIG_START/SIG_LENGTH in layout_i[m, k] and
@@ -130,19 +225,25 @@ def unpack_signals(
 class TruckCan:
     """Codec for the truck's engine CAN: encode and decode by message name, and the message timing.
 
-    With `compiled=True` (the default) frames are packed and unpacked from the signal layout that
-    cantools parsed from truck.dbc (`layout_i`, `layout_f`, `signal_count` by layout row = message index
-    in the DBC) by the compiled `pack_signals` / `unpack_signals`, which the compiled ECU task calls too;
-    `compiled=False` uses cantools for every frame. Both give the same bytes (tested).
+    With `compiled=True` (the default) frames are packed and unpacked from the DBC's message layouts
+    (`message_layouts`, cached per DBC content, so cantools is not imported) compiled into `layout_i`,
+    `layout_f`, `signal_count` by layout row = message index in the DBC, by the compiled `pack_signals` /
+    `unpack_signals`, which the compiled ECU task calls too; `compiled=False` parses the DBC with cantools
+    and uses it for every frame. Both give the same bytes (tested).
     """
 
     def __init__(self, dbc_path: Path = DBC_PATH, compiled: bool = True) -> None:
-        self.database = cantools.database.load_file(str(dbc_path))
+        self.dbc_path = Path(dbc_path)
         self.compiled = compiled
-        messages = self.database.messages
+        if compiled:
+            self.messages = message_layouts(self.dbc_path)
+        else:
+            self.messages = tuple(message_layout(message) for message in self.database.messages)
+        messages = self.messages
+        if not messages:
+            raise UserInputError(f"CAN database {self.dbc_path}: holds no messages")
         self._by_name = {message.name: message for message in messages}
         self._signals = {m.name: tuple(signal.name for signal in m.signals) for m in messages}
-        self._layouts = {m.name: signal_layouts(m) for m in messages}
         self.index = {m.name: k for k, m in enumerate(messages)}  # message name -> layout row
         self.index_by_id = {m.frame_id: k for k, m in enumerate(messages)}
         self.frame_ids = np.array([m.frame_id for m in messages], dtype=np.int64)
@@ -152,10 +253,15 @@ class TruckCan:
         self.layout_i = np.zeros((len(messages), width, 2), dtype=np.int64)
         self.layout_f = np.zeros((len(messages), width, 4))
         for m, message in enumerate(messages):
-            for k, sig in enumerate(self._layouts[message.name]):
+            for k, sig in enumerate(message.signals):
                 self.layout_i[m, k] = (sig.start_bit, sig.length)
                 self.layout_f[m, k] = (sig.scale, sig.offset, sig.minimum, sig.maximum)
         self._scratch = np.zeros(width)
+
+    @functools.cached_property
+    def database(self):
+        """The cantools database of the DBC, parsed on first use (the compiled path never needs it)."""
+        return load_cantools_database(self.dbc_path)
 
     @property
     def message_names(self) -> tuple[str, ...]:
@@ -170,7 +276,7 @@ class TruckCan:
 
     def encode(self, message_name: str, values: Mapping[str, float]) -> bytes:
         """Pack physical values (every signal of the message, within its DBC range) into the frame's bytes."""
-        message = self._message(message_name)
+        self._message(message_name)
         expected = self._signals[message_name]
         if len(values) != len(expected) or not all(name in values for name in expected):
             missing = [name for name in expected if name not in values]
@@ -185,9 +291,12 @@ class TruckCan:
             for k, name in enumerate(expected):
                 scratch[k] = float(values[name])
             return self.pack(m, scratch)
+        from cantools.database.errors import EncodeError
+
         try:
             physical = {name: float(value) for name, value in values.items()}
-            return bytes(message.encode(physical, scaling=True, strict=True))
+            return bytes(self.database.get_message_by_name(message_name).encode(physical, scaling=True,
+                                                                                 strict=True))
         except EncodeError as exc:
             raise UserInputError(f"CAN message {message_name}: {exc}") from None
 
@@ -200,7 +309,7 @@ class TruckCan:
 
     def raise_out_of_range(self, message: int, signal: int, value: float) -> None:
         """The error for a signal value outside its DBC range (what the compiled packer reports)."""
-        name = self.database.messages[message].name
+        name = self.messages[message].name
         low, high = self.layout_f[message, signal, SIG_MINIMUM], self.layout_f[message, signal, SIG_MAXIMUM]
         raise UserInputError(
             f"CAN message {name}: signal {self._signals[name][signal]} must be within "
@@ -209,19 +318,16 @@ class TruckCan:
 
     def decode(self, frame_id: int, data: bytes) -> tuple[str, dict[str, float]]:
         """Unpack a frame into (message name, physical values); enumerations come back as numbers."""
+        m = self.index_by_id.get(frame_id)
+        if m is None:
+            raise UserInputError(f"CAN frame id {frame_id:#x} is not in {self.dbc_path.name}")
+        name = self.messages[m].name
         if self.compiled:
-            m = self.index_by_id.get(frame_id)
-            if m is None:
-                raise UserInputError(f"CAN frame id {frame_id:#x} is not in {DBC_PATH.name}")
-            name = self.database.messages[m].name
             scratch = self._scratch
             unpack_signals(np.uint64(int.from_bytes(data, "little")), m, self.layout_i, self.layout_f,
                            self.signal_count, scratch)
             return name, {signal: float(scratch[k]) for k, signal in enumerate(self._signals[name])}
-        try:
-            message = self.database.get_message_by_frame_id(frame_id)
-        except KeyError:
-            raise UserInputError(f"CAN frame id {frame_id:#x} is not in {DBC_PATH.name}") from None
+        message = self.database.get_message_by_frame_id(frame_id)
         decoded = message.decode(bytes(data), decode_choices=False, scaling=True)
         return message.name, {name: float(value) for name, value in decoded.items()}
 
@@ -230,18 +336,18 @@ class TruckCan:
         if not (math.isfinite(step_s) and step_s > 0.0):
             raise UserInputError(f"step_s must be a finite number > 0, got {step_s}")
         result = {}
-        for message in self.database.messages:
-            period_s = message.cycle_time * 1e-3
+        for message in self.messages:
+            period_s = message.cycle_time_ms * 1e-3
             period_steps = round(period_s / step_s)
             if period_steps < 1 or abs(period_steps * step_s - period_s) > 1e-9 * period_s:
                 raise UserInputError(
                     f"step_s={step_s:g} must divide the period of CAN message {message.name} "
-                    f"({message.cycle_time} ms) into whole steps"
+                    f"({message.cycle_time_ms} ms) into whole steps"
                 )
-            latency_s = message.dbc.attributes[LATENCY_ATTRIBUTE].value * 1e-6
+            latency_s = message.latency_us * 1e-6
             latency_steps = max(1, math.ceil(latency_s / step_s - 1e-9))
             result[message.name] = MessageTiming(
-                message.name, message.frame_id, message.senders[0], period_steps, latency_steps
+                message.name, message.frame_id, message.sender, period_steps, latency_steps
             )
         return result
 
@@ -249,7 +355,7 @@ class TruckCan:
         """Latency in base steps keyed by frame id, as the buses take it."""
         return {timing.frame_id: timing.latency_steps for timing in self.timing(step_s).values()}
 
-    def _message(self, message_name: str):
+    def _message(self, message_name: str) -> MessageLayout:
         try:
             return self._by_name[message_name]
         except KeyError:
@@ -437,6 +543,9 @@ class PythonCanBus:
         self.step_s = step_s
         self._queue = _DeliveryQueue(latency_steps_by_id)
         options = {"preserve_timestamps": True} if interface == "virtual" else {}
+        import can  # only here: python-can imports asammdf and pandas, which the in-process bus never needs
+
+        self._message_type = can.Message
         try:
             self._bus = can.Bus(interface=interface, channel=channel, receive_own_messages=True, **options)
         except (OSError, can.CanError) as exc:
@@ -444,7 +553,7 @@ class PythonCanBus:
 
     def send(self, step: int, frame_id: int, data: bytes) -> None:
         self._queue.latency(frame_id)
-        message = can.Message(
+        message = self._message_type(
             arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=step * self.step_s
         )
         self._bus.send(message)
@@ -502,9 +611,9 @@ class CanMailbox:
 
     def __init__(self, codec: TruckCan, listen_to: tuple[str, ...] | None = None) -> None:
         self.codec = codec
-        messages = codec.database.messages
+        messages = codec.messages
         self.accepted = np.array(
-            [1 if listen_to is None or m.senders[0] in listen_to else 0 for m in messages], dtype=np.int64
+            [1 if listen_to is None or m.sender in listen_to else 0 for m in messages], dtype=np.int64
         )
         self.accepted_ids = frozenset(m.frame_id for m, ok in zip(messages, self.accepted, strict=True) if ok)
         self.value_array = np.zeros((len(messages), codec.layout_i.shape[1]))
