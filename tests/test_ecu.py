@@ -599,6 +599,8 @@ def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
         s.crank_sensor_step(
             previous,
             theta_deg,
+            speed_rad_s * RPM_PER_RAD_S,
+            speed_rad_s * RPM_PER_RAD_S,
             n,
             STEP_S,
             True,

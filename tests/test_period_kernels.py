@@ -1,10 +1,12 @@
 """The closed loop's compiled plant period: its kernels against their Python twins."""
 
 import numpy as np
+import pytest
 
 from server.sim import model as md
 from server.sim import period_kernels as pk
 from server.sim import sensors as sn
+from server.sim import turbo as tb
 from server.sim.can_bus import TruckCan
 from server.sim.ecu import Fmr, Pld, fmr_params_for_engine, pld_params_for_engine
 from server.sim.runner import CRANK_EVENT_CAPACITY, Plant
@@ -31,8 +33,9 @@ def period_setup():
     buffer = np.zeros((21, len(plant.signal_names)))
     args = (
         plant.x, plant.modes, plant.z, plant.u, plant.tables, STEP_S, True, buffer, np.zeros(21),
-        np.zeros((CRANK_EVENT_CAPACITY, 3)), md.work_array(cylinders),
-        plant.signal_names.index("crank_angle_deg"), *sn.table_edges(*sn.tooth_wheel_table()),
+        np.zeros(21), np.zeros((CRANK_EVENT_CAPACITY, 3)), md.work_array(cylinders),
+        plant.signal_names.index("crank_angle_deg"), plant.signal_names.index("engine_speed_rpm"),
+        *sn.table_edges(*sn.tooth_wheel_table()),
         *sn.table_edges(*sn.cam_table()), sn.ToothSpeedMeterParams().compile(), meter_f, meter_i,
         np.zeros(sn.MAX_EDGES_PER_STEP, dtype=np.int64), np.zeros(sn.MAX_EDGES_PER_STEP),
         p.crank_event_angles_deg(), pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm,
@@ -99,3 +102,37 @@ def test_crank_event_equals_its_python_twin():
         results.append([plant.u.tolist(), pld.pulse_width_ms.tolist(), *state])
     assert repr(results[0]) == repr(results[1])  # repr: the meter's NaN (no edge yet) equals itself
     assert results[0][3][2] == 0 and results[0][3][0] == 1  # cylinder 3's valve is off: no current seen
+
+
+def test_event_lag_places_the_event_in_its_step_and_equals_its_python_twin():
+    step_s = 500e-6
+    speeds = np.full(5, 1000.0)  # 3 deg per step
+    angles = np.array([718.0, 1.0, 4.0, 7.0, 10.0])  # wraps at 720 in the first step
+    for kernel in (pk.event_lag_s, pk.event_lag_s.py_func):
+        # an event at 5.5 deg: half way through step 3 of 4, so 1.5 steps before the chunk end
+        assert kernel(angles, speeds, 4, 5.5, step_s) == pytest.approx(1.5 * step_s, rel=1e-12)
+        assert kernel(angles, speeds, 4, 719.5, step_s) == pytest.approx((4 - 0.5) * step_s, rel=1e-12)
+        assert kernel(angles, speeds, 4, 100.0, step_s) == 0.0  # not passed in this chunk
+
+
+def test_turbo_fuel_catch_up_adds_the_missed_integral_and_only_to_a_physical_turbo():
+    results = []
+    for kernel in (pk.turbo_fuel_catch_up, pk.turbo_fuel_catch_up.py_func):
+        plant, _, _, _ = period_setup()
+        plant.set_turbo_model(physical=True)
+        x = plant.x.copy()
+        kernel(plant.x, plant.modes, plant.tables.ep, 8, 8 * 30.0, 7 * 30.0 + 130.0, 200e-6)
+        results.append(plant.x.copy())
+        changed = np.nonzero(plant.x != x)[0].tolist()
+        assert changed == [md.X_TURBO_EXHAUST_FUEL_KG_S]
+        params = plant.tables.ep[md.EP_TURBO_BASE:]
+        speed_rpm = x[md.X_ENGINE_SPEED_RAD_S] * pk.RPM_PER_RAD_S
+        delay_s = params[tb.I_DELAY] * 120.0 / max(speed_rpm, params[tb.I_N_MIN])
+        missed = 200e-6 * (tb.fuel_flow(42.5, speed_rpm, params) - tb.fuel_flow(30.0, speed_rpm, params))
+        assert plant.x[md.X_TURBO_EXHAUST_FUEL_KG_S] - x[md.X_TURBO_EXHAUST_FUEL_KG_S] == pytest.approx(
+            missed / delay_s, rel=1e-12)
+        plant.set_turbo_model(physical=False)
+        x = plant.x.copy()
+        kernel(plant.x, plant.modes, plant.tables.ep, 8, 8 * 30.0, 7 * 30.0 + 130.0, 200e-6)
+        assert plant.x.tobytes() == x.tobytes()
+    assert results[0].tobytes() == results[1].tobytes()

@@ -191,6 +191,20 @@ def test_the_closed_loop_reference_is_accurate_itself(profile):
     assert fine["firing_tdc_s"]["max"] < 1e-6
 
 
+@pytest.mark.slow
+def test_the_closed_loop_reference_does_not_depend_on_its_output_grid(profile):
+    """The reference's rows, and the chunks the loop cuts at them, come every step_s; what the loop does at
+    a chunk end (a crank event's quantity reaching the plant and its turbo, the tooth edges the meter takes)
+    must act at its own instant, not the grid's, or the reference would carry the grid's error too."""
+    duration = 2.0
+    coarse = run_closed_reference(profile, step_s=500e-6, duration_s=duration).run
+    fine = run_closed_reference(profile, step_s=50e-6, duration_s=duration).run
+    np.testing.assert_allclose(coarse.column("time_s"), fine.column("time_s"), rtol=0.0, atol=1e-12)
+    for signal, tolerance in (("engine_speed_rpm", 2e-3), ("engine_speed_measured_rpm", 5e-3),
+                              ("charge_air_pressure_bar", 1e-6), ("vehicle_speed_kmh", 1e-5)):
+        assert np.max(np.abs(coarse.column(signal) - fine.column(signal))) < tolerance, signal
+
+
 def test_cli_reference_of_a_drive_profile(tmp_path, capsys):
     out = tmp_path / "ref.csv"
     assert main(["reference", PROFILE, "--duration", "0.2", "--out", str(out), "--json"]) == 0

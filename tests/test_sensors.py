@@ -49,6 +49,8 @@ def measure(speed0_rpm, accel_rpm_s, duration_s, step_s, compensate, step_functi
         falling = step_function(
             theta_prev,
             theta,
+            speed0_rpm + accel_rpm_s * (step - 1) * step_s,
+            speed0_rpm + accel_rpm_s * step * step_s,
             step,
             step_s,
             compensate,
@@ -126,6 +128,63 @@ def test_edges_on_the_grid_show_the_quantisation_error(speed0_rpm, accel_rpm_s):
     assert np.all(errors < 1.5 * relative_step)
 
 
+@pytest.mark.parametrize("step_s", [100e-6, 500e-6])
+def test_compensated_edges_are_exact_at_constant_acceleration(step_s):
+    """The Hermite interpolant of a quadratic angle is the angle itself: every tooth time is exact, so the
+    tooth speed is the true speed at the middle of its interval to rounding."""
+    rows, _, meter_i = measure(600.0, 1200.0, 1.0, step_s, compensate=True)
+    assert len(rows) > 400
+    assert np.max(np.abs(tooth_speed_errors(rows, 600.0, 1200.0))) < 1e-9
+    assert meter_i[sensors.I_SYNC_LOSSES] == 0
+
+
+def firing_ripple_edges(step_s, duration_s=0.2, mean_rpm=1800.0, ripple_rpm=10.0, ripple_hz=120.0):
+    """Falling-edge times taken by the meter along a speed with a firing-like ripple, the exact times of
+    those edges, and the times a linear interpolation of the grid angles would give."""
+    omega = 2.0 * math.pi * ripple_hz
+
+    def angle(t):  # unwrapped, deg
+        return 100.0 + 6.0 * mean_rpm * t + 6.0 * ripple_rpm / omega * np.sin(omega * t)
+
+    def speed_rpm(t):
+        return mean_rpm + ripple_rpm * np.cos(omega * t)
+
+    meter_f, meter_i = new_meter_state()
+    index = np.zeros(MAX_EDGES_PER_STEP, dtype=np.int64)
+    alpha = np.zeros(MAX_EDGES_PER_STEP)
+    taken, exact, linear = [], [], []
+    for step in range(1, round(duration_s / step_s) + 1):
+        t0, t1 = (step - 1) * step_s, step * step_s
+        edges = meter_i[sensors.I_EDGES]
+        crank_sensor_step(angle(t0) % 720.0, angle(t1) % 720.0, speed_rpm(t0), speed_rpm(t1), step, step_s,
+                          True, *CRANK_EDGES, *CAM_EDGES, METER_PARAMS, meter_f, meter_i, index, alpha)
+        if meter_i[sensors.I_EDGES] == edges + 1:
+            t = meter_f[sensors.F_LAST_EDGE_S]
+            edge_deg = 3.0 + 6.0 * round((angle(t) - 3.0) / 6.0)
+            t_exact = t
+            for _ in range(4):
+                t_exact -= (angle(t_exact) - edge_deg) / (6.0 * speed_rpm(t_exact))
+            taken.append(t)
+            exact.append(t_exact)
+            linear.append(t0 + step_s * (edge_deg - angle(t0)) / (angle(t1) - angle(t0)))
+    return np.array(taken), np.array(exact), np.array(linear)
+
+
+def test_compensated_edges_follow_a_firing_ripple_to_fourth_order():
+    """At 500 us a linear interpolation of the grid angles misplaces the teeth by up to 1e-7 s along a
+    10 rpm, 120 Hz ripple (a tenth of an rpm in a tooth speed at 1800 rpm); the Hermite place is hundreds of
+    times closer, and sixteen times closer again at half the step."""
+    errors = {}
+    for step_s in (500e-6, 250e-6):
+        taken, exact, linear = firing_ripple_edges(step_s)
+        assert taken.size > 100
+        errors[step_s] = np.max(np.abs(taken - exact))
+        linear_error = np.max(np.abs(linear - exact))
+        assert linear_error > 1e-8
+        assert errors[step_s] * 100.0 < linear_error
+    assert errors[500e-6] / errors[250e-6] > 10.0
+
+
 def test_segment_speed_averages_over_90_degrees():
     rows, _, _ = measure(1200.0, 0.0, 0.5, 100e-6, compensate=True)
     assert rows[:, 3] == pytest.approx(1200.0, rel=1e-6)
@@ -155,6 +214,8 @@ def test_meter_reads_zero_and_loses_sync_when_the_engine_stops():
         crank_sensor_step(
             theta % 720,
             nxt % 720,
+            600.0 if step < 500 else 0.0,
+            600.0 if step < 499 else 0.0,
             step,
             step_s,
             True,
@@ -268,6 +329,7 @@ def test_injection_valve_round_trip_and_switch_off():
 def test_chunk_feed_equals_step_by_step():
     step_s = 500e-6
     theta = np.array([crank_angle_deg(k * step_s, 700.0, 900.0) for k in range(2001)])
+    speed_rpm = 700.0 + 900.0 * step_s * np.arange(2001)
     results = []
     for chunked in (False, True):
         meter_f, meter_i = new_meter_state()
@@ -277,6 +339,7 @@ def test_chunk_feed_equals_step_by_step():
             for start in range(0, 2000, 20):  # 10 ms chunks
                 sensors.crank_sensor_chunk(
                     theta[start : start + 21],
+                    speed_rpm[start : start + 21],
                     start + 1,
                     step_s,
                     True,
@@ -293,6 +356,8 @@ def test_chunk_feed_equals_step_by_step():
                 crank_sensor_step(
                     theta[step - 1],
                     theta[step],
+                    speed_rpm[step - 1],
+                    speed_rpm[step],
                     step,
                     step_s,
                     True,
@@ -336,7 +401,8 @@ def test_every_sensor_kernel_equals_its_python_twin():
     for function in (sensors.crank_sensor_chunk, sensors.crank_sensor_chunk.py_func):
         meter_f, meter_i = new_meter_state()
         function(
-            theta, 1, 1e-3, True, *CRANK_EDGES, *CAM_EDGES, METER_PARAMS, meter_f, meter_i, index_a, alpha_a
+            theta, np.full(300, 800.0), 1, 1e-3, True, *CRANK_EDGES, *CAM_EDGES, METER_PARAMS, meter_f,
+            meter_i, index_a, alpha_a,
         )
         chunk_states.append((meter_f, meter_i))
     np.testing.assert_array_equal(chunk_states[0][0], chunk_states[1][0])

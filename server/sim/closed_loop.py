@@ -4,11 +4,11 @@ Per base step (inside compiled plant chunks) the crankshaft, drive chain and tru
 per-cylinder quantities held. A chunk ends at the next ECU task (every 10 ms), at the next scheduled
 fault switching, and just after the next cylinder's crank event (`event_before_tdc_deg` before its
 firing TDC), so the PLD's quantity for that cylinder reaches the plant before the plant latches it at
-firing TDC. After each chunk the recorded per-step crank angles drive the 60-2 crank wheel and the cam
-into the ECU's tooth-period speed meter (edges located inside the step, or on the grid without
-compensation), and the crank events found in the chunk's angles trigger the PLD's per-cylinder start
-and pulse width, the injection valves (a switched-off valve delivers nothing and shows no current)
-and the plant's quantity inputs.
+firing TDC. After each chunk the recorded per-step crank angles and engine speeds drive the 60-2 crank
+wheel and the cam into the ECU's tooth-period speed meter (edges located inside the step on the angle's
+Hermite interpolant, or on the grid without compensation), and the crank events found in the chunk's
+angles trigger the PLD's per-cylinder start and pulse width, the injection valves (a switched-off valve
+delivers nothing and shows no current) and the plant's quantity inputs.
 
 Every ECU task: the analog sensors are sampled through the fault relays, diagnosed (DTCs, substitutes,
 limp-home), FMR and PLD run on what arrived over the CAN bus and send their due frames; FMR's
@@ -212,6 +212,7 @@ class ClosedLoop:
         self._column = {name: i for i, name in enumerate(self.plant_names)}
         self._buffer = np.zeros((self.task_steps + 1, len(self.plant_names)))
         self._angles = np.zeros(self.task_steps + 1)
+        self._speeds_rpm = np.zeros(self.task_steps + 1)
         self.fault_events: list[FaultEvent] = []
         self.loop_f = np.zeros(pk.LOOP_FLOATS)
         self.loop_i = np.zeros(pk.LOOP_INTS, dtype=np.int64)
@@ -227,6 +228,7 @@ class ClosedLoop:
         self._work = md.work_array(self.cylinders)
         self._compiled_ecu = isinstance(self.bus, InProcessBus)
         self._crank_angle_column = self._column["crank_angle_deg"]
+        self._engine_speed_column = self._column["engine_speed_rpm"]
         self._quantity_column = self._column["injection_quantity_mg"]
         self._brake_column = self._column["brake"]
         self._row_columns = np.array([len(self.plant_names), self._quantity_column, self._brake_column,
@@ -243,7 +245,8 @@ class ClosedLoop:
         plant = self.plant
         self._plant_args = (
             plant.x, plant.modes, plant.z, plant.u, plant.tables, self.step_s, self.compensate, self._buffer,
-            self._angles, self._events, self._work, self._crank_angle_column, *self.crank_edges,
+            self._angles, self._speeds_rpm, self._events, self._work, self._crank_angle_column,
+            self._engine_speed_column, *self.crank_edges,
             *self.cam_edges,
             self.meter_params, self.meter_f, self.meter_i, self._scratch_i, self._scratch_a,
             self.event_angles_deg, pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm,
@@ -364,19 +367,23 @@ class ClosedLoop:
                         *self._lolimot_args)
 
     def _plant_chunk(self, n_steps: int) -> None:
-        """Advance the plant, feed the speed meter from the per-step angles, run the crank events found."""
+        """Advance the plant, feed the speed meter from the per-step angles and speeds, run the crank
+        events found."""
         plant = self.plant
         x = plant.x
         first_step = plant.step_count + 1
         theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+        speeds = self._speeds_rpm
+        speeds[0] = x[md.X_ENGINE_SPEED_RAD_S] * pk.RPM_PER_RAD_S
         q_mean = self.loop_f[pk.L_QUANTITY_SUM_MG] / self.cylinders
         steps = plant.advance_rows(n_steps, self._buffer)
         angles = self._angles[: steps + 1]
         angles[0] = theta0
         angles[1:] = self._buffer[:steps, self._crank_angle_column]
-        sn.crank_sensor_chunk(angles, first_step, self.step_s, self.compensate, *self.crank_edges,
-                              *self.cam_edges, self.meter_params, self.meter_f, self.meter_i,
-                              self._scratch_i, self._scratch_a)
+        speeds[1 : steps + 1] = self._buffer[:steps, self._engine_speed_column]
+        sn.crank_sensor_chunk(angles, speeds[: steps + 1], first_step, self.step_s, self.compensate,
+                              *self.crank_edges, *self.cam_edges, self.meter_params, self.meter_f,
+                              self.meter_i, self._scratch_i, self._scratch_a)
         if self.lolimot is not None:
             self.loop_f[pk.L_QUANTITY_STEPS] += q_mean * steps
             self.loop_i[pk.L_STEPS] += steps
@@ -385,7 +392,12 @@ class ClosedLoop:
         count = sn.angle_events_in_step(theta0, angles[steps], self.event_angles_deg, 720.0, self.compensate,
                                         self._scratch_i, self._scratch_a)
         for cylinder in self._scratch_i[:count].tolist():
+            before_mg = self.loop_f[pk.L_QUANTITY_SUM_MG]
             self._crank_event(cylinder)
+            if self.compensate:
+                lag_s = pk.event_lag_s(angles, speeds, steps, self.event_angles_deg[cylinder], self.step_s)
+                pk.turbo_fuel_catch_up(plant.x, plant.modes, plant.tables.ep, self.cylinders, before_mg,
+                                       self.loop_f[pk.L_QUANTITY_SUM_MG], lag_s)
 
     def _crank_event(self, cylinder: int) -> None:
         """PLD start and pulse width for this cylinder, its valve, and the plant's quantity input."""

@@ -2,9 +2,10 @@
 
 `plant_until` advances the plant to a given step in sub-chunks that end just after each cylinder's crank
 event (`event_before_tdc_deg` before its firing TDC, at the present speed), exactly as the closed loop
-does chunk by chunk in Python: after each sub-chunk the recorded crank angles drive the crank wheel and
-cam into the ECU's tooth-period meter, and the crank events found in the sub-chunk's span fix the PLD's
-start and pulse width for that cylinder, its injection valve and the plant's quantity input. Only
+does chunk by chunk in Python: after each sub-chunk the recorded crank angles and engine speeds drive the
+crank wheel and cam into the ECU's tooth-period meter, and the crank events found in the sub-chunk's span
+fix the PLD's start and pulse width for that cylinder, its injection valve and the plant's quantity
+input. Only
 arrays and scalars cross into it, and it calls the same kernels as the Python path (`model.advance_chunk`,
 `sensors.crank_sensor_chunk`, `sensors.angle_events_in_step`, `ecu.pld_cylinder_event`,
 `sensors.injection_valves`), so both give the same run bit for bit (tested).
@@ -103,11 +104,49 @@ def crank_event(
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def event_lag_s(angles_deg: np.ndarray, speeds_rpm: np.ndarray, steps: int, event_angle_deg: float,
+                step_s: float) -> float:
+    """Time from a crank event to the end of the sub-chunk that passed it: angles_deg[k] and speeds_rpm[k]
+    at the end of its step k ([0] at the chunk start), the event placed in its step on the angle's Hermite
+    interpolant (`sensors.hermite_crossing_alpha`); 0 where the chunk did not pass it."""
+    position = 0.0  # turned since the chunk start, deg
+    gap = (event_angle_deg - angles_deg[0]) % 720.0
+    deg_per_rpm = 6.0 * step_s  # deg per step at 1 rpm
+    for k in range(1, steps + 1):
+        turned = angles_deg[k] - angles_deg[k - 1]
+        if turned < -360.0:
+            turned += 720.0
+        if turned > 0.0 and position < gap <= position + turned:
+            alpha = sn.hermite_crossing_alpha(position, position + turned, speeds_rpm[k - 1] * deg_per_rpm,
+                                              speeds_rpm[k] * deg_per_rpm, (gap - position) / turned)
+            return (steps - k + 1.0 - alpha) * step_s
+        position += turned
+    return 0.0
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def turbo_fuel_catch_up(x: np.ndarray, modes: np.ndarray, ep: np.ndarray, n_cylinders: int,
+                        quantity_sum_before_mg: float, quantity_sum_after_mg: float, lag_s: float) -> None:
+    """The physical turbo's exhaust fuel as if a crank event's new quantity input had acted from the event
+    on, `lag_s` before the sub-chunk end where the loop applies it: the fuel lag's missed integral, exact
+    to first order in lag_s. Without it the turbo would see each quantity change on the grid."""
+    if modes[md.M_TURBO_MODEL] != md.TURBO_PHYSICAL or lag_s <= 0.0:
+        return
+    params = ep[md.EP_TURBO_BASE:]
+    speed_rpm = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+    delay_s = params[tb.I_DELAY] * 120.0 / max(speed_rpm, params[tb.I_N_MIN])
+    change = (tb.fuel_flow(quantity_sum_after_mg / n_cylinders, speed_rpm, params)
+              - tb.fuel_flow(quantity_sum_before_mg / n_cylinders, speed_rpm, params))
+    x[md.X_TURBO_EXHAUST_FUEL_KG_S] += lag_s * change / delay_s
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def plant_until(
     stop_step: int, idle_steps: int, sum_quantity: bool,
     # the plant
     x: np.ndarray, modes: np.ndarray, z: np.ndarray, u: np.ndarray, tables, step_s: float, compensate: bool,
-    buffer: np.ndarray, angles: np.ndarray, events: np.ndarray, work: np.ndarray, crank_angle_column: int,
+    buffer: np.ndarray, angles: np.ndarray, speeds_rpm: np.ndarray, events: np.ndarray, work: np.ndarray,
+    crank_angle_column: int, engine_speed_column: int,
     # crank wheel, cam and the tooth-period meter
     crank_edge_angle_deg: np.ndarray, crank_edge_level: np.ndarray, cam_edge_angle_deg: np.ndarray,
     cam_edge_level: np.ndarray, meter_params: np.ndarray, meter_f: np.ndarray, meter_i: np.ndarray,
@@ -129,15 +168,17 @@ def plant_until(
                       steps_to_next_crank_event(x, step_s, event_angles_deg, idle_steps))
         first_step = modes[md.M_STEP] + 1
         theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+        speeds_rpm[0] = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
         q_mean = loop_f[L_QUANTITY_SUM_MG] / n_cylinders
         steps, _, _ = md.advance_chunk(x, modes, z, u, tables, n_steps, step_s, compensate, buffer, 0, 1,
                                        events, False, work)
         angles[0] = theta0
         for k in range(steps):
             angles[k + 1] = buffer[k, crank_angle_column]
-        sn.crank_sensor_chunk(angles[: steps + 1], first_step, step_s, compensate, crank_edge_angle_deg,
-                              crank_edge_level, cam_edge_angle_deg, cam_edge_level, meter_params, meter_f,
-                              meter_i, scratch_index, scratch_alpha)
+            speeds_rpm[k + 1] = buffer[k, engine_speed_column]
+        sn.crank_sensor_chunk(angles[: steps + 1], speeds_rpm[: steps + 1], first_step, step_s, compensate,
+                              crank_edge_angle_deg, crank_edge_level, cam_edge_angle_deg, cam_edge_level,
+                              meter_params, meter_f, meter_i, scratch_index, scratch_alpha)
         if sum_quantity:
             loop_f[L_QUANTITY_STEPS] += q_mean * steps
             loop_i[L_STEPS] += steps
@@ -146,10 +187,15 @@ def plant_until(
         count = sn.angle_events_in_step(theta0, angles[steps], event_angles_deg, 720.0, compensate,
                                         scratch_index, scratch_alpha)
         for e in range(count):
+            before_mg = loop_f[L_QUANTITY_SUM_MG]
             crank_event(scratch_index[e], u, pld_sensors, pld_state_f, quantity_axis_mg, speed_axis_rpm,
                         soi_map_deg, pressure_map_bar, calibration, pld_quantity_mg, pld_soi_deg,
                         pld_pressure_bar, pld_pulse_width_ms, injector_enabled, valve, delivered_mg,
                         current_seen, commanded, loop_f)
+            if compensate:
+                lag_s = event_lag_s(angles, speeds_rpm, steps, event_angles_deg[scratch_index[e]], step_s)
+                turbo_fuel_catch_up(x, modes, tables.ep, n_cylinders, before_mg, loop_f[L_QUANTITY_SUM_MG],
+                                    lag_s)
 
 
 # ECU columns of a recorded row after the plant's, in closed_loop.ECU_SIGNALS order, then one pulse

@@ -1,9 +1,11 @@
 """Sensors and injection valves between the plant and the ECU.
 
 - Crank (60-2 tooth wheel) and cam signals are read from a table of signal level against crank angle,
-  as the source's signal board does (seeds/001, 3.5). The edges that fall inside a step are located by
-  `server.sim.events.crossing_alpha` on the crank angle at the step's start and end; without
-  compensation they are taken on the grid (at the end of the step in which they happened).
+  as the source's signal board does (seeds/001, 3.5). The edges that fall inside a step are located on
+  the crank angle's cubic Hermite interpolant through its values and rates (the engine speed) at the
+  step's start and end (`hermite_crossing_alpha`): exact for a constant acceleration, fourth order in the
+  step otherwise, so the tooth times carry no error of the grid the ECU would read as speed ripple.
+  Without compensation they are taken on the grid (at the end of the step in which they happened).
 - The ECU measures engine speed as a real one does: the time between falling edges, the 18 deg gap of the
   missing teeth found by the period ratio (sync), the speed over the last tooth and over a segment.
 - Analog sensors: physical value -> sensor volts (linear 0.5..4.5 V) with seeded noise -> fault relay
@@ -75,6 +77,7 @@ def table_edges(angle_deg: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, n
     return angle_deg[changes].astype(np.float64), level[changes].astype(np.int64)
 
 
+HERMITE_ITERATIONS = 3  # Newton from the linear place: quadratic, 1e-16 of a step after three
 SKIP_MARGIN_DEG = 1e-6  # far above the rounding of angles below 1e4 deg (about 1e-12 deg)
 
 
@@ -127,6 +130,38 @@ def angle_events_in_step(
     if not compensate:
         out_alpha[:count] = 1.0
     return count
+
+
+@njit(cache=True, nogil=True)
+def hermite_crossing_alpha(
+    theta_start_deg: float, theta_end_deg: float, rate_start_deg: float, rate_end_deg: float,
+    linear_alpha: float,
+) -> float:
+    """Place in the step, in [0, 1], where the crank angle passes the angle at `linear_alpha` of the step's
+    span, on the cubic Hermite interpolant through the angle and its rate (deg per step) at both ends.
+
+    Newton's method from the linear place; the linear place stands where the cubic is not monotone over the
+    step (the engine stopping or turning back), since the cubic's root is then no better defined."""
+    span = theta_end_deg - theta_start_deg
+    if span <= 0.0 or rate_start_deg <= 0.0 or rate_end_deg <= 0.0:
+        return linear_alpha
+    if rate_start_deg > 3.0 * span or rate_end_deg > 3.0 * span:  # Fritsch-Carlson: monotone below 3
+        return linear_alpha
+    target = linear_alpha * span
+    c2 = 3.0 * span - 2.0 * rate_start_deg - rate_end_deg
+    c3 = rate_start_deg + rate_end_deg - 2.0 * span
+    s = linear_alpha
+    for _ in range(HERMITE_ITERATIONS):
+        value = ((c3 * s + c2) * s + rate_start_deg) * s - target
+        slope = (3.0 * c3 * s + 2.0 * c2) * s + rate_start_deg
+        if slope <= 0.0:
+            return linear_alpha
+        s -= value / slope
+    if s < 0.0:
+        return 0.0
+    if s > 1.0:
+        return 1.0
+    return s
 
 
 # Tooth speed meter state: float and int slots.
@@ -220,6 +255,8 @@ def tooth_meter_falling_edge(
 def crank_sensor_step(
     theta_start_deg: float,
     theta_end_deg: float,
+    speed_start_rpm: float,
+    speed_end_rpm: float,
     step: int,
     step_s: float,
     compensate: bool,
@@ -233,7 +270,8 @@ def crank_sensor_step(
     scratch_index: np.ndarray,
     scratch_alpha: np.ndarray,
 ) -> int:
-    """One base step (step n covers ((n-1) dt, n dt]) of crank wheel and cam into the ECU's speed meter.
+    """One base step (step n covers ((n-1) dt, n dt]) of crank wheel and cam into the ECU's speed meter;
+    the engine speeds at the step's ends place its crank edges (`hermite_crossing_alpha`).
 
     Returns the number of falling crank edges taken. A rising cam edge marks the second revolution.
     With no crank edge for `stall_s` the meter reads 0 and loses sync.
@@ -261,9 +299,15 @@ def crank_sensor_step(
         scratch_alpha,
     )
     falling = 0
+    deg_per_step_per_rpm = 6.0 * step_s
+    end = theta_end_deg if theta_end_deg >= theta_start_deg else theta_end_deg + CAM_PERIOD_DEG
     for e in range(count):
         if crank_edge_level[scratch_index[e]] == 0:
-            tooth_meter_falling_edge(params, meter_f, meter_i, (step - 1 + scratch_alpha[e]) * step_s)
+            alpha = scratch_alpha[e]
+            if compensate:
+                alpha = hermite_crossing_alpha(theta_start_deg, end, speed_start_rpm * deg_per_step_per_rpm,
+                                               speed_end_rpm * deg_per_step_per_rpm, alpha)
+            tooth_meter_falling_edge(params, meter_f, meter_i, (step - 1 + alpha) * step_s)
             falling += 1
     last = meter_f[F_LAST_EDGE_S]
     if falling == 0 and not math.isnan(last) and step * step_s - last > params[4]:
@@ -280,6 +324,7 @@ def crank_sensor_step(
 @njit(cache=True, nogil=True)
 def crank_sensor_chunk(
     theta_deg: np.ndarray,
+    speed_rpm: np.ndarray,
     first_step: int,
     step_s: float,
     compensate: bool,
@@ -293,14 +338,16 @@ def crank_sensor_chunk(
     scratch_index: np.ndarray,
     scratch_alpha: np.ndarray,
 ) -> int:
-    """`crank_sensor_step` over a chunk: theta_deg[k] is the crank angle at the end of step first_step - 1 + k
-    (theta_deg[0] at the chunk start), so a plant can record the angle per step and feed the meter after
-    the chunk. Returns the falling crank edges taken."""
+    """`crank_sensor_step` over a chunk: theta_deg[k] and speed_rpm[k] are the crank angle and engine speed
+    at the end of step first_step - 1 + k ([0] at the chunk start), so a plant can record them per step and
+    feed the meter after the chunk. Returns the falling crank edges taken."""
     falling = 0
     for k in range(1, theta_deg.shape[0]):
         falling += crank_sensor_step(
             theta_deg[k - 1],
             theta_deg[k],
+            speed_rpm[k - 1],
+            speed_rpm[k],
             first_step + k - 1,
             step_s,
             compensate,
