@@ -215,7 +215,9 @@ def test_shift_ends_exactly_one_shift_time_after_it_starts(truck):
     gear = result.run.column("gear")
     time_s = result.run.column("time_s")
     assert set(gear[(time_s > 2.0) & (time_s < 2.0 + shift_s)]) == {0.0}
-    assert set(gear[time_s > 2.0 + shift_s]) == {10.0}
+    # the row at the shift end shows the gear engaged, as the fixed-step row of the step it ends in does
+    assert set(gear[time_s >= 2.0 + shift_s - 1e-9]) == {10.0}
+    assert gear.tobytes() == _fixed(truck, "open_loop_full_load", 500e-6, 3.2).run.column("gear").tobytes()
     # after the synchronizer the clutch slips (engine faster) until it locks
     after = time_s > 2.0 + shift_s
     assert set(result.run.column("clutch_locked")[after][:100]) == {0.0}

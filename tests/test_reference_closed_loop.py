@@ -131,6 +131,15 @@ def test_the_closed_loop_runs_unchanged_around_the_reference(start_comparison):
     assert reference.rhs_calls > 1000 and reference.segments >= 100
 
 
+def test_the_reference_engages_each_gear_at_the_task_where_the_fixed_step_does(start_comparison):
+    """A shift ends one shift time after an ECU task, on the grid: the reference must have engaged the gear
+    when that task and the driver read it, as the fixed step has (else the driver acts one task later)."""
+    reference, runs = start_comparison
+    gear = reference.run.column("gear")
+    assert gear.max() > 0.0 and gear.tobytes() == runs[True].run.column("gear").tobytes()
+    assert reference.events.shift_end_s.size >= 1
+
+
 def test_compensation_holds_the_closed_loop_on_the_reference(start_comparison):
     reference, runs = start_comparison
     good = compare.errors_against_reference(reference, runs[True])

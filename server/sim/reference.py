@@ -256,8 +256,11 @@ class ReferenceIntegrator:
         if p.modes[md.M_SHIFT_TARGET] < 0:
             self.shift_end_s = math.inf
         elif p.modes[md.M_SHIFT_TARGET] != target_before:
-            steps = (p.modes[md.M_SHIFT_END_STEP] - p.modes[md.M_STEP]) + p.z[md.Z_SHIFT_END_ALPHA]
-            self.shift_end_s = self.now_s + steps * p.step_s
+            # the kernel's end: at alpha of step M_SHIFT_END_STEP + 1 (the step from n dt to (n + 1) dt);
+            # on the grid the same product as the grid instant, so an ECU task there sees the gear engaged
+            end_step = p.modes[md.M_SHIFT_END_STEP]
+            alpha = p.z[md.Z_SHIFT_END_ALPHA]
+            self.shift_end_s = (end_step + 1) * p.step_s if alpha == 1.0 else (end_step + alpha) * p.step_s
         self.refresh_aux()
         if md.check_mode_holds(y, p.modes, self.aux):
             self.refresh_aux()
@@ -313,6 +316,8 @@ class ReferenceIntegrator:
                     self.log.shift_end_s.append(self.now_s)
                     self.shift_end_s = math.inf
                     self.take_inputs()
+                    if samples and on_grid[samples - 1] == self.now_s:  # the row after it, as the kernel's
+                        self.record_now(out, out_row + rows - 1, int(steps[samples - 1]))
             if not np.all(np.isfinite(self.y)):
                 self.failure = f"state became non-finite at t = {self.now_s:.6f} s"
         p.x[:] = self.y[:md.X_SIZE]
