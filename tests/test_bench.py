@@ -51,10 +51,13 @@ def test_bench_json_has_the_issues_shape(short_bench):
             assert {"rms", "max"} <= set(entry[method]["engine_speed_rpm"])
     # the 500 us entry of the sweep is the measured 500 us rows
     assert summary["step_sweep"][1]["compensated"]["engine_speed_rpm"] == good["engine_speed_rpm"]
-    # a coarser step is less accurate, with or without compensation
+    # without compensation a coarser step is less accurate; with it both stay at the reference's own floor
+    # over the idle start (the reference at 500 us and at 50 us rows differ by some 1e-4 rpm)
     fine, coarse = summary["step_sweep"][1:]
-    for method in ("compensated", "uncompensated"):
-        assert coarse[method]["engine_speed_rpm"]["rms"] > fine[method]["engine_speed_rpm"]["rms"]
+    speed = "engine_speed_rpm"
+    assert coarse["uncompensated"][speed]["rms"] > fine["uncompensated"][speed]["rms"]
+    for entry in (fine, coarse):
+        assert entry["compensated"][speed]["rms"] < 1e-3
 
 
 @pytest.mark.slow

@@ -37,11 +37,14 @@ def test_cycle_mean_torque_from_a_torque_integral():
     assert means == pytest.approx([125.0, 175.0])
 
 
-def test_event_times_are_paired_in_order_and_counted():
+def test_each_reference_event_is_paired_with_the_nearest_run_event_and_counted():
     errors = compare.event_time_errors(np.array([1.0, 2.0, 3.0]), np.array([1.1, 1.9]))
-    assert errors["max"] == pytest.approx(0.1)
-    assert errors["rms"] == pytest.approx(0.1)
+    assert errors["max"] == pytest.approx(1.1)  # the third event is missing: 1.9 is its nearest
+    assert errors["rms"] == pytest.approx(math.sqrt((0.01 + 0.01 + 1.21) / 3))
     assert (errors["count"], errors["reference_count"]) == (2, 3)
+    # an extra run event (one more lock of a chattering clutch) costs nothing and shifts no pairing
+    chatter = compare.event_time_errors(np.array([1.0, 2.0, 3.0]), np.array([1.0, 1.004, 2.001, 3.0]))
+    assert chatter["max"] == pytest.approx(0.001) and chatter["count"] == 4
 
 
 def test_firing_tdcs_are_paired_per_cylinder():

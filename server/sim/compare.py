@@ -11,9 +11,10 @@ reference row must also be a row of the run):
 - engine_torque_nm as cycle means: the mean crankshaft torque over each of the reference's 720 deg
   cycles (between its exact crank-angle wraps). A fixed-step row's torque is what the kernel applied
   over the step before it, so the run's torque integral is exact on its grid and linear in between.
-Event times, paired in order (firing TDCs per cylinder): firing TDCs come from the kernel's crank-event
-log (step + alpha); shifts and clutch locks from the rows of every step (in the closed loop read per
-plant chunk), so one step is their resolution in a fixed-step run:
+Event times: each reference event against the run's nearest one (firing TDCs paired in order per
+cylinder). Firing TDCs come from the kernel's crank-event log (step + alpha); shifts and clutch locks
+from the rows of every step (in the closed loop read per plant chunk), so one step is their resolution
+in a fixed-step run:
 a shift start (a gear request, applied at a step start) at the start of the step in
 whose row it first shows, a shift end or a clutch lock (located inside a step) at the end of it.
 The reference applies scheduled inputs at their exact times, the fixed-step runner at the nearest grid
@@ -239,10 +240,19 @@ def cycle_mean_torques_nm(cycle_start_s: np.ndarray, time_s: np.ndarray, torque_
 
 
 def event_time_errors(reference_s: np.ndarray, run_s: np.ndarray) -> dict[str, float]:
-    """Run minus reference event times, paired in order: RMS, max, and both counts."""
-    n = min(reference_s.size, run_s.size)
-    return {**rms_max(run_s[:n] - reference_s[:n]), "count": int(run_s.size),
-            "reference_count": int(reference_s.size)}
+    """For each reference event, the nearest run event's time minus its own: RMS, max, and both counts.
+    Nearest rather than in order, so one extra or missing event (a clutch that chatters once more) costs
+    its own error and does not shift every pairing after it."""
+    if reference_s.size == 0 or run_s.size == 0:
+        errors = rms_max(np.zeros(0))
+    else:
+        ordered = np.sort(run_s)
+        right = np.clip(np.searchsorted(ordered, reference_s), 0, ordered.size - 1)
+        left = np.clip(right - 1, 0, ordered.size - 1)
+        nearest = np.where(np.abs(ordered[left] - reference_s) <= np.abs(ordered[right] - reference_s),
+                           ordered[left], ordered[right])
+        errors = rms_max(nearest - reference_s)
+    return {**errors, "count": int(run_s.size), "reference_count": int(reference_s.size)}
 
 
 def firing_tdc_errors(reference: np.ndarray, run: np.ndarray) -> dict[str, float]:
