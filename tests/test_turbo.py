@@ -121,3 +121,53 @@ def test_turbo_setting_chooses_the_model(tmp_path):
         parse_turbo_setting("lolimot:missing.npz", base_dir=tmp_path)
     with pytest.raises(UserInputError, match="physical` or `lolimot:PATH"):
         parse_turbo_setting("neural")
+
+
+def _derivatives_from_the_fields(p: TurboParams, state, quantity_mg, speed_rpm):
+    """The module docstring's equations written out from the dataclass fields, divisions and powers as
+    they read, for checking the kernel's precomputed constants."""
+    r = turbo.GAS_CONSTANT_J_KG_K
+    omega, p2, exhaust_fuel = state
+    tip = max(omega, p.min_shaft_speed_rad_s) * p.compressor_radius_m
+    ideal = p.cp_air_j_kg_k * p.ambient_temperature_k * (
+        (p2 / p.ambient_pressure_pa) ** ((p.kappa_air - 1.0) / p.kappa_air) - 1.0)
+    phi = max((p.head_coefficient_zero_flow - ideal / tip**2) / p.head_coefficient_slope, 0.0)
+    rho1 = p.ambient_pressure_pa / (r * p.ambient_temperature_k)
+    compressor_flow = phi * rho1 * np.pi * p.compressor_radius_m**2 * tip
+    compressor_power = compressor_flow * ideal / p.compressor_efficiency
+    rho2 = p2 / (r * p.charge_air_temperature_k)
+    air = p.volumetric_efficiency * rho2 * p.displacement_m3 * speed_rpm / 120.0
+    exhaust = air + exhaust_fuel
+    t3 = p.charge_air_temperature_k + p.exhaust_energy_fraction * exhaust_fuel * p.fuel_heating_value_j_kg / (
+        exhaust * p.cp_exhaust_j_kg_k)
+    ramp = min(max((exhaust_fuel - p.wastegate_opening_fuel_kg_s) / p.wastegate_span_fuel_kg_s, 0.0), 1.0)
+    area = p.turbine_area_m2 + ramp * ramp * (3.0 - 2.0 * ramp) * p.wastegate_area_m2
+    p3 = np.hypot(exhaust * np.sqrt(r * t3) / area, p.exhaust_back_pressure_pa)
+    expansion = 1.0 - (p.exhaust_back_pressure_pa / p3) ** ((p.kappa_exhaust - 1.0) / p.kappa_exhaust)
+    turbine = exhaust * p.turbine_area_m2 / area * p.cp_exhaust_j_kg_k * t3 * p.turbine_efficiency * expansion
+    j = p.shaft_inertia_kg_m2
+    d_omega = (turbine - compressor_power) / (j * max(omega, p.min_shaft_speed_rad_s)) - (
+        p.bearing_friction_n_m_s * omega / j)
+    d_p2 = r * p.charge_air_temperature_k / p.intake_volume_m3 * (compressor_flow - air)
+    fuel = quantity_mg * 1e-6 * p.cylinders * speed_rpm / 120.0
+    delay_s = p.exhaust_delay_cycles * 120.0 / max(speed_rpm, p.min_engine_speed_rpm)
+    return np.array([d_omega, d_p2, (fuel - exhaust_fuel) / delay_s])
+
+
+SIX_CYLINDER = TurboParams(kappa_air=1.38, cylinders=6.0, displacement_m3=12.8e-3, compressor_radius_m=0.041,
+                           exhaust_delay_cycles=1.5)
+
+
+@pytest.mark.parametrize("params", [PARAMS, SIX_CYLINDER])
+def test_derivatives_equal_the_equations_written_from_the_fields(params):
+    """The kernel works from constants derived once in `compile()`; they must give the same equations,
+    to rounding, for any parameter set, in each waste gate range."""
+    arr = params.compile()
+    out = np.empty(turbo.STATE_SIZE)
+    for state, quantity_mg, speed_rpm in (([6000.0, 1.6e5, 0.004], 80.0, 1200.0),
+                                          ([9000.0, 2.7e5, 0.035], 220.0, 1800.0),
+                                          ([9500.0, 2.9e5, 0.07], 250.0, 1900.0),
+                                          ([300.0, 1.0e5, 0.0], 10.0, 200.0)):
+        turbo.turbo_derivatives(np.array(state), quantity_mg, speed_rpm, arr, out)
+        expected = _derivatives_from_the_fields(params, state, quantity_mg, speed_rpm)
+        np.testing.assert_allclose(out, expected, rtol=1e-12)

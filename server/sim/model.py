@@ -266,14 +266,22 @@ def held_terms(x, modes, u, t, held):
 @njit(cache=True, nogil=True, _nrt=False)
 def plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     """dx/dt of every state in the current modes: `_rhs`, which the RK4 stages inline."""
-    _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)
+    _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, True)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def plant_aux(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
+    """The intermediate torques and forces of `plant_derivatives` into aux, without the turbocharger's
+    derivatives (which no aux value needs; dx's turbo entries are left as they are): for recorded rows."""
+    _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, False)
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
-def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
+def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, with_turbo):
     """dx/dt of every state in the current modes, with the crankshaft torque given (step mean in the
     kernel, pointwise in the reference) and the slowly varying terms `held` (from `held_terms`);
-    intermediate torques and forces go to aux. Parameters: PlantTables' ep, dp, vp and gear_ratio."""
+    intermediate torques and forces go to aux. Parameters: PlantTables' ep, dp, vp and gear_ratio.
+    Without `with_turbo` the turbocharger block of dx is not written."""
     we = x[X_ENGINE_SPEED_RAD_S]
     wg = x[X_GEARBOX_INPUT_SPEED_RAD_S]
     v = x[X_VEHICLE_SPEED_M_S]
@@ -347,16 +355,17 @@ def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     dx[X_VEHICLE_SPEED_M_S] = dv
     dx[X_DISTANCE_M] = v
     dx[X_ALTITUDE_M] = v * held[H_SIN_SLOPE]
-    if modes[M_TURBO_MODEL] == TURBO_PHYSICAL:
-        n_cyl = u.shape[0] - U_FIXED_SIZE
-        quantity = 0.0
-        for i in range(n_cyl):
-            quantity += u[U_QUANTITY_BASE + i]
-        tb.turbo_derivatives(x[X_TURBO_START:X_TURBO_END], quantity / n_cyl, we * RPM_PER_RAD_S,
-                             ep[EP_TURBO_BASE:], dx[X_TURBO_START:X_TURBO_END])
-    else:
-        for i in range(X_TURBO_START, X_TURBO_END):
-            dx[i] = 0.0
+    if with_turbo:
+        if modes[M_TURBO_MODEL] == TURBO_PHYSICAL:
+            n_cyl = u.shape[0] - U_FIXED_SIZE
+            quantity = 0.0
+            for i in range(n_cyl):
+                quantity += u[U_QUANTITY_BASE + i]
+            tb.turbo_derivatives(x[X_TURBO_START:X_TURBO_END], quantity / n_cyl, we * RPM_PER_RAD_S,
+                                 ep[EP_TURBO_BASE:], dx[X_TURBO_START:X_TURBO_END])
+        else:
+            for i in range(X_TURBO_START, X_TURBO_END):
+                dx[i] = 0.0
     dx[X_ENGINE_WORK_J] = engine_torque_nm * we
     dx[X_ENGINE_BRAKE_WORK_J] = engine_brake * we
     dx[X_CLUTCH_LOSS_J] = clutch_power
@@ -627,13 +636,13 @@ def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out
     n = x.shape[0]
     for i in range(n):
         tmp[i] = x[i] + 0.5 * h * k1[i]
-    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k2, aux)
+    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k2, aux, True)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * h * k2[i]
-    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k3, aux)
+    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k3, aux, True)
     for i in range(n):
         tmp[i] = x[i] + h * k3[i]
-    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k4, aux)
+    _rhs(tmp, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, k4, aux, True)
     for i in range(n):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -671,7 +680,7 @@ def apply_held_inputs(x, modes, u):
             x[X_GEARBOX_INPUT_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylinder_torque, events, n_events):
     """Advance the whole plant by one base step with its events; returns the crank events logged."""
     k1 = scratch[0]
@@ -875,7 +884,7 @@ def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, 
             for i in range(n_cyl):
                 torque += cylinder_torque[i]
             held_terms(x, modes, u, t, held)
-            plant_derivatives(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, dx, aux)
+            plant_aux(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, dx, aux)
             record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, out[out_row + rows])
             rows += 1
         if stop_on_crank_event and n_events > before:

@@ -89,12 +89,13 @@ class TurboParams:
     min_engine_speed_rpm: float = 300.0  # floor for the exhaust delay near standstill
 
     def compile(self) -> np.ndarray:
-        """Flat float64 array for the kernels, in field order (indices below)."""
+        """Flat float64 array for the kernels: the fields in field order (indices I_*), then the constants
+        derived from them (indices D_*, `derived_constants`), so the kernels do not recompute them."""
         values = np.array(astuple(self), dtype=np.float64)
         if not np.all(np.isfinite(values) & (values > 0.0)):
             bad = [f.name for f, v in zip(fields(self), values, strict=True) if not v > 0.0]
             raise UserInputError(f"turbo parameters must be finite and > 0, got bad values for {bad}")
-        return values
+        return np.concatenate([values, derived_constants(values)])
 
 
 def turbo_params_for(engine: Engine) -> TurboParams:
@@ -134,75 +135,112 @@ I_N_MIN = _FIELD_INDEX["min_engine_speed_rpm"]
 PARAM_SIZE = len(_FIELD_INDEX)
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+# Constants derived from the fields, after them in the compiled array (see derived_constants).
+D_AIR_EXPONENT = PARAM_SIZE  # (kappa_air - 1) / kappa_air
+D_INV_P1 = PARAM_SIZE + 1  # 1 / ambient pressure, 1/Pa
+D_CP_T1 = PARAM_SIZE + 2  # cp_air * T1, J/kg
+D_INLET_DENSITY_AREA = PARAM_SIZE + 3  # rho1 * pi * rc^2, kg/m
+D_INV_HEAD_SLOPE = PARAM_SIZE + 4  # 1 / psi1
+D_INV_ETA_C = PARAM_SIZE + 5  # 1 / compressor efficiency
+D_AIR_FLOW_PER_PA_RPM = PARAM_SIZE + 6  # eta_v * V_d / (R * T2 * 120), kg/s per (Pa rpm)
+D_FUEL_FLOW_PER_MG_RPM = PARAM_SIZE + 7  # 1e-6 * cylinders / 120, kg/s per (mg rpm)
+D_EXHAUST_HEATING_K = PARAM_SIZE + 8  # exhaust energy fraction * H_u / cp_exhaust, K
+D_INV_WG_SPAN = PARAM_SIZE + 9  # 1 / waste gate span, s/kg
+D_GAS_EXPONENT = PARAM_SIZE + 10  # (kappa_exhaust - 1) / kappa_exhaust
+D_TURBINE_POWER_PER_FLOW_K = PARAM_SIZE + 11  # cp_exhaust * eta_t * turbine area, W m^2 s/(kg K)
+D_FILLING_PA_PER_KG = PARAM_SIZE + 12  # R * T2 / V2, Pa/kg
+D_INV_INERTIA = PARAM_SIZE + 13  # 1 / shaft inertia
+D_FRICTION_PER_INERTIA = PARAM_SIZE + 14  # bearing friction / shaft inertia, 1/s
+D_INV_DELAY_RPM_S = PARAM_SIZE + 15  # 1 / (exhaust delay cycles * 120 s/min)
+COMPILED_SIZE = PARAM_SIZE + 16
+
+
+def derived_constants(values: np.ndarray) -> np.ndarray:
+    """The per-turbo constants of the equations (indices D_* - PARAM_SIZE), from the fields' values."""
+    d = np.zeros(COMPILED_SIZE - PARAM_SIZE)
+    v = values
+    d[D_AIR_EXPONENT - PARAM_SIZE] = (v[I_KA] - 1.0) / v[I_KA]
+    d[D_INV_P1 - PARAM_SIZE] = 1.0 / v[I_P1]
+    d[D_CP_T1 - PARAM_SIZE] = v[I_CPA] * v[I_T1]
+    d[D_INLET_DENSITY_AREA - PARAM_SIZE] = v[I_P1] / (GAS_CONSTANT_J_KG_K * v[I_T1]) * np.pi * v[I_RC] ** 2
+    d[D_INV_HEAD_SLOPE - PARAM_SIZE] = 1.0 / v[I_PSI1]
+    d[D_INV_ETA_C - PARAM_SIZE] = 1.0 / v[I_ETA_C]
+    d[D_AIR_FLOW_PER_PA_RPM - PARAM_SIZE] = v[I_ETA_V] * v[I_VD] / (GAS_CONSTANT_J_KG_K * v[I_T2] * 120.0)
+    d[D_FUEL_FLOW_PER_MG_RPM - PARAM_SIZE] = 1e-6 * v[I_CYL] / 120.0
+    d[D_EXHAUST_HEATING_K - PARAM_SIZE] = v[I_EXH_FRAC] * v[I_HU] / v[I_CPE]
+    d[D_INV_WG_SPAN - PARAM_SIZE] = 1.0 / v[I_WG_SPAN]
+    d[D_GAS_EXPONENT - PARAM_SIZE] = (v[I_KE] - 1.0) / v[I_KE]
+    d[D_TURBINE_POWER_PER_FLOW_K - PARAM_SIZE] = v[I_CPE] * v[I_ETA_T] * v[I_AT]
+    d[D_FILLING_PA_PER_KG - PARAM_SIZE] = GAS_CONSTANT_J_KG_K * v[I_T2] / v[I_V2]
+    d[D_INV_INERTIA - PARAM_SIZE] = 1.0 / v[I_J]
+    d[D_FRICTION_PER_INERTIA - PARAM_SIZE] = v[I_FRIC] / v[I_J]
+    d[D_INV_DELAY_RPM_S - PARAM_SIZE] = 1.0 / (v[I_DELAY] * 120.0)
+    return d
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def compressor_flow_and_power(omega_rad_s: float, p2_pa: float, params: np.ndarray) -> tuple[float, float]:
     """Compressor mass flow [kg/s] and shaft power [W] at a shaft speed and outlet pressure."""
-    p1 = params[I_P1]
-    t1 = params[I_T1]
-    cp = params[I_CPA]
-    kappa = params[I_KA]
     omega = max(omega_rad_s, params[I_OMEGA_MIN])
     tip_speed = omega * params[I_RC]
-    ideal_work = cp * t1 * ((p2_pa / p1) ** ((kappa - 1.0) / kappa) - 1.0)
+    ideal_work = params[D_CP_T1] * ((p2_pa * params[D_INV_P1]) ** params[D_AIR_EXPONENT] - 1.0)
     head = ideal_work / (tip_speed * tip_speed)
-    flow_coefficient = max((params[I_PSI0] - head) / params[I_PSI1], 0.0)
-    rho1 = p1 / (GAS_CONSTANT_J_KG_K * t1)
-    inlet_area = np.pi * params[I_RC] * params[I_RC]
-    flow = flow_coefficient * rho1 * inlet_area * tip_speed
-    return flow, flow * ideal_work / params[I_ETA_C]
+    flow_coefficient = max((params[I_PSI0] - head) * params[D_INV_HEAD_SLOPE], 0.0)
+    flow = flow_coefficient * params[D_INLET_DENSITY_AREA] * tip_speed
+    return flow, flow * ideal_work * params[D_INV_ETA_C]
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def engine_air_flow(p2_pa: float, engine_speed_rpm: float, params: np.ndarray) -> float:
-    """Air mass flow into the cylinders [kg/s], speed-density."""
-    rho2 = p2_pa / (GAS_CONSTANT_J_KG_K * params[I_T2])
-    return params[I_ETA_V] * rho2 * params[I_VD] * max(engine_speed_rpm, 0.0) / 120.0
+    """Air mass flow into the cylinders [kg/s], speed-density: eta_v * p2 / (R T2) * V_d * n / 120."""
+    return params[D_AIR_FLOW_PER_PA_RPM] * p2_pa * max(engine_speed_rpm, 0.0)
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def fuel_flow(injection_quantity_mg: float, engine_speed_rpm: float, params: np.ndarray) -> float:
     """Fuel mass flow [kg/s] of all cylinders: quantity per cylinder and cycle times cycles per second."""
-    return max(injection_quantity_mg, 0.0) * 1e-6 * params[I_CYL] * max(engine_speed_rpm, 0.0) / 120.0
+    return max(injection_quantity_mg, 0.0) * params[D_FUEL_FLOW_PER_MG_RPM] * max(engine_speed_rpm, 0.0)
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def turbine_power(air_flow_kg_s: float, exhaust_fuel_kg_s: float, params: np.ndarray) -> float:
     """Turbine shaft power [W] from the exhaust flow and energy, less what the waste gate bypasses."""
-    exhaust_flow = air_flow_kg_s + max(exhaust_fuel_kg_s, 0.0)
+    exhaust_fuel = max(exhaust_fuel_kg_s, 0.0)
+    exhaust_flow = air_flow_kg_s + exhaust_fuel
     if exhaust_flow <= 0.0:
         return 0.0
-    cpe = params[I_CPE]
-    t3 = params[I_T2] + params[I_EXH_FRAC] * max(exhaust_fuel_kg_s, 0.0) * params[I_HU] / (exhaust_flow * cpe)
-    ramp = min(max((exhaust_fuel_kg_s - params[I_WG_FUEL]) / params[I_WG_SPAN], 0.0), 1.0)
+    t3 = params[I_T2] + params[D_EXHAUST_HEATING_K] * exhaust_fuel / exhaust_flow
+    ramp = min(max((exhaust_fuel_kg_s - params[I_WG_FUEL]) * params[D_INV_WG_SPAN], 0.0), 1.0)
     opening = ramp * ramp * (3.0 - 2.0 * ramp)  # smoothstep: the actuator eases in and out
-    area = params[I_AT] + opening * params[I_AWG]
+    flow_per_area = exhaust_flow / (params[I_AT] + opening * params[I_AWG])
     p4 = params[I_P4]
-    reduced = exhaust_flow * np.sqrt(GAS_CONSTANT_J_KG_K * t3) / area
+    reduced = flow_per_area * np.sqrt(GAS_CONSTANT_J_KG_K * t3)
     p3 = np.sqrt(reduced * reduced + p4 * p4)
-    turbine_flow = exhaust_flow * params[I_AT] / area
-    kappa = params[I_KE]
-    expansion = 1.0 - (p4 / p3) ** ((kappa - 1.0) / kappa)
-    return turbine_flow * cpe * t3 * params[I_ETA_T] * expansion
+    expansion = 1.0 - (p4 / p3) ** params[D_GAS_EXPONENT]
+    # the turbine's share of the flow, exhaust_flow * A_t / area, times cp_e T3 eta_t and the expansion
+    return flow_per_area * params[D_TURBINE_POWER_PER_FLOW_K] * t3 * expansion
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def turbo_derivatives(
     state: np.ndarray, injection_quantity_mg: float, engine_speed_rpm: float, params: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Time derivatives of [shaft speed rad/s, charge-air pressure Pa, exhaust fuel flow kg/s] into `out`."""
+    """Time derivatives of [shaft speed rad/s, charge-air pressure Pa, exhaust fuel flow kg/s] into `out`;
+    `params` is `TurboParams.compile()`."""
     omega = state[OMEGA]
     p2 = state[P2]
     compressor_flow, compressor_power = compressor_flow_and_power(omega, p2, params)
     air_flow = engine_air_flow(p2, engine_speed_rpm, params)
     power_t = turbine_power(air_flow, state[EXHAUST_FUEL], params)
     omega_floor = max(omega, params[I_OMEGA_MIN])
-    inertia = params[I_J]
-    out[OMEGA] = (power_t - compressor_power) / (inertia * omega_floor) - params[I_FRIC] * omega / inertia
-    out[P2] = GAS_CONSTANT_J_KG_K * params[I_T2] / params[I_V2] * (compressor_flow - air_flow)
-    delay_s = params[I_DELAY] * 120.0 / max(engine_speed_rpm, params[I_N_MIN])
+    out[OMEGA] = ((power_t - compressor_power) * params[D_INV_INERTIA] / omega_floor
+                  - params[D_FRICTION_PER_INERTIA] * omega)
+    out[P2] = params[D_FILLING_PA_PER_KG] * (compressor_flow - air_flow)
+    # first-order lag of delay_cycles * 120 / n seconds
     fuel_now = fuel_flow(injection_quantity_mg, engine_speed_rpm, params)
-    out[EXHAUST_FUEL] = (fuel_now - state[EXHAUST_FUEL]) / delay_s
+    rate = max(engine_speed_rpm, params[I_N_MIN]) * params[D_INV_DELAY_RPM_S]
+    out[EXHAUST_FUEL] = (fuel_now - state[EXHAUST_FUEL]) * rate
 
 
 @njit(cache=True, nogil=True)
