@@ -34,7 +34,18 @@ DP_RETARDER_MAX_TORQUE_NM = 6
 DP_RETARDER_FULL_SPEED_RAD_S = 7
 DP_RETARDER_RATIO = 8
 DP_GEARS = 9
-DP_SIZE = 10
+# reciprocals the right-hand side multiplies by (computed once per truck rather than divided by per call)
+DP_INV_GEARBOX_INERTIA = 10  # 1 / J_g
+DP_INV_LOCKED_INERTIA = 11  # 1 / (J_e + J_g), engine and gearbox input turning together
+DP_INV_RETARDER_FULL_SPEED = 12  # 1 / retarder full-torque speed
+DP_SIZE = 13
+INV_SLIP_SPEED = 1.0 / SLIP_SPEED_RAD_S
+
+# columns of the gear table (one row per gear, row 0 neutral with zeros)
+GEAR_RATIO = 0  # input speed / output speed
+GEAR_INV_RATIO = 1  # 1 / ratio
+GEAR_INV_TOTAL_RATIO = 2  # 1 / (ratio * axle ratio): wheel speed per gearbox input speed
+GEAR_COLUMNS = 3
 
 
 def drivetrain_params(truck: Truck) -> np.ndarray:
@@ -50,12 +61,21 @@ def drivetrain_params(truck: Truck) -> np.ndarray:
     p[DP_RETARDER_FULL_SPEED_RAD_S] = truck.retarder.full_torque_speed_rpm * math.pi / 30.0
     p[DP_RETARDER_RATIO] = truck.retarder.ratio
     p[DP_GEARS] = len(truck.gearbox.gears)
+    p[DP_INV_GEARBOX_INERTIA] = 1.0 / truck.gearbox.input_inertia_kg_m2
+    p[DP_INV_LOCKED_INERTIA] = 1.0 / (truck.engine.inertia_kg_m2 + truck.gearbox.input_inertia_kg_m2)
+    p[DP_INV_RETARDER_FULL_SPEED] = 1.0 / p[DP_RETARDER_FULL_SPEED_RAD_S]
     return p
 
 
-def gear_ratios(truck: Truck) -> np.ndarray:
-    """Index 0 is neutral (ratio 0), then gears 1..N."""
-    return np.array([0.0] + [g.ratio for g in truck.gearbox.gears])
+def gear_table(truck: Truck) -> np.ndarray:
+    """Row 0 neutral (zeros), then gears 1..N: ratio and the reciprocals the kernels multiply by (columns
+    GEAR_*), so the right-hand side divides by no ratio."""
+    table = np.zeros((len(truck.gearbox.gears) + 1, GEAR_COLUMNS))
+    for number, gear in enumerate(truck.gearbox.gears, start=1):
+        table[number, GEAR_RATIO] = gear.ratio
+        table[number, GEAR_INV_RATIO] = 1.0 / gear.ratio
+        table[number, GEAR_INV_TOTAL_RATIO] = 1.0 / (gear.ratio * truck.axle.ratio)
+    return table
 
 
 @functools.lru_cache(maxsize=64)
@@ -89,7 +109,7 @@ def loss_tables(truck: Truck) -> tuple[np.ndarray, np.ndarray]:
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
 def saturation(speed_rad_s: float) -> float:
     """sign(speed), faded linearly to zero within +-SLIP_SPEED_RAD_S."""
-    s = speed_rad_s / SLIP_SPEED_RAD_S
+    s = speed_rad_s * INV_SLIP_SPEED
     if s > 1.0:
         return 1.0
     if s < -1.0:
@@ -133,8 +153,7 @@ def input_loss_torque_nm(
 def retarder_torque_nm(retarder: float, output_speed_rad_s: float, dp: np.ndarray) -> float:
     """Hydraulic retarder braking torque at the gearbox output, magnitude: quadratic in speed up to
     its maximum, times the retarder input 0..1."""
-    full = dp[DP_RETARDER_FULL_SPEED_RAD_S]
-    ratio = output_speed_rad_s / full
+    ratio = output_speed_rad_s * dp[DP_INV_RETARDER_FULL_SPEED]
     return retarder * dp[DP_RETARDER_MAX_TORQUE_NM] * min(ratio * ratio, 1.0)
 
 

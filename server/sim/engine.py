@@ -53,7 +53,12 @@ EP_AMBIENT_PRESSURE_PA = 10
 EP_INERTIA_KG_M2 = 11
 EP_CYLINDERS = 12
 EP_BDC_VOLUME_POW_N = 13  # V1^n, the polytropic constant per unit pressure
-EP_SIZE = 14
+# constants the kernels would otherwise recompute at every call
+EP_ROD_RATIO = 14  # lambda = r / l
+EP_POLYTROPIC_POWER = 15  # 1 - n, the power of V in the polytropic work
+EP_POLYTROPIC_WORK_M3 = 16  # V1^n / (1 - n): polytropic work = p1 * this * (V_b^(1-n) - V_a^(1-n))
+EP_INV_INERTIA = 17  # 1 / J_e
+EP_SIZE = 18
 
 
 def engine_params(engine: Engine) -> np.ndarray:
@@ -78,6 +83,10 @@ def engine_params(engine: Engine) -> np.ndarray:
     p[EP_INERTIA_KG_M2] = engine.inertia_kg_m2
     p[EP_CYLINDERS] = engine.cylinders
     p[EP_BDC_VOLUME_POW_N] = p[EP_BDC_VOLUME_M3] ** engine.polytropic_exponent
+    p[EP_ROD_RATIO] = radius / engine.conrod_m
+    p[EP_POLYTROPIC_POWER] = 1.0 - engine.polytropic_exponent
+    p[EP_POLYTROPIC_WORK_M3] = p[EP_BDC_VOLUME_POW_N] / p[EP_POLYTROPIC_POWER]
+    p[EP_INV_INERTIA] = 1.0 / engine.inertia_kg_m2
     return p
 
 
@@ -160,16 +169,16 @@ def resample_scattered(
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
-def piston_travel_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float) -> float:
-    """s = r(1 - cos phi) + l(1 - sqrt(1 - lambda^2 sin^2 phi)), from TDC, given sin and cos of phi."""
-    lam = radius / conrod
+def piston_travel_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float, lam: float
+                            ) -> float:
+    """s = r(1 - cos phi) + l(1 - sqrt(1 - lambda^2 sin^2 phi)), from TDC, given sin and cos of phi and
+    lambda = r / l."""
     return radius * (1.0 - cos_phi) + conrod * (1.0 - math.sqrt(1.0 - lam * lam * sin_phi * sin_phi))
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
-def piston_lever_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float) -> float:
+def piston_lever_from_trig(sin_phi: float, cos_phi: float, radius: float, lam: float) -> float:
     """ds/dphi = r(sin phi + (lambda/2) sin 2 phi / sqrt(1 - lambda^2 sin^2 phi)), m/rad."""
-    lam = radius / conrod
     root = math.sqrt(1.0 - lam * lam * sin_phi * sin_phi)
     return radius * (sin_phi + lam * sin_phi * cos_phi / root)
 
@@ -177,13 +186,13 @@ def piston_lever_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod
 @njit(cache=True, nogil=True, _nrt=False)
 def piston_travel_m(phi: float, radius: float, conrod: float) -> float:
     """Piston travel from TDC at crank angle phi, m."""
-    return piston_travel_from_trig(math.sin(phi), math.cos(phi), radius, conrod)
+    return piston_travel_from_trig(math.sin(phi), math.cos(phi), radius, conrod, radius / conrod)
 
 
 @njit(cache=True, nogil=True, _nrt=False)
 def piston_lever_m(phi: float, radius: float, conrod: float) -> float:
     """ds/dphi at crank angle phi, m/rad."""
-    return piston_lever_from_trig(math.sin(phi), math.cos(phi), radius, conrod)
+    return piston_lever_from_trig(math.sin(phi), math.cos(phi), radius, radius / conrod)
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -271,7 +280,7 @@ def cylinder_torque_nm(
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _volume_from_trig(sin_phi: float, cos_phi: float, ep: np.ndarray) -> float:
     return ep[EP_CLEARANCE_VOLUME_M3] + ep[EP_PISTON_AREA_M2] * piston_travel_from_trig(
-        sin_phi, cos_phi, ep[EP_CRANK_RADIUS_M], ep[EP_CONROD_M]
+        sin_phi, cos_phi, ep[EP_CRANK_RADIUS_M], ep[EP_CONROD_M], ep[EP_ROD_RATIO]
     )
 
 
@@ -285,9 +294,10 @@ def _segment_work_j(
     ambient = ep[EP_AMBIENT_PRESSURE_PA]
     if stroke == 0 or stroke == 3:
         return (charge_pressure_pa - ambient) * (v_b - v_a)
-    n = ep[EP_POLYTROPIC_EXPONENT]
-    const = charge_pressure_pa * ep[EP_BDC_VOLUME_POW_N]
-    work = const * (v_b ** (1.0 - n) - v_a ** (1.0 - n)) / (1.0 - n) - ambient * (v_b - v_a)
+    # p V^n = p1 V1^n: the integral of p dV is p1 V1^n (V_b^(1-n) - V_a^(1-n)) / (1 - n)
+    power = ep[EP_POLYTROPIC_POWER]
+    work = (charge_pressure_pa * ep[EP_POLYTROPIC_WORK_M3] * (v_b ** power - v_a ** power)
+            - ambient * (v_b - v_a))
     if stroke == 2:
         work += effective_work_from_tdc_j(phi_b - TWO_PI, indicated_torque_nm, ep)
         if phi_a > TWO_PI:
@@ -304,9 +314,9 @@ def cylinder_work_trig_j(
     """cylinder_work_j with the sines and cosines of the start and end angles given (the kernel gets them
     for every cylinder from one sin/cos of the crank angle)."""
     radius = ep[EP_CRANK_RADIUS_M]
-    conrod = ep[EP_CONROD_M]
-    lever_a = piston_lever_from_trig(sin_start, cos_start, radius, conrod)
-    lever_b = piston_lever_from_trig(sin_end, cos_end, radius, conrod)
+    lam = ep[EP_ROD_RATIO]
+    lever_a = piston_lever_from_trig(sin_start, cos_start, radius, lam)
+    lever_b = piston_lever_from_trig(sin_end, cos_end, radius, lam)
     mass = ep[EP_OSCILLATING_MASS_KG]
     work = -0.5 * mass * omega_rad_s * omega_rad_s * (lever_b * lever_b - lever_a * lever_a)
     work -= friction_torque_nm * dphi

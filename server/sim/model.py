@@ -200,7 +200,7 @@ def compile_truck(truck: Truck, road: list[tuple[float, float]] | None = None) -
         friction_torque_nm=-np.asarray(curves.drag_torque_nm, dtype=np.float64),
         engine_brake_speed_rad_s=np.asarray(engine.engine_brake_speed_rpm) * rad,
         engine_brake_torque_nm=np.asarray(engine.engine_brake_torque_nm, dtype=np.float64),
-        gear_ratio=dt.gear_ratios(truck),
+        gear_ratio=dt.gear_table(truck),
         loss_grids=grids,
         loss_axes=axes,
         retarder_loss_speed_rad_s=np.asarray(retarder.loss_speed_rpm) * rad,
@@ -239,12 +239,12 @@ def held_terms(x, modes, u, t, held):
                                                              t.engine_brake_torque_nm)
     gear = modes[M_GEAR]
     axle_ratio = dp[dt.DP_AXLE_RATIO]
-    wheel_speed = x[X_VEHICLE_SPEED_M_S] / vp[vh.VP_DYNAMIC_RADIUS_M]
+    wheel_speed = x[X_VEHICLE_SPEED_M_S] * vp[vh.VP_INV_DYNAMIC_RADIUS_PER_M]
     if gear > 0:
         wg = x[X_GEARBOX_INPUT_SPEED_RAD_S]
-        gear_ratio = t.gear_ratio[gear]
-        w_out = wg / gear_ratio
-        twist_rate = wg / (gear_ratio * axle_ratio) - wheel_speed
+        inverse_ratio = t.gear_ratio[gear, dt.GEAR_INV_RATIO]
+        w_out = wg * inverse_ratio
+        twist_rate = wg * t.gear_ratio[gear, dt.GEAR_INV_TOTAL_RATIO] - wheel_speed
         k = dp[dt.DP_SHAFT_STIFFNESS_NM_RAD]
         shaft = k * x[X_SHAFT_TWIST_RAD] + dp[dt.DP_SHAFT_DAMPING_NMS_RAD] * twist_rate
     else:
@@ -258,7 +258,8 @@ def held_terms(x, modes, u, t, held):
     held[H_AXLE_LOSS_NM] = axle_loss
     if gear > 0:
         back = shaft / axle_ratio + (axle_loss + retarder) * dt.saturation(w_out)
-        held[H_GEAR_LOSS_NM] = dt.input_loss_torque_nm(gear, wg, back / gear_ratio, t.loss_grids, t.loss_axes)
+        held[H_GEAR_LOSS_NM] = dt.input_loss_torque_nm(gear, wg, back * inverse_ratio, t.loss_grids,
+                                                       t.loss_axes)
     else:
         held[H_GEAR_LOSS_NM] = 0.0
 
@@ -280,14 +281,15 @@ def plant_aux(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, a
 def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, with_turbo):
     """dx/dt of every state in the current modes, with the crankshaft torque given (step mean in the
     kernel, pointwise in the reference) and the slowly varying terms `held` (from `held_terms`);
-    intermediate torques and forces go to aux. Parameters: PlantTables' ep, dp, vp and gear_ratio.
+    intermediate torques and forces go to aux. Parameters: PlantTables' ep, dp, vp and gear_ratio (the
+    gear table: each gear's ratio and its reciprocals, columns drivetrain.GEAR_*).
     Without `with_turbo` the turbocharger block of dx is not written."""
     we = x[X_ENGINE_SPEED_RAD_S]
     wg = x[X_GEARBOX_INPUT_SPEED_RAD_S]
     v = x[X_VEHICLE_SPEED_M_S]
     gear = modes[M_GEAR]
     motion = float(modes[M_MOTION])
-    radius = vp[vh.VP_DYNAMIC_RADIUS_M]
+    inverse_radius = vp[vh.VP_INV_DYNAMIC_RADIUS_PER_M]
     axle_ratio = dp[dt.DP_AXLE_RATIO]
     k = dp[dt.DP_SHAFT_STIFFNESS_NM_RAD]
     c = dp[dt.DP_SHAFT_DAMPING_NMS_RAD]
@@ -298,19 +300,19 @@ def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, w
     f_roll_mag = held[H_ROLLING_FORCE_N]
     f_brake_mag = vh.brake_force_n(u[U_BRAKE], vp)
     f_aero = vh.aero_force_n(v, vp)
-    wheel_speed = v / radius
+    wheel_speed = v * inverse_radius
 
     if gear > 0:
-        ratio = gear_ratio[gear]
-        total_ratio = ratio * axle_ratio
-        w_out = wg / ratio
-        twist_rate = wg / total_ratio - wheel_speed
+        inverse_ratio = gear_ratio[gear, dt.GEAR_INV_RATIO]
+        inverse_total_ratio = gear_ratio[gear, dt.GEAR_INV_TOTAL_RATIO]
+        w_out = wg * inverse_ratio
+        twist_rate = wg * inverse_total_ratio - wheel_speed
         shaft = k * x[X_SHAFT_TWIST_RAD] + c * twist_rate
         gear_loss = held[H_GEAR_LOSS_NM] * dt.saturation(wg)
         axle_loss = held[H_AXLE_LOSS_NM] * dt.saturation(w_out)
         retarder = held[H_RETARDER_NM] * dt.saturation(w_out)
-        gearbox_load = shaft / total_ratio + gear_loss + (axle_loss + retarder) / ratio
-        wheel_drive = shaft / radius
+        gearbox_load = shaft * inverse_total_ratio + gear_loss + (axle_loss + retarder) * inverse_ratio
+        wheel_drive = shaft * inverse_radius
         dx[X_SHAFT_TWIST_RAD] = twist_rate
         driveline_power = gear_loss * wg + axle_loss * w_out
         damping_power = c * twist_rate * twist_rate
@@ -320,7 +322,7 @@ def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, w
         axle_loss = held[H_AXLE_LOSS_NM] * dt.saturation(w_out)
         retarder = held[H_RETARDER_NM] * dt.saturation(w_out)
         gearbox_load = 0.0
-        wheel_drive = -(axle_loss + retarder) * axle_ratio / radius
+        wheel_drive = -(axle_loss + retarder) * axle_ratio * inverse_radius
         dx[X_SHAFT_TWIST_RAD] = 0.0
         driveline_power = axle_loss * w_out
         damping_power = 0.0
@@ -330,23 +332,22 @@ def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, w
     if modes[M_MOTION] == 0:
         dv = 0.0
     else:
-        dv = (wheel_drive - f_climb - f_roll - f_aero - f_brake) / vp[vh.VP_EQUIVALENT_MASS_KG]
+        dv = (wheel_drive - f_climb - f_roll - f_aero - f_brake) * vp[vh.VP_INV_EQUIVALENT_MASS_PER_KG]
 
     shifting = modes[M_SHIFT_TARGET] >= 0
     capacity = dt.clutch_capacity_nm(u[U_CLUTCH], shifting, dp)
     speed_held = u[U_ENGINE_SPEED_HOLD_RPM] > 0.0
-    je = ep[en.EP_INERTIA_KG_M2]
-    jg = dp[dt.DP_GEARBOX_INERTIA_KG_M2]
     if modes[M_CLUTCH] == 0:
-        acc = 0.0 if speed_held else (engine_torque_nm - engine_brake - gearbox_load) / (je + jg)
-        clutch = engine_torque_nm - engine_brake - je * acc
+        acc = (0.0 if speed_held
+               else (engine_torque_nm - engine_brake - gearbox_load) * dp[dt.DP_INV_LOCKED_INERTIA])
+        clutch = engine_torque_nm - engine_brake - ep[en.EP_INERTIA_KG_M2] * acc
         dwe = acc
         dwg = acc
         clutch_power = 0.0
     else:
         clutch = modes[M_CLUTCH] * capacity
-        dwe = 0.0 if speed_held else (engine_torque_nm - engine_brake - clutch) / je
-        dwg = (clutch - gearbox_load) / jg
+        dwe = 0.0 if speed_held else (engine_torque_nm - engine_brake - clutch) * ep[en.EP_INV_INERTIA]
+        dwg = (clutch - gearbox_load) * dp[dt.DP_INV_GEARBOX_INERTIA]
         clutch_power = clutch * (we - wg)
 
     dx[X_CRANK_ANGLE_RAD] = we
@@ -443,6 +444,8 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
     friction = (en.interp1(w_torque, t.friction_speed_rad_s, t.friction_torque_nm) * dt.saturation(w_torque)
                 / n_cyl)
     step = modes[M_STEP]
+    exact = compensate and dtheta > 1e-9
+    inverse_dtheta = 1.0 / dtheta if exact else 0.0
     sin_start = math.sin(theta)
     cos_start = math.cos(theta)
     sin_end = math.sin(theta + dtheta)
@@ -456,7 +459,6 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
         quantity = u[U_QUANTITY_BASE + i]
         if phi < math.pi:
             modes[fired] = 0
-        exact = compensate and dtheta > 1e-9
         if exact:
             if modes[fired] == 0 and phi < TWO_PI <= phi + dtheta:
                 z[Z_INDICATED_TORQUE_BASE + i] = en.indicated_torque_from_quantity_nm(quantity, ep)
@@ -469,7 +471,7 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
                 sin_end * co - cos_end * so, cos_end * co + sin_end * so, w_torque,
                 z[Z_INDICATED_TORQUE_BASE + i], pressure, friction, ep,
             )
-            torque = work / dtheta
+            torque = work * inverse_dtheta
         else:
             if modes[fired] == 0 and en.stroke_index(phi) == 2:
                 z[Z_INDICATED_TORQUE_BASE + i] = en.indicated_torque_from_quantity_nm(quantity, ep)
@@ -597,7 +599,7 @@ def end_shift(x, modes, t):
     energy goes to the event account); the clutch then slips until it locks."""
     gear = modes[M_SHIFT_TARGET]
     jg = t.dp[dt.DP_GEARBOX_INERTIA_KG_M2]
-    total_ratio = t.gear_ratio[gear] * t.dp[dt.DP_AXLE_RATIO]
+    total_ratio = t.gear_ratio[gear, dt.GEAR_RATIO] * t.dp[dt.DP_AXLE_RATIO]
     old = x[X_GEARBOX_INPUT_SPEED_RAD_S]
     new = x[X_VEHICLE_SPEED_M_S] / t.vp[vh.VP_DYNAMIC_RADIUS_M] * total_ratio
     x[X_EVENT_LOSS_J] += 0.5 * jg * (old * old - new * new)

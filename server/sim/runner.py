@@ -173,7 +173,7 @@ class Plant:
             raise UserInputError(f"vehicle_speed_kmh must be within [0, 150], got {vehicle_speed_kmh}")
         t = self.tables
         wheel = speed_m_s / t.vp[vh.VP_DYNAMIC_RADIUS_M]
-        gearbox = wheel * t.gear_ratio[gear] * t.dp[dt.DP_AXLE_RATIO] if gear > 0 else 0.0
+        gearbox = wheel * t.gear_ratio[gear, dt.GEAR_RATIO] * t.dp[dt.DP_AXLE_RATIO] if gear > 0 else 0.0
         if engine_speed_rpm is None:
             idle = self.truck.engine.idle_speed_rpm * math.pi / 30.0
             engine = gearbox if gear > 0 and speed_m_s > 0.0 else idle

@@ -26,7 +26,9 @@ VP_ROLLING_COEFFICIENT = 3
 VP_DRAG_FACTOR_KG_M = 4  # 0.5 rho CdxA
 VP_GRAVITY_M_S2 = 5
 VP_BRAKE_MAX_FORCE_N = 6
-VP_SIZE = 7
+VP_INV_DYNAMIC_RADIUS_PER_M = 7  # 1 / r, for the kernels to multiply by
+VP_INV_EQUIVALENT_MASS_PER_KG = 8
+VP_SIZE = 9
 
 
 def rolling_resistance_coefficient(truck: Truck) -> float:
@@ -57,6 +59,8 @@ def vehicle_params(truck: Truck) -> np.ndarray:
     p[VP_DRAG_FACTOR_KG_M] = 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2
     p[VP_GRAVITY_M_S2] = vehicle.gravity_m_s2
     p[VP_BRAKE_MAX_FORCE_N] = vehicle.service_brake_max_force_n
+    p[VP_INV_DYNAMIC_RADIUS_PER_M] = 1.0 / radius
+    p[VP_INV_EQUIVALENT_MASS_PER_KG] = 1.0 / p[VP_EQUIVALENT_MASS_KG]
     return p
 
 
