@@ -75,6 +75,30 @@ def test_snapshot_continue_restore_continue_is_identical(truck):
     assert plant.x.tobytes() == plant.snapshot().x.tobytes()
 
 
+def test_recording_every_step_leaves_the_run_bit_for_bit_as_without_rows(truck):
+    """A recorded row computes the held terms at the next step's start state, and that step reuses them
+    when nothing they depend on changed: the run must not depend on how often rows are taken, also when
+    the inputs, the gear or the state change between chunks."""
+    states = {0: [], 1: []}  # without and with a row every step: the state after each chunk
+    for rows_per_chunk in (0, 1):
+        profile, plant = _profile_plant(truck, "open_loop_cruise_hills")
+        for name, value in profile.schedule[0].inputs.items():  # the inputs at time 0
+            plant.set_input(name, value)
+        plant.advance(1000)
+        snap = plant.snapshot()
+        for chunk, (name, value) in enumerate([("retarder", 0.4), ("engine_brake", 1.0), ("retarder", 0.0),
+                                               ("gear", 12), ("engine_brake", 0.0), ("gear", 13)]):
+            plant.set_input(name, value)
+            out = np.zeros((400 * rows_per_chunk, len(plant.signal_names)))
+            plant.advance(400, out)
+            states[rows_per_chunk].append((plant.x.tobytes(), plant.modes.tobytes(), plant.z.tobytes()))
+            if chunk == 3:
+                plant.restore(snap)
+    assert len(states[1]) == 6
+    for chunk in range(6):
+        assert states[0][chunk] == states[1][chunk], f"state differs after chunk {chunk}"
+
+
 def _final_state(truck, step_s, compensate=True):
     profile, plant = _profile_plant(truck, "open_loop_full_load", step_s=step_s, compensate=compensate)
     result = run_schedule(plant, list(profile.schedule), 6.0, decimation=round(0.1 / step_s))

@@ -149,7 +149,20 @@ H_SIZE = 8
 # the turbocharger's parameters (turbo.TurboParams.compile()) follow the engine's in PlantTables.ep
 EP_TURBO_BASE = en.EP_SIZE
 
-WORK_ROWS = 10
+WORK_ROWS = 11
+W_HELD_KEY = 10  # work row: the inputs (K_*) of the held terms a recorded row left in the held-terms row
+
+# --- the held-terms key: every input held_terms reads, as stored with the values it computed ----------
+K_VALID = 0  # 1 while the held-terms row holds held_terms at these inputs
+K_DISTANCE_M = 1
+K_ENGINE_SPEED_RAD_S = 2
+K_GEARBOX_INPUT_SPEED_RAD_S = 3
+K_VEHICLE_SPEED_M_S = 4
+K_SHAFT_TWIST_RAD = 5
+K_GEAR = 6
+K_ENGINE_BRAKE = 7
+K_RETARDER = 8
+K_SIZE = 9
 
 SIGNALS_FIXED = (
     "time_s", "engine_speed_rpm", "engine_torque_nm", "crank_angle_deg", "vehicle_speed_kmh", "distance_m",
@@ -262,6 +275,32 @@ def held_terms(x, modes, u, t, held):
                                                        t.loss_axes)
     else:
         held[H_GEAR_LOSS_NM] = 0.0
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _store_held_key(x, modes, u, key):
+    """Remember the inputs of the held terms just computed (see `_held_key_matches`)."""
+    key[K_VALID] = 1.0
+    key[K_DISTANCE_M] = x[X_DISTANCE_M]
+    key[K_ENGINE_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
+    key[K_GEARBOX_INPUT_SPEED_RAD_S] = x[X_GEARBOX_INPUT_SPEED_RAD_S]
+    key[K_VEHICLE_SPEED_M_S] = x[X_VEHICLE_SPEED_M_S]
+    key[K_SHAFT_TWIST_RAD] = x[X_SHAFT_TWIST_RAD]
+    key[K_GEAR] = modes[M_GEAR]
+    key[K_ENGINE_BRAKE] = u[U_ENGINE_BRAKE]
+    key[K_RETARDER] = u[U_RETARDER]
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _held_key_matches(x, modes, u, key):
+    """True when the held-terms row holds held_terms at exactly these inputs (a recorded row computed
+    them at the state the next step starts from), so the step need not compute them again."""
+    return (key[K_VALID] == 1.0 and key[K_DISTANCE_M] == x[X_DISTANCE_M]
+            and key[K_ENGINE_SPEED_RAD_S] == x[X_ENGINE_SPEED_RAD_S]
+            and key[K_GEARBOX_INPUT_SPEED_RAD_S] == x[X_GEARBOX_INPUT_SPEED_RAD_S]
+            and key[K_VEHICLE_SPEED_M_S] == x[X_VEHICLE_SPEED_M_S]
+            and key[K_SHAFT_TWIST_RAD] == x[X_SHAFT_TWIST_RAD] and key[K_GEAR] == modes[M_GEAR]
+            and key[K_ENGINE_BRAKE] == u[U_ENGINE_BRAKE] and key[K_RETARDER] == u[U_RETARDER])
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -667,7 +706,7 @@ def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
         end_shift(x, modes, t)
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def apply_held_inputs(x, modes, u):
     """What every step start imposes on the state from the inputs: the charge-air pressure input (when
     the turbo is input-driven) and, on the dynamometer (engine_speed_hold_rpm > 0), the held engine
@@ -683,8 +722,10 @@ def apply_held_inputs(x, modes, u):
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
-def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylinder_torque, events, n_events):
-    """Advance the whole plant by one base step with its events; returns the crank events logged."""
+def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_key, cylinder_torque, events,
+               n_events):
+    """Advance the whole plant by one base step with its events; returns the crank events logged. The
+    held terms at the step start are computed unless `held_key` says `held` already holds them."""
     k1 = scratch[0]
     k2 = scratch[1]
     k3 = scratch[2]
@@ -695,7 +736,9 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     start_gear_change(x, modes, z, int(u[U_GEAR]), step_s, t)
     speed_start = x[X_ENGINE_SPEED_RAD_S]
 
-    held_terms(x, modes, u, t, held)
+    if not _held_key_matches(x, modes, u, held_key):
+        held_terms(x, modes, u, t, held)
+    held_key[K_VALID] = 0.0  # the row is extrapolated below and holds other values after the step
     if compensate:
         _held_at_mid_step(modes, z, u, held)
     torque, n_events = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events,
@@ -704,7 +747,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylind
     dp = t.dp
     vp = t.vp
     gear_ratio = t.gear_ratio
-    plant_derivatives(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux)
+    _rhs(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux, True)
     smooth = True  # no transition in this step: the next step may extrapolate the held terms
     if check_mode_holds(x, modes, aux):
         smooth = False
@@ -853,8 +896,8 @@ def record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, row):
 
 def work_array(cylinders: int) -> np.ndarray:
     """The kernel's scratch, allocated once per plant: rows 0-5 Runge-Kutta stages and trial, 6 a
-    derivative, 7 aux, 8 held terms, 9 cylinder torques (see advance_chunk)."""
-    return np.zeros((WORK_ROWS, max(X_SIZE, A_SIZE, H_SIZE, cylinders)))
+    derivative, 7 aux, 8 held terms, 9 cylinder torques, 10 the held terms' key (see advance_chunk)."""
+    return np.zeros((WORK_ROWS, max(X_SIZE, A_SIZE, H_SIZE, K_SIZE, cylinders)))
 
 
 # _nrt=False: the chunk allocates nothing (its scratch comes in), so it runs without numba's reference
@@ -873,19 +916,21 @@ def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, 
     aux = work[7]
     held = work[8]
     cylinder_torque = work[9]
+    held_key = work[W_HELD_KEY]
     rows = 0
     n_events = 0
     steps = 0
     for _ in range(n_steps):
         before = n_events
-        n_events = plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, cylinder_torque,
-                              events, n_events)
+        n_events = plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_key,
+                              cylinder_torque, events, n_events)
         steps += 1
         if modes[M_STEP] % decimation == 0 and out_row + rows < out.shape[0]:
             torque = 0.0
             for i in range(n_cyl):
                 torque += cylinder_torque[i]
             held_terms(x, modes, u, t, held)
+            _store_held_key(x, modes, u, held_key)
             plant_aux(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, dx, aux)
             record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, out[out_row + rows])
             rows += 1
