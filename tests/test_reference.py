@@ -189,13 +189,14 @@ def _fitted_order(steps, errors):
 @pytest.mark.slow
 def test_the_fixed_step_converges_to_the_reference_with_second_order(truck):
     """Predicted order 2: the compensated step applies the exact work of the crank torque over the angle
-    the crank turns in the step (omega h + a h^2 / 2, friction and oscillating masses at the mid-step
-    speed) and the held terms at the step's middle, a local error O(h^3); the uncompensated step samples
-    the torque at the grid angle (Euler in the forcing) and puts every event on the grid, O(h) with a
-    constant hundreds of times larger. Steps down to 125 us: below, the reference's own error shows."""
+    the crank turns in the step (omega h + a h^2 / 2 with the step's own acceleration a, friction and
+    oscillating masses at the mid-step speed) and the held terms at the step's middle, a local error
+    O(h^3); the uncompensated step samples the torque at the grid angle (Euler in the forcing) and puts
+    every event on the grid, O(h) with a constant hundreds of times larger. The reference at rtol 1e-12:
+    at the default 1e-9 its own error shows below 250 us."""
     name, duration = "open_loop_full_load", 1.0
-    reference = _reference(truck, name, duration, step_s=2e-3)[0]
-    steps = np.array([1e-3, 500e-6, 250e-6, 125e-6])
+    reference = _reference(truck, name, duration, rtol=1e-12, step_s=2e-3)[0]
+    steps = np.array([1e-3, 500e-6, 250e-6, 125e-6, 62.5e-6])
     good = _errors(reference, [_fixed(truck, name, s, duration) for s in steps])
     bad = _errors(reference, [_fixed(truck, name, s, duration, False) for s in steps])
     for key in ("engine_speed_rpm", "vehicle_speed_kmh", "crank_angle_deg", "firing_tdc_s"):

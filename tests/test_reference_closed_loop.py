@@ -157,11 +157,13 @@ def _fitted_order(steps, errors):
 @pytest.mark.slow
 def test_the_closed_loop_fixed_step_converges_to_the_reference(profile):
     """Uncompensated: the torque sampled at the grid angle and every event on the grid, first order at
-    least. Compensated: second order from 1 ms to 500 us, then within 1e-2 rpm of the reference at every
-    finer step (the closed loop's floor: its sensors and tasks see the same grid in both runs)."""
+    least. Compensated: the plant's second order (test_reference.py) in the cycle-mean torque; speeds and
+    crank phase already within 2e-3 rpm and 5e-3 deg of the reference at 1 ms and closer at every finer
+    step (what remains is the loop's, some 1e-3 rpm at 1 ms and first order), thousands of times below
+    the uncompensated run at the same step."""
     duration = 2.0
     reference = run_closed_reference(profile, step_s=50e-6, duration_s=duration)
-    steps = np.array([1e-3, 500e-6, 250e-6, 100e-6])
+    steps = np.array([1e-3, 500e-6, 250e-6, 100e-6, 50e-6])
 
     def errors(step_s, compensate):
         return compare.errors_against_reference(
@@ -171,11 +173,12 @@ def test_the_closed_loop_fixed_step_converges_to_the_reference(profile):
     bad = [errors(s, False) for s in steps]
     for key in ("engine_speed_rpm", "crank_angle_deg", "firing_tdc_s"):
         assert 0.9 <= _fitted_order(steps, [e[key]["rms"] for e in bad]) <= 2.5, key
-        assert good[0][key]["rms"] / good[1][key]["rms"] >= 3.0, key  # order >= 1.6 from 1 ms to 500 us
+        compensated = [e[key]["rms"] for e in good]
+        assert all(compensated[k + 1] < compensated[k] for k in range(len(steps) - 1)), key
     assert 1.5 <= _fitted_order(steps, [e["engine_torque_nm"]["rms"] for e in good]) <= 3.0
+    assert good[0]["engine_speed_rpm"]["rms"] < 2e-3 and good[0]["crank_angle_deg"]["rms"] < 5e-3
     for g, b in zip(good, bad, strict=True):
-        assert g["engine_speed_rpm"]["rms"] < 1e-2 or g is good[0]
-        assert g["engine_speed_rpm"]["rms"] * 20.0 < b["engine_speed_rpm"]["rms"]
+        assert g["engine_speed_rpm"]["rms"] * 500.0 < b["engine_speed_rpm"]["rms"]
 
 
 @pytest.mark.slow

@@ -460,20 +460,21 @@ def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
-def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events, n_events):
+def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, commit, cylinder_torque, events,
+                          n_events):
     """Crankshaft torque applied over the coming step, and the quantity latch at each firing TDC.
 
-    Compensated: exact work over [theta, theta + omega h + a h^2 / 2] per cylinder divided by the angle
-    (a extrapolated from the last two steps, friction and oscillating masses at the mid-step speed), the
-    latch at its exact crossing. Conventional: pointwise torque at the grid angle and speed, latch at the
-    grid point after TDC. Returns (torque, number of crank events logged)."""
+    Compensated: exact work over [theta, theta + omega h + a h^2 / 2] per cylinder divided by the angle,
+    for the engine acceleration `accel` over the step (friction and oscillating masses at the mid-step
+    speed); a firing TDC inside that span latches its quantity at its exact crossing, and only with
+    `commit` (a trial pass uses the latched value without keeping it). Conventional: pointwise torque at
+    the grid angle and speed, latch at the grid point after TDC. Returns (torque, crank events logged)."""
     ep = t.ep
     theta = x[X_CRANK_ANGLE_RAD]
     we = x[X_ENGINE_SPEED_RAD_S]
     pressure = x[X_CHARGE_AIR_PRESSURE_PA]
     n_cyl = t.cylinder_offset_rad.shape[0]
     if compensate:
-        accel = 2.0 * z[Z_LAST_ACCEL_RAD_S2] - z[Z_EARLIER_ACCEL_RAD_S2]
         dtheta = (we + 0.5 * accel * step_s) * step_s
         w_torque = we + 0.5 * accel * step_s
     else:
@@ -499,16 +500,19 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque
         if phi < math.pi:
             modes[fired] = 0
         if exact:
+            indicated = z[Z_INDICATED_TORQUE_BASE + i]
             if modes[fired] == 0 and phi < TWO_PI <= phi + dtheta:
-                z[Z_INDICATED_TORQUE_BASE + i] = en.indicated_torque_from_quantity_nm(quantity, ep)
-                modes[fired] = 1
-                n_events = _log_crank_event(modes, step, i, (TWO_PI - phi) / dtheta, events, n_events)
+                indicated = en.indicated_torque_from_quantity_nm(quantity, ep)
+                if commit:
+                    z[Z_INDICATED_TORQUE_BASE + i] = indicated
+                    modes[fired] = 1
+                    n_events = _log_crank_event(modes, step, i, (TWO_PI - phi) / dtheta, events, n_events)
             so = t.cylinder_offset_sin[i]
             co = t.cylinder_offset_cos[i]
             work = en.cylinder_work_trig_j(
                 phi, dtheta, sin_start * co - cos_start * so, cos_start * co + sin_start * so,
-                sin_end * co - cos_end * so, cos_end * co + sin_end * so, w_torque,
-                z[Z_INDICATED_TORQUE_BASE + i], pressure, friction, ep,
+                sin_end * co - cos_end * so, cos_end * co + sin_end * so, w_torque, indicated, pressure,
+                friction, ep,
             )
             torque = work * inverse_dtheta
         else:
@@ -741,12 +745,24 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_k
     held_key[K_VALID] = 0.0  # the row is extrapolated below and holds other values after the step
     if compensate:
         _held_at_mid_step(modes, z, u, held)
-    torque, n_events = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, cylinder_torque, events,
-                                             n_events)
     ep = t.ep
     dp = t.dp
     vp = t.vp
     gear_ratio = t.gear_ratio
+    accel = 0.0
+    if compensate:
+        # the crank travel of the step needs the step's own acceleration: a trial torque with the one
+        # extrapolated from the last two steps gives it (the right-hand side's at the step start), and the
+        # torque over the step is taken again with it. With the extrapolation alone the travel, and the work
+        # divided by it, would lag behind every combustion pulse (at 500 us in the full-power closed loop
+        # 9 rpm RMS against the reference over 100 s instead of 0.2 rpm).
+        trial_torque, _ = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate,
+                                                2.0 * z[Z_LAST_ACCEL_RAD_S2] - z[Z_EARLIER_ACCEL_RAD_S2],
+                                                False, cylinder_torque, events, n_events)
+        _rhs(x, modes, u, trial_torque, held, ep, dp, vp, gear_ratio, k1, aux, False)  # no turbo needed
+        accel = k1[X_ENGINE_SPEED_RAD_S]
+    torque, n_events = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, True,
+                                             cylinder_torque, events, n_events)
     _rhs(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux, True)
     smooth = True  # no transition in this step: the next step may extrapolate the held terms
     if check_mode_holds(x, modes, aux):
