@@ -104,6 +104,30 @@ def test_crank_event_equals_its_python_twin():
     assert results[0][3][2] == 0 and results[0][3][0] == 1  # cylinder 3's valve is off: no current seen
 
 
+def test_chunk_crank_events_runs_each_passed_event_once_and_equals_its_python_twin():
+    results = []
+    for kernel in (pk.chunk_crank_events, pk.chunk_crank_events.py_func):
+        plant, pld, arrays, args = period_setup()
+        plant.set_turbo_model(physical=True)
+        p = pld.params
+        events = p.crank_event_angles_deg()
+        # a sub-chunk of four steps at 1000 rpm passing the first event angle half way through step 2
+        start = (events[0] - 4.5) % 720.0
+        angles = (start + 3.0 * np.arange(5)) % 720.0
+        speeds = np.full(5, 1000.0)
+        fuel_before = plant.x[md.X_TURBO_EXHAUST_FUEL_KG_S]
+        kernel(angles, speeds, 4, STEP_S, True, events, np.zeros(sn.MAX_EDGES_PER_STEP, dtype=np.int64),
+               np.zeros(sn.MAX_EDGES_PER_STEP), plant.x, plant.modes, plant.tables.ep, plant.u,
+               pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm, p.soi_map_deg,
+               p.pressure_map_bar, pld.calibration, pld.quantity_mg, pld.soi_deg, pld.pressure_bar,
+               pld.pulse_width_ms, args[-7], args[-6], arrays["delivered"], arrays["current"],
+               arrays["commanded"], arrays["loop_f"])
+        assert arrays["commanded"].tolist() == [1] + [0] * (len(events) - 1)  # cylinder 1's event only
+        assert plant.x[md.X_TURBO_EXHAUST_FUEL_KG_S] != fuel_before  # the fuel from the event's instant
+        results.append([plant.x.tolist(), plant.u.tolist(), *[a.tolist() for a in arrays.values()]])
+    assert repr(results[0]) == repr(results[1])
+
+
 def test_event_lag_places_the_event_in_its_step_and_equals_its_python_twin():
     step_s = 500e-6
     speeds = np.full(5, 1000.0)  # 3 deg per step

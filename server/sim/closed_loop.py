@@ -388,24 +388,13 @@ class ClosedLoop:
             self.loop_f[pk.L_QUANTITY_STEPS] += q_mean * steps
             self.loop_i[pk.L_STEPS] += steps
         self.loop_i[pk.L_LAST_CHUNK_STEPS] = steps
-        # the chunk turns less than 720 deg, so one pass over its span finds its crank events in order
-        count = sn.angle_events_in_step(theta0, angles[steps], self.event_angles_deg, 720.0, self.compensate,
-                                        self._scratch_i, self._scratch_a)
-        for cylinder in self._scratch_i[:count].tolist():
-            before_mg = self.loop_f[pk.L_QUANTITY_SUM_MG]
-            self._crank_event(cylinder)
-            if self.compensate:
-                lag_s = pk.event_lag_s(angles, speeds, steps, self.event_angles_deg[cylinder], self.step_s)
-                pk.turbo_fuel_catch_up(plant.x, plant.modes, plant.tables.ep, self.cylinders, before_mg,
-                                       self.loop_f[pk.L_QUANTITY_SUM_MG], lag_s)
-
-    def _crank_event(self, cylinder: int) -> None:
-        """PLD start and pulse width for this cylinder, its valve, and the plant's quantity input."""
         pld, p = self.pld, self.pld.params
-        pk.crank_event(cylinder, self.plant.u, pld.sensor_values, pld.state_f, p.quantity_axis_mg,
-                       p.speed_axis_rpm, p.soi_map_deg, p.pressure_map_bar, pld.calibration, pld.quantity_mg,
-                       pld.soi_deg, pld.pressure_bar, pld.pulse_width_ms, self.relays.injector_enabled,
-                       self._valve, self.delivered_mg, self.current_seen, self.commanded, self.loop_f)
+        pk.chunk_crank_events(angles, speeds, steps, self.step_s, self.compensate, self.event_angles_deg,
+                              self._scratch_i, self._scratch_a, plant.x, plant.modes, plant.tables.ep,
+                              plant.u, pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm,
+                              p.soi_map_deg, p.pressure_map_bar, pld.calibration, pld.quantity_mg,
+                              pld.soi_deg, pld.pressure_bar, pld.pulse_width_ms, self.relays.injector_enabled,
+                              self._valve, self.delivered_mg, self.current_seen, self.commanded, self.loop_f)
 
     def _observation(self) -> Observation:
         x, modes = self.plant.x, self.plant.modes

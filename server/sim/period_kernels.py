@@ -5,10 +5,9 @@ event (`event_before_tdc_deg` before its firing TDC, at the present speed), exac
 does chunk by chunk in Python: after each sub-chunk the recorded crank angles and engine speeds drive the
 crank wheel and cam into the ECU's tooth-period meter, and the crank events found in the sub-chunk's span
 fix the PLD's start and pulse width for that cylinder, its injection valve and the plant's quantity
-input. Only
-arrays and scalars cross into it, and it calls the same kernels as the Python path (`model.advance_chunk`,
-`sensors.crank_sensor_chunk`, `sensors.angle_events_in_step`, `ecu.pld_cylinder_event`,
-`sensors.injection_valves`), so both give the same run bit for bit (tested).
+input (`chunk_crank_events`). Only arrays and scalars cross into it, and the Python path calls the same
+kernels (`model.advance_chunk` through its plant, `sensors.crank_sensor_chunk`, `chunk_crank_events`),
+so both give the same run bit for bit (tested).
 """
 
 from __future__ import annotations
@@ -141,6 +140,37 @@ def turbo_fuel_catch_up(x: np.ndarray, modes: np.ndarray, ep: np.ndarray, n_cyli
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def chunk_crank_events(
+    angles_deg: np.ndarray, speeds_rpm: np.ndarray, steps: int, step_s: float, compensate: bool,
+    event_angles_deg: np.ndarray, scratch_index: np.ndarray, scratch_alpha: np.ndarray,
+    x: np.ndarray, modes: np.ndarray, ep: np.ndarray,
+    u: np.ndarray, pld_sensors: np.ndarray, pld_state_f: np.ndarray,
+    quantity_axis_mg: np.ndarray, speed_axis_rpm: np.ndarray, soi_map_deg: np.ndarray,
+    pressure_map_bar: np.ndarray, calibration: np.ndarray, pld_quantity_mg: np.ndarray,
+    pld_soi_deg: np.ndarray, pld_pressure_bar: np.ndarray, pld_pulse_width_ms: np.ndarray,
+    injector_enabled: np.ndarray, valve: np.ndarray, delivered_mg: np.ndarray, current_seen: np.ndarray,
+    commanded: np.ndarray, loop_f: np.ndarray,
+) -> None:
+    """The crank events a sub-chunk passed (angles_deg and speeds_rpm at its step ends, [0] at its start),
+    in order: each one's `crank_event` and, compensated, the turbo's fuel from the event's own instant
+    (`turbo_fuel_catch_up`)."""
+    n_cylinders = pld_quantity_mg.shape[0]
+    # the sub-chunk turns less than 720 deg, so one pass over its span finds its crank events in order
+    count = sn.angle_events_in_step(angles_deg[0], angles_deg[steps], event_angles_deg, 720.0, compensate,
+                                    scratch_index, scratch_alpha)
+    for e in range(count):
+        cylinder = scratch_index[e]
+        before_mg = loop_f[L_QUANTITY_SUM_MG]
+        crank_event(cylinder, u, pld_sensors, pld_state_f, quantity_axis_mg, speed_axis_rpm, soi_map_deg,
+                    pressure_map_bar, calibration, pld_quantity_mg, pld_soi_deg, pld_pressure_bar,
+                    pld_pulse_width_ms, injector_enabled, valve, delivered_mg, current_seen, commanded,
+                    loop_f)
+        if compensate:
+            lag_s = event_lag_s(angles_deg, speeds_rpm, steps, event_angles_deg[cylinder], step_s)
+            turbo_fuel_catch_up(x, modes, ep, n_cylinders, before_mg, loop_f[L_QUANTITY_SUM_MG], lag_s)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def plant_until(
     stop_step: int, idle_steps: int, sum_quantity: bool,
     # the plant
@@ -183,19 +213,11 @@ def plant_until(
             loop_f[L_QUANTITY_STEPS] += q_mean * steps
             loop_i[L_STEPS] += steps
         loop_i[L_LAST_CHUNK_STEPS] = steps
-        # the sub-chunk turns less than 720 deg, so one pass over its span finds its crank events in order
-        count = sn.angle_events_in_step(theta0, angles[steps], event_angles_deg, 720.0, compensate,
-                                        scratch_index, scratch_alpha)
-        for e in range(count):
-            before_mg = loop_f[L_QUANTITY_SUM_MG]
-            crank_event(scratch_index[e], u, pld_sensors, pld_state_f, quantity_axis_mg, speed_axis_rpm,
-                        soi_map_deg, pressure_map_bar, calibration, pld_quantity_mg, pld_soi_deg,
-                        pld_pressure_bar, pld_pulse_width_ms, injector_enabled, valve, delivered_mg,
-                        current_seen, commanded, loop_f)
-            if compensate:
-                lag_s = event_lag_s(angles, speeds_rpm, steps, event_angles_deg[scratch_index[e]], step_s)
-                turbo_fuel_catch_up(x, modes, tables.ep, n_cylinders, before_mg, loop_f[L_QUANTITY_SUM_MG],
-                                    lag_s)
+        chunk_crank_events(angles, speeds_rpm, steps, step_s, compensate, event_angles_deg, scratch_index,
+                           scratch_alpha, x, modes, tables.ep, u, pld_sensors, pld_state_f, quantity_axis_mg,
+                           speed_axis_rpm, soi_map_deg, pressure_map_bar, calibration, pld_quantity_mg,
+                           pld_soi_deg, pld_pressure_bar, pld_pulse_width_ms, injector_enabled, valve,
+                           delivered_mg, current_seen, commanded, loop_f)
 
 
 # ECU columns of a recorded row after the plant's, in closed_loop.ECU_SIGNALS order, then one pulse
