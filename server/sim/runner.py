@@ -156,9 +156,8 @@ class Plant:
     def reset(self, *, engine_speed_rpm: float | None = None, vehicle_speed_kmh: float = 0.0, gear: int = 0,
               inputs: dict | None = None) -> None:
         """Time 0, crank angle 0 (the turbo model kept; a physical turbo settled). The inputs given are
-        set first. With a gear engaged and the truck
-        moving the gearbox input turns with the wheels; the engine speed defaults to that speed (clutch
-        locked) or, in neutral or at rest, to idle."""
+        set first. With a gear engaged and the truck moving the gearbox input turns with the wheels; the
+        engine speed defaults to that speed (clutch locked) or, in neutral or at rest, to idle."""
         self.x[:] = 0.0
         self.modes[:] = 0
         self.z[:] = 0.0
