@@ -155,3 +155,34 @@ def test_bad_inline_tables_name_the_row(rows, message):
 def test_lookahead_needs_a_positive_deceleration(stop_and_go):
     with pytest.raises(UserInputError, match="deceleration must be > 0"):
         stop_and_go.lookahead_target_kmh(0.0, 0.0)
+
+
+def test_lookups_and_lookahead_give_numpys_numbers_along_a_vecto_cycle():
+    """The per-task look-ups (bisect on lists, the compiled look-ahead) against numpy's formulas on
+    UrbanDelivery's rows, stops pending or served, and the compiled look-ahead against its Python twin."""
+    from server.sim.cycles import _lookahead_kmh
+
+    path = vecto_dir() / "cycles_mission" / "UrbanDelivery.vdri"
+    if not path.is_file():
+        pytest.skip(f"VECTO data not found at {path} (set HILBENCH_VECTO_DIR)")
+    c = load_cycle(path)
+    a = 0.5
+    horizon = (c.max_speed_kmh / 3.6) ** 2 / (2.0 * a)
+    stream = np.random.default_rng(3)
+    for position in [*stream.uniform(-5.0, c.end + 5.0, 300), *c.position[::40]]:
+        position = float(position)
+        row = max(int(np.searchsorted(c.position, position, side="right")) - 1, 0)
+        target = 0.0 if position >= c.end else float(c.drive_speed_kmh[row])
+        assert c.target_speed_at(position) == target
+        assert c.gradient_at(position) == float(np.interp(position, c.position, c.gradient_pct))
+        for served in (-math.inf, position - 10.0, position + 10.0):
+            pending = c.is_stop & (c.position > served)
+            first = int(np.searchsorted(c.position, position, side="right"))
+            last = int(np.searchsorted(c.position, position + horizon + 1.0, side="right"))
+            speed_m_s = np.where(pending[first:last], 0.0, c.drive_speed_kmh[first:last]) / 3.6
+            allowed = np.sqrt(speed_m_s**2 + 2.0 * a * (c.position[first:last] - position)) * 3.6
+            expected = 0.0 if np.any(pending[:first]) else float(min(target, allowed.min(initial=math.inf)))
+            assert c.lookahead_target_kmh(position, a, served) == expected
+            arguments = (position, a, served, target, horizon, True, c.position, c.drive_speed_kmh,
+                         c.target_speed_kmh, c.is_stop)
+            assert _lookahead_kmh(*arguments) == _lookahead_kmh.py_func(*arguments)

@@ -371,16 +371,3 @@ def test_the_state_update_equals_dataclasses_replace_and_refuses_unknown_fields(
     assert state.pedal == 0.5  # the old state is untouched
     with pytest.raises(TypeError, match="no fields"):
         _evolve(state, pedals=1.0)
-
-
-def test_table_lookup_equals_numpy_interp_at_knots_between_and_beyond():
-    import numpy as np
-
-    from server.sim.driver import _interp
-
-    stream = np.random.default_rng(8)
-    for _ in range(300):
-        n = int(stream.integers(2, 12))
-        xp, fp = np.sort(stream.uniform(0.0, 3000.0, n)), stream.uniform(-3000.0, 3000.0, n)
-        for x in [*stream.uniform(-100.0, 3100.0, 10), *xp]:
-            assert _interp(float(x), xp.tolist(), fp.tolist()) == float(np.interp(x, xp, fp))

@@ -13,14 +13,17 @@ covers). Beyond the last row the cycle has ended: the target is 0.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from server.errors import UserInputError
+from server.sim.scalar_tables import interp_held
 from server.sim.vecto_formats import (
     Column,
     read_rows,
@@ -59,6 +62,12 @@ class SpeedCycle:
 
     is_stop: np.ndarray = field(init=False, repr=False)  # rows where a distance-based cycle halts
     drive_speed_kmh: np.ndarray = field(init=False, repr=False)  # speed to drive at from each row on
+    # the rows as lists of floats for the per-task look-ups (bisect on a list is several times faster than
+    # numpy's calls on one value, with the same arithmetic)
+    _positions: list[float] = field(init=False, repr=False, compare=False)
+    _speeds_kmh: list[float] = field(init=False, repr=False, compare=False)  # drive (distance) or target
+    _gradients_pct: list[float] = field(init=False, repr=False, compare=False)
+    _max_speed_kmh: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         arrays = (self.position, self.target_speed_kmh, self.gradient_pct, self.stop_time_s)
@@ -78,6 +87,11 @@ class SpeedCycle:
             following = speed[i]
         object.__setattr__(self, "is_stop", stops)
         object.__setattr__(self, "drive_speed_kmh", speed)
+        object.__setattr__(self, "_positions", self.position.astype(np.float64).tolist())
+        held = speed if self.kind == DISTANCE_BASED else self.target_speed_kmh
+        object.__setattr__(self, "_speeds_kmh", held.astype(np.float64).tolist())
+        object.__setattr__(self, "_gradients_pct", self.gradient_pct.astype(np.float64).tolist())
+        object.__setattr__(self, "_max_speed_kmh", float(self.target_speed_kmh.max()))
 
     @property
     def is_distance_based(self) -> bool:
@@ -86,11 +100,11 @@ class SpeedCycle:
     @property
     def end(self) -> float:
         """The last row's position: the cycle's length (m) or duration (s)."""
-        return float(self.position[-1])
+        return self._positions[-1]
 
     @property
     def max_speed_kmh(self) -> float:
-        return float(self.target_speed_kmh.max())
+        return self._max_speed_kmh
 
     def position_of(self, time_s: float, distance_m: float) -> float:
         """Where in the cycle a truck is: its distance for a distance-based cycle, else the time."""
@@ -102,16 +116,16 @@ class SpeedCycle:
 
     def target_speed_at(self, position: float) -> float:
         """Target speed, km/h: held per row (distance) or linear (time); 0 once the cycle has ended."""
-        if self.finished(position):
+        positions = self._positions
+        if position >= positions[-1]:  # the cycle has ended (`finished`)
             return 0.0
-        if self.is_distance_based:
-            row = max(int(np.searchsorted(self.position, position, side="right")) - 1, 0)
-            return float(self.drive_speed_kmh[row])
-        return float(np.interp(position, self.position, self.target_speed_kmh))
+        if self.kind == DISTANCE_BASED:
+            return self._speeds_kmh[max(bisect.bisect_right(positions, position) - 1, 0)]
+        return interp_held(position, positions, self._speeds_kmh)
 
     def gradient_at(self, position: float) -> float:
         """Road gradient, percent, linear between rows and held beyond the ends."""
-        return float(np.interp(position, self.position, self.gradient_pct))
+        return interp_held(position, self._positions, self._gradients_pct)
 
     def next_stop(self, after_m: float) -> Stop | None:
         """The first stop beyond `after_m` (the last stop already served), None when there is none."""
@@ -134,22 +148,11 @@ class SpeedCycle:
         if not (math.isfinite(decel_m_s2) and decel_m_s2 > 0.0):
             raise UserInputError(f"look-ahead deceleration must be > 0 m/s^2, got {decel_m_s2}")
         target = self.target_speed_at(position)
-        horizon = (self.max_speed_kmh / 3.6) ** 2 / (2.0 * decel_m_s2) if self.is_distance_based else (
+        distance_based = self.kind == DISTANCE_BASED
+        horizon = (self.max_speed_kmh / 3.6) ** 2 / (2.0 * decel_m_s2) if distance_based else (
             self.max_speed_kmh / 3.6 / decel_m_s2)
-        first = int(np.searchsorted(self.position, position, side="right"))
-        last = int(np.searchsorted(self.position, position + horizon + 1.0, side="right"))
-        if self.is_distance_based:
-            pending = self.is_stop & (self.position > served_stop_m)
-            if np.any(pending[:first]):
-                return 0.0
-            ahead = slice(first, last)
-            speed_m_s = np.where(pending[ahead], 0.0, self.drive_speed_kmh[ahead]) / 3.6
-            gap_m = self.position[ahead] - position
-            allowed = np.sqrt(speed_m_s**2 + 2.0 * decel_m_s2 * gap_m) * 3.6
-        else:
-            ahead = slice(first, last)
-            allowed = self.target_speed_kmh[ahead] + decel_m_s2 * 3.6 * (self.position[ahead] - position)
-        return float(min(target, allowed.min())) if allowed.size else target
+        return _lookahead_kmh(position, decel_m_s2, served_stop_m, target, horizon, distance_based,
+                              self.position, self.drive_speed_kmh, self.target_speed_kmh, self.is_stop)
 
     def road_points(self) -> list[tuple[float, float]]:
         """(distance_m, gradient_pct) points of the road for the plant; for a time-based cycle the
@@ -164,6 +167,30 @@ class SpeedCycle:
             if s > points[-1][0]:
                 points.append((float(s), float(g)))
         return points
+
+
+@njit(cache=True, nogil=True)
+def _lookahead_kmh(position: float, decel_m_s2: float, served_stop_m: float, target_kmh: float,
+                   horizon: float, distance_based: bool, positions: np.ndarray, drive_speed_kmh: np.ndarray,
+                   target_speed_kmh: np.ndarray, is_stop: np.ndarray) -> float:
+    """`SpeedCycle.lookahead_target_kmh` over the rows within `horizon` ahead (compiled: the driver asks
+    for it twice per task, and a distance-based cycle has dozens of rows in the horizon)."""
+    first = np.searchsorted(positions, position, side="right")
+    last = np.searchsorted(positions, position + horizon + 1.0, side="right")
+    lowest = target_kmh
+    if distance_based:
+        for j in range(first):
+            if is_stop[j] and positions[j] > served_stop_m:  # a stop passed but not served
+                return 0.0
+        for j in range(first, last):
+            pending = is_stop[j] and positions[j] > served_stop_m
+            speed_m_s = (0.0 if pending else drive_speed_kmh[j]) / 3.6
+            allowed = math.sqrt(speed_m_s * speed_m_s + 2.0 * decel_m_s2 * (positions[j] - position)) * 3.6
+            lowest = min(lowest, allowed)
+    else:
+        for j in range(first, last):
+            lowest = min(lowest, target_speed_kmh[j] + decel_m_s2 * 3.6 * (positions[j] - position))
+    return lowest
 
 
 def _check_values(where: str, speed: np.ndarray, gradient: np.ndarray, line_of: Callable[[int, str], str]

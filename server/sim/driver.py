@@ -31,7 +31,6 @@ through unchanged.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, fields
 
@@ -41,6 +40,7 @@ from server.errors import UserInputError
 from server.sim.controls import DriverControls, Observation
 from server.sim.cycles import SpeedCycle
 from server.sim.ecu import BUTTON_SET, fmr_params_for_engine
+from server.sim.scalar_tables import interp_held
 from server.sim.trucks import Truck
 from server.sim.vehicle import rolling_resistance_coefficient
 
@@ -182,7 +182,7 @@ class Driver:
         self.rolling_coefficient = rolling_resistance_coefficient(truck)
         self.drag_factor_kg_m = 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2
         curves = engine.curves
-        # the tables as lists of floats for `_interp` (the driver reads them a dozen times per task)
+        # the tables as lists of floats for `interp_held` (the driver reads them a dozen times per task)
         self._curve_speed = _floats(curves.speed_rpm)
         self._full_nm = _floats(curves.full_load_torque_nm)
         self._drag_nm = _floats(curves.drag_torque_nm)
@@ -196,6 +196,7 @@ class Driver:
             _floats(a) for a in (polygon.torque_nm, polygon.downshift_speed_rpm, polygon.upshift_speed_rpm))
         self.engine_brake_stages = fmr_params_for_engine(engine).engine_brake_stages
         self.state = DriverState(phase=MANUAL if cycle is None else STANDING)
+        self._reference_memo: tuple = (None, 0.0, (0.0, 0.0))  # (observation, served stop, reference)
 
     @classmethod
     def manual(cls, truck: Truck, params: DriverParams | None = None) -> Driver:
@@ -230,10 +231,10 @@ class Driver:
 
     # --- the truck as the driver knows it ------------------------------------------------------------
     def full_load_nm(self, engine_speed_rpm: float) -> float:
-        return _interp(engine_speed_rpm, self._curve_speed, self._full_nm)
+        return interp_held(engine_speed_rpm, self._curve_speed, self._full_nm)
 
     def drag_nm(self, engine_speed_rpm: float) -> float:
-        return _interp(engine_speed_rpm, self._curve_speed, self._drag_nm)
+        return interp_held(engine_speed_rpm, self._curve_speed, self._drag_nm)
 
     def pedal_torque_nm(self, pedal: float, engine_speed_rpm: float) -> float:
         """Engine torque a pedal position asks for (the FMR's map: drag + pedal (full load - drag))."""
@@ -242,8 +243,8 @@ class Driver:
 
     def acceleration_limits(self, speed_kmh: float) -> tuple[float, float]:
         """(strongest deceleration < 0, highest acceleration > 0) at a speed, m/s^2."""
-        return (_interp(speed_kmh, self._limit_speed, self._max_decel),
-                _interp(speed_kmh, self._limit_speed, self._max_accel))
+        return (interp_held(speed_kmh, self._limit_speed, self._max_decel),
+                interp_held(speed_kmh, self._limit_speed, self._max_accel))
 
     def resistance_n(self, speed_kmh: float, gradient_pct: float) -> float:
         """Rolling, climbing and air resistance at a speed and gradient, N."""
@@ -260,7 +261,7 @@ class Driver:
         if self._polygon is None:
             return self.params.downshift_speed_rpm, self.params.upshift_speed_rpm
         torque, down, up = self._polygon
-        return _interp(engine_torque_nm, torque, down), _interp(engine_torque_nm, torque, up)
+        return interp_held(engine_torque_nm, torque, down), interp_held(engine_torque_nm, torque, up)
 
     def gear_choice(self, gear: int, engine_speed_rpm: float, engine_torque_nm: float) -> int:
         """The gear to shift to from `gear` (itself when no shift is due): up when the engine speed is
@@ -343,7 +344,16 @@ class Driver:
         return s
 
     def _reference_kmh(self, s: DriverState, obs: Observation) -> tuple[float, float]:
-        """(target speed km/h, its feed-forward acceleration m/s^2) at the truck's place in the cycle."""
+        """(target speed km/h, its feed-forward acceleration m/s^2) at the truck's place in the cycle;
+        a task asks for it up to twice with the same observation and stop, the second time from a memo."""
+        memo = self._reference_memo
+        if memo[0] is obs and memo[1] == s.served_stop_m:
+            return memo[2]
+        reference = self._reference_at(s, obs)
+        self._reference_memo = (obs, s.served_stop_m, reference)
+        return reference
+
+    def _reference_at(self, s: DriverState, obs: Observation) -> tuple[float, float]:
         cycle = self.cycle
         position = cycle.position_of(obs.time_s, obs.distance_m)
         if cycle.finished(position):
@@ -537,19 +547,6 @@ class Driver:
 
 def _floats(values) -> list[float]:
     return np.asarray(values, dtype=np.float64).tolist()
-
-
-def _interp(x: float, xp: list[float], fp: list[float]) -> float:
-    """`np.interp(x, xp, fp)` for one value (held beyond the ends), with numpy's arithmetic, so the same
-    number; a few times faster for the driver's short tables."""
-    last = len(xp) - 1
-    if x < xp[0]:
-        return fp[0]
-    if x >= xp[last]:
-        return fp[last]
-    j = bisect.bisect_right(xp, x) - 1
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-    return slope * (x - xp[j]) + fp[j]
 
 
 def _evolve(state: DriverState, **changes) -> DriverState:
