@@ -160,7 +160,7 @@ def test_lookahead_needs_a_positive_deceleration(stop_and_go):
 def test_lookups_and_lookahead_give_numpys_numbers_along_a_vecto_cycle():
     """The per-task look-ups (bisect on lists, the compiled look-ahead) against numpy's formulas on
     UrbanDelivery's rows, stops pending or served, and the compiled look-ahead against its Python twin."""
-    from server.sim.cycles import _lookahead_kmh
+    from server.sim.cycles import lookahead_kmh
 
     path = vecto_dir() / "cycles_mission" / "UrbanDelivery.vdri"
     if not path.is_file():
@@ -185,4 +185,4 @@ def test_lookups_and_lookahead_give_numpys_numbers_along_a_vecto_cycle():
             assert c.lookahead_target_kmh(position, a, served) == expected
             arguments = (position, a, served, target, horizon, True, c.position, c.drive_speed_kmh,
                          c.target_speed_kmh, c.is_stop)
-            assert _lookahead_kmh(*arguments) == _lookahead_kmh.py_func(*arguments)
+            assert lookahead_kmh(*arguments) == lookahead_kmh.py_func(*arguments)

@@ -359,15 +359,3 @@ def test_cruise_driver_presses_set_near_the_speed_then_leaves_the_pedals_to_the_
     c = stopping.update(observe(time_s=100.05, distance_m=1000.0 - 150.0, vehicle_speed_kmh=50.0, gear=14,
                                 engine_speed_rpm=1000.0, cruise_set_kmh=60.0))
     assert c.brake > 0.0 and c.pedal == 0.0
-
-
-def test_the_state_update_equals_dataclasses_replace_and_refuses_unknown_fields():
-    from dataclasses import replace
-
-    from server.sim.driver import DriverState, _evolve
-
-    state = DriverState(phase=3, gear=4, pedal=0.5)
-    assert _evolve(state, pedal=0.25, last_shift_s=2.0) == replace(state, pedal=0.25, last_shift_s=2.0)
-    assert state.pedal == 0.5  # the old state is untouched
-    with pytest.raises(TypeError, match="no fields"):
-        _evolve(state, pedals=1.0)

@@ -13,7 +13,6 @@ covers). Beyond the last row the cycle has ended: the target is 0.
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -62,11 +61,6 @@ class SpeedCycle:
 
     is_stop: np.ndarray = field(init=False, repr=False)  # rows where a distance-based cycle halts
     drive_speed_kmh: np.ndarray = field(init=False, repr=False)  # speed to drive at from each row on
-    # the rows as lists of floats for the per-task look-ups (bisect on a list is several times faster than
-    # numpy's calls on one value, with the same arithmetic)
-    _positions: list[float] = field(init=False, repr=False, compare=False)
-    _speeds_kmh: list[float] = field(init=False, repr=False, compare=False)  # drive (distance) or target
-    _gradients_pct: list[float] = field(init=False, repr=False, compare=False)
     _max_speed_kmh: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -87,10 +81,6 @@ class SpeedCycle:
             following = speed[i]
         object.__setattr__(self, "is_stop", stops)
         object.__setattr__(self, "drive_speed_kmh", speed)
-        object.__setattr__(self, "_positions", self.position.astype(np.float64).tolist())
-        held = speed if self.kind == DISTANCE_BASED else self.target_speed_kmh
-        object.__setattr__(self, "_speeds_kmh", held.astype(np.float64).tolist())
-        object.__setattr__(self, "_gradients_pct", self.gradient_pct.astype(np.float64).tolist())
         object.__setattr__(self, "_max_speed_kmh", float(self.target_speed_kmh.max()))
 
     @property
@@ -100,7 +90,7 @@ class SpeedCycle:
     @property
     def end(self) -> float:
         """The last row's position: the cycle's length (m) or duration (s)."""
-        return self._positions[-1]
+        return float(self.position[-1])
 
     @property
     def max_speed_kmh(self) -> float:
@@ -116,26 +106,19 @@ class SpeedCycle:
 
     def target_speed_at(self, position: float) -> float:
         """Target speed, km/h: held per row (distance) or linear (time); 0 once the cycle has ended."""
-        positions = self._positions
-        if position >= positions[-1]:  # the cycle has ended (`finished`)
-            return 0.0
-        if self.kind == DISTANCE_BASED:
-            return self._speeds_kmh[max(bisect.bisect_right(positions, position) - 1, 0)]
-        return interp_held(position, positions, self._speeds_kmh)
+        return target_at_kmh(position, self.kind == DISTANCE_BASED, self.position, self.drive_speed_kmh,
+                             self.target_speed_kmh)
 
     def gradient_at(self, position: float) -> float:
         """Road gradient, percent, linear between rows and held beyond the ends."""
-        return interp_held(position, self._positions, self._gradients_pct)
+        return interp_held(position, self.position, self.gradient_pct)
 
     def next_stop(self, after_m: float) -> Stop | None:
         """The first stop beyond `after_m` (the last stop already served), None when there is none."""
         if not self.is_distance_based:
             return None
-        rows = np.flatnonzero(self.is_stop & (self.position > after_m))
-        if rows.size == 0:
-            return None
-        i = int(rows[0])
-        return Stop(i, float(self.position[i]), float(self.stop_time_s[i]))
+        i = next_stop_row(after_m, self.position, self.is_stop)
+        return None if i < 0 else Stop(i, float(self.position[i]), float(self.stop_time_s[i]))
 
     def lookahead_target_kmh(self, position: float, decel_m_s2: float, served_stop_m: float = -math.inf
                              ) -> float:
@@ -151,7 +134,7 @@ class SpeedCycle:
         distance_based = self.kind == DISTANCE_BASED
         horizon = (self.max_speed_kmh / 3.6) ** 2 / (2.0 * decel_m_s2) if distance_based else (
             self.max_speed_kmh / 3.6 / decel_m_s2)
-        return _lookahead_kmh(position, decel_m_s2, served_stop_m, target, horizon, distance_based,
+        return lookahead_kmh(position, decel_m_s2, served_stop_m, target, horizon, distance_based,
                               self.position, self.drive_speed_kmh, self.target_speed_kmh, self.is_stop)
 
     def road_points(self) -> list[tuple[float, float]]:
@@ -169,12 +152,32 @@ class SpeedCycle:
         return points
 
 
-@njit(cache=True, nogil=True)
-def _lookahead_kmh(position: float, decel_m_s2: float, served_stop_m: float, target_kmh: float,
+@njit(cache=True, nogil=True, _nrt=False)
+def target_at_kmh(position: float, distance_based: bool, positions: np.ndarray, drive_speed_kmh: np.ndarray,
+                  target_speed_kmh: np.ndarray) -> float:
+    """`SpeedCycle.target_speed_at` on the cycle's rows (compiled: the driver's task asks for it)."""
+    if position >= positions[positions.shape[0] - 1]:  # the cycle has ended
+        return 0.0
+    if distance_based:
+        return drive_speed_kmh[max(np.searchsorted(positions, position, side="right") - 1, 0)]
+    return interp_held(position, positions, target_speed_kmh)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def next_stop_row(after_m: float, positions: np.ndarray, is_stop: np.ndarray) -> int:
+    """The row of the first stop beyond `after_m`, -1 when there is none."""
+    for i in range(positions.shape[0]):
+        if is_stop[i] and positions[i] > after_m:
+            return i
+    return -1
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def lookahead_kmh(position: float, decel_m_s2: float, served_stop_m: float, target_kmh: float,
                    horizon: float, distance_based: bool, positions: np.ndarray, drive_speed_kmh: np.ndarray,
                    target_speed_kmh: np.ndarray, is_stop: np.ndarray) -> float:
-    """`SpeedCycle.lookahead_target_kmh` over the rows within `horizon` ahead (compiled: the driver asks
-    for it twice per task, and a distance-based cycle has dozens of rows in the horizon)."""
+    """`SpeedCycle.lookahead_target_kmh` over the rows within `horizon` ahead (compiled: the driver's task
+    asks for it, and a distance-based cycle has dozens of rows in the horizon)."""
     first = np.searchsorted(positions, position, side="right")
     last = np.searchsorted(positions, position + horizon + 1.0, side="right")
     lowest = target_kmh

@@ -24,9 +24,10 @@ control holds the speed, keeps its feet off the pedals (it still shifts and brak
 The target speed is the lower of the cycle's speed and the look-ahead speed from which braking with the
 planned deceleration meets every lower speed and stop ahead (`SpeedCycle.lookahead_target_kmh`).
 
-All that changes is one frozen `DriverState`, so a snapshot is the state itself and a run is
-deterministic. A manual driver (`Driver.manual(truck)`) passes the controls given with `set_controls`
-through unchanged.
+The task itself is compiled (`driver_kernels.driver_update`, on two state arrays), so the closed loop's
+compiled periods run it without returning to Python; `Driver.update` runs the same kernel for every other
+caller. A snapshot is a frozen `DriverState`, so a run is deterministic and restorable. A manual driver
+(`Driver.manual(truck)`) passes the controls given with `set_controls` through unchanged.
 """
 
 from __future__ import annotations
@@ -37,16 +38,27 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from server.errors import UserInputError
+from server.sim import driver_kernels as dk
 from server.sim.controls import DriverControls, Observation
-from server.sim.cycles import SpeedCycle
-from server.sim.ecu import BUTTON_SET, fmr_params_for_engine
-from server.sim.scalar_tables import interp_held
+from server.sim.cycles import DISTANCE_BASED, SpeedCycle
+from server.sim.driver_kernels import (
+    DRIVING,
+    ENGAGING,
+    FINISHED,
+    MANUAL,
+    RELEASING,
+    SHIFTING,
+    STANDING,
+    STOPPING,
+    DriverTables,
+)
+from server.sim.ecu import fmr_params_for_engine
 from server.sim.trucks import Truck
 from server.sim.vehicle import rolling_resistance_coefficient
 
-STANDING, ENGAGING, RELEASING, DRIVING, SHIFTING, STOPPING, FINISHED, MANUAL = range(8)
+__all__ = ["DRIVING", "ENGAGING", "FINISHED", "MANUAL", "RELEASING", "SHIFTING", "STANDING", "STOPPING",
+           "Driver", "DriverParams", "DriverState"]
 PHASE_NAMES = ("standing", "engaging", "releasing", "driving", "shifting", "stopping", "finished", "manual")
-AT_REST_KMH = 0.3  # below this the truck counts as standing still
 
 
 @dataclass(frozen=True)
@@ -151,6 +163,89 @@ class DriverState:
     manual_controls: DriverControls = DriverControls()
 
 
+# DriverState's fields in the kernels' arrays
+_FLOAT_FIELDS = (("pedal", dk.F_PEDAL), ("brake", dk.F_BRAKE), ("clutch_pedal", dk.F_CLUTCH_PEDAL),
+                 ("speed_integral_m_s2", dk.F_SPEED_INTEGRAL_M_S2), ("start_integral", dk.F_START_INTEGRAL),
+                 ("last_time_s", dk.F_LAST_TIME_S), ("last_shift_s", dk.F_LAST_SHIFT_S),
+                 ("served_stop_m", dk.F_SERVED_STOP_M), ("stop_until_s", dk.F_STOP_UNTIL_S),
+                 ("cruise_pressed_s", dk.F_CRUISE_PRESSED_S))
+_INT_FIELDS = (("phase", dk.I_PHASE), ("gear", dk.I_GEAR), ("start_off", dk.I_START_OFF),
+               ("cruise_buttons", dk.I_CRUISE_BUTTONS))
+_EMPTY = np.zeros(0)
+
+
+def driver_tables(params: DriverParams, truck: Truck, cycle: SpeedCycle | None) -> DriverTables:
+    """The kernels' view of the settings, the truck and the cycle (an empty cycle for a manual driver)."""
+    engine, vehicle, gearbox = truck.engine, truck.vehicle, truck.gearbox
+    radius = vehicle.dynamic_radius_m
+    ratios = np.array([1.0] + [g.ratio * truck.axle.ratio for g in gearbox.gears])  # index 0: neutral
+    rotating = engine.inertia_kg_m2 + gearbox.input_inertia_kg_m2
+    equivalent_mass_kg = (vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
+                          + rotating * ratios**2 / radius**2)
+    equivalent_mass_kg[0] = vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
+    limits = truck.acceleration_limits
+    max_decel = np.asarray(limits.max_decel_m_s2, dtype=np.float64)
+    planned_decel_m_s2 = min(params.brake_decel_m_s2, min(abs(float(a)) for a in max_decel))
+    distance_based = cycle is not None and cycle.kind == DISTANCE_BASED
+    horizon = 0.0
+    if cycle is not None:
+        horizon = (cycle.max_speed_kmh / 3.6) ** 2 / (2.0 * planned_decel_m_s2) if distance_based else (
+            cycle.max_speed_kmh / 3.6 / planned_decel_m_s2)
+    values = np.zeros(dk.PARAMS_SIZE)
+    for index, name in enumerate(dk.SETTING_NAMES):  # P_PERIOD_S .. P_CRUISE_KMH
+        values[index] = float(getattr(params, name))
+    for index, value in (
+        (dk.P_IDLE_SPEED_RPM, engine.idle_speed_rpm), (dk.P_DYNAMIC_RADIUS_M, radius),
+        (dk.P_SERVICE_BRAKE_MAX_FORCE_N, vehicle.service_brake_max_force_n),
+        (dk.P_TOTAL_MASS_KG, vehicle.total_mass_kg), (dk.P_GRAVITY_M_S2, vehicle.gravity_m_s2),
+        (dk.P_ROLLING_COEFFICIENT, rolling_resistance_coefficient(truck)),
+        (dk.P_DRAG_FACTOR_KG_M, 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2),
+        (dk.P_PLANNED_DECEL_M_S2, planned_decel_m_s2), (dk.P_GEAR_COUNT, len(gearbox.gears)),
+        (dk.P_DISTANCE_BASED, 1.0 if distance_based else 0.0), (dk.P_LOOKAHEAD_HORIZON, horizon),
+    ):
+        values[index] = float(value)
+    curves = engine.curves
+    polygon = gearbox.shift_polygon
+    polygon_rows = (_EMPTY, _EMPTY, _EMPTY) if polygon is None else (
+        _floats(polygon.torque_nm), _floats(polygon.downshift_speed_rpm), _floats(polygon.upshift_speed_rpm))
+    cycle_rows = (_EMPTY, _EMPTY, _EMPTY, np.zeros(0, dtype=np.bool_), _EMPTY) if cycle is None else (
+        _floats(cycle.position), _floats(cycle.drive_speed_kmh), _floats(cycle.target_speed_kmh),
+        np.ascontiguousarray(cycle.is_stop, dtype=np.bool_), _floats(cycle.stop_time_s))
+    return DriverTables(
+        values, ratios, equivalent_mass_kg, _floats(curves.speed_rpm), _floats(curves.full_load_torque_nm),
+        _floats(curves.drag_torque_nm), _floats(limits.speed_kmh), _floats(limits.max_accel_m_s2), max_decel,
+        *polygon_rows, *cycle_rows,
+    )
+
+
+def _floats(values) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=np.float64)
+
+
+def observation_array(obs: Observation, out: np.ndarray) -> np.ndarray:
+    """An `Observation` as the kernels' `obs` array (B_* order)."""
+    out[dk.B_TIME_S] = obs.time_s
+    out[dk.B_DISTANCE_M] = obs.distance_m
+    out[dk.B_VEHICLE_SPEED_KMH] = obs.vehicle_speed_kmh
+    out[dk.B_VEHICLE_ACCELERATION_M_S2] = obs.vehicle_acceleration_m_s2
+    out[dk.B_ENGINE_SPEED_RPM] = obs.engine_speed_rpm
+    out[dk.B_GEAR] = obs.gear
+    out[dk.B_SHIFTING] = 1.0 if obs.shifting else 0.0
+    out[dk.B_CLUTCH_LOCKED] = 1.0 if obs.clutch_locked else 0.0
+    out[dk.B_ROAD_GRADIENT_PCT] = obs.road_gradient_pct
+    out[dk.B_CRUISE_SET_KMH] = obs.cruise_set_kmh
+    return out
+
+
+def controls_from_array(controls: np.ndarray) -> DriverControls:
+    """The controls a task wrote (K_* order) as `DriverControls`."""
+    return DriverControls(pedal=float(controls[dk.K_PEDAL]), brake=float(controls[dk.K_BRAKE]),
+                          clutch_pedal=float(controls[dk.K_CLUTCH_PEDAL]), gear=int(controls[dk.K_GEAR]),
+                          cruise_buttons=int(controls[dk.K_CRUISE_BUTTONS]),
+                          engine_brake_stage=int(controls[dk.K_ENGINE_BRAKE_STAGE]),
+                          retarder=float(controls[dk.K_RETARDER]))
+
+
 class Driver:
     """A driver for one truck along one cycle (or a manual pass-through when `cycle` is None)."""
 
@@ -158,8 +253,7 @@ class Driver:
         self.params = params
         self.truck = truck
         self.cycle = cycle
-        gears = truck.gearbox.gears
-        self.gear_count = len(gears)
+        self.gear_count = len(truck.gearbox.gears)
         if params.start_gear > self.gear_count:
             raise UserInputError(
                 f"driver.start_gear must be within [1, {self.gear_count}] for truck {truck.name}, "
@@ -172,31 +266,18 @@ class Driver:
                 f"({engine.idle_speed_rpm + params.anti_stall_margin_rpm:g} rpm), "
                 f"got {params.start_engine_speed_rpm:g}"
             )
-        vehicle = truck.vehicle
-        radius = vehicle.dynamic_radius_m
-        self.ratios = np.array([1.0] + [g.ratio * truck.axle.ratio for g in gears])  # index 0: neutral
-        rotating = engine.inertia_kg_m2 + truck.gearbox.input_inertia_kg_m2
-        self.equivalent_mass_kg = (vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
-                                   + rotating * self.ratios**2 / radius**2)
-        self.equivalent_mass_kg[0] = vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
-        self.rolling_coefficient = rolling_resistance_coefficient(truck)
-        self.drag_factor_kg_m = 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2
-        curves = engine.curves
-        # the tables as lists of floats for `interp_held` (the driver reads them a dozen times per task)
-        self._curve_speed = _floats(curves.speed_rpm)
-        self._full_nm = _floats(curves.full_load_torque_nm)
-        self._drag_nm = _floats(curves.drag_torque_nm)
-        limits = truck.acceleration_limits
-        self._limit_speed = _floats(limits.speed_kmh)
-        self._max_accel = _floats(limits.max_accel_m_s2)
-        self._max_decel = _floats(limits.max_decel_m_s2)
-        self.planned_decel_m_s2 = min(params.brake_decel_m_s2, min(abs(a) for a in self._max_decel))
-        polygon = truck.gearbox.shift_polygon
-        self._polygon = None if polygon is None else tuple(
-            _floats(a) for a in (polygon.torque_nm, polygon.downshift_speed_rpm, polygon.upshift_speed_rpm))
+        self.tables = driver_tables(params, truck, cycle)
+        self.ratios = self.tables.ratios
+        self.equivalent_mass_kg = self.tables.equivalent_mass_kg
+        self.planned_decel_m_s2 = float(self.tables.params[dk.P_PLANNED_DECEL_M_S2])
         self.engine_brake_stages = fmr_params_for_engine(engine).engine_brake_stages
-        self.state = DriverState(phase=MANUAL if cycle is None else STANDING)
-        self._reference_memo: tuple = (None, 0.0, (0.0, 0.0))  # (observation, served stop, reference)
+        # the kernels' state, updated in place (the closed loop's compiled periods hold views of them)
+        self.state_f = np.zeros(dk.STATE_FLOATS)
+        self.state_i = np.zeros(dk.STATE_INTS, dtype=np.int64)
+        self.manual_controls = DriverControls()
+        self._obs = np.zeros(dk.OBS_SIZE)
+        self._controls = np.zeros(dk.CONTROLS_SIZE)
+        self.restore(DriverState(phase=MANUAL if cycle is None else STANDING))
 
     @classmethod
     def manual(cls, truck: Truck, params: DriverParams | None = None) -> Driver:
@@ -209,358 +290,84 @@ class Driver:
 
     @property
     def phase_name(self) -> str:
-        return PHASE_NAMES[self.state.phase]
+        return PHASE_NAMES[int(self.state_i[dk.I_PHASE])]
 
     # --- snapshot ------------------------------------------------------------------------------------
+    @property
+    def state(self) -> DriverState:
+        """The driver's whole state as an immutable value."""
+        # NaN as the one `math.nan`, so equal snapshots compare equal (a tuple compares identity first)
+        values = {name: float(v) if v == v else math.nan for name, v in
+                  ((name, self.state_f[k]) for name, k in _FLOAT_FIELDS)}
+        values.update({name: int(self.state_i[k]) for name, k in _INT_FIELDS})
+        values["start_off"] = bool(values["start_off"])
+        return DriverState(**values, manual_controls=self.manual_controls)
+
     def snapshot(self) -> DriverState:
-        """The driver's whole state (an immutable value)."""
         return self.state
 
     def restore(self, snapshot: DriverState) -> None:
         if not isinstance(snapshot, DriverState):
             raise UserInputError(f"driver snapshot must be a DriverState, got {type(snapshot).__name__}")
-        self.state = snapshot
+        for name, k in _FLOAT_FIELDS:
+            self.state_f[k] = getattr(snapshot, name)
+        for name, k in _INT_FIELDS:
+            self.state_i[k] = int(getattr(snapshot, name))
+        self.manual_controls = snapshot.manual_controls
 
     # --- manual mode ---------------------------------------------------------------------------------
     def set_controls(self, controls: DriverControls) -> None:
         """Controls for a manual driver, checked against the truck."""
         if not self.is_manual:
             raise UserInputError("set_controls is for a manual driver; this driver follows a cycle")
-        controls.validate(self.gear_count, self.engine_brake_stages)
-        self.state = _evolve(self.state, manual_controls=controls)
+        self.manual_controls = controls.validate(self.gear_count, self.engine_brake_stages)
 
-    # --- the truck as the driver knows it ------------------------------------------------------------
+    # --- the truck as the driver knows it (driver_kernels) -------------------------------------------
     def full_load_nm(self, engine_speed_rpm: float) -> float:
-        return interp_held(engine_speed_rpm, self._curve_speed, self._full_nm)
+        return dk.full_load_nm(engine_speed_rpm, self.tables)
 
     def drag_nm(self, engine_speed_rpm: float) -> float:
-        return interp_held(engine_speed_rpm, self._curve_speed, self._drag_nm)
+        return dk.drag_nm(engine_speed_rpm, self.tables)
 
     def pedal_torque_nm(self, pedal: float, engine_speed_rpm: float) -> float:
-        """Engine torque a pedal position asks for (the FMR's map: drag + pedal (full load - drag))."""
-        drag = self.drag_nm(engine_speed_rpm)
-        return drag + pedal * (self.full_load_nm(engine_speed_rpm) - drag)
+        return dk.pedal_torque_nm(pedal, engine_speed_rpm, self.tables)
 
     def acceleration_limits(self, speed_kmh: float) -> tuple[float, float]:
-        """(strongest deceleration < 0, highest acceleration > 0) at a speed, m/s^2."""
-        return (interp_held(speed_kmh, self._limit_speed, self._max_decel),
-                interp_held(speed_kmh, self._limit_speed, self._max_accel))
+        return dk.acceleration_limits(speed_kmh, self.tables)
 
     def resistance_n(self, speed_kmh: float, gradient_pct: float) -> float:
-        """Rolling, climbing and air resistance at a speed and gradient, N."""
-        vehicle = self.truck.vehicle
-        g = gradient_pct / 100.0
-        root = math.sqrt(1.0 + g * g)
-        weight = vehicle.total_mass_kg * vehicle.gravity_m_s2
-        v = speed_kmh / 3.6
-        rolling = self.rolling_coefficient * weight / root if v > 0.0 else 0.0
-        return weight * g / root + rolling + self.drag_factor_kg_m * v * v
+        return dk.resistance_n(speed_kmh, gradient_pct, self.tables)
 
     def shift_lines_rpm(self, engine_torque_nm: float) -> tuple[float, float]:
-        """(downshift, upshift) engine speeds at an engine torque: the polygon, else the thresholds."""
-        if self._polygon is None:
-            return self.params.downshift_speed_rpm, self.params.upshift_speed_rpm
-        torque, down, up = self._polygon
-        return interp_held(engine_torque_nm, torque, down), interp_held(engine_torque_nm, torque, up)
+        return dk.shift_lines_rpm(engine_torque_nm, self.tables)
 
     def gear_choice(self, gear: int, engine_speed_rpm: float, engine_torque_nm: float) -> int:
-        """The gear to shift to from `gear` (itself when no shift is due): up when the engine speed is
-        above the upshift line, to the highest gear within `max_gear_step` whose engine speed stays
-        `shift_margin_rpm` above the downshift line; down when below the downshift line, as far as the
-        engine speed stays below the upshift line."""
-        down, up = self.shift_lines_rpm(engine_torque_nm)
-        step = self.params.max_gear_step
-        if engine_speed_rpm > up and gear < self.gear_count:
-            for candidate in range(min(gear + step, self.gear_count), gear, -1):
-                speed = engine_speed_rpm * self.ratios[candidate] / self.ratios[gear]
-                torque = min(engine_torque_nm * self.ratios[gear] / self.ratios[candidate],
-                             self.full_load_nm(speed))
-                if speed >= self.shift_lines_rpm(torque)[0] + self.params.shift_margin_rpm:
-                    return candidate
-            return gear
-        if engine_speed_rpm < down and gear > 1:
-            choice = gear - 1
-            for candidate in range(gear - 1, max(gear - step, 1) - 1, -1):
-                speed = engine_speed_rpm * self.ratios[candidate] / self.ratios[gear]
-                if speed >= up - self.params.shift_margin_rpm:
-                    break
-                choice = candidate
-                if speed >= down:
-                    break
-            return choice
-        return gear
+        return dk.gear_choice(gear, engine_speed_rpm, engine_torque_nm, self.tables)
 
     def gearbox_speed_rpm(self, speed_kmh: float, gear: int) -> float:
-        """Gearbox input speed at a vehicle speed in a gear (0 in neutral), rpm."""
-        if gear <= 0:
-            return 0.0
-        return speed_kmh / 3.6 / self.truck.vehicle.dynamic_radius_m * 30.0 / math.pi * self.ratios[gear]
-
-    def stall_risk(self, obs: Observation, gear: int) -> bool:
-        """The engine near idle while the gearbox turns near idle or slower: a closing clutch would drag
-        the engine down (an idling engine behind a faster gearbox is pulled up, not down)."""
-        floor = self.truck.engine.idle_speed_rpm + self.params.anti_stall_margin_rpm
-        return obs.engine_speed_rpm < floor and self.gearbox_speed_rpm(obs.vehicle_speed_kmh, gear) < floor
+        return dk.gearbox_speed_rpm(speed_kmh, gear, self.tables)
 
     def gear_for_speed(self, speed_kmh: float) -> int:
-        """The highest gear whose engine speed at this vehicle speed lies above the downshift line at
-        drag torque plus the margin (where to engage after coasting with the clutch down); at least 1."""
-        wheel_rpm = speed_kmh / 3.6 / self.truck.vehicle.dynamic_radius_m * 30.0 / math.pi
-        floor = (max(self.shift_lines_rpm(0.0)[0], self.truck.engine.idle_speed_rpm)
-                 + self.params.shift_margin_rpm)
-        for gear in range(self.gear_count, 0, -1):
-            if wheel_rpm * self.ratios[gear] >= floor:
-                return gear
-        return 1
+        return dk.gear_for_speed(speed_kmh, self.tables)
+
+    def estimated_engine_torque_nm(self, obs: Observation) -> float:
+        return dk.estimated_engine_torque_nm(observation_array(obs, self._obs), self.tables)
 
     # --- the driver's task ---------------------------------------------------------------------------
     def update(self, obs: Observation) -> DriverControls:
         """One driver task: read the observation, return the controls to apply until the next one."""
-        s = self.state
         if self.is_manual:
-            self.state = _evolve(s, last_time_s=obs.time_s)
-            return s.manual_controls
-        for name in ("time_s", "distance_m", "vehicle_speed_kmh", "engine_speed_rpm", "road_gradient_pct"):
-            if not math.isfinite(getattr(obs, name)):
-                raise UserInputError(f"observation.{name} must be finite, got {getattr(obs, name)!r}")
-        if math.isnan(s.last_time_s):
-            dt = self.params.period_s
-            s = self._first_state(s, obs)
-        else:
-            dt = min(max(obs.time_s - s.last_time_s, 0.0), 1.0)
-        s = _evolve(s, last_time_s=obs.time_s, cruise_buttons=0)
-        handler = (self._standing, self._engaging, self._releasing, self._driving, self._shifting,
-                   self._stopping, self._finished)[s.phase]
-        s = handler(s, obs, dt)
-        self.state = s
-        return DriverControls(pedal=_fraction(s.pedal), brake=_fraction(s.brake),
-                              clutch_pedal=_fraction(s.clutch_pedal), gear=s.gear,
-                              cruise_buttons=s.cruise_buttons)
+            self.state_f[dk.F_LAST_TIME_S] = obs.time_s
+            return self.manual_controls
+        return self.update_array(observation_array(obs, self._obs))
 
-    def _first_state(self, s: DriverState, obs: Observation) -> DriverState:
-        """A truck that is already rolling in gear when the driver takes over is driven on, not stopped."""
-        if obs.vehicle_speed_kmh > AT_REST_KMH and obs.gear > 0:
-            return _evolve(s, phase=DRIVING, gear=obs.gear, last_shift_s=obs.time_s)
-        return s
-
-    def _reference_kmh(self, s: DriverState, obs: Observation) -> tuple[float, float]:
-        """(target speed km/h, its feed-forward acceleration m/s^2) at the truck's place in the cycle;
-        a task asks for it up to twice with the same observation and stop, the second time from a memo."""
-        memo = self._reference_memo
-        if memo[0] is obs and memo[1] == s.served_stop_m:
-            return memo[2]
-        reference = self._reference_at(s, obs)
-        self._reference_memo = (obs, s.served_stop_m, reference)
-        return reference
-
-    def _reference_at(self, s: DriverState, obs: Observation) -> tuple[float, float]:
-        cycle = self.cycle
-        position = cycle.position_of(obs.time_s, obs.distance_m)
-        if cycle.finished(position):
-            return 0.0, -self.planned_decel_m_s2
-        target = cycle.target_speed_at(position)
-        ahead = cycle.lookahead_target_kmh(position, self.planned_decel_m_s2, s.served_stop_m)
-        if ahead < target - 1e-6:
-            return ahead, -self.planned_decel_m_s2
-        if cycle.is_distance_based:
-            return target, 0.0
-        slope = (cycle.target_speed_at(position + 1.0) - target) / 3.6
-        return target, slope
-
-    def _stop_here(self, s: DriverState, obs: Observation):
-        """The stop the truck stands at (not yet served), or None."""
-        if not self.cycle.is_distance_based:
-            return None
-        stop = self.cycle.next_stop(s.served_stop_m)
-        if stop is not None and obs.distance_m >= stop.distance_m - self.params.stop_capture_m:
-            return stop
-        return None
-
-    def _standing(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = _evolve(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake,
-                    speed_integral_m_s2=0.0, start_integral=0.0)
-        stop = self._stop_here(s, obs)
-        if stop is not None:
-            if math.isnan(s.stop_until_s):
-                s = _evolve(s, stop_until_s=obs.time_s + stop.stop_time_s)
-            if obs.time_s + 1e-9 < s.stop_until_s:
-                return s
-            s = _evolve(s, served_stop_m=stop.distance_m, stop_until_s=math.nan)
-        position = self.cycle.position_of(obs.time_s, obs.distance_m)
-        if self.cycle.finished(position):
-            return _evolve(s, phase=FINISHED)
-        target, _ = self._reference_kmh(s, obs)
-        if target > self.params.start_threshold_kmh:
-            return _evolve(s, phase=ENGAGING, gear=self.params.start_gear, clutch_pedal=1.0)
-        return s
-
-    def _engaging(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = _evolve(s, clutch_pedal=1.0, pedal=0.0, brake=self.params.hold_brake)
-        if obs.gear == s.gear and not obs.shifting:
-            s = _evolve(s, phase=RELEASING, start_off=True, start_integral=0.0, last_shift_s=obs.time_s)
-            return self._releasing(s, obs, dt)
-        return s
-
-    def _release_rate(self, s: DriverState, obs: Observation, dt: float) -> float:
-        """New clutch pedal: released at the phase's rate, pressed back when the engine nears idle."""
-        p = self.params
-        duration = p.clutch_release_s if s.start_off else p.shift_clutch_release_s
-        if self.stall_risk(obs, s.gear):
-            return min(s.clutch_pedal + dt / p.anti_stall_press_s, 1.0)
-        return max(s.clutch_pedal - dt / duration, 0.0)
-
-    def _releasing(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        p = self.params
-        if not s.start_off:
-            reference_kmh, accel_ff = self._reference_kmh(s, obs)
-            if self._braking_to_rest(reference_kmh, accel_ff, obs):
-                return _evolve(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
-        clutch = self._release_rate(s, obs, dt)
-        if s.start_off:
-            error = p.start_engine_speed_rpm - obs.engine_speed_rpm
-            integral = s.start_integral + p.start_pedal_ki_per_rpm_s * error * dt
-            integral = min(max(integral, 0.0), p.start_max_pedal)
-            pedal = min(max(p.start_pedal_per_rpm * error + integral, 0.0), p.start_max_pedal)
-            brake_share = (clutch - p.brake_release_clutch) / (1.0 - p.brake_release_clutch)
-            brake_share = min(max(brake_share, 0.0), 1.0)
-            s = _evolve(s, clutch_pedal=clutch, pedal=pedal, start_integral=integral,
-                        brake=p.hold_brake * brake_share)
-        else:
-            s = self._speed_control(_evolve(s, clutch_pedal=clutch), obs, dt)
-        if (obs.clutch_locked and obs.gear == s.gear) or clutch <= 0.0:
-            return _evolve(s, phase=DRIVING, clutch_pedal=0.0, last_shift_s=obs.time_s)
-        return s
-
-    def _speed_control(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        """Pedal and brake from the PI on speed plus feed-forward, for the gear engaged."""
-        p = self.params
-        reference_kmh, accel_ff = self._reference_kmh(s, obs)
-        v = obs.vehicle_speed_kmh
-        error_m_s = (reference_kmh - v) / 3.6
-        integral = s.speed_integral_m_s2
-        wanted = accel_ff + error_m_s / p.speed_time_constant_s + integral
-        accel = wanted
-        if p.follow_acceleration_limits:
-            decel_limit, accel_limit = self.acceleration_limits(v)
-            accel = min(max(wanted, decel_limit), accel_limit)
-        # anti-windup: integrate only while neither the limits nor the pedal/brake stops hold the output
-        held = accel != wanted or (error_m_s > 0.0 and s.pedal >= 1.0) or (error_m_s < 0.0 and s.brake >= 1.0)
-        if not held:
-            limit = p.integral_limit_m_s2
-            integral = min(max(integral + p.speed_ki_per_s2 * error_m_s * dt, -limit), limit)
-        gear = obs.gear if obs.gear > 0 else 0
-        force_n = self.equivalent_mass_kg[gear] * accel + self.resistance_n(v, obs.road_gradient_pct)
-        radius = self.truck.vehicle.dynamic_radius_m
-        engaged = gear > 0 and s.clutch_pedal < 1.0
-        if engaged:
-            ratio = self.ratios[gear]
-            eta = p.drivetrain_efficiency
-            torque = force_n * radius / ratio / (eta if force_n > 0.0 else 1.0 / eta)
-            drag = self.drag_nm(obs.engine_speed_rpm)
-            full = self.full_load_nm(obs.engine_speed_rpm)
-            pedal = min(max((torque - drag) / (full - drag), 0.0), 1.0) if full > drag else 0.0
-            coast_force_n = drag * ratio * eta / radius
-        else:
-            pedal, coast_force_n = 0.0, 0.0
-        brake = max(coast_force_n - force_n, 0.0) / self.truck.vehicle.service_brake_max_force_n
-        return _evolve(s, pedal=pedal, brake=min(brake, 1.0), speed_integral_m_s2=integral)
-
-    def _braking_to_rest(self, reference_kmh: float, accel_ff: float, obs: Observation) -> bool:
-        """Slow, and the target is slow too and falling (a stop or the end ahead) or below the speed."""
-        limit = self.params.stopping_speed_kmh
-        v = obs.vehicle_speed_kmh
-        return reference_kmh < limit and v < limit and (reference_kmh <= v or accel_ff < 0.0)
-
-    def _driving(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        p = self.params
-        s = self._speed_control(s, obs, dt)
-        reference_kmh, accel_ff = self._reference_kmh(s, obs)
-        if self._braking_to_rest(reference_kmh, accel_ff, obs):
-            return _evolve(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
-        torque_nm = self.pedal_torque_nm(s.pedal, obs.engine_speed_rpm)
-        if p.cruise_kmh > 0.0:
-            s = self._cruise(s, obs, accel_ff)
-            if obs.cruise_set_kmh > 0.0:
-                torque_nm = self.estimated_engine_torque_nm(obs)
-        if self.stall_risk(obs, s.gear):
-            # the engine is dragged toward idle: braking onto a stop or a lower speed ahead with the clutch
-            # pressed, else a lower gear, else (first gear) the clutch slipping again
-            if accel_ff < 0.0:
-                return _evolve(s, phase=STOPPING, clutch_pedal=1.0, pedal=0.0)
-            if s.gear > 1:
-                return self._shift(s, obs, min(s.gear - 1, self.gear_for_speed(obs.vehicle_speed_kmh)))
-            return _evolve(s, phase=RELEASING, start_off=True, clutch_pedal=max(s.clutch_pedal, 0.5),
-                           start_integral=s.pedal)
-        if obs.shifting or not obs.clutch_locked or obs.time_s - s.last_shift_s < p.shift_hold_s:
-            return s
-        target = self.gear_choice(s.gear, obs.engine_speed_rpm, torque_nm)
-        return self._shift(s, obs, target) if target != s.gear else s
-
-    def _cruise(self, s: DriverState, obs: Observation, accel_ff: float) -> DriverState:
-        """With cruise control wanted: SET near the cruise speed; while it holds the speed, feet off the
-        pedals, except the brake on a braking curve ahead (which switches cruise off, as in a truck)."""
-        if accel_ff < 0.0:
-            return s
-        if obs.cruise_set_kmh > 0.0:
-            return _evolve(s, pedal=0.0, brake=0.0, speed_integral_m_s2=0.0)
-        near = abs(obs.vehicle_speed_kmh - self.params.cruise_kmh) <= 1.0
-        if near and obs.clutch_locked and not obs.shifting and obs.time_s - s.cruise_pressed_s >= 1.0:
-            return _evolve(s, cruise_buttons=BUTTON_SET, cruise_pressed_s=obs.time_s)
-        return s
-
-    def estimated_engine_torque_nm(self, obs: Observation) -> float:
-        """Engine torque from the truck's motion (mass times acceleration plus resistances through the
-        gear engaged): what the driver judges when the cruise control, not the pedal, sets the torque."""
-        gear = max(obs.gear, 0)
-        if gear == 0:
-            return 0.0
-        force_n = (self.equivalent_mass_kg[gear] * obs.vehicle_acceleration_m_s2
-                   + self.resistance_n(obs.vehicle_speed_kmh, obs.road_gradient_pct))
-        eta = self.params.drivetrain_efficiency
-        return force_n * self.truck.vehicle.dynamic_radius_m / self.ratios[gear] / (
-            eta if force_n > 0.0 else 1.0 / eta)
-
-    def _shift(self, s: DriverState, obs: Observation, gear: int) -> DriverState:
-        return _evolve(s, phase=SHIFTING, gear=gear, pedal=0.0, clutch_pedal=1.0, last_shift_s=obs.time_s)
-
-    def _shifting(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = _evolve(s, pedal=0.0, clutch_pedal=1.0)
-        if obs.gear == s.gear and not obs.shifting:
-            return self._releasing(_evolve(s, phase=RELEASING, start_off=False), obs, dt)
-        return s
-
-    def _stopping(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        s = _evolve(self._speed_control(_evolve(s, clutch_pedal=1.0), obs, dt), pedal=0.0, clutch_pedal=1.0)
-        if obs.vehicle_speed_kmh < AT_REST_KMH:
-            return _evolve(s, phase=STANDING, gear=0, clutch_pedal=0.0, brake=self.params.hold_brake)
-        reference_kmh, accel_ff = self._reference_kmh(s, obs)
-        v = obs.vehicle_speed_kmh
-        speeding_up = reference_kmh > v + self.params.start_threshold_kmh
-        braking_curve_over = accel_ff >= 0.0 and min(v, reference_kmh) > self.params.stopping_speed_kmh
-        if speeding_up or braking_curve_over:  # back into the gear that suits the speed
-            return _evolve(s, phase=SHIFTING, gear=self.gear_for_speed(v), last_shift_s=obs.time_s)
-        return s
-
-    def _finished(self, s: DriverState, obs: Observation, dt: float) -> DriverState:
-        return _evolve(s, gear=0, pedal=0.0, clutch_pedal=0.0, brake=self.params.hold_brake)
-
-
-def _floats(values) -> list[float]:
-    return np.asarray(values, dtype=np.float64).tolist()
-
-
-def _evolve(state: DriverState, **changes) -> DriverState:
-    """`dataclasses.replace` for the driver's state without its per-call field checks (a DriverState has
-    no __post_init__, so copying its fields and setting the changed ones gives the same value), about
-    three times faster; the driver replaces its state several times per task."""
-    unknown = changes.keys() - state.__dict__.keys()
-    if unknown:
-        raise TypeError(f"DriverState has no fields {sorted(unknown)}")
-    evolved = object.__new__(DriverState)
-    evolved.__dict__.update(state.__dict__)
-    evolved.__dict__.update(changes)
-    return evolved
-
-
-def _fraction(value: float) -> float:
-    return min(max(float(value), 0.0), 1.0)
+    def update_array(self, obs: np.ndarray) -> DriverControls:
+        """`update` on the kernels' observation array (B_* order), for a cycle-following driver."""
+        if dk.driver_update(obs, self.state_f, self.state_i, self.tables, self._controls) != dk.TASK_OK:
+            for name, k in (("time_s", dk.B_TIME_S), ("distance_m", dk.B_DISTANCE_M),
+                            ("vehicle_speed_kmh", dk.B_VEHICLE_SPEED_KMH),
+                            ("engine_speed_rpm", dk.B_ENGINE_SPEED_RPM),
+                            ("road_gradient_pct", dk.B_ROAD_GRADIENT_PCT)):
+                if not math.isfinite(obs[k]):
+                    raise UserInputError(f"observation.{name} must be finite, got {float(obs[k])!r}")
+        return controls_from_array(self._controls)
