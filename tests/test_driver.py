@@ -359,3 +359,29 @@ def test_cruise_driver_presses_set_near_the_speed_then_leaves_the_pedals_to_the_
     c = stopping.update(observe(time_s=100.05, distance_m=1000.0 - 150.0, vehicle_speed_kmh=50.0, gear=14,
                                 engine_speed_rpm=1000.0, cruise_set_kmh=60.0))
     assert c.brake > 0.0 and c.pedal == 0.0
+
+
+def test_the_compiled_task_equals_its_python_twin_along_a_stop_and_go_sequence(stop_cycle):
+    """driver_update against its plain-Python twin: the same memory and controls at every task of a
+    start-off, a drive, braking onto the stop and standing there."""
+    import numpy as np
+
+    from server.sim import driver_kernels as dk
+    from server.sim.driver import observation_array
+
+    compiled, twin = Driver(DriverParams(), TRUCK, stop_cycle), Driver(DriverParams(), TRUCK, stop_cycle)
+    controls = (np.zeros(dk.CONTROLS_SIZE), np.zeros(dk.CONTROLS_SIZE))
+    obs = np.zeros(dk.OBS_SIZE)
+    phases = set()
+    for k in range(400):
+        t = 0.05 * k
+        speed = max(min((t - 3.0) * 6.0, 40.0, (16.0 - t) * 6.0), 0.0)  # up to 40 km/h, down to rest
+        observation_array(observe(time_s=t, distance_m=min(70.0 * t, 998.0), vehicle_speed_kmh=speed,
+                                  gear=compiled.state.gear, engine_speed_rpm=600.0 + 40.0 * speed,
+                                  clutch_locked=k % 7 != 0), obs)
+        results = (dk.driver_update(obs, compiled.state_f, compiled.state_i, compiled.tables, controls[0]),
+                   dk.driver_update.py_func(obs, twin.state_f, twin.state_i, twin.tables, controls[1]))
+        assert results[0] == results[1] == dk.TASK_OK
+        assert compiled.state == twin.state and np.array_equal(*controls)
+        phases.add(compiled.state.phase)
+    assert phases >= {STANDING, ENGAGING, RELEASING, DRIVING, STOPPING}

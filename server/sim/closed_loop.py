@@ -39,20 +39,19 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from server.errors import UserInputError
+from server.sim import driver_kernels as dk
 from server.sim import ecu_kernels as ek
 from server.sim import model as md
 from server.sim import period_kernels as pk
 from server.sim import sensors as sn
 from server.sim import turbo as tb
 from server.sim.can_bus import InProcessBus, TruckCan, open_bus
-from server.sim.controls import DriverControls, Observation
+from server.sim.controls import DriverControls
 from server.sim.cycles import SpeedCycle
-from server.sim.driver import Driver, DriverParams
+from server.sim.driver import Driver, DriverParams, controls_array, controls_from_array
 from server.sim.ecu import (
-    O_CRUISE_SET_KMH,
     O_ENGINE_BRAKE,
     O_RETARDER,
-    O_VALID,
     Fmr,
     FmrInputs,
     Pld,
@@ -221,7 +220,7 @@ class ClosedLoop:
         self._constants = np.array([  # in period_kernels.C_* order
             CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC, COOLANT_TEMPERATURE_DEGC,
             LOW_LOAD_QUANTITY_MG, LOW_LOAD_SPEED_RPM, LOW_LOAD_SETTLE_S, self.pld.params.task_s,
-            self.fmr.params.speed_limit_kmh])
+            self.fmr.params.speed_limit_kmh, self.step_s])
         # the compiled paths: the bench's own plant kernel, the in-process bus
         self._compiled_plant = type(self.plant).advance_rows is Plant.advance_rows
         self._events = np.zeros((CRANK_EVENT_CAPACITY, 3))  # the plant kernel's scratch for the compiled path
@@ -232,9 +231,10 @@ class ClosedLoop:
         self._quantity_column = self._column["injection_quantity_mg"]
         self._brake_column = self._column["brake"]
         self._row_columns = np.array([len(self.plant_names), self._quantity_column, self._brake_column,
-                                      md.X_TURBO_SHAFT_SPEED_RAD_S if turbo is None else -1], dtype=np.int64)
-        self._last_speed_kmh = 0.0
-        self._last_driver_time_s = 0.0
+                                      md.X_TURBO_SHAFT_SPEED_RAD_S if turbo is None else -1,
+                                      self._column["road_gradient_pct"]], dtype=np.int64)  # pk.RC_* order
+        self._obs = np.zeros(dk.OBS_SIZE)
+        self._controls = np.zeros(dk.CONTROLS_SIZE)  # self.controls for and from the compiled periods
         self._bind_kernel_arguments()
         self.reset()
 
@@ -279,8 +279,8 @@ class ClosedLoop:
             self.plant.x[md.X_CHARGE_AIR_PRESSURE_PA] = self.plant.u[md.U_CHARGE_AIR_PRESSURE_BAR] * 1e5
         self.loop_f[pk.L_QUANTITY_SUM_MG] = idle_q * self.cylinders
         self.loop_i[pk.L_LOW_LOAD_TASKS] = 0
-        self._last_speed_kmh = vehicle_speed_kmh
-        self._last_driver_time_s = 0.0
+        self.loop_f[pk.L_DRIVER_SPEED_KMH] = vehicle_speed_kmh
+        self.loop_f[pk.L_DRIVER_TIME_S] = 0.0
 
     def _steady_quantity_mg(self, speed_rpm: float) -> float:
         """The quantity that holds this speed unloaded (the drag torque's inverse), for a quiet start."""
@@ -308,7 +308,7 @@ class ClosedLoop:
             narx=self.narx_state.copy(),
             valves=(self.delivered_mg.copy(), self.current_seen.copy(), self.commanded.copy()),
             controls=self.controls,
-            scalars=(self.loop_f.copy(), self.loop_i.copy(), self._last_speed_kmh, self._last_driver_time_s),
+            scalars=(self.loop_f.copy(), self.loop_i.copy()),
             fault_events=tuple(self.fault_events),
         )
 
@@ -334,8 +334,7 @@ class ClosedLoop:
                                   strict=True):
             target[...] = source
         self.controls = snap.controls
-        loop_f, loop_i, self._last_speed_kmh, self._last_driver_time_s = snap.scalars
-        self.loop_f[:], self.loop_i[:] = loop_f, loop_i
+        self.loop_f[:], self.loop_i[:] = snap.scalars
         self.fault_events = list(snap.fault_events)
         self._bind_kernel_arguments()
 
@@ -395,27 +394,6 @@ class ClosedLoop:
                               p.soi_map_deg, p.pressure_map_bar, pld.calibration, pld.quantity_mg,
                               pld.soi_deg, pld.pressure_bar, pld.pulse_width_ms, self.relays.injector_enabled,
                               self._valve, self.delivered_mg, self.current_seen, self.commanded, self.loop_f)
-
-    def _observation(self) -> Observation:
-        x, modes = self.plant.x, self.plant.modes
-        speed_kmh = x[md.X_VEHICLE_SPEED_M_S] * 3.6
-        t = self.plant.time_s
-        dt_s = t - self._last_driver_time_s
-        accel = (speed_kmh - self._last_speed_kmh) / 3.6 / dt_s if dt_s > 0 else 0.0
-        self._last_speed_kmh, self._last_driver_time_s = speed_kmh, t
-        out = self.fmr.out
-        return Observation(
-            time_s=t,
-            distance_m=float(x[md.X_DISTANCE_M]),
-            vehicle_speed_kmh=float(speed_kmh),
-            vehicle_acceleration_m_s2=float(accel),
-            engine_speed_rpm=float(x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S),
-            gear=int(modes[md.M_GEAR]),
-            shifting=bool(modes[md.M_SHIFT_TARGET] >= 0),
-            clutch_locked=bool(modes[md.M_CLUTCH] == 0),
-            road_gradient_pct=float(self._buffer[0, self._column["road_gradient_pct"]]),
-            cruise_set_kmh=float(out[O_CRUISE_SET_KMH]) if out[O_VALID] else 0.0,
-        )
 
     def _ecu_task(self, step: int) -> None:
         """One 10 ms ECU period: sensors, relays, diagnosis, FMR and PLD over CAN; requests to the plant."""
@@ -485,13 +463,12 @@ class ClosedLoop:
         pld.transmit(step, self.bus)
 
     def _driver_task(self) -> None:
-        controls = self.driver.update(self._observation())
-        self.controls = controls
+        """The driver's task from Python (as `period_kernels.run_periods` runs it in the compiled periods)."""
         plant = self.plant
-        plant.u[md.U_CLUTCH] = 1.0 - controls.clutch_pedal
-        plant.u[md.U_BRAKE] = controls.brake
-        if controls.gear != int(plant.u[md.U_GEAR]):
-            plant.set_input("gear", controls.gear)
+        pk.observe_driver(self._obs, plant.x, plant.modes, self.step_s,
+                          self._buffer[0, self._row_columns[pk.RC_ROAD_GRADIENT]], self.fmr.out, self.loop_f)
+        self.controls = self.driver.update_array(self._obs)
+        pk.apply_driver_controls(plant.u, controls_array(self.controls, self._controls))
 
     def _ecu_row(self, row: np.ndarray) -> None:
         """The ECU's columns of one recorded row."""
@@ -527,35 +504,35 @@ class ClosedLoop:
             row[: len(self.plant_names)] = self._buffer[self.loop_i[pk.L_LAST_CHUNK_STEPS] - 1]
             self._ecu_row(row)
 
-    def _run_batch(self, data: np.ndarray, first_row: int, most: int) -> int:
-        """Up to `most` periods in one compiled call: to the next driver task (it runs after the call,
-        before the last period's row) or the period before a fault switching, whichever comes first;
-        returns the rows recorded (negated when the last became non-finite), 0 when the next period must
-        run on its own (a fault switches at its start or inside it)."""
+    def _run_batch(self, data: np.ndarray, first_row: int, most: int, stop_when_cycle_ends: bool) -> int:
+        """Up to `most` periods in one compiled call, to the period before a fault switching; a manual
+        driver (whose task runs in Python after the call, before the last period's row) ends the call at its
+        next task. Returns the rows recorded (negated when the last became non-finite), 0 when the next
+        period must run on its own (a fault switches at its start or inside it)."""
         plant = self.plant
         n = plant.step_count
         switch = self.schedule.next_step(n)
         task = self.task_steps
         first_end = (n // task + 1) * task
-        periods = 1
+        driver_inside = not self.driver.is_manual
+        periods = most if driver_inside else 1
         while periods < most and not self._driver_due(first_end + (periods - 1) * task):
             periods += 1
         if switch is not None:
             if switch < first_end:
                 return 0
             periods = min(periods, (switch - first_end) // task + 1)
-        driver_last = self._driver_due(first_end + (periods - 1) * task)
-        c = self.controls
-        pld = self.pld
+        driver_last = not driver_inside and self._driver_due(first_end + (periods - 1) * task)
+        pld, driver = self.pld, self.driver
         done, stopped = pk.run_periods(
-            periods, not driver_last, data, first_row, task, c.pedal, c.brake, c.retarder, c.cruise_buttons,
-            c.engine_brake_stage, self._constants, self._row_columns, plant.x, plant.modes, plant.u,
+            periods, not driver_last, data, first_row, task, controls_array(self.controls, self._controls),
+            self.driver_steps if driver_inside else 0, stop_when_cycle_ends, self._obs, driver.state_f,
+            driver.state_i, driver.tables, self._constants, self._row_columns, plant.x, plant.modes, plant.u,
             self._buffer, self.physical, self.meter_f, pld.state_f, pld.state_i, pld.pulse_width_ms,
             self.relays.injector_enabled, self.fmr.out, self._task_error, self.loop_i, self._plant_args,
             self._ecu_args, self._lolimot_args,
         )
-        if c.cruise_buttons and done > 0:  # a button press is taken by one FMR task
-            self.controls = replace(c, cruise_buttons=0)
+        self.controls = controls_from_array(self._controls)
         if stopped & pk.R_DTC_CHANGED:
             self.diagnostics.record_changes(plant.step_count * self.step_s)
         if stopped & pk.R_TASK_ERROR:
@@ -592,14 +569,14 @@ class ClosedLoop:
             snap = self.snapshot()
             self.advance_task()
             if batches:
-                self._run_batch(np.zeros((2, len(self.names))), 0, 1)
+                self._run_batch(np.zeros((2, len(self.names))), 0, 1, stop_when_cycle_ends)
             self.restore(snap)
         compile_s = time.perf_counter() - compile_start
         wall = time.perf_counter()
         rows = 1
         message = "ok"
         while rows <= tasks:
-            done = self._run_batch(data, rows, tasks + 1 - rows) if batches else 0
+            done = self._run_batch(data, rows, tasks + 1 - rows, stop_when_cycle_ends) if batches else 0
             if done < 0:
                 rows -= done
                 message = "state became non-finite"

@@ -237,6 +237,18 @@ def observation_array(obs: Observation, out: np.ndarray) -> np.ndarray:
     return out
 
 
+def controls_array(controls: DriverControls, out: np.ndarray) -> np.ndarray:
+    """`DriverControls` as the kernels' controls array (K_* order)."""
+    out[dk.K_PEDAL] = controls.pedal
+    out[dk.K_BRAKE] = controls.brake
+    out[dk.K_CLUTCH_PEDAL] = controls.clutch_pedal
+    out[dk.K_GEAR] = controls.gear
+    out[dk.K_CRUISE_BUTTONS] = controls.cruise_buttons
+    out[dk.K_ENGINE_BRAKE_STAGE] = controls.engine_brake_stage
+    out[dk.K_RETARDER] = controls.retarder
+    return out
+
+
 def controls_from_array(controls: np.ndarray) -> DriverControls:
     """The controls a task wrote (K_* order) as `DriverControls`."""
     return DriverControls(pedal=float(controls[dk.K_PEDAL]), brake=float(controls[dk.K_BRAKE]),
@@ -356,18 +368,19 @@ class Driver:
     # --- the driver's task ---------------------------------------------------------------------------
     def update(self, obs: Observation) -> DriverControls:
         """One driver task: read the observation, return the controls to apply until the next one."""
-        if self.is_manual:
-            self.state_f[dk.F_LAST_TIME_S] = obs.time_s
-            return self.manual_controls
+        if not self.is_manual:
+            for name in ("time_s", "distance_m", "vehicle_speed_kmh", "engine_speed_rpm",
+                         "road_gradient_pct"):
+                if not math.isfinite(getattr(obs, name)):
+                    raise UserInputError(f"observation.{name} must be finite, got {getattr(obs, name)!r}")
         return self.update_array(observation_array(obs, self._obs))
 
     def update_array(self, obs: np.ndarray) -> DriverControls:
-        """`update` on the kernels' observation array (B_* order), for a cycle-following driver."""
-        if dk.driver_update(obs, self.state_f, self.state_i, self.tables, self._controls) != dk.TASK_OK:
-            for name, k in (("time_s", dk.B_TIME_S), ("distance_m", dk.B_DISTANCE_M),
-                            ("vehicle_speed_kmh", dk.B_VEHICLE_SPEED_KMH),
-                            ("engine_speed_rpm", dk.B_ENGINE_SPEED_RPM),
-                            ("road_gradient_pct", dk.B_ROAD_GRADIENT_PCT)):
-                if not math.isfinite(obs[k]):
-                    raise UserInputError(f"observation.{name} must be finite, got {float(obs[k])!r}")
+        """`update` on the kernels' observation array (B_* order); a non-finite observation (a plant
+        whose state became non-finite: the loop stops on its row) leaves the driver and its controls as
+        they were."""
+        if self.is_manual:
+            self.state_f[dk.F_LAST_TIME_S] = obs[dk.B_TIME_S]
+            return self.manual_controls
+        dk.driver_update(obs, self.state_f, self.state_i, self.tables, self._controls)
         return controls_from_array(self._controls)

@@ -17,6 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
+from server.sim import driver_kernels as dk
 from server.sim import ecu, ecu_kernels
 from server.sim import model as md
 from server.sim import sensors as sn
@@ -27,7 +28,8 @@ from server.sim import turbo as tb
 # the closed loop's running sums, in `loop_f` and `loop_i`
 L_QUANTITY_SUM_MG, L_QUANTITY_STEPS = 0, 1  # sum of the plant's quantity inputs; its step-weighted sum
 L_TURBO_INPUT = 2  # a sampled turbo model's input summed over the ECU tasks of its running sample period
-LOOP_FLOATS = 3
+L_DRIVER_SPEED_KMH, L_DRIVER_TIME_S = 3, 4  # the vehicle speed and time at the driver's last observation
+LOOP_FLOATS = 5
 L_STEPS, L_LAST_CHUNK_STEPS, L_LOW_LOAD_TASKS = 0, 1, 2  # steps summed in L_QUANTITY_STEPS; steps of the
 L_TURBO_TASKS = 3  # last sub-chunk; ECU tasks in a row at low load; ECU tasks summed in L_TURBO_INPUT
 LOOP_INTS = 4
@@ -259,9 +261,42 @@ def ecu_row(row: np.ndarray, plant_columns: int, quantity_column: int, brake_col
 
 # the closed loop's constants for `run_periods`, in `period_constants` order
 (C_CHARGE_AIR_DEGC, C_FUEL_DEGC, C_COOLANT_DEGC, C_LOW_LOAD_QUANTITY_MG, C_LOW_LOAD_SPEED_RPM,
- C_LOW_LOAD_SETTLE_S, C_TASK_S, C_SPEED_LIMIT_KMH) = range(8)
+ C_LOW_LOAD_SETTLE_S, C_TASK_S, C_SPEED_LIMIT_KMH, C_STEP_S) = range(9)
 # what stopped `run_periods` (bits of its second result)
-R_DTC_CHANGED, R_TASK_ERROR, R_NOT_FINITE = 1, 2, 4
+R_DTC_CHANGED, R_TASK_ERROR, R_NOT_FINITE, R_CYCLE_ENDED = 1, 2, 4, 8
+# row_columns: plant columns, quantity column, brake column, turbo shaft speed in x (-1: none), road gradient
+RC_PLANT_COLUMNS, RC_QUANTITY, RC_BRAKE, RC_TURBO_SPEED, RC_ROAD_GRADIENT = range(5)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def observe_driver(obs: np.ndarray, x: np.ndarray, modes: np.ndarray, step_s: float, road_gradient_pct: float,
+                   fmr_out: np.ndarray, loop_f: np.ndarray) -> None:
+    """What the driver sees now (`driver_kernels` B_* order): the true plant values, the acceleration
+    since its last observation, and the cruise control's set speed once the FMR has run."""
+    speed_kmh = x[md.X_VEHICLE_SPEED_M_S] * 3.6
+    t = modes[md.M_STEP] * step_s
+    dt_s = t - loop_f[L_DRIVER_TIME_S]
+    accel = (speed_kmh - loop_f[L_DRIVER_SPEED_KMH]) / 3.6 / dt_s if dt_s > 0 else 0.0
+    loop_f[L_DRIVER_SPEED_KMH] = speed_kmh
+    loop_f[L_DRIVER_TIME_S] = t
+    obs[dk.B_TIME_S] = t
+    obs[dk.B_DISTANCE_M] = x[md.X_DISTANCE_M]
+    obs[dk.B_VEHICLE_SPEED_KMH] = speed_kmh
+    obs[dk.B_VEHICLE_ACCELERATION_M_S2] = accel
+    obs[dk.B_ENGINE_SPEED_RPM] = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+    obs[dk.B_GEAR] = modes[md.M_GEAR]
+    obs[dk.B_SHIFTING] = 1.0 if modes[md.M_SHIFT_TARGET] >= 0 else 0.0
+    obs[dk.B_CLUTCH_LOCKED] = 1.0 if modes[md.M_CLUTCH] == 0 else 0.0
+    obs[dk.B_ROAD_GRADIENT_PCT] = road_gradient_pct
+    obs[dk.B_CRUISE_SET_KMH] = fmr_out[ecu.O_CRUISE_SET_KMH] if fmr_out[ecu.O_VALID] != 0.0 else 0.0
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def apply_driver_controls(u: np.ndarray, controls: np.ndarray) -> None:
+    """The driver's clutch pedal, brake and gear request to the plant's inputs."""
+    u[md.U_CLUTCH] = 1.0 - controls[dk.K_CLUTCH_PEDAL]
+    u[md.U_BRAKE] = controls[dk.K_BRAKE]
+    u[md.U_GEAR] = controls[dk.K_GEAR]
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -279,21 +314,24 @@ def low_load_task(x: np.ndarray, pld_state_f: np.ndarray, constants: np.ndarray,
 
 @njit(cache=True, nogil=True, _nrt=False)
 def run_periods(
-    n_periods: int, record_last: bool, data: np.ndarray, first_row: int, task_steps: int, pedal: float,
-    brake: float, retarder: float, cruise_buttons: int, engine_brake_stage: int, constants: np.ndarray,
-    row_columns: np.ndarray, x: np.ndarray, modes: np.ndarray, u: np.ndarray, buffer: np.ndarray,
-    physical: np.ndarray, meter_f: np.ndarray, pld_state_f: np.ndarray, pld_state_i: np.ndarray,
-    pld_pulse_width_ms: np.ndarray, injector_enabled: np.ndarray, fmr_out: np.ndarray, error: np.ndarray,
-    loop_i: np.ndarray, plant_args: tuple, ecu_args: tuple, lolimot_args: tuple,
+    n_periods: int, record_last: bool, data: np.ndarray, first_row: int, task_steps: int,
+    controls: np.ndarray, driver_steps: int, stop_when_cycle_ends: bool, obs: np.ndarray,
+    driver_f: np.ndarray, driver_i: np.ndarray, driver_tables: dk.DriverTables, constants: np.ndarray,
+    row_columns: np.ndarray, x: np.ndarray,
+    modes: np.ndarray, u: np.ndarray, buffer: np.ndarray, physical: np.ndarray, meter_f: np.ndarray,
+    pld_state_f: np.ndarray, pld_state_i: np.ndarray, pld_pulse_width_ms: np.ndarray,
+    injector_enabled: np.ndarray, fmr_out: np.ndarray, error: np.ndarray, loop_i: np.ndarray,
+    plant_args: tuple, ecu_args: tuple, lolimot_args: tuple,
 ) -> tuple[int, int]:
-    """ECU periods with the driver's controls held: per period the plant to the
-    period's end (`plant_until`), the ECU task (`ecu_kernels.ecu_task`) on the analog inputs, its
-    requests to the plant and the recorded row data[first_row + k] (all but the last unless
-    `record_last`: the driver acts before that one is recorded). A pressed cruise button is taken by
-    the first task. Stops after a period whose task changed a DTC confirmation or recorded a non-finite
-    value, or inside a task that stopped; returns (periods run, R_* bits of what stopped it).
-    row_columns = (plant columns, quantity column, brake column, index in x of the turbo shaft speed or
-    -1 when the plant has none). `lolimot_args` are `lolimot_task`'s from model_arr on (an empty
+    """ECU periods: per period the plant to the period's end (`plant_until`), the ECU task
+    (`ecu_kernels.ecu_task`) on the analog inputs with the driver's `controls` (`driver_kernels` K_*;
+    a pressed cruise button is taken by one task), its requests to the plant, then, with `driver_steps`
+    > 0, the driver's task at each of its instants (`driver_kernels.driver_update`, its controls to the
+    plant), and the recorded row data[first_row + k] (all but the last unless `record_last`: with
+    `driver_steps` 0 the caller's driver acts before that one is recorded). Stops after a period whose
+    task changed a DTC confirmation or recorded a non-finite value, or, with `stop_when_cycle_ends`, in
+    which the driver finished its cycle, or inside a task that stopped; returns (periods run, R_* bits of
+    what stopped it). row_columns: RC_*. `lolimot_args` are `lolimot_task`'s from model_arr on (an empty
     model_arr: the physical turbo in the plant gives the pressure)."""
     sampled_turbo = lolimot_args[0].shape[0] > 0
     for k in range(n_periods):
@@ -308,29 +346,37 @@ def run_periods(
         physical[1] = constants[C_CHARGE_AIR_DEGC]
         physical[2] = constants[C_FUEL_DEGC]
         physical[3] = constants[C_COOLANT_DEGC]
-        physical[4] = pedal
-        physical[5] = pedal
+        physical[4] = controls[dk.K_PEDAL]
+        physical[5] = controls[dk.K_PEDAL]
         physical[6] = max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0)
         low_load = low_load_task(x, pld_state_f, constants, loop_i)
-        changed = ecu_kernels.ecu_task(end, brake, cruise_buttons, engine_brake_stage,
+        changed = ecu_kernels.ecu_task(end, controls[dk.K_BRAKE], int(controls[dk.K_CRUISE_BUTTONS]),
+                                       int(controls[dk.K_ENGINE_BRAKE_STAGE]),
                                        meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, *ecu_args)
         stopped = R_DTC_CHANGED if changed else 0
         if error[0] != ecu_kernels.E_NONE:
             return k, stopped | R_TASK_ERROR
         u[md.U_ENGINE_BRAKE] = min(max(fmr_out[ecu.O_ENGINE_BRAKE], 0.0), 1.0)
-        u[md.U_RETARDER] = min(max(max(fmr_out[ecu.O_RETARDER], retarder), 0.0), 1.0)
-        cruise_buttons = 0
+        u[md.U_RETARDER] = min(max(max(fmr_out[ecu.O_RETARDER], controls[dk.K_RETARDER]), 0.0), 1.0)
+        controls[dk.K_CRUISE_BUTTONS] = 0.0
+        if driver_steps > 0 and (end % driver_steps == 0 or driver_steps < task_steps):
+            observe_driver(obs, x, modes, constants[C_STEP_S], buffer[0, row_columns[RC_ROAD_GRADIENT]],
+                           fmr_out, plant_args[-2])
+            if dk.driver_update(obs, driver_f, driver_i, driver_tables, controls) == dk.TASK_OK:
+                apply_driver_controls(u, controls)
+            if stop_when_cycle_ends and driver_i[dk.I_PHASE] == dk.FINISHED:
+                stopped |= R_CYCLE_ENDED
         if k < n_periods - 1 or record_last:
             row = data[first_row + k]
-            plant_columns = row_columns[0]
+            plant_columns = row_columns[RC_PLANT_COLUMNS]
             last = loop_i[L_LAST_CHUNK_STEPS] - 1
             for column in range(plant_columns):
                 row[column] = buffer[last, column]
-            turbo = row_columns[3]
+            turbo = row_columns[RC_TURBO_SPEED]
             turbo_rpm = x[turbo] * RPM_PER_RAD_S if turbo >= 0 else 0.0
-            ecu_row(row, plant_columns, row_columns[1], row_columns[2], pedal, brake, turbo_rpm,
-                    constants[C_SPEED_LIMIT_KMH], meter_f, pld_state_f, pld_state_i, pld_pulse_width_ms,
-                    injector_enabled, fmr_out)
+            ecu_row(row, plant_columns, row_columns[RC_QUANTITY], row_columns[RC_BRAKE], controls[dk.K_PEDAL],
+                    controls[dk.K_BRAKE], turbo_rpm, constants[C_SPEED_LIMIT_KMH], meter_f, pld_state_f,
+                    pld_state_i, pld_pulse_width_ms, injector_enabled, fmr_out)
             for value in row:
                 if not math.isfinite(value):
                     stopped |= R_NOT_FINITE
