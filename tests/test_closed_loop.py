@@ -112,3 +112,19 @@ def test_python_can_virtual_bus_carries_the_same_loop_as_the_in_process_one(truc
     in_process = ClosedLoop(truck).run(0.5)
     # cantools on one side, the compiled layout on the other: the same frames, the same run
     assert np.array_equal(over_can.data, in_process.data)
+
+
+def test_reset_puts_every_part_back_so_a_run_repeats_bit_for_bit(truck):
+    """After a run with a scheduled fault (DTC, frames in flight, sensor noise drawn, the driver on its
+    way), a reset gives the same run again, many times over."""
+    from server.sim.cycles import cycle_from_table
+
+    cycle = cycle_from_table([[0, 0], [1, 0], [5, 20], [20, 20]], "start-off")
+    loop = ClosedLoop(truck, cycle, faults=(ScheduledFault("cyl2", "injector_off", 0.7),), seed=7)
+    first = loop.run(3.0)
+    assert first.dtcs and first.column("vehicle_speed_kmh")[-1] > 1.0
+    for _ in range(3):
+        loop.reset()
+        again = loop.run(3.0)
+        assert np.array_equal(first.data, again.data)
+        assert first.dtcs == again.dtcs and first.fault_events == again.fault_events

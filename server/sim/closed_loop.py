@@ -236,6 +236,9 @@ class ClosedLoop:
         self._obs = np.zeros(dk.OBS_SIZE)
         self._controls = np.zeros(dk.CONTROLS_SIZE)  # self.controls for and from the compiled periods
         self._bind_kernel_arguments()
+        # the whole loop as built (ECU, bus queue, meter, driver, relays, diagnostics, sensor noise,
+        # valves), which `reset` puts back before it resets the plant; a python-can bus keeps its own frames
+        self._as_built = self.snapshot() if isinstance(self.bus, InProcessBus) else None
         self.reset()
 
     def _bind_kernel_arguments(self) -> None:
@@ -262,7 +265,10 @@ class ClosedLoop:
     # --- state -------------------------------------------------------------------------------------
     def reset(self, *, engine_speed_rpm: float | None = None, vehicle_speed_kmh: float = 0.0,
               gear: int = 0) -> None:
-        """Time 0: the plant as `Plant.reset`, the turbo and the ECU's governor settled at that state."""
+        """Time 0: every part as built (with the in-process bus), then the plant as `Plant.reset`, the
+        turbo and the ECU's governor settled at that state; a run after a reset repeats the first."""
+        if self._as_built is not None:
+            self.restore(self._as_built)
         self.plant.reset(engine_speed_rpm=engine_speed_rpm, vehicle_speed_kmh=vehicle_speed_kmh, gear=gear)
         speed_rpm = self.plant.x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
         self.controls = DriverControls(gear=gear)
