@@ -23,6 +23,7 @@ from server.sim.sensors import (
     new_meter_state,
     pulse_width_for_quantity_ms,
     sample_analog_sensors,
+    sorted_angle_events_in_step,
     table_edges,
     tooth_wheel_table,
 )
@@ -106,6 +107,28 @@ def test_angle_events_wrap_at_720_and_come_in_time_order():
     # several periods in one step (a 3 deg pitch wheel passed by 7 deg)
     count = angle_events_in_step(0.5, 7.5, np.array([1.0]), 3.0, False, index, alpha)
     assert count == 3 and list(alpha[:3]) == [1.0, 1.0, 1.0]
+
+
+
+@pytest.mark.parametrize(("edges", "period_deg"), [(CRANK_EDGES[0], 360.0), (CAM_EDGES[0], 720.0)])
+def test_sorted_angle_events_find_the_events_of_the_full_scan_in_its_order(edges, period_deg):
+    """The bisection over a table's edges: the same events, places and order as the scan over all of
+    them, on edges, just beside them, at the wraps and for spans up to a whole cam period."""
+    index_a, alpha_a = np.zeros(MAX_EDGES_PER_STEP, dtype=np.int64), np.zeros(MAX_EDGES_PER_STEP)
+    index_b, alpha_b = np.zeros(MAX_EDGES_PER_STEP, dtype=np.int64), np.zeros(MAX_EDGES_PER_STEP)
+    rng = np.random.default_rng(11)
+    starts = np.concatenate([edges, edges + 1e-12, edges - 1e-12, edges - 1e-9, edges + 1e-6, edges - 1e-6,
+                             edges + 360.0, [0.0, 359.9999999, 360.0, 719.9999999],
+                             rng.uniform(0.0, 720.0, 300)]) % 720.0
+    for start in starts:
+        for span in (0.0, 1e-12, 1e-9, 1e-6, 0.3, 3.0, 7.5, 45.0, 359.0, 360.0, 400.0, 719.0):
+            end = (start + span) % 720.0
+            for compensate in (True, False):
+                n_a = angle_events_in_step(start, end, edges, period_deg, compensate, index_a, alpha_a)
+                n_b = sorted_angle_events_in_step(start, end, edges, period_deg, compensate, index_b, alpha_b)
+                assert n_a == n_b, (start, span)
+                assert index_a[:n_a].tolist() == index_b[:n_b].tolist(), (start, span)
+                assert alpha_a[:n_a].tobytes() == alpha_b[:n_b].tobytes(), (start, span)
 
 
 @pytest.mark.parametrize(("speed0_rpm", "accel_rpm_s"), [(600.0, 0.0), (1800.0, 0.0), (600.0, 1200.0)])
@@ -383,6 +406,11 @@ def test_every_sensor_kernel_equals_its_python_twin():
         for compensate in (True, False):
             n_a = angle_events_in_step(start, end, events, 720.0, compensate, index_a, alpha_a)
             n_b = angle_events_in_step.py_func(start, end, events, 720.0, compensate, index_b, alpha_b)
+            assert n_a == n_b
+            np.testing.assert_array_equal(index_a[:n_a], index_b[:n_b])
+            np.testing.assert_array_equal(alpha_a[:n_a], alpha_b[:n_b])
+            n_a = sorted_angle_events_in_step(start, end, events, 720.0, compensate, index_a, alpha_a)
+            n_b = sorted_angle_events_in_step.py_func(start, end, events, 720.0, compensate, index_b, alpha_b)
             assert n_a == n_b
             np.testing.assert_array_equal(index_a[:n_a], index_b[:n_b])
             np.testing.assert_array_equal(alpha_a[:n_a], alpha_b[:n_b])

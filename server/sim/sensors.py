@@ -81,7 +81,29 @@ HERMITE_ITERATIONS = 3  # Newton from the linear place: quadratic, 1e-16 of a st
 SKIP_MARGIN_DEG = 1e-6  # far above the rounding of angles below 1e4 deg (about 1e-12 deg)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _place_event(k: int, theta_start_deg: float, end: float, event_angle_deg: np.ndarray, period_deg: float,
+                 count: int, out_index: np.ndarray, out_alpha: np.ndarray) -> int:
+    """Every pass of event k over (theta_start_deg, end] into the time-ordered out_index and out_alpha
+    (after the `count` found before); returns the new count."""
+    angle = event_angle_deg[k] + math.ceil((theta_start_deg - event_angle_deg[k]) / period_deg) * period_deg
+    if angle <= theta_start_deg:
+        angle += period_deg
+    while angle <= end and count < out_index.shape[0]:
+        alpha = crossing_alpha(theta_start_deg - angle, end - angle)
+        position = count
+        while position > 0 and out_alpha[position - 1] > alpha:
+            out_alpha[position] = out_alpha[position - 1]
+            out_index[position] = out_index[position - 1]
+            position -= 1
+        out_alpha[position] = alpha
+        out_index[position] = k
+        count += 1
+        angle += period_deg
+    return count
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def angle_events_in_step(
     theta_start_deg: float,
     theta_end_deg: float,
@@ -100,7 +122,7 @@ def angle_events_in_step(
     end = theta_end_deg if theta_end_deg >= theta_start_deg else theta_end_deg + CAM_PERIOD_DEG
     span = end - theta_start_deg
     # a step turns much less than a period: an event whose gap ahead of the start (mod period) is clearly
-    # beyond the step's end is skipped without the exact placement below (which decides every other one)
+    # beyond the step's end is skipped without the exact placement (which decides every other one)
     quick = span < period_deg - 2.0 * SKIP_MARGIN_DEG
     start_mod = theta_start_deg % period_deg
     count = 0
@@ -111,22 +133,63 @@ def angle_events_in_step(
                 gap += period_deg
             if span + SKIP_MARGIN_DEG < gap < period_deg - SKIP_MARGIN_DEG:
                 continue
-        angle = (
-            event_angle_deg[k] + math.ceil((theta_start_deg - event_angle_deg[k]) / period_deg) * period_deg
-        )
-        if angle <= theta_start_deg:
-            angle += period_deg
-        while angle <= end and count < out_index.shape[0]:
-            alpha = crossing_alpha(theta_start_deg - angle, end - angle)
-            position = count
-            while position > 0 and out_alpha[position - 1] > alpha:
-                out_alpha[position] = out_alpha[position - 1]
-                out_index[position] = out_index[position - 1]
-                position -= 1
-            out_alpha[position] = alpha
-            out_index[position] = k
-            count += 1
-            angle += period_deg
+        count = _place_event(k, theta_start_deg, end, event_angle_deg, period_deg, count, out_index,
+                             out_alpha)
+    if not compensate:
+        out_alpha[:count] = 1.0
+    return count
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def sorted_angle_events_in_step(
+    theta_start_deg: float,
+    theta_end_deg: float,
+    event_angle_deg: np.ndarray,
+    period_deg: float,
+    compensate: bool,
+    out_index: np.ndarray,
+    out_alpha: np.ndarray,
+) -> int:
+    """`angle_events_in_step` for event angles in ascending order within [0, period_deg) (a signal
+    table's edges), the same events in the same order: a bisection finds the first event that is not
+    clearly behind the start, and the scan stops at the first one clearly beyond the end (a tooth wheel's
+    step passes one or two of its 116 edges)."""
+    end = theta_end_deg if theta_end_deg >= theta_start_deg else theta_end_deg + CAM_PERIOD_DEG
+    span = end - theta_start_deg
+    n = event_angle_deg.shape[0]
+    if not span < period_deg - 2.0 * SKIP_MARGIN_DEG:
+        return angle_events_in_step(theta_start_deg, theta_end_deg, event_angle_deg, period_deg, compensate,
+                                    out_index, out_alpha)
+    # the events angle_events_in_step does not skip lie within [start - margin, start + span + margin]
+    # (mod period): a circular run from the first event at or after start - margin
+    low = theta_start_deg % period_deg - SKIP_MARGIN_DEG
+    if low < 0.0:
+        low += period_deg
+    first, last = 0, n
+    while first < last:
+        middle = (first + last) // 2
+        if event_angle_deg[middle] < low:
+            first = middle + 1
+        else:
+            last = middle
+    reach = span + 2.0 * SKIP_MARGIN_DEG
+    run = 0  # events in the run
+    while run < n:
+        k = first + run
+        gap = event_angle_deg[k - n if k >= n else k] - low
+        if gap < 0.0:
+            gap += period_deg
+        if gap > reach:
+            break
+        run += 1
+    # in index order, as angle_events_in_step visits them (the part past the wrap first)
+    count = 0
+    for k in range(first + run - n):
+        count = _place_event(k, theta_start_deg, end, event_angle_deg, period_deg, count, out_index,
+                             out_alpha)
+    for k in range(first, min(first + run, n)):
+        count = _place_event(k, theta_start_deg, end, event_angle_deg, period_deg, count, out_index,
+                             out_alpha)
     if not compensate:
         out_alpha[:count] = 1.0
     return count
@@ -276,7 +339,7 @@ def crank_sensor_step(
     Returns the number of falling crank edges taken. A rising cam edge marks the second revolution.
     With no crank edge for `stall_s` the meter reads 0 and loses sync.
     """
-    cams = angle_events_in_step(
+    cams = sorted_angle_events_in_step(
         theta_start_deg,
         theta_end_deg,
         cam_edge_angle_deg,
@@ -289,7 +352,7 @@ def crank_sensor_step(
         if cam_edge_level[scratch_index[e]] == 1:
             meter_i[I_CAM_SEEN] = 1
             meter_i[I_REVOLUTION] = 1
-    count = angle_events_in_step(
+    count = sorted_angle_events_in_step(
         theta_start_deg,
         theta_end_deg,
         crank_edge_angle_deg,
