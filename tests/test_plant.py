@@ -201,6 +201,62 @@ def test_advance_chunk_equals_its_python_twin(truck):
     assert outputs[0].tobytes() == outputs[1].tobytes()
 
 
+
+def test_advance_crank_chunk_hands_over_what_recording_every_row_gives(truck):
+    """The closed loop's plant kernel: per step the crank angle and engine speed of the rows advance_chunk
+    records, the whole first and last rows, and the same run bit for bit (a 1 s shift starts and ends
+    inside the chunks, then the clutch slips and, 3.5 s later, locks)."""
+    profile, every_row = _profile_plant(truck, "open_loop_full_load")
+    run_schedule(every_row, list(profile.schedule), 1.99, decimation=1000)  # the shift starts at 2 s
+    _, crank_only = _profile_plant(truck, "open_loop_full_load")
+    crank_only.restore(every_row.snapshot())
+    angle = every_row.signal_names.index("crank_angle_deg")
+    speed = every_row.signal_names.index("engine_speed_rpm")
+    for plant in (every_row, crank_only):
+        plant.set_input("gear", 10)
+    work_rows, work_crank = md.work_array(truck.engine.cylinders), md.work_array(truck.engine.cylinders)
+    for n_steps, end_rows in ((1, True), (37, False), (2000, True), (4000, False), (1000, True)):
+        rows = np.zeros((n_steps, len(every_row.signal_names)))
+        md.advance_chunk(every_row.x, every_row.modes, every_row.z, every_row.u, every_row.tables, n_steps,
+                         every_row.step_s, True, rows, 0, 1, np.zeros((64, 3)), False, work_rows)
+        angles, speeds = np.zeros(n_steps + 1), np.zeros(n_steps + 1)
+        ends = np.zeros_like(rows)
+        md.advance_crank_chunk(crank_only.x, crank_only.modes, crank_only.z, crank_only.u, crank_only.tables,
+                               n_steps, crank_only.step_s, True, angles, speeds, ends, end_rows,
+                               np.zeros((64, 3)), work_crank)
+        assert angles[1:].tobytes() == rows[:, angle].tobytes()
+        assert speeds[1:].tobytes() == rows[:, speed].tobytes()
+        if end_rows:
+            assert ends[0].tobytes() == rows[0].tobytes() and ends[-1].tobytes() == rows[-1].tobytes()
+        else:
+            assert not ends.any()
+        for name in ("x", "modes", "z"):
+            assert getattr(every_row, name).tobytes() == getattr(crank_only, name).tobytes(), name
+    assert every_row.modes[md.M_GEAR] == 10 and every_row.modes[md.M_CLUTCH] == 0
+
+
+def test_the_committed_torque_pass_takes_the_trial_pass_start_terms_bit_for_bit(truck):
+    """A compensated step's trial torque pass leaves the cylinders' terms at the step start for the
+    committed pass: the same torques as a committed pass that computes them itself."""
+    _, plant = _profile_plant(truck, "open_loop_full_load")
+    plant.advance(3000)
+    results = []
+    for trial_first in (True, False):
+        x, modes, z = plant.x.copy(), plant.modes.copy(), plant.z.copy()
+        work = md.work_array(plant.cylinders)
+        start_terms = work[md.W_START_TERMS:md.W_START_TERMS_VALID + 1]
+        cylinder_torque = np.zeros(plant.cylinders)
+        if trial_first:
+            md.step_engine_torque_nm(x, modes, z, plant.u, plant.tables, plant.step_s, True, 900.0, False,
+                                     cylinder_torque, start_terms, np.zeros((8, 3)), 0)
+            assert start_terms[-1, 0] == 1.0
+        torque, _ = md.step_engine_torque_nm(x, modes, z, plant.u, plant.tables, plant.step_s, True, 350.0,
+                                             True, cylinder_torque, start_terms, np.zeros((8, 3)), 0)
+        assert start_terms[-1, 0] == 0.0
+        results.append((torque, cylinder_torque.tobytes()))
+    assert results[0] == results[1]
+
+
 TWIN_SCRIPT = """
 import json, sys
 import numpy as np

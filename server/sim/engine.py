@@ -285,23 +285,81 @@ def _volume_from_trig(sin_phi: float, cos_phi: float, ep: np.ndarray) -> float:
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _polytropic_volume_power(stroke: int, volume_m3: float, ep: np.ndarray) -> float:
+    """V^(1-n), which the polytropic work of a compression or expansion segment takes at its ends; 0 in
+    the other strokes (unused there)."""
+    if stroke == 1 or stroke == 2:
+        return volume_m3 ** ep[EP_POLYTROPIC_POWER]
+    return 0.0
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _segment_work_j(
-    stroke: int, phi_a: float, v_a: float, phi_b: float, v_b: float, indicated_torque_nm: float,
-    charge_pressure_pa: float, ep: np.ndarray,
+    stroke: int, v_a: float, v_a_power: float, effective_a_j: float, phi_b: float, v_b: float,
+    v_b_power: float, indicated_torque_nm: float, charge_pressure_pa: float, ep: np.ndarray,
 ) -> float:
     """Work of the gauge gas pressure (integral of (p - p_amb) dV) and, in the expansion stroke, of the
-    effective torque over [phi_a, phi_b] inside one stroke."""
+    effective torque over [phi_a, phi_b] inside one stroke; v_a_power and v_b_power are
+    `_polytropic_volume_power` at its ends, effective_a_j the effective work from firing TDC to phi_a."""
     ambient = ep[EP_AMBIENT_PRESSURE_PA]
     if stroke == 0 or stroke == 3:
         return (charge_pressure_pa - ambient) * (v_b - v_a)
     # p V^n = p1 V1^n: the integral of p dV is p1 V1^n (V_b^(1-n) - V_a^(1-n)) / (1 - n)
-    power = ep[EP_POLYTROPIC_POWER]
-    work = (charge_pressure_pa * ep[EP_POLYTROPIC_WORK_M3] * (v_b ** power - v_a ** power)
+    work = (charge_pressure_pa * ep[EP_POLYTROPIC_WORK_M3] * (v_b_power - v_a_power)
             - ambient * (v_b - v_a))
     if stroke == 2:
         work += effective_work_from_tdc_j(phi_b - TWO_PI, indicated_torque_nm, ep)
-        if phi_a > TWO_PI:
-            work -= effective_work_from_tdc_j(phi_a - TWO_PI, indicated_torque_nm, ep)
+        work -= effective_a_j
+    return work
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def cylinder_start_terms(phi_start: float, sin_start: float, cos_start: float, indicated_torque_nm: float,
+                         ep: np.ndarray) -> tuple[float, float, float, float]:
+    """What `cylinder_work_from_start_j` takes of the start angle: (piston lever, cylinder volume,
+    `_polytropic_volume_power` of it, effective work from firing TDC when it lies in the expansion
+    stroke, else 0). Two work integrals from the same start (a trial and the step's own) share them."""
+    stroke = stroke_index(phi_start)
+    volume = _volume_from_trig(sin_start, cos_start, ep)
+    effective = 0.0
+    if stroke == 2 and phi_start > TWO_PI:
+        effective = effective_work_from_tdc_j(phi_start - TWO_PI, indicated_torque_nm, ep)
+    return (piston_lever_from_trig(sin_start, cos_start, ep[EP_CRANK_RADIUS_M], ep[EP_ROD_RATIO]), volume,
+            _polytropic_volume_power(stroke, volume, ep), effective)
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def cylinder_work_from_start_j(
+    phi_start: float, dphi: float, lever_a: float, v_a: float, v_a_power: float, effective_a_j: float,
+    sin_end: float, cos_end: float, omega_rad_s: float, indicated_torque_nm: float,
+    charge_pressure_pa: float, friction_torque_nm: float, ep: np.ndarray,
+) -> float:
+    """cylinder_work_trig_j with the start angle's terms given (`cylinder_start_terms`)."""
+    lever_b = piston_lever_from_trig(sin_end, cos_end, ep[EP_CRANK_RADIUS_M], ep[EP_ROD_RATIO])
+    mass = ep[EP_OSCILLATING_MASS_KG]
+    work = -0.5 * mass * omega_rad_s * omega_rad_s * (lever_b * lever_b - lever_a * lever_a)
+    work -= friction_torque_nm * dphi
+    local = phi_start
+    stroke = stroke_index(local)
+    remaining = dphi
+    boundary = (stroke + 1) * math.pi
+    while remaining > boundary - local:
+        # odd boundaries (pi, 3 pi) are BDC, even ones (2 pi, 4 pi) TDC
+        v_b = ep[EP_BDC_VOLUME_M3] if stroke % 2 == 0 else ep[EP_CLEARANCE_VOLUME_M3]
+        work += _segment_work_j(stroke, v_a, v_a_power, effective_a_j, boundary, v_b,
+                                _polytropic_volume_power(stroke, v_b, ep), indicated_torque_nm,
+                                charge_pressure_pa, ep)
+        remaining -= boundary - local
+        stroke = (stroke + 1) % 4
+        local = stroke * math.pi
+        boundary = (stroke + 1) * math.pi
+        v_a = v_b
+        v_a_power = _polytropic_volume_power(stroke, v_a, ep)
+        effective_a_j = 0.0  # the next stroke starts at its boundary: from firing TDC in the expansion
+    v_end = _volume_from_trig(sin_end, cos_end, ep)
+    work += _segment_work_j(stroke, v_a, v_a_power, effective_a_j, local + remaining, v_end,
+                            _polytropic_volume_power(stroke, v_end, ep), indicated_torque_nm,
+                            charge_pressure_pa, ep)
     return work
 
 
@@ -313,32 +371,11 @@ def cylinder_work_trig_j(
 ) -> float:
     """cylinder_work_j with the sines and cosines of the start and end angles given (the kernel gets them
     for every cylinder from one sin/cos of the crank angle)."""
-    radius = ep[EP_CRANK_RADIUS_M]
-    lam = ep[EP_ROD_RATIO]
-    lever_a = piston_lever_from_trig(sin_start, cos_start, radius, lam)
-    lever_b = piston_lever_from_trig(sin_end, cos_end, radius, lam)
-    mass = ep[EP_OSCILLATING_MASS_KG]
-    work = -0.5 * mass * omega_rad_s * omega_rad_s * (lever_b * lever_b - lever_a * lever_a)
-    work -= friction_torque_nm * dphi
-    local = phi_start
-    stroke = stroke_index(local)
-    v_a = _volume_from_trig(sin_start, cos_start, ep)
-    remaining = dphi
-    boundary = (stroke + 1) * math.pi
-    while remaining > boundary - local:
-        # odd boundaries (pi, 3 pi) are BDC, even ones (2 pi, 4 pi) TDC
-        v_b = ep[EP_BDC_VOLUME_M3] if stroke % 2 == 0 else ep[EP_CLEARANCE_VOLUME_M3]
-        work += _segment_work_j(stroke, local, v_a, boundary, v_b, indicated_torque_nm, charge_pressure_pa,
-                                ep)
-        remaining -= boundary - local
-        stroke = (stroke + 1) % 4
-        local = stroke * math.pi
-        boundary = (stroke + 1) * math.pi
-        v_a = v_b
-    v_end = _volume_from_trig(sin_end, cos_end, ep)
-    work += _segment_work_j(stroke, local, v_a, local + remaining, v_end, indicated_torque_nm,
-                            charge_pressure_pa, ep)
-    return work
+    lever_a, v_a, v_a_power, effective_a_j = cylinder_start_terms(phi_start, sin_start, cos_start,
+                                                                  indicated_torque_nm, ep)
+    return cylinder_work_from_start_j(phi_start, dphi, lever_a, v_a, v_a_power, effective_a_j, sin_end,
+                                      cos_end, omega_rad_s, indicated_torque_nm, charge_pressure_pa,
+                                      friction_torque_nm, ep)
 
 
 @njit(cache=True, nogil=True, _nrt=False)

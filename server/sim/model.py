@@ -4,8 +4,9 @@ Model apart from state: `compile_truck(truck, road)` turns a frozen `Truck` into
 tuple of numpy arrays, built once); the state is three arrays, `x` (float64, continuous states and
 energy accumulators), `modes` (int64: step counter, gear, clutch and motion modes, latch flags) and
 `z` (float64: latched per-cylinder indicated torque, shift-end place). `advance_chunk` moves them N
-steps with the inputs `u` held; its scratch (`work_array`) is allocated once per plant, so the kernel
-allocates nothing and runs without numba's reference counting.
+steps with the inputs `u` held (`advance_crank_chunk` too, for the closed loop: per step only the crank
+angle and engine speed); its scratch (`work_array`) is allocated once per plant, so the kernel allocates
+nothing and runs without numba's reference counting.
 
 One definition of each equation:
 - `plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux)` is the
@@ -149,8 +150,12 @@ H_SIZE = 8
 # the turbocharger's parameters (turbo.TurboParams.compile()) follow the engine's in PlantTables.ep
 EP_TURBO_BASE = en.EP_SIZE
 
-WORK_ROWS = 11
+WORK_ROWS = 16
 W_HELD_KEY = 10  # work row: the inputs (K_*) of the held terms a recorded row left in the held-terms row
+# work rows 11-14: each cylinder's `engine.cylinder_start_terms` at the step start, which a trial torque
+# pass leaves for the step's own; row 15 [0]: 1 while they hold this step start's
+W_START_TERMS = 11
+W_START_TERMS_VALID = 15
 
 # --- the held-terms key: every input held_terms reads, as stored with the values it computed ----------
 K_VALID = 0  # 1 while the held-terms row holds held_terms at these inputs
@@ -460,15 +465,18 @@ def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
-def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, commit, cylinder_torque, events,
-                          n_events):
+def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, commit, cylinder_torque, start_terms,
+                          events, n_events):
     """Crankshaft torque applied over the coming step, and the quantity latch at each firing TDC.
 
     Compensated: exact work over [theta, theta + omega h + a h^2 / 2] per cylinder divided by the angle,
     for the engine acceleration `accel` over the step (friction and oscillating masses at the mid-step
     speed); a firing TDC inside that span latches its quantity at its exact crossing, and only with
     `commit` (a trial pass uses the latched value without keeping it). Conventional: pointwise torque at
-    the grid angle and speed, latch at the grid point after TDC. Returns (torque, crank events logged)."""
+    the grid angle and speed, latch at the grid point after TDC. `start_terms` is work rows
+    W_START_TERMS..W_START_TERMS_VALID: a compensated pass without `commit` leaves there the work integrals'
+    terms of the start angle, and the committed pass that follows from the same state takes them (the
+    same values, computed once). Returns (torque, crank events logged)."""
     ep = t.ep
     theta = x[X_CRANK_ANGLE_RAD]
     we = x[X_ENGINE_SPEED_RAD_S]
@@ -490,6 +498,13 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, commit, 
     cos_start = math.cos(theta)
     sin_end = math.sin(theta + dtheta)
     cos_end = math.cos(theta + dtheta)
+    valid = start_terms[W_START_TERMS_VALID - W_START_TERMS]
+    reuse = commit and valid[0] == 1.0
+    valid[0] = 1.0 if exact and not commit else 0.0
+    levers = start_terms[0]
+    volumes = start_terms[1]
+    powers = start_terms[2]
+    effective = start_terms[3]
     total = 0.0
     for i in range(n_cyl):
         phi = theta - t.cylinder_offset_rad[i]
@@ -509,10 +524,12 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, commit, 
                     n_events = _log_crank_event(modes, step, i, (TWO_PI - phi) / dtheta, events, n_events)
             so = t.cylinder_offset_sin[i]
             co = t.cylinder_offset_cos[i]
-            work = en.cylinder_work_trig_j(
-                phi, dtheta, sin_start * co - cos_start * so, cos_start * co + sin_start * so,
-                sin_end * co - cos_end * so, cos_end * co + sin_end * so, w_torque, indicated, pressure,
-                friction, ep,
+            if not reuse:
+                levers[i], volumes[i], powers[i], effective[i] = en.cylinder_start_terms(
+                    phi, sin_start * co - cos_start * so, cos_start * co + sin_start * so, indicated, ep)
+            work = en.cylinder_work_from_start_j(
+                phi, dtheta, levers[i], volumes[i], powers[i], effective[i], sin_end * co - cos_end * so,
+                cos_end * co + sin_end * so, w_torque, indicated, pressure, friction, ep,
             )
             torque = work * inverse_dtheta
         else:
@@ -736,6 +753,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_k
     k4 = scratch[3]
     tmp = scratch[4]
     trial = scratch[5]
+    start_terms = scratch[W_START_TERMS:W_START_TERMS_VALID + 1]
     apply_held_inputs(x, modes, u)
     start_gear_change(x, modes, z, int(u[U_GEAR]), step_s, t)
     speed_start = x[X_ENGINE_SPEED_RAD_S]
@@ -758,11 +776,11 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_k
         # 9 rpm RMS against the reference over 100 s instead of 0.2 rpm).
         trial_torque, _ = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate,
                                                 2.0 * z[Z_LAST_ACCEL_RAD_S2] - z[Z_EARLIER_ACCEL_RAD_S2],
-                                                False, cylinder_torque, events, n_events)
+                                                False, cylinder_torque, start_terms, events, n_events)
         _rhs(x, modes, u, trial_torque, held, ep, dp, vp, gear_ratio, k1, aux, False)  # no turbo needed
         accel = k1[X_ENGINE_SPEED_RAD_S]
     torque, n_events = step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, True,
-                                             cylinder_torque, events, n_events)
+                                             cylinder_torque, start_terms, events, n_events)
     _rhs(x, modes, u, torque, held, ep, dp, vp, gear_ratio, k1, aux, True)
     smooth = True  # no transition in this step: the next step may extrapolate the held terms
     if check_mode_holds(x, modes, aux):
@@ -912,8 +930,25 @@ def record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, row):
 
 def work_array(cylinders: int) -> np.ndarray:
     """The kernel's scratch, allocated once per plant: rows 0-5 Runge-Kutta stages and trial, 6 a
-    derivative, 7 aux, 8 held terms, 9 cylinder torques, 10 the held terms' key (see advance_chunk)."""
+    derivative, 7 aux, 8 held terms, 9 cylinder torques, 10 the held terms' key (see `_record_step`),
+    11-15 the cylinders' terms at the step start (see `step_engine_torque_nm`)."""
     return np.zeros((WORK_ROWS, max(X_SIZE, A_SIZE, H_SIZE, K_SIZE, cylinders)))
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _record_step(x, modes, z, u, t, step_s, work, row):
+    """The row of the step just done into row: the held terms at the state reached (kept, with their key,
+    for the next step's start), the aux values at them and `record_row`."""
+    cylinder_torque = work[9]
+    torque = 0.0
+    for i in range(t.cylinder_offset_rad.shape[0]):
+        torque += cylinder_torque[i]
+    held = work[8]
+    held_terms(x, modes, u, t, held)
+    _store_held_key(x, modes, u, work[W_HELD_KEY])
+    aux = work[7]
+    plant_aux(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, work[6], aux)
+    record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, row)
 
 
 # _nrt=False: the chunk allocates nothing (its scratch comes in), so it runs without numba's reference
@@ -926,30 +961,38 @@ def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, 
     events (rows: step, cylinder index, alpha in the step). With stop_on_crank_event the chunk ends
     after the first step that logged one. `work` is `work_array(cylinders)`. Returns (steps done,
     rows written, crank events)."""
-    n_cyl = t.cylinder_offset_rad.shape[0]
-    scratch = work
-    dx = work[6]
-    aux = work[7]
-    held = work[8]
-    cylinder_torque = work[9]
-    held_key = work[W_HELD_KEY]
     rows = 0
     n_events = 0
     steps = 0
     for _ in range(n_steps):
         before = n_events
-        n_events = plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_key,
-                              cylinder_torque, events, n_events)
+        n_events = plant_step(x, modes, z, u, t, step_s, compensate, work, work[7], work[8], work[W_HELD_KEY],
+                              work[9], events, n_events)
         steps += 1
         if modes[M_STEP] % decimation == 0 and out_row + rows < out.shape[0]:
-            torque = 0.0
-            for i in range(n_cyl):
-                torque += cylinder_torque[i]
-            held_terms(x, modes, u, t, held)
-            _store_held_key(x, modes, u, held_key)
-            plant_aux(x, modes, u, torque, held, t.ep, t.dp, t.vp, t.gear_ratio, dx, aux)
-            record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, out[out_row + rows])
+            _record_step(x, modes, z, u, t, step_s, work, out[out_row + rows])
             rows += 1
         if stop_on_crank_event and n_events > before:
             break
     return steps, rows, n_events
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def advance_crank_chunk(x, modes, z, u, t, n_steps, step_s, compensate, angles_deg, speeds_rpm, out,
+                        end_rows, events, work):
+    """`advance_chunk` of n_steps for a closed loop that reads only the crank angle and the engine speed
+    of each step: they go to angles_deg[k + 1] and speeds_rpm[k + 1] (the values of the row step k would
+    record), and with `end_rows` the whole rows of the first and the last step to out[0] and
+    out[n_steps - 1] (out has room for n_steps rows), which the loop reads after its last sub-chunk of an
+    ECU period. The run is the same bit for bit as recording every row: a step computes the held terms a
+    skipped row would have left it. Returns the crank events logged."""
+    n_events = 0
+    last = n_steps - 1
+    for k in range(n_steps):
+        n_events = plant_step(x, modes, z, u, t, step_s, compensate, work, work[7], work[8], work[W_HELD_KEY],
+                              work[9], events, n_events)
+        angles_deg[k + 1] = math.degrees(x[X_CRANK_ANGLE_RAD])
+        speeds_rpm[k + 1] = x[X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
+        if end_rows and (k == 0 or k == last):
+            _record_step(x, modes, z, u, t, step_s, work, out[k])
+    return n_events

@@ -6,8 +6,9 @@ does chunk by chunk in Python: after each sub-chunk the recorded crank angles an
 crank wheel and cam into the ECU's tooth-period meter, and the crank events found in the sub-chunk's span
 fix the PLD's start and pulse width for that cylinder, its injection valve and the plant's quantity
 input (`chunk_crank_events`). Only arrays and scalars cross into it, and the Python path calls the same
-kernels (`model.advance_chunk` through its plant, `sensors.crank_sensor_chunk`, `chunk_crank_events`),
-so both give the same run bit for bit (tested).
+kernels (`sensors.crank_sensor_chunk`, `chunk_crank_events`, and the plant step through its plant's
+`advance_rows`, where `plant_until` takes `model.advance_crank_chunk`: the per-step angles and speeds and
+only the rows the loop reads), so both give the same run bit for bit (tested).
 """
 
 from __future__ import annotations
@@ -176,6 +177,8 @@ def plant_until(
     # the plant
     x: np.ndarray, modes: np.ndarray, z: np.ndarray, u: np.ndarray, tables, step_s: float, compensate: bool,
     buffer: np.ndarray, angles: np.ndarray, speeds_rpm: np.ndarray, events: np.ndarray, work: np.ndarray,
+    # the buffer's crank angle and engine speed columns: unused (the plant kernel hands both over per
+    # step), still in the closed loop's argument tuple
     crank_angle_column: int, engine_speed_column: int,
     # crank wheel, cam and the tooth-period meter
     crank_edge_angle_deg: np.ndarray, crank_edge_level: np.ndarray, cam_edge_angle_deg: np.ndarray,
@@ -189,23 +192,22 @@ def plant_until(
     valve: np.ndarray, delivered_mg: np.ndarray, current_seen: np.ndarray, commanded: np.ndarray,
     loop_f: np.ndarray, loop_i: np.ndarray,
 ) -> None:
-    """Advance the plant to `stop_step` in sub-chunks ending just after each crank event; each sub-chunk's
-    rows go to buffer[:steps] (loop_i[L_LAST_CHUNK_STEPS] tells how many the last one wrote). With
-    `sum_quantity` the step-weighted quantity input is summed for a sampled turbo model."""
+    """Advance the plant to `stop_step` in sub-chunks ending just after each crank event. The last
+    sub-chunk's rows of its first and last steps go to buffer[0] and buffer[steps - 1]
+    (loop_i[L_LAST_CHUNK_STEPS] tells its steps), which is all of the rows `advance_rows` would give that
+    the loop reads: the period's recorded row and the driver's road gradient
+    (`model.advance_crank_chunk`). With `sum_quantity` the step-weighted quantity input is summed for a
+    sampled turbo model."""
     n_cylinders = pld_quantity_mg.shape[0]
     while modes[md.M_STEP] < stop_step:
-        n_steps = min(stop_step - modes[md.M_STEP],
-                      steps_to_next_crank_event(x, step_s, event_angles_deg, idle_steps))
+        remaining = stop_step - modes[md.M_STEP]
+        steps = min(remaining, steps_to_next_crank_event(x, step_s, event_angles_deg, idle_steps))
         first_step = modes[md.M_STEP] + 1
-        theta0 = math.degrees(x[md.X_CRANK_ANGLE_RAD])
+        angles[0] = math.degrees(x[md.X_CRANK_ANGLE_RAD])
         speeds_rpm[0] = x[md.X_ENGINE_SPEED_RAD_S] * RPM_PER_RAD_S
         q_mean = loop_f[L_QUANTITY_SUM_MG] / n_cylinders
-        steps, _, _ = md.advance_chunk(x, modes, z, u, tables, n_steps, step_s, compensate, buffer, 0, 1,
-                                       events, False, work)
-        angles[0] = theta0
-        for k in range(steps):
-            angles[k + 1] = buffer[k, crank_angle_column]
-            speeds_rpm[k + 1] = buffer[k, engine_speed_column]
+        md.advance_crank_chunk(x, modes, z, u, tables, steps, step_s, compensate, angles, speeds_rpm, buffer,
+                               steps == remaining, events, work)
         sn.crank_sensor_chunk(angles[: steps + 1], speeds_rpm[: steps + 1], first_step, step_s, compensate,
                               crank_edge_angle_deg, crank_edge_level, cam_edge_angle_deg, cam_edge_level,
                               meter_params, meter_f, meter_i, scratch_index, scratch_alpha)
