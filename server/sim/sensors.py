@@ -266,7 +266,9 @@ def new_meter_state() -> tuple[np.ndarray, np.ndarray]:
     return meter_f, np.zeros(METER_INTS, dtype=np.int64)
 
 
-@njit(cache=True, nogil=True)
+# _nrt=False on the kernels the closed loop calls per step or per crank event: they allocate nothing, so
+# they run without numba's reference counting on each array argument and view
+@njit(cache=True, nogil=True, _nrt=False)
 def tooth_meter_falling_edge(
     params: np.ndarray, meter_f: np.ndarray, meter_i: np.ndarray, t_s: float
 ) -> None:
@@ -314,7 +316,7 @@ def tooth_meter_falling_edge(
     meter_f[F_SEGMENT_SPEED_RPM] = total_angle / total_time / 6.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def crank_sensor_step(
     theta_start_deg: float,
     theta_end_deg: float,
@@ -384,7 +386,7 @@ def crank_sensor_step(
     return falling
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def crank_sensor_chunk(
     theta_deg: np.ndarray,
     speed_rpm: np.ndarray,
@@ -611,7 +613,7 @@ class InjectionValveParams:
     fuel_density_kg_m3: float = 830.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def injection_valves(
     pulse_width_ms: np.ndarray,
     pressure_bar: np.ndarray,
