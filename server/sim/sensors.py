@@ -71,7 +71,8 @@ def cam_table(
 
 
 def table_edges(angle_deg: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The edges of a periodic signal table: (edge angle_deg, level after the edge: 1 rising, 0 falling)."""
+    """The edges of a periodic signal table: (edge angle_deg, level after the edge: 1 rising, 0 falling), in
+    the table's order (its angles ascend within the period, as `tooth_wheel_table` and `cam_table` give)."""
     before = np.roll(level, 1)
     changes = level != before
     return angle_deg[changes].astype(np.float64), level[changes].astype(np.int64)
@@ -336,7 +337,8 @@ def crank_sensor_step(
     scratch_alpha: np.ndarray,
 ) -> int:
     """One base step (step n covers ((n-1) dt, n dt]) of crank wheel and cam into the ECU's speed meter;
-    the engine speeds at the step's ends place its crank edges (`hermite_crossing_alpha`).
+    the engine speeds at the step's ends place its crank edges (`hermite_crossing_alpha`). The edges are
+    `table_edges` of the wheel's and the cam's tables: ascending angles within their periods.
 
     Returns the number of falling crank edges taken. A rising cam edge marks the second revolution.
     With no crank edge for `stall_s` the meter reads 0 and loses sync.
