@@ -71,7 +71,8 @@ def cam_table(
 
 
 def table_edges(angle_deg: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The edges of a periodic signal table: (edge angle_deg, level after the edge: 1 rising, 0 falling)."""
+    """The edges of a periodic signal table: (edge angle_deg, level after the edge: 1 rising, 0 falling), in
+    the table's order (its angles ascend within the period, as `tooth_wheel_table` and `cam_table` give)."""
     before = np.roll(level, 1)
     changes = level != before
     return angle_deg[changes].astype(np.float64), level[changes].astype(np.int64)
@@ -81,7 +82,29 @@ HERMITE_ITERATIONS = 3  # Newton from the linear place: quadratic, 1e-16 of a st
 SKIP_MARGIN_DEG = 1e-6  # far above the rounding of angles below 1e4 deg (about 1e-12 deg)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _place_event(k: int, theta_start_deg: float, end: float, event_angle_deg: np.ndarray, period_deg: float,
+                 count: int, out_index: np.ndarray, out_alpha: np.ndarray) -> int:
+    """Every pass of event k over (theta_start_deg, end] into the time-ordered out_index and out_alpha
+    (after the `count` found before); returns the new count."""
+    angle = event_angle_deg[k] + math.ceil((theta_start_deg - event_angle_deg[k]) / period_deg) * period_deg
+    if angle <= theta_start_deg:
+        angle += period_deg
+    while angle <= end and count < out_index.shape[0]:
+        alpha = crossing_alpha(theta_start_deg - angle, end - angle)
+        position = count
+        while position > 0 and out_alpha[position - 1] > alpha:
+            out_alpha[position] = out_alpha[position - 1]
+            out_index[position] = out_index[position - 1]
+            position -= 1
+        out_alpha[position] = alpha
+        out_index[position] = k
+        count += 1
+        angle += period_deg
+    return count
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def angle_events_in_step(
     theta_start_deg: float,
     theta_end_deg: float,
@@ -100,7 +123,7 @@ def angle_events_in_step(
     end = theta_end_deg if theta_end_deg >= theta_start_deg else theta_end_deg + CAM_PERIOD_DEG
     span = end - theta_start_deg
     # a step turns much less than a period: an event whose gap ahead of the start (mod period) is clearly
-    # beyond the step's end is skipped without the exact placement below (which decides every other one)
+    # beyond the step's end is skipped without the exact placement (which decides every other one)
     quick = span < period_deg - 2.0 * SKIP_MARGIN_DEG
     start_mod = theta_start_deg % period_deg
     count = 0
@@ -111,22 +134,63 @@ def angle_events_in_step(
                 gap += period_deg
             if span + SKIP_MARGIN_DEG < gap < period_deg - SKIP_MARGIN_DEG:
                 continue
-        angle = (
-            event_angle_deg[k] + math.ceil((theta_start_deg - event_angle_deg[k]) / period_deg) * period_deg
-        )
-        if angle <= theta_start_deg:
-            angle += period_deg
-        while angle <= end and count < out_index.shape[0]:
-            alpha = crossing_alpha(theta_start_deg - angle, end - angle)
-            position = count
-            while position > 0 and out_alpha[position - 1] > alpha:
-                out_alpha[position] = out_alpha[position - 1]
-                out_index[position] = out_index[position - 1]
-                position -= 1
-            out_alpha[position] = alpha
-            out_index[position] = k
-            count += 1
-            angle += period_deg
+        count = _place_event(k, theta_start_deg, end, event_angle_deg, period_deg, count, out_index,
+                             out_alpha)
+    if not compensate:
+        out_alpha[:count] = 1.0
+    return count
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def sorted_angle_events_in_step(
+    theta_start_deg: float,
+    theta_end_deg: float,
+    event_angle_deg: np.ndarray,
+    period_deg: float,
+    compensate: bool,
+    out_index: np.ndarray,
+    out_alpha: np.ndarray,
+) -> int:
+    """`angle_events_in_step` for event angles in ascending order within [0, period_deg) (a signal
+    table's edges), the same events in the same order: a bisection finds the first event that is not
+    clearly behind the start, and the scan stops at the first one clearly beyond the end (a tooth wheel's
+    step passes one or two of its 116 edges)."""
+    end = theta_end_deg if theta_end_deg >= theta_start_deg else theta_end_deg + CAM_PERIOD_DEG
+    span = end - theta_start_deg
+    n = event_angle_deg.shape[0]
+    if not span < period_deg - 2.0 * SKIP_MARGIN_DEG:
+        return angle_events_in_step(theta_start_deg, theta_end_deg, event_angle_deg, period_deg, compensate,
+                                    out_index, out_alpha)
+    # the events angle_events_in_step does not skip lie within [start - margin, start + span + margin]
+    # (mod period): a circular run from the first event at or after start - margin
+    low = theta_start_deg % period_deg - SKIP_MARGIN_DEG
+    if low < 0.0:
+        low += period_deg
+    first, last = 0, n
+    while first < last:
+        middle = (first + last) // 2
+        if event_angle_deg[middle] < low:
+            first = middle + 1
+        else:
+            last = middle
+    reach = span + 2.0 * SKIP_MARGIN_DEG
+    run = 0  # events in the run
+    while run < n:
+        k = first + run
+        gap = event_angle_deg[k - n if k >= n else k] - low
+        if gap < 0.0:
+            gap += period_deg
+        if gap > reach:
+            break
+        run += 1
+    # in index order, as angle_events_in_step visits them (the part past the wrap first)
+    count = 0
+    for k in range(first + run - n):
+        count = _place_event(k, theta_start_deg, end, event_angle_deg, period_deg, count, out_index,
+                             out_alpha)
+    for k in range(first, min(first + run, n)):
+        count = _place_event(k, theta_start_deg, end, event_angle_deg, period_deg, count, out_index,
+                             out_alpha)
     if not compensate:
         out_alpha[:count] = 1.0
     return count
@@ -203,7 +267,9 @@ def new_meter_state() -> tuple[np.ndarray, np.ndarray]:
     return meter_f, np.zeros(METER_INTS, dtype=np.int64)
 
 
-@njit(cache=True, nogil=True)
+# _nrt=False on the kernels the closed loop calls per step or per crank event: they allocate nothing, so
+# they run without numba's reference counting on each array argument and view
+@njit(cache=True, nogil=True, _nrt=False)
 def tooth_meter_falling_edge(
     params: np.ndarray, meter_f: np.ndarray, meter_i: np.ndarray, t_s: float
 ) -> None:
@@ -251,7 +317,7 @@ def tooth_meter_falling_edge(
     meter_f[F_SEGMENT_SPEED_RPM] = total_angle / total_time / 6.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def crank_sensor_step(
     theta_start_deg: float,
     theta_end_deg: float,
@@ -271,12 +337,13 @@ def crank_sensor_step(
     scratch_alpha: np.ndarray,
 ) -> int:
     """One base step (step n covers ((n-1) dt, n dt]) of crank wheel and cam into the ECU's speed meter;
-    the engine speeds at the step's ends place its crank edges (`hermite_crossing_alpha`).
+    the engine speeds at the step's ends place its crank edges (`hermite_crossing_alpha`). The edges are
+    `table_edges` of the wheel's and the cam's tables: ascending angles within their periods.
 
     Returns the number of falling crank edges taken. A rising cam edge marks the second revolution.
     With no crank edge for `stall_s` the meter reads 0 and loses sync.
     """
-    cams = angle_events_in_step(
+    cams = sorted_angle_events_in_step(
         theta_start_deg,
         theta_end_deg,
         cam_edge_angle_deg,
@@ -289,7 +356,7 @@ def crank_sensor_step(
         if cam_edge_level[scratch_index[e]] == 1:
             meter_i[I_CAM_SEEN] = 1
             meter_i[I_REVOLUTION] = 1
-    count = angle_events_in_step(
+    count = sorted_angle_events_in_step(
         theta_start_deg,
         theta_end_deg,
         crank_edge_angle_deg,
@@ -321,7 +388,7 @@ def crank_sensor_step(
     return falling
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def crank_sensor_chunk(
     theta_deg: np.ndarray,
     speed_rpm: np.ndarray,
@@ -548,7 +615,7 @@ class InjectionValveParams:
     fuel_density_kg_m3: float = 830.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def injection_valves(
     pulse_width_ms: np.ndarray,
     pressure_bar: np.ndarray,
