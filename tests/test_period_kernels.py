@@ -34,7 +34,6 @@ def period_setup():
     args = (
         plant.x, plant.modes, plant.z, plant.u, plant.tables, STEP_S, True, buffer, np.zeros(21),
         np.zeros(21), np.zeros((CRANK_EVENT_CAPACITY, 3)), md.work_array(cylinders),
-        plant.signal_names.index("crank_angle_deg"), plant.signal_names.index("engine_speed_rpm"),
         *sn.table_edges(*sn.tooth_wheel_table()),
         *sn.table_edges(*sn.cam_table()), sn.ToothSpeedMeterParams().compile(), meter_f, meter_i,
         np.zeros(sn.MAX_EDGES_PER_STEP, dtype=np.int64), np.zeros(sn.MAX_EDGES_PER_STEP),

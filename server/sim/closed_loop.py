@@ -248,8 +248,7 @@ class ClosedLoop:
         plant = self.plant
         self._plant_args = (
             plant.x, plant.modes, plant.z, plant.u, plant.tables, self.step_s, self.compensate, self._buffer,
-            self._angles, self._speeds_rpm, self._events, self._work, self._crank_angle_column,
-            self._engine_speed_column, *self.crank_edges,
+            self._angles, self._speeds_rpm, self._events, self._work, *self.crank_edges,
             *self.cam_edges,
             self.meter_params, self.meter_f, self.meter_i, self._scratch_i, self._scratch_a,
             self.event_angles_deg, pld.sensor_values, pld.state_f, p.quantity_axis_mg, p.speed_axis_rpm,

@@ -179,9 +179,6 @@ def plant_until(
     # the plant
     x: np.ndarray, modes: np.ndarray, z: np.ndarray, u: np.ndarray, tables, step_s: float, compensate: bool,
     buffer: np.ndarray, angles: np.ndarray, speeds_rpm: np.ndarray, events: np.ndarray, work: np.ndarray,
-    # the buffer's crank angle and engine speed columns: unused (the plant kernel hands both over per
-    # step), still in the closed loop's argument tuple
-    crank_angle_column: int, engine_speed_column: int,
     # crank wheel, cam and the tooth-period meter
     crank_edge_angle_deg: np.ndarray, crank_edge_level: np.ndarray, cam_edge_angle_deg: np.ndarray,
     cam_edge_level: np.ndarray, meter_params: np.ndarray, meter_f: np.ndarray, meter_i: np.ndarray,
