@@ -222,40 +222,38 @@ def _floats(values) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=np.float64)
 
 
+# Observation's and DriverControls' fields in the kernels' arrays
+_OBSERVATION_FIELDS = (
+    ("time_s", dk.B_TIME_S), ("distance_m", dk.B_DISTANCE_M), ("vehicle_speed_kmh", dk.B_VEHICLE_SPEED_KMH),
+    ("vehicle_acceleration_m_s2", dk.B_VEHICLE_ACCELERATION_M_S2),
+    ("engine_speed_rpm", dk.B_ENGINE_SPEED_RPM),
+    ("gear", dk.B_GEAR), ("shifting", dk.B_SHIFTING), ("clutch_locked", dk.B_CLUTCH_LOCKED),
+    ("road_gradient_pct", dk.B_ROAD_GRADIENT_PCT), ("cruise_set_kmh", dk.B_CRUISE_SET_KMH),
+)
+_CONTROL_FIELDS = (
+    ("pedal", dk.K_PEDAL, float), ("brake", dk.K_BRAKE, float), ("clutch_pedal", dk.K_CLUTCH_PEDAL, float),
+    ("gear", dk.K_GEAR, int), ("cruise_buttons", dk.K_CRUISE_BUTTONS, int),
+    ("engine_brake_stage", dk.K_ENGINE_BRAKE_STAGE, int), ("retarder", dk.K_RETARDER, float),
+)
+
+
 def observation_array(obs: Observation, out: np.ndarray) -> np.ndarray:
-    """An `Observation` as the kernels' `obs` array (B_* order)."""
-    out[dk.B_TIME_S] = obs.time_s
-    out[dk.B_DISTANCE_M] = obs.distance_m
-    out[dk.B_VEHICLE_SPEED_KMH] = obs.vehicle_speed_kmh
-    out[dk.B_VEHICLE_ACCELERATION_M_S2] = obs.vehicle_acceleration_m_s2
-    out[dk.B_ENGINE_SPEED_RPM] = obs.engine_speed_rpm
-    out[dk.B_GEAR] = obs.gear
-    out[dk.B_SHIFTING] = 1.0 if obs.shifting else 0.0
-    out[dk.B_CLUTCH_LOCKED] = 1.0 if obs.clutch_locked else 0.0
-    out[dk.B_ROAD_GRADIENT_PCT] = obs.road_gradient_pct
-    out[dk.B_CRUISE_SET_KMH] = obs.cruise_set_kmh
+    """An `Observation` as the kernels' `obs` array (B_* order; booleans as 0/1)."""
+    for name, k in _OBSERVATION_FIELDS:
+        out[k] = getattr(obs, name)
     return out
 
 
 def controls_array(controls: DriverControls, out: np.ndarray) -> np.ndarray:
     """`DriverControls` as the kernels' controls array (K_* order)."""
-    out[dk.K_PEDAL] = controls.pedal
-    out[dk.K_BRAKE] = controls.brake
-    out[dk.K_CLUTCH_PEDAL] = controls.clutch_pedal
-    out[dk.K_GEAR] = controls.gear
-    out[dk.K_CRUISE_BUTTONS] = controls.cruise_buttons
-    out[dk.K_ENGINE_BRAKE_STAGE] = controls.engine_brake_stage
-    out[dk.K_RETARDER] = controls.retarder
+    for name, k, _ in _CONTROL_FIELDS:
+        out[k] = getattr(controls, name)
     return out
 
 
 def controls_from_array(controls: np.ndarray) -> DriverControls:
     """The controls a task wrote (K_* order) as `DriverControls`."""
-    return DriverControls(pedal=float(controls[dk.K_PEDAL]), brake=float(controls[dk.K_BRAKE]),
-                          clutch_pedal=float(controls[dk.K_CLUTCH_PEDAL]), gear=int(controls[dk.K_GEAR]),
-                          cruise_buttons=int(controls[dk.K_CRUISE_BUTTONS]),
-                          engine_brake_stage=int(controls[dk.K_ENGINE_BRAKE_STAGE]),
-                          retarder=float(controls[dk.K_RETARDER]))
+    return DriverControls(**{name: kind(controls[k]) for name, k, kind in _CONTROL_FIELDS})
 
 
 class Driver:
