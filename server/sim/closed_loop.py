@@ -554,7 +554,7 @@ class ClosedLoop:
         return done
 
     def _driver_due(self, step: int) -> bool:
-        return step % self.driver_steps == 0 or self.driver_steps < self.task_steps
+        return pk.driver_due(step, self.driver_steps, self.task_steps)
 
     def run(self, duration_s: float, *, stop_when_cycle_ends: bool = False) -> ClosedLoopResult:
         """Run for duration_s (whole ECU periods) from the present state; one row per ECU period, the first

@@ -130,12 +130,16 @@ class SpeedCycle:
         """
         if not (math.isfinite(decel_m_s2) and decel_m_s2 > 0.0):
             raise UserInputError(f"look-ahead deceleration must be > 0 m/s^2, got {decel_m_s2}")
-        target = self.target_speed_at(position)
-        distance_based = self.kind == DISTANCE_BASED
-        horizon = (self.max_speed_kmh / 3.6) ** 2 / (2.0 * decel_m_s2) if distance_based else (
-            self.max_speed_kmh / 3.6 / decel_m_s2)
-        return lookahead_kmh(position, decel_m_s2, served_stop_m, target, horizon, distance_based,
-                              self.position, self.drive_speed_kmh, self.target_speed_kmh, self.is_stop)
+        return lookahead_kmh(position, decel_m_s2, served_stop_m, self.target_speed_at(position),
+                             self.lookahead_horizon(decel_m_s2), self.kind == DISTANCE_BASED, self.position,
+                             self.drive_speed_kmh, self.target_speed_kmh, self.is_stop)
+
+    def lookahead_horizon(self, decel_m_s2: float) -> float:
+        """How far ahead a lower target can matter (m, or s for a time-based cycle): the braking distance
+        (or time) from the cycle's top speed at `decel_m_s2`."""
+        if self.kind == DISTANCE_BASED:
+            return (self.max_speed_kmh / 3.6) ** 2 / (2.0 * decel_m_s2)
+        return self.max_speed_kmh / 3.6 / decel_m_s2
 
     def road_points(self) -> list[tuple[float, float]]:
         """(distance_m, gradient_pct) points of the road for the plant; for a time-based cycle the

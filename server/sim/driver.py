@@ -187,10 +187,7 @@ def driver_tables(params: DriverParams, truck: Truck, cycle: SpeedCycle | None) 
     max_decel = np.asarray(limits.max_decel_m_s2, dtype=np.float64)
     planned_decel_m_s2 = min(params.brake_decel_m_s2, min(abs(float(a)) for a in max_decel))
     distance_based = cycle is not None and cycle.kind == DISTANCE_BASED
-    horizon = 0.0
-    if cycle is not None:
-        horizon = (cycle.max_speed_kmh / 3.6) ** 2 / (2.0 * planned_decel_m_s2) if distance_based else (
-            cycle.max_speed_kmh / 3.6 / planned_decel_m_s2)
+    horizon = 0.0 if cycle is None else cycle.lookahead_horizon(planned_decel_m_s2)
     values = np.zeros(dk.PARAMS_SIZE)
     for index, name in enumerate(dk.SETTING_NAMES):  # P_PERIOD_S .. P_CRUISE_KMH
         values[index] = float(getattr(params, name))
@@ -279,7 +276,6 @@ class Driver:
         self.tables = driver_tables(params, truck, cycle)
         self.ratios = self.tables.ratios
         self.equivalent_mass_kg = self.tables.equivalent_mass_kg
-        self.planned_decel_m_s2 = float(self.tables.params[dk.P_PLANNED_DECEL_M_S2])
         self.engine_brake_stages = fmr_params_for_engine(engine).engine_brake_stages
         # the kernels' state, updated in place (the closed loop's compiled periods hold views of them)
         self.state_f = np.zeros(dk.STATE_FLOATS)

@@ -291,6 +291,13 @@ def observe_driver(obs: np.ndarray, x: np.ndarray, modes: np.ndarray, step_s: fl
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def driver_due(step: int, driver_steps: int, task_steps: int) -> bool:
+    """The driver's task runs at the ECU task ending at `step`: every `driver_steps` steps, or at every
+    ECU task when the driver's period is shorter."""
+    return step % driver_steps == 0 or driver_steps < task_steps
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def apply_driver_controls(u: np.ndarray, controls: np.ndarray) -> None:
     """The driver's clutch pedal, brake and gear request to the plant's inputs."""
     u[md.U_CLUTCH] = 1.0 - controls[dk.K_CLUTCH_PEDAL]
@@ -358,7 +365,7 @@ def run_periods(
         u[md.U_ENGINE_BRAKE] = min(max(fmr_out[ecu.O_ENGINE_BRAKE], 0.0), 1.0)
         u[md.U_RETARDER] = min(max(max(fmr_out[ecu.O_RETARDER], controls[dk.K_RETARDER]), 0.0), 1.0)
         controls[dk.K_CRUISE_BUTTONS] = 0.0
-        if driver_steps > 0 and (end % driver_steps == 0 or driver_steps < task_steps):
+        if driver_steps > 0 and driver_due(end, driver_steps, task_steps):
             observe_driver(obs, x, modes, constants[C_STEP_S], buffer[0, row_columns[RC_ROAD_GRADIENT]],
                            fmr_out, plant_args[-2])
             if dk.driver_update(obs, driver_f, driver_i, driver_tables, controls) == dk.TASK_OK:
