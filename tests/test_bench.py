@@ -9,7 +9,7 @@ import pytest
 from server.cli import main
 from server.commands.bench import format_tables
 from server.errors import UserInputError
-from server.sim import bench
+from server.sim.reference import bench
 
 
 @pytest.fixture(scope="module")

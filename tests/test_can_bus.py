@@ -10,7 +10,7 @@ import pytest
 
 from server.errors import UserInputError
 from server.paths import PROJECT_ROOT
-from server.sim.can_bus import (
+from server.sim.ecu.can_bus import (
     DBC_PATH,
     CanMailbox,
     InProcessBus,
@@ -205,7 +205,7 @@ def test_compiled_layout_gives_the_same_bytes_and_values_as_cantools():
 
 
 def test_compiled_packers_equal_their_python_twins_and_round_ties_to_even(codec):
-    from server.sim.can_bus import pack_signals, round_half_even, unpack_signals
+    from server.sim.ecu.can_bus import pack_signals, round_half_even, unpack_signals
 
     assert [round_half_even(x) for x in (0.5, 1.5, 2.5, -0.5, 2.4999999999999996, 65534.5)] == [
         round(x) for x in (0.5, 1.5, 2.5, -0.5, 2.4999999999999996, 65534.5)]
@@ -227,7 +227,7 @@ def test_compiled_packers_equal_their_python_twins_and_round_ties_to_even(codec)
 
 
 def test_frame_queue_kernels_equal_their_python_twins(codec):
-    from server.sim.can_bus import queue_pop_due, queue_push
+    from server.sim.ecu.can_bus import queue_pop_due, queue_push
 
     results = []
     for push, pop in ((queue_push, queue_pop_due), (queue_push.py_func, queue_pop_due.py_func)):
@@ -284,8 +284,8 @@ def test_the_in_process_loop_imports_neither_python_can_nor_asammdf_nor_pandas()
     message_layouts(DBC_PATH)  # the layouts cached where the child finds them, as after any first run
     script = (
         "import sys\n"
-        "from server.sim.closed_loop import ClosedLoop\n"
-        "from server.sim.trucks import load_truck\n"
+        "from server.sim.loop.closed_loop import ClosedLoop\n"
+        "from server.sim.trucks.presets import load_truck\n"
         "result = ClosedLoop(load_truck('v8_420kw_40t')).run(0.2)\n"
         "assert result.column('engine_speed_rpm').size > 0\n"
         "print(sorted(m for m in ('can', 'cantools', 'asammdf', 'pandas') if m in sys.modules))\n"

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim.closed_loop import ClosedLoop
-from server.sim.controls import DriverControls
-from server.sim.faults import ScheduledFault
-from server.sim.trucks import load_truck
+from server.sim.driver.controls import DriverControls
+from server.sim.ecu.faults import ScheduledFault
+from server.sim.loop.closed_loop import ClosedLoop
+from server.sim.trucks.presets import load_truck
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +117,7 @@ def test_python_can_virtual_bus_carries_the_same_loop_as_the_in_process_one(truc
 def test_reset_puts_every_part_back_so_a_run_repeats_bit_for_bit(truck):
     """After a run with a scheduled fault (DTC, frames in flight, sensor noise drawn, the driver on its
     way), a reset gives the same run again, many times over."""
-    from server.sim.cycles import cycle_from_table
+    from server.sim.driver.cycles import cycle_from_table
 
     cycle = cycle_from_table([[0, 0], [1, 0], [5, 20], [20, 20]], "start-off")
     loop = ClosedLoop(truck, cycle, faults=(ScheduledFault("cyl2", "injector_off", 0.7),), seed=7)

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from server.sim import period_kernels as pk
-from server.sim.closed_loop import ClosedLoop
-from server.sim.cycles import cycle_from_table
-from server.sim.faults import ScheduledFault
-from server.sim.runner import Plant
-from server.sim.trucks import load_truck
+from server.sim.driver.cycles import cycle_from_table
+from server.sim.ecu.faults import ScheduledFault
+from server.sim.loop import periods as pk
+from server.sim.loop.closed_loop import ClosedLoop
+from server.sim.plant.stepper import Plant
+from server.sim.trucks.presets import load_truck
 
 FAULTS = (ScheduledFault("cyl2", "injector_off", 0.7025, 1.4),
           ScheduledFault("coolant_temperature_degc", "open_circuit", 0.3, 0.9))
@@ -54,8 +54,9 @@ def test_run_periods_equals_its_python_twin(truck, cycle, monkeypatch):
 @pytest.fixture(scope="module")
 def lolimot_turbo(tmp_path_factory):
     """A small identified LOLIMOT turbo (few local models: the test is about the paths, not accuracy)."""
-    from server.sim.turbo import TurboParams, load_lolimot_turbo
-    from server.sim.turbo_identify import identify_turbo, physical_training_data, physical_validation_data
+    from server.sim.identify.surrogate import load_lolimot_turbo
+    from server.sim.identify.turbo import identify_turbo, physical_training_data, physical_validation_data
+    from server.sim.plant.turbo import TurboParams
 
     params = TurboParams()
     identified = identify_turbo(physical_training_data(params, 0.2), physical_validation_data(params, 0.2),

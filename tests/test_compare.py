@@ -8,10 +8,11 @@ import pytest
 
 from server.cli import main
 from server.errors import UserInputError
-from server.sim import compare, profiles
-from server.sim import model as md
-from server.sim.runner import Plant, run_schedule
-from server.sim.trucks import DEFAULT_TRUCK, load_truck
+from server.sim.plant import kernel as md
+from server.sim.plant.stepper import Plant, run_schedule
+from server.sim.reference import compare
+from server.sim.scenarios import profiles
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import pytest
 
 from server.errors import UserInputError
 from server.paths import vecto_dir
-from server.sim.cycles import cycle_from_table, load_cycle
+from server.sim.driver.cycles import cycle_from_table, load_cycle
 
 
 def write(tmp_path, name, text):
@@ -160,7 +160,7 @@ def test_lookahead_needs_a_positive_deceleration(stop_and_go):
 def test_lookups_and_lookahead_give_numpys_numbers_along_a_vecto_cycle():
     """The per-task look-ups (bisect on lists, the compiled look-ahead) against numpy's formulas on
     UrbanDelivery's rows, stops pending or served, and the compiled look-ahead against its Python twin."""
-    from server.sim.cycles import lookahead_kmh
+    from server.sim.driver.cycles import lookahead_kmh
 
     path = vecto_dir() / "cycles_mission" / "UrbanDelivery.vdri"
     if not path.is_file():

@@ -10,9 +10,9 @@ import math
 import pytest
 
 from server.errors import UserInputError
-from server.sim.controls import DriverControls, Observation
-from server.sim.cycles import cycle_from_table, load_cycle
-from server.sim.driver import (
+from server.sim.driver.controls import DriverControls, Observation
+from server.sim.driver.cycles import cycle_from_table, load_cycle
+from server.sim.driver.model import (
     DRIVING,
     ENGAGING,
     FINISHED,
@@ -23,7 +23,7 @@ from server.sim.driver import (
     Driver,
     DriverParams,
 )
-from server.sim.trucks import load_truck
+from server.sim.trucks.presets import load_truck
 
 TRUCK = load_truck("v8_420kw_40t")
 PERIOD_S = DriverParams().period_s
@@ -331,7 +331,7 @@ def test_coasting_with_the_clutch_down_ends_in_the_gear_for_the_speed_once_the_b
 
 
 def test_cruise_driver_presses_set_near_the_speed_then_leaves_the_pedals_to_the_fmr(stop_cycle):
-    from server.sim.ecu import BUTTON_SET
+    from server.sim.ecu.fmr import BUTTON_SET
 
     cycle = cycle_from_table([[0, 60], [600, 60]], "test")
     driver = driving_driver(cycle, gear=14, speed_kmh=55.0, engine_rpm=1100.0, cruise_kmh=60.0)
@@ -366,8 +366,8 @@ def test_the_compiled_task_equals_its_python_twin_along_a_stop_and_go_sequence(s
     start-off, a drive, braking onto the stop and standing there."""
     import numpy as np
 
-    from server.sim import driver_kernels as dk
-    from server.sim.driver import observation_array
+    from server.sim.driver import kernels as dk
+    from server.sim.driver.model import observation_array
 
     compiled, twin = Driver(DriverParams(), TRUCK, stop_cycle), Driver(DriverParams(), TRUCK, stop_cycle)
     controls = (np.zeros(dk.CONTROLS_SIZE), np.zeros(dk.CONTROLS_SIZE))

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from server.paths import vecto_dir
-from server.sim import drivetrain as dt
-from server.sim import vehicle as vh
-from server.sim.runner import Plant, ScheduleEntry, run_schedule
-from server.sim.trucks import DEFAULT_TRUCK, load_truck
+from server.sim.plant import drivetrain as dt
+from server.sim.plant import vehicle as vh
+from server.sim.plant.stepper import Plant, ScheduleEntry, run_schedule
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 
 @pytest.fixture(scope="module")

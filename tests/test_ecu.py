@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim.can_bus import InProcessBus, TruckCan
-from server.sim.ecu import (
+from server.sim.ecu.can_bus import InProcessBus, TruckCan
+from server.sim.ecu.fmr import (
     BUTTON_MINUS,
     BUTTON_OFF,
     BUTTON_PLUS,
@@ -21,26 +21,28 @@ from server.sim.ecu import (
     CRUISE_ACTIVE,
     CRUISE_OFF,
     CRUISE_SUSPENDED,
+    Fmr,
+    FmrInputs,
+    FmrParams,
+)
+from server.sim.ecu.maps import interp2
+from server.sim.ecu.pld import (
     P_GOVERNOR_I,
     P_QUANTITY_MG,
     P_SMOKE_LIMITED,
     P_SMOKE_MG,
     P_TORQUE_NM,
-    Fmr,
-    FmrInputs,
-    FmrParams,
     Pld,
     PldParams,
     PldSensors,
     governor_step,
-    interp2,
     inverse_torque_map,
     pld_cylinder_event,
     pld_quantity_task,
     smoke_limit_quantity_mg,
     torque_map_from_efficiency,
 )
-from server.sim.sensors import injected_quantity_mg
+from server.sim.ecu.sensors import injected_quantity_mg
 
 STEP_S = 500e-6
 CYLINDERS = 8
@@ -570,8 +572,8 @@ def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
     """Base step 500 us: crank and cam edges into the ECU's speed meter and each cylinder's crank event
     located in the step; every 10 ms the analog inputs through relays and diagnosis into FMR and PLD.
     Injection valve 4 is switched off by the fault schedule at 2 s."""
-    from server.sim import sensors as s
-    from server.sim.faults import Diagnostics, FaultRelays, FaultSchedule, ScheduledFault, dtc_number
+    from server.sim.ecu import sensors as s
+    from server.sim.ecu.faults import Diagnostics, FaultRelays, FaultSchedule, ScheduledFault, dtc_number
 
     loop = Loop(codec)
     pld = loop.pld
@@ -696,9 +698,10 @@ def test_whole_chain_idle_with_tooth_speed_and_an_injector_switched_off(codec):
 
 
 def test_pld_for_the_preset_engine_agrees_with_the_plant_full_load_quantity(codec):
-    from server.sim.ecu import firing_tdc_deg, fmr_params_for_engine, pld_params_for_engine
-    from server.sim.engine import full_load_quantity_mg
-    from server.sim.trucks import load_truck
+    from server.sim.ecu.fmr import fmr_params_for_engine
+    from server.sim.ecu.pld import firing_tdc_deg, pld_params_for_engine
+    from server.sim.plant.engine import full_load_quantity_mg
+    from server.sim.trucks.presets import load_truck
 
     engine = load_truck("v8_420kw_40t").engine
     p = pld_params_for_engine(engine)
@@ -718,8 +721,9 @@ def test_pld_for_the_preset_engine_agrees_with_the_plant_full_load_quantity(code
 
 def test_ecu_for_the_vecto_engine_holds_its_idle_speed(codec):
     from server.paths import vecto_dir
-    from server.sim.ecu import fmr_params_for_engine, pld_params_for_engine
-    from server.sim.trucks import load_truck
+    from server.sim.ecu.fmr import fmr_params_for_engine
+    from server.sim.ecu.pld import pld_params_for_engine
+    from server.sim.trucks.presets import load_truck
 
     job = vecto_dir() / "truck_40t_engineering" / "40t_Long_Haul_Truck.vecto"
     if not job.exists():
@@ -736,7 +740,7 @@ def test_ecu_for_the_vecto_engine_holds_its_idle_speed(codec):
 
 
 def test_map_and_controller_kernels_equal_their_python_twins():
-    from server.sim.ecu import axis_position, interp1
+    from server.sim.ecu.maps import axis_position, interp1
 
     p = pld_params()
     stream = np.random.default_rng(4)
@@ -773,7 +777,8 @@ def test_limp_home_caps_the_torque_and_cancels_cruise(codec):
 
 
 def test_fmr_and_pld_task_kernels_equal_their_python_twins(codec):
-    from server.sim.ecu import fmr_task_kernel, numpy_sum, pld_frame_values, pld_task_kernel
+    from server.sim.ecu.fmr import fmr_task_kernel
+    from server.sim.ecu.pld import numpy_sum, pld_frame_values, pld_task_kernel
 
     p = fmr_params()
     presses = (0, BUTTON_SET, BUTTON_PLUS, BUTTON_MINUS, BUTTON_RESUME, BUTTON_OFF)

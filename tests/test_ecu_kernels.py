@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim import ecu_kernels as ek
-from server.sim.can_bus import InProcessBus, TruckCan
-from server.sim.ecu import Fmr, FmrInputs, Pld, PldSensors, fmr_params_for_engine, pld_params_for_engine
-from server.sim.faults import Diagnostics, EcuCrossChecks, FaultRelays, dtc_number, switch_fault
-from server.sim.sensors import AnalogSensors, injection_valves
-from server.sim.trucks import load_truck
+from server.sim.ecu import task as ek
+from server.sim.ecu.can_bus import InProcessBus, TruckCan
+from server.sim.ecu.faults import Diagnostics, EcuCrossChecks, FaultRelays, dtc_number, switch_fault
+from server.sim.ecu.fmr import Fmr, FmrInputs, fmr_params_for_engine
+from server.sim.ecu.pld import Pld, PldSensors, pld_params_for_engine
+from server.sim.ecu.sensors import AnalogSensors, injection_valves
+from server.sim.trucks.presets import load_truck
 
 STEP_S = 500e-6
 TASK_STEPS = 20
@@ -135,9 +136,9 @@ def test_a_bad_fmr_input_and_a_frame_out_of_range_raise_what_the_units_raise(cod
 
 
 def test_the_task_s_inner_kernels_equal_their_python_twins(codec):
-    from server.sim.can_bus import mailbox_take, queue_push
-    from server.sim.ecu import fmr_frame_values
-    from server.sim.faults import diagnose
+    from server.sim.ecu.can_bus import mailbox_take, queue_push
+    from server.sim.ecu.faults import diagnose
+    from server.sim.ecu.fmr import fmr_frame_values
 
     ecu = Ecu(codec)
     q = ecu.bus.queue

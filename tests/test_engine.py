@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from server.sim import engine as en
-from server.sim import model as md
-from server.sim.runner import Plant
-from server.sim.trucks import DEFAULT_TRUCK, load_truck
+from server.sim.plant import engine as en
+from server.sim.plant import kernel as md
+from server.sim.plant.stepper import Plant
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 FOUR_PI = 4.0 * math.pi
 

@@ -8,8 +8,8 @@ from scipy.optimize import brentq
 
 from server.demos.reset_integrator import theoretical_sawtooth
 from server.errors import UserInputError
-from server.sim import events as ev
-from server.sim.integrators import FORWARD_EULER, TRAPEZOIDAL
+from server.sim.events import blocks as ev
+from server.sim.events.integrators import FORWARD_EULER, TRAPEZOIDAL
 
 
 def two_step_logic(prev: bool, now: bool, alpha: float) -> ev.LogicSignal:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from server.sim.drive_profiles import load_drive_profile, run_drive_profile
+from server.sim.scenarios.profiles import load_drive_profile, run_drive_profile
 
 
 def run(name: str):
@@ -101,7 +101,7 @@ VECTO_CYCLES = {
 @pytest.mark.parametrize("cycle_name", VECTO_CYCLES)
 def test_the_vecto_truck_follows_vectos_cycles_to_the_end_without_stalling(cycle_name):
     from server.paths import vecto_dir
-    from server.sim.drive_profiles import cycle_profile
+    from server.sim.scenarios.profiles import cycle_profile
 
     job = vecto_dir() / "truck_40t_engineering" / "40t_Long_Haul_Truck.vecto"
     cycle_path = vecto_dir() / "cycles_driver_strategy" / f"{cycle_name}.vdri"
@@ -122,8 +122,8 @@ def test_the_vecto_truck_follows_vectos_cycles_to_the_end_without_stalling(cycle
 
 @pytest.mark.slow
 def test_full_power_with_the_identified_lolimot_turbo_builds_boost_like_the_physical_one(tmp_path):
-    from server.sim.turbo import TurboParams
-    from server.sim.turbo_identify import identify_turbo, physical_training_data, physical_validation_data
+    from server.sim.identify.turbo import identify_turbo, physical_training_data, physical_validation_data
+    from server.sim.plant.turbo import TurboParams
 
     params = TurboParams()
     identified = identify_turbo(physical_training_data(params, 0.2), physical_validation_data(params, 0.2))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim.faults import (
+from server.sim.ecu.faults import (
     Diagnostics,
     FaultRelays,
     FaultSchedule,
@@ -16,7 +16,7 @@ from server.sim.faults import (
     ecu_cross_checks,
     plausibility_step,
 )
-from server.sim.sensors import AnalogSensors
+from server.sim.ecu.sensors import AnalogSensors
 
 TASK_S = 0.01
 CYLINDERS = 8
@@ -266,7 +266,7 @@ def test_compiled_diagnosis_kernels_equal_their_python_twins():
 
 
 def test_diagnosis_step_equals_its_python_twin():
-    from server.sim.faults import diagnosis_step
+    from server.sim.ecu.faults import diagnosis_step
 
     results = []
     for kernel in (diagnosis_step, diagnosis_step.py_func):
@@ -330,7 +330,7 @@ def test_relay_and_diagnosis_snapshots_restore_the_same_future():
 
 
 def test_run_time_switching_by_name_is_recorded_and_checked():
-    from server.sim.faults import switch_fault
+    from server.sim.ecu.faults import switch_fault
 
     bench = Bench()
     bench.run(0.5)

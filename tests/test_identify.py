@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim import lolimot, turbo, turbo_identify
-from server.sim.turbo import TurboParams, load_lolimot_turbo, parse_turbo_setting
-from server.sim.turbo_identify import (
+from server.sim.identify import lolimot
+from server.sim.identify import turbo as turbo_identify
+from server.sim.identify.surrogate import load_lolimot_turbo, parse_turbo_setting, turbo_lolimot_step
+from server.sim.identify.turbo import (
     TurboData,
     full_load_quantity_mg,
     identify_turbo,
@@ -18,6 +19,8 @@ from server.sim.turbo_identify import (
     physical_training_data,
     physical_validation_data,
 )
+from server.sim.plant import turbo
+from server.sim.plant.turbo import TurboParams
 
 PARAMS = TurboParams()
 
@@ -68,7 +71,7 @@ def test_plant_surrogate_step_reproduces_the_parallel_simulation(identified, tmp
     assert surrogate.sample_s == 0.2 and surrogate.input_name == "injection_quantity_mg"
     measured = validation.charge_air_pressure_bar
     expected = result.model.simulate(validation.inputs(), measured[:2])
-    for step in (turbo.turbo_lolimot_step, turbo.turbo_lolimot_step.py_func):
+    for step in (turbo_lolimot_step, turbo_lolimot_step.py_func):
         state = surrogate.new_state()
         lolimot.prime_narx_state(surrogate.model_arr, state, validation.inputs()[:2], measured[:2])
         samples = zip(validation.input_values[2:], validation.engine_speed_rpm[2:], strict=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim import integrators as ig
+from server.sim.events import integrators as ig
 
 SAMPLED = ("forward_euler", "backward_euler", "trapezoidal")
 

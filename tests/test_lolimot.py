@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim import lolimot
-from server.sim.lolimot import LolimotModel, NarxStructure, fit_lolimot
+from server.sim.identify import lolimot
+from server.sim.identify.lolimot import LolimotModel, NarxStructure, fit_lolimot
 
 SECOND_ORDER = NarxStructure(input_lags=((1,),), output_lags=(1, 2))
 

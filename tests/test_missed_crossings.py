@@ -2,7 +2,7 @@
 it grew in the wrong direction for good (the uncompensated full-power run reached -58000 rpm)."""
 
 
-from server.sim.drive_profiles import build_loop, load_drive_profile
+from server.sim.scenarios.profiles import build_loop, load_drive_profile
 
 
 def test_uncompensated_full_power_run_keeps_the_engine_in_its_speed_range():

@@ -3,14 +3,15 @@
 import numpy as np
 import pytest
 
-from server.sim import model as md
-from server.sim import period_kernels as pk
-from server.sim import sensors as sn
-from server.sim import turbo as tb
-from server.sim.can_bus import TruckCan
-from server.sim.ecu import Fmr, Pld, fmr_params_for_engine, pld_params_for_engine
-from server.sim.runner import CRANK_EVENT_CAPACITY, Plant
-from server.sim.trucks import load_truck
+from server.sim.ecu import sensors as sn
+from server.sim.ecu.can_bus import TruckCan
+from server.sim.ecu.fmr import Fmr, fmr_params_for_engine
+from server.sim.ecu.pld import Pld, pld_params_for_engine
+from server.sim.loop import periods as pk
+from server.sim.plant import kernel as md
+from server.sim.plant import turbo as tb
+from server.sim.plant.stepper import CRANK_EVENT_CAPACITY, Plant
+from server.sim.trucks.presets import load_truck
 
 STEP_S = 500e-6
 

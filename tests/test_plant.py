@@ -9,10 +9,11 @@ import sys
 import numpy as np
 import pytest
 
-from server.sim import events, profiles
-from server.sim import model as md
-from server.sim.runner import Plant, run_schedule
-from server.sim.trucks import DEFAULT_TRUCK, load_truck
+from server.sim.events import blocks as events
+from server.sim.plant import kernel as md
+from server.sim.plant.stepper import Plant, run_schedule
+from server.sim.scenarios import profiles
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 FOUR_PI = 4.0 * math.pi
 
@@ -260,9 +261,9 @@ def test_the_committed_torque_pass_takes_the_trial_pass_start_terms_bit_for_bit(
 TWIN_SCRIPT = """
 import json, sys
 import numpy as np
-from server.sim import profiles
-from server.sim.runner import Plant, run_schedule
-from server.sim.trucks import load_truck
+from server.sim.scenarios import profiles
+from server.sim.plant.stepper import Plant, run_schedule
+from server.sim.trucks.presets import load_truck
 profile = profiles.load_profile("open_loop_full_load")
 plant = Plant(load_truck("v8_420kw_40t"), step_s=1e-3, compensate=sys.argv[1] == "1", road=list(profile.road))
 profiles.apply_initial(profile, plant)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim.faults import DtcRecord, FaultEvent
-from server.sim.recording import (
+from server.sim.ecu.faults import DtcRecord, FaultEvent
+from server.sim.scenarios.recording import (
     RecordedEvent,
     events_from_dtcs,
     events_from_faults,

@@ -10,12 +10,13 @@ import pytest
 
 from server.cli import main
 from server.errors import UserInputError
-from server.sim import compare, profiles
-from server.sim import model as md
-from server.sim import reference as rf
-from server.sim.engine import mean_crank_torque_nm
-from server.sim.runner import Plant, ScheduleEntry, run_schedule
-from server.sim.trucks import DEFAULT_TRUCK, load_truck
+from server.sim.plant import kernel as md
+from server.sim.plant.engine import mean_crank_torque_nm
+from server.sim.plant.stepper import Plant, ScheduleEntry, run_schedule
+from server.sim.reference import compare
+from server.sim.reference import integrator as rf
+from server.sim.scenarios import profiles
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 FOUR_PI = 4.0 * math.pi
 

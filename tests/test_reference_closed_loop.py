@@ -9,15 +9,16 @@ import pytest
 
 from server.cli import main
 from server.errors import UserInputError
-from server.sim import compare, drive_profiles
-from server.sim.reference_plant import (
+from server.sim.plant.stepper import Plant
+from server.sim.reference import compare
+from server.sim.reference.plant import (
     CLOSED_LOOP_RTOL,
     ReferencePlant,
     reference_plant_factory,
     run_closed_reference,
 )
-from server.sim.runner import Plant
-from server.sim.trucks import DEFAULT_TRUCK, load_truck
+from server.sim.scenarios import profiles
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 PROFILE = "full_power_acceleration_40t"
 REPORTED = ("engine_speed_rpm", "vehicle_speed_kmh", "crank_angle_deg", "engine_torque_nm", "firing_tdc_s")
@@ -30,7 +31,7 @@ def truck():
 
 @pytest.fixture(scope="module")
 def profile():
-    return drive_profiles.load_drive_profile(PROFILE)
+    return profiles.load_drive_profile(PROFILE)
 
 
 def _held_plants(truck, factory):
@@ -249,7 +250,7 @@ def test_cli_compare_of_a_drive_profile(capsys):
 
 def test_the_logging_plant_in_the_loop_records_like_the_plain_one(profile):
     logged = compare.run_fixed_step_loop(profile, 500e-6, True, 0.5)
-    plain = drive_profiles.run_drive_profile(profile, duration_s=0.5).result
+    plain = profiles.run_drive_profile(profile, duration_s=0.5).result
     assert logged.run.data.tobytes() == plain.data.tobytes()
     time_s = logged.integral_time_s
     assert time_s.size == 1001 and time_s[-1] == pytest.approx(0.5)

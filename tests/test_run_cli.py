@@ -104,9 +104,9 @@ def test_out_must_be_a_csv_or_mf4_path(tmp_path):
      "open_loop_cruise_hills"],
 )
 def test_every_open_loop_profile_loads_and_runs(name):
-    from server.sim import profiles
-    from server.sim.runner import Plant, run_schedule
-    from server.sim.trucks import load_truck
+    from server.sim.plant.stepper import Plant, run_schedule
+    from server.sim.scenarios import profiles
+    from server.sim.trucks.presets import load_truck
 
     profile = profiles.load_profile(name)
     plant = Plant(load_truck(profile.truck), road=list(profile.road))

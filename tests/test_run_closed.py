@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from server.sim.drive_profiles import RECORDED_SIGNALS
-from server.sim.recording import read_recording
+from server.sim.scenarios.profiles import RECORDED_SIGNALS
+from server.sim.scenarios.recording import read_recording
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:

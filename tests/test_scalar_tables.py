@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from server.sim.scalar_tables import interp_held
+from server.sim.plant.tables import interp_held
 
 
 def test_table_lookup_equals_numpy_interp_at_knots_between_and_beyond():

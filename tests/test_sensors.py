@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim import sensors
-from server.sim.faults import SensorFault
-from server.sim.sensors import (
+from server.sim.ecu import sensors
+from server.sim.ecu.faults import SensorFault
+from server.sim.ecu.sensors import (
     MAX_EDGES_PER_STEP,
     AnalogSensors,
     AnalogSensorSpec,

@@ -8,8 +8,9 @@ import pytest
 
 from server.errors import UserInputError
 from server.paths import vecto_dir
-from server.sim import engine as en
-from server.sim.trucks import DEFAULT_TRUCK, EngineCurves, Vehicle, load_truck, shaft_from_natural_frequency
+from server.sim.plant import engine as en
+from server.sim.trucks.params import EngineCurves, Vehicle, shaft_from_natural_frequency
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +115,7 @@ def test_imported_vecto_truck_full_load_and_drag_equal_the_file_at_every_point()
 def test_imported_vecto_engine_in_the_kernel_gives_the_files_full_load_torque(rpm):
     """The 6-cylinder VECTO engine at a held speed, full-load quantity: the kernel's mean crank torque
     over whole cycles equals the .vfld value."""
-    from server.sim.runner import Plant
+    from server.sim.plant.stepper import Plant
 
     job = _vecto_job()
     truck = load_truck(str(job))

@@ -7,8 +7,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from server.errors import UserInputError
-from server.sim import turbo
-from server.sim.turbo import TurboParams, parse_turbo_setting, simulate_turbo, steady_state
+from server.sim.identify.surrogate import parse_turbo_setting
+from server.sim.plant import turbo
+from server.sim.plant.turbo import TurboParams, simulate_turbo, steady_state
 
 PARAMS = TurboParams()
 

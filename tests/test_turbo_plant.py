@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from server.errors import UserInputError
-from server.sim import model as md
-from server.sim import turbo as tb
-from server.sim.profiles import apply_initial, load_profile
-from server.sim.reference import run_reference
-from server.sim.runner import Plant, run_schedule
-from server.sim.trucks import load_truck
+from server.sim.plant import kernel as md
+from server.sim.plant import turbo as tb
+from server.sim.plant.stepper import Plant, run_schedule
+from server.sim.reference.integrator import run_reference
+from server.sim.scenarios.profiles import apply_initial, load_profile
+from server.sim.trucks.presets import load_truck
 
 TRUCK = load_truck("v8_420kw_40t")
 HOLD_RPM = 1500.0

@@ -14,9 +14,9 @@ import pytest
 
 from server.cli import main
 from server.errors import UserInputError
-from server.sim.trucks import load_truck
-from server.sim.vecto import job_cycle_paths, read_job, truck_from_vecto
-from server.sim.vecto_formats import (
+from server.sim.trucks.presets import load_truck
+from server.sim.trucks.vecto import job_cycle_paths, read_job, truck_from_vecto
+from server.sim.trucks.vecto_formats import (
     read_vacc,
     read_vdri,
     read_vfld,

@@ -7,10 +7,10 @@ import pytest
 from scipy.optimize import brentq
 
 from server.errors import UserInputError
-from server.sim import engine as en
-from server.sim import vehicle as vh
-from server.sim.runner import Plant, ScheduleEntry, run_schedule
-from server.sim.trucks import DEFAULT_TRUCK, load_truck
+from server.sim.plant import engine as en
+from server.sim.plant import vehicle as vh
+from server.sim.plant.stepper import Plant, ScheduleEntry, run_schedule
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
-"""`hilbench bench`: the first source's Table 1 on this bench (server.sim.bench), as JSON or a table with
-the source's own figures beside ours."""
+"""`hilbench bench`: the first source's Table 1 on this bench (server.sim.reference.bench), as JSON or a table
+with the source's own figures beside ours."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def steps_us_list(text: str) -> list[int]:
 
 
 def register(verbs: argparse._SubParsersAction) -> None:
-    from server.sim import bench
+    from server.sim.reference import bench
 
     parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
                                             "fixed step with and without compensation")
@@ -45,7 +45,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.sim import bench
+    from server.sim.reference import bench
 
     steps = bench.check_steps_us(args.steps_us)
     progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))

@@ -41,14 +41,14 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.sim import drive_profiles, profiles
-    from server.sim.compare import compare_drive_profile, compare_profile
-    from server.sim.reference import DEFAULT_RTOL
-    from server.sim.reference_plant import CLOSED_LOOP_RTOL
-    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+    from server.sim.reference.compare import compare_drive_profile, compare_profile
+    from server.sim.reference.integrator import DEFAULT_RTOL
+    from server.sim.reference.plant import CLOSED_LOOP_RTOL
+    from server.sim.scenarios import profiles
+    from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
-    if drive_profiles.is_closed_loop(args.profile):
-        profile = drive_profiles.load_drive_profile(args.profile)
+    if profiles.is_closed_loop(args.profile):
+        profile = profiles.load_drive_profile(args.profile)
         duration = args.duration if args.duration is not None else profile.duration_s
         if duration is None:
             raise UserInputError(f"{profile.path}: compare needs a duration (--duration or duration_s)")

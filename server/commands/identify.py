@@ -31,14 +31,14 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.sim.turbo import TurboParams
-    from server.sim.turbo_identify import (
+    from server.sim.identify.turbo import (
         TRAIN_FRACTION,
         identify_turbo,
         load_recording,
         physical_training_data,
         physical_validation_data,
     )
+    from server.sim.plant.turbo import TurboParams
 
     if args.out is not None and not args.out.parent.is_dir():
         raise UserInputError(f"--out {args.out}: folder {args.out.parent} does not exist")

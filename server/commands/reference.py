@@ -30,7 +30,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.sim.drive_profiles import is_closed_loop
+    from server.sim.scenarios.profiles import is_closed_loop
 
     if args.out is not None and not args.out.lower().endswith((".csv", ".mf4")):
         raise UserInputError(f"--out must name a .csv or .mf4 file, got {args.out!r}")
@@ -83,11 +83,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _open_loop_reference(args: argparse.Namespace):
     """The reference of an open-loop profile (schedule at exact times), written to --out."""
-    from server.sim import profiles
-    from server.sim.recording import write_recording
-    from server.sim.reference import DEFAULT_RTOL, run_reference
-    from server.sim.runner import Plant
-    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+    from server.sim.plant.stepper import Plant
+    from server.sim.reference.integrator import DEFAULT_RTOL, run_reference
+    from server.sim.scenarios import profiles
+    from server.sim.scenarios.recording import write_recording
+    from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
     profile = profiles.load_profile(args.profile)
     truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
@@ -105,9 +105,9 @@ def _open_loop_reference(args: argparse.Namespace):
 def _closed_loop_reference(args: argparse.Namespace):
     """The reference of a closed-loop drive profile (ECU, driver and faults around the reference's
     plant), written to --out with the columns of `hilbench run`."""
-    from server.sim import drive_profiles as dp
-    from server.sim.reference_plant import CLOSED_LOOP_RTOL, run_closed_reference
-    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+    from server.sim.reference.plant import CLOSED_LOOP_RTOL, run_closed_reference
+    from server.sim.scenarios import profiles as dp
+    from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
     if args.decimate != 1:
         raise UserInputError("--decimate applies to open-loop profiles; a closed loop records every ECU task")

@@ -32,11 +32,11 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.sim import profiles
-    from server.sim.drive_profiles import is_closed_loop
-    from server.sim.recording import write_recording
-    from server.sim.runner import Plant, run_schedule
-    from server.sim.trucks import DEFAULT_TRUCK, load_truck
+    from server.sim.plant.stepper import Plant, run_schedule
+    from server.sim.scenarios import profiles
+    from server.sim.scenarios.profiles import is_closed_loop
+    from server.sim.scenarios.recording import write_recording
+    from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
     if args.profile is None or args.cycle is not None or is_closed_loop(args.profile):
         return run_closed_loop(args)

@@ -20,7 +20,7 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_closed_loop(args: argparse.Namespace) -> int:
-    from server.sim import drive_profiles as dp
+    from server.sim.scenarios import profiles as dp
 
     if args.profile is None and args.cycle is None:
         raise UserInputError("run needs a PROFILE, or --truck and --cycle")

@@ -8,8 +8,9 @@ import math
 from typing import Any
 
 from server.errors import UserInputError
-from server.sim.trucks import Truck, load_truck
-from server.sim.vecto import truck_from_vecto
+from server.sim.trucks.params import Truck
+from server.sim.trucks.presets import load_truck
+from server.sim.trucks.vecto import truck_from_vecto
 
 
 def register(verbs: argparse._SubParsersAction) -> None:

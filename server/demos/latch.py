@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from server.errors import UserInputError
-from server.sim import events
+from server.sim.events import blocks as events
 
 MAX_STEPS = 2_000_000
 HELD_BEFORE_LATCH = 0.0

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from server.errors import UserInputError
-from server.sim import events, integrators
+from server.sim.events import blocks as events
+from server.sim.events import integrators
 
 RESET_VALUE = 0.0
 MAX_STEPS = 2_000_000

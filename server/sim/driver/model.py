@@ -1,0 +1,380 @@
+"""The driver model (seeds/001 §3.5): follows a speed cycle by operating pedal, brake, clutch and gears.
+
+`Driver.update(obs)` is called by the closed loop at a fixed period (`DriverParams.period_s`) with what a
+driver sees (`controls.Observation`) and returns the `controls.DriverControls` to apply. It works in phases:
+
+- standing: at rest in neutral with the brake held; waits out a cycle stop, then starts off;
+- engaging: clutch pressed, the start gear requested, waiting for the gearbox to engage it;
+- releasing: the clutch released progressively until it locks; at a start-off the pedal holds a fixed
+  engine speed, after a shift the speed controller drives; the release pauses and the clutch goes back
+  down when the engine speed falls toward idle, so the engine never stalls;
+- driving: a PI on the speed error plus feed-forward of the grade, the driving resistances and the
+  acceleration (limited by the truck's acceleration limits, VECTO Truck.vacc) sets the wheel force;
+  the engine torque that gives it becomes the pedal through the engine's curves (the FMR's pedal map),
+  a force below what the engine's drag gives becomes service brake; up/downshifts by the truck's shift
+  polygon (speed lines over the engine torque the pedal asks for) or by engine-speed thresholds;
+- shifting: pedal released and clutch pressed while the gearbox changes gear (it interrupts the torque
+  for its shift time), then releasing;
+- stopping: clutch pressed near a stop (or the end of the cycle), braking with the planned deceleration
+  until the truck is at rest.
+
+With `cruise_kmh` set the driver presses the FMR's SET button near that speed and, while the cruise
+control holds the speed, keeps its feet off the pedals (it still shifts and brakes for stops ahead).
+
+The target speed is the lower of the cycle's speed and the look-ahead speed from which braking with the
+planned deceleration meets every lower speed and stop ahead (`SpeedCycle.lookahead_target_kmh`).
+
+The task itself is compiled (`kernels.driver_update`, on two state arrays), so the closed loop's
+compiled periods run it without returning to Python; `Driver.update` runs the same kernel for every other
+caller. A snapshot is a frozen `DriverState`, so a run is deterministic and restorable. A manual driver
+(`Driver.manual(truck)`) passes the controls given with `set_controls` through unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from server.errors import UserInputError
+from server.sim.driver import kernels as dk
+from server.sim.driver.controls import DriverControls, Observation
+from server.sim.driver.cycles import DISTANCE_BASED, SpeedCycle
+from server.sim.driver.kernels import (
+    DRIVING,
+    ENGAGING,
+    FINISHED,
+    MANUAL,
+    RELEASING,
+    SHIFTING,
+    STANDING,
+    STOPPING,
+    DriverTables,
+)
+from server.sim.ecu.fmr import fmr_params_for_engine
+from server.sim.plant.vehicle import rolling_resistance_coefficient
+from server.sim.trucks.params import Truck
+
+__all__ = ["DRIVING", "ENGAGING", "FINISHED", "MANUAL", "RELEASING", "SHIFTING", "STANDING", "STOPPING",
+           "Driver", "DriverParams", "DriverState"]
+PHASE_NAMES = ("standing", "engaging", "releasing", "driving", "shifting", "stopping", "finished", "manual")
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Driver settings; every value is checked against its range, and against the truck by `Driver`."""
+
+    period_s: float = 0.05  # the closed loop calls `update` this often, s
+    speed_time_constant_s: float = 1.5  # P part: accelerate by speed error / this, 1/s
+    speed_ki_per_s2: float = 0.05  # I part: m/s^2 of force per (m/s error * s)
+    integral_limit_m_s2: float = 0.5  # anti-windup bound of the I part, m/s^2
+    follow_acceleration_limits: bool = True  # limit the accel/decel asked for to the truck's vacc table
+    brake_decel_m_s2: float = 0.5  # planned deceleration for stops and lower speeds ahead (<= vacc), m/s^2
+    drivetrain_efficiency: float = 0.95  # the driver's estimate of gearbox and axle efficiency
+    start_gear: int = 1
+    start_engine_speed_rpm: float = 900.0  # engine speed the pedal holds while the clutch slips at start-off
+    start_pedal_per_rpm: float = 0.002  # start-off pedal: P gain on the engine speed error, 1/rpm
+    start_pedal_ki_per_rpm_s: float = 0.004  # start-off pedal: I gain, 1/(rpm s)
+    start_max_pedal: float = 0.6
+    clutch_release_s: float = 2.0  # clutch from pressed to released at start-off, s
+    shift_clutch_release_s: float = 0.4  # the same after a shift, s
+    anti_stall_margin_rpm: float = 80.0  # clutch goes down when the engine falls below idle + this, rpm
+    anti_stall_press_s: float = 0.3  # ... at this pace (pressed from released), s
+    brake_release_clutch: float = 0.8  # at start-off the brake is off once the clutch pedal is up to here
+    upshift_speed_rpm: float = 1600.0  # thresholds used when the truck has no shift polygon, rpm
+    downshift_speed_rpm: float = 900.0
+    shift_margin_rpm: float = 100.0  # after an upshift the engine must stay this far above the down line
+    max_gear_step: int = 2  # gears skipped at most per shift
+    shift_hold_s: float = 1.5  # no new shift for this long after a shift or start-off, s
+    stopping_speed_kmh: float = 6.0  # below this, with a stop ahead, clutch down and brake to rest
+    stop_capture_m: float = 15.0  # at rest this close before a stop counts as at the stop, m
+    hold_brake: float = 0.4  # brake held while standing
+    start_threshold_kmh: float = 1.0  # start off when the target exceeds this, km/h
+    cruise_kmh: float = 0.0  # > 0: press SET within 1 km/h of this speed, then leave the pedal to the FMR
+
+    def __post_init__(self) -> None:
+        ranges = {
+            "period_s": (0.005, 1.0), "speed_time_constant_s": (0.1, 20.0), "speed_ki_per_s2": (0.0, 5.0),
+            "integral_limit_m_s2": (0.0, 5.0), "brake_decel_m_s2": (0.05, 5.0),
+            "drivetrain_efficiency": (0.5, 1.0), "start_engine_speed_rpm": (300.0, 3000.0),
+            "start_pedal_per_rpm": (0.0, 0.1), "start_pedal_ki_per_rpm_s": (0.0, 0.1),
+            "start_max_pedal": (0.05, 1.0), "clutch_release_s": (0.05, 20.0),
+            "shift_clutch_release_s": (0.01, 10.0), "anti_stall_margin_rpm": (0.0, 1000.0),
+            "anti_stall_press_s": (0.01, 10.0), "brake_release_clutch": (0.0, 0.99),
+            "upshift_speed_rpm": (300.0, 5000.0), "downshift_speed_rpm": (200.0, 5000.0),
+            "shift_margin_rpm": (0.0, 1000.0), "shift_hold_s": (0.0, 60.0), "stopping_speed_kmh": (0.5, 30.0),
+            "stop_capture_m": (0.0, 200.0), "hold_brake": (0.0, 1.0), "start_threshold_kmh": (0.1, 20.0),
+            "cruise_kmh": (0.0, 130.0),
+        }
+        for name, (lo, hi) in ranges.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not (
+                    math.isfinite(value) and lo <= value <= hi):
+                raise UserInputError(f"driver.{name} must be within [{lo:g}, {hi:g}], got {value!r}")
+        for name, lo, hi in (("start_gear", 1, 24), ("max_gear_step", 1, 6)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                raise UserInputError(f"driver.{name} must be an integer within [{lo}, {hi}], got {value!r}")
+        if not isinstance(self.follow_acceleration_limits, bool):
+            raise UserInputError(
+                f"driver.follow_acceleration_limits must be true or false, "
+                f"got {self.follow_acceleration_limits!r}"
+            )
+        if self.downshift_speed_rpm >= self.upshift_speed_rpm:
+            raise UserInputError(
+                f"driver.downshift_speed_rpm must be below driver.upshift_speed_rpm "
+                f"({self.upshift_speed_rpm:g}), got {self.downshift_speed_rpm:g}"
+            )
+
+    @classmethod
+    def from_mapping(cls, values: dict, where: str = "driver") -> DriverParams:
+        """Settings from a profile's mapping; an unknown key is an error naming `where` and the keys."""
+        if not isinstance(values, dict):
+            raise UserInputError(f"{where}: expected a mapping of driver settings")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise UserInputError(f"{where}: unknown key {unknown[0]!r}; keys are {', '.join(sorted(known))}")
+        try:
+            return cls(**values)
+        except UserInputError as exc:
+            raise UserInputError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class DriverState:
+    """Everything the driver remembers between updates (immutable: a snapshot is this value)."""
+
+    phase: int = STANDING
+    gear: int = 0  # gear requested from the gearbox
+    pedal: float = 0.0
+    brake: float = 0.0
+    clutch_pedal: float = 0.0
+    speed_integral_m_s2: float = 0.0
+    start_integral: float = 0.0  # start-off pedal integrator
+    start_off: bool = False  # releasing at a start-off (pedal holds engine speed) rather than after a shift
+    last_time_s: float = math.nan
+    last_shift_s: float = -math.inf
+    served_stop_m: float = -math.inf  # the last stop waited out
+    stop_until_s: float = math.nan  # end of the stop being waited out
+    cruise_buttons: int = 0  # FMR cruise buttons pressed at this task
+    cruise_pressed_s: float = -math.inf  # when SET was last pressed
+    manual_controls: DriverControls = DriverControls()
+
+
+# DriverState's fields in the kernels' arrays
+_FLOAT_FIELDS = (("pedal", dk.F_PEDAL), ("brake", dk.F_BRAKE), ("clutch_pedal", dk.F_CLUTCH_PEDAL),
+                 ("speed_integral_m_s2", dk.F_SPEED_INTEGRAL_M_S2), ("start_integral", dk.F_START_INTEGRAL),
+                 ("last_time_s", dk.F_LAST_TIME_S), ("last_shift_s", dk.F_LAST_SHIFT_S),
+                 ("served_stop_m", dk.F_SERVED_STOP_M), ("stop_until_s", dk.F_STOP_UNTIL_S),
+                 ("cruise_pressed_s", dk.F_CRUISE_PRESSED_S))
+_INT_FIELDS = (("phase", dk.I_PHASE), ("gear", dk.I_GEAR), ("start_off", dk.I_START_OFF),
+               ("cruise_buttons", dk.I_CRUISE_BUTTONS))
+_EMPTY = np.zeros(0)
+
+
+def driver_tables(params: DriverParams, truck: Truck, cycle: SpeedCycle | None) -> DriverTables:
+    """The kernels' view of the settings, the truck and the cycle (an empty cycle for a manual driver)."""
+    engine, vehicle, gearbox = truck.engine, truck.vehicle, truck.gearbox
+    radius = vehicle.dynamic_radius_m
+    ratios = np.array([1.0] + [g.ratio * truck.axle.ratio for g in gearbox.gears])  # index 0: neutral
+    rotating = engine.inertia_kg_m2 + gearbox.input_inertia_kg_m2
+    equivalent_mass_kg = (vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
+                          + rotating * ratios**2 / radius**2)
+    equivalent_mass_kg[0] = vehicle.total_mass_kg + vehicle.wheel_inertia_kg_m2 / radius**2
+    limits = truck.acceleration_limits
+    max_decel = np.asarray(limits.max_decel_m_s2, dtype=np.float64)
+    planned_decel_m_s2 = min(params.brake_decel_m_s2, min(abs(float(a)) for a in max_decel))
+    distance_based = cycle is not None and cycle.kind == DISTANCE_BASED
+    horizon = 0.0 if cycle is None else cycle.lookahead_horizon(planned_decel_m_s2)
+    values = np.zeros(dk.PARAMS_SIZE)
+    for index, name in enumerate(dk.SETTING_NAMES):  # P_PERIOD_S .. P_CRUISE_KMH
+        values[index] = float(getattr(params, name))
+    for index, value in (
+        (dk.P_IDLE_SPEED_RPM, engine.idle_speed_rpm), (dk.P_DYNAMIC_RADIUS_M, radius),
+        (dk.P_SERVICE_BRAKE_MAX_FORCE_N, vehicle.service_brake_max_force_n),
+        (dk.P_TOTAL_MASS_KG, vehicle.total_mass_kg), (dk.P_GRAVITY_M_S2, vehicle.gravity_m_s2),
+        (dk.P_ROLLING_COEFFICIENT, rolling_resistance_coefficient(truck)),
+        (dk.P_DRAG_FACTOR_KG_M, 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2),
+        (dk.P_PLANNED_DECEL_M_S2, planned_decel_m_s2), (dk.P_GEAR_COUNT, len(gearbox.gears)),
+        (dk.P_DISTANCE_BASED, 1.0 if distance_based else 0.0), (dk.P_LOOKAHEAD_HORIZON, horizon),
+    ):
+        values[index] = float(value)
+    curves = engine.curves
+    polygon = gearbox.shift_polygon
+    polygon_rows = (_EMPTY, _EMPTY, _EMPTY) if polygon is None else (
+        _floats(polygon.torque_nm), _floats(polygon.downshift_speed_rpm), _floats(polygon.upshift_speed_rpm))
+    cycle_rows = (_EMPTY, _EMPTY, _EMPTY, np.zeros(0, dtype=np.bool_), _EMPTY) if cycle is None else (
+        _floats(cycle.position), _floats(cycle.drive_speed_kmh), _floats(cycle.target_speed_kmh),
+        np.ascontiguousarray(cycle.is_stop, dtype=np.bool_), _floats(cycle.stop_time_s))
+    return DriverTables(
+        values, ratios, equivalent_mass_kg, _floats(curves.speed_rpm), _floats(curves.full_load_torque_nm),
+        _floats(curves.drag_torque_nm), _floats(limits.speed_kmh), _floats(limits.max_accel_m_s2), max_decel,
+        *polygon_rows, *cycle_rows,
+    )
+
+
+def _floats(values) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=np.float64)
+
+
+# Observation's and DriverControls' fields in the kernels' arrays
+_OBSERVATION_FIELDS = (
+    ("time_s", dk.B_TIME_S), ("distance_m", dk.B_DISTANCE_M), ("vehicle_speed_kmh", dk.B_VEHICLE_SPEED_KMH),
+    ("vehicle_acceleration_m_s2", dk.B_VEHICLE_ACCELERATION_M_S2),
+    ("engine_speed_rpm", dk.B_ENGINE_SPEED_RPM),
+    ("gear", dk.B_GEAR), ("shifting", dk.B_SHIFTING), ("clutch_locked", dk.B_CLUTCH_LOCKED),
+    ("road_gradient_pct", dk.B_ROAD_GRADIENT_PCT), ("cruise_set_kmh", dk.B_CRUISE_SET_KMH),
+)
+_CONTROL_FIELDS = (
+    ("pedal", dk.K_PEDAL, float), ("brake", dk.K_BRAKE, float), ("clutch_pedal", dk.K_CLUTCH_PEDAL, float),
+    ("gear", dk.K_GEAR, int), ("cruise_buttons", dk.K_CRUISE_BUTTONS, int),
+    ("engine_brake_stage", dk.K_ENGINE_BRAKE_STAGE, int), ("retarder", dk.K_RETARDER, float),
+)
+
+
+def observation_array(obs: Observation, out: np.ndarray) -> np.ndarray:
+    """An `Observation` as the kernels' `obs` array (B_* order; booleans as 0/1)."""
+    for name, k in _OBSERVATION_FIELDS:
+        out[k] = getattr(obs, name)
+    return out
+
+
+def controls_array(controls: DriverControls, out: np.ndarray) -> np.ndarray:
+    """`DriverControls` as the kernels' controls array (K_* order)."""
+    for name, k, _ in _CONTROL_FIELDS:
+        out[k] = getattr(controls, name)
+    return out
+
+
+def controls_from_array(controls: np.ndarray) -> DriverControls:
+    """The controls a task wrote (K_* order) as `DriverControls`."""
+    return DriverControls(**{name: kind(controls[k]) for name, k, kind in _CONTROL_FIELDS})
+
+
+class Driver:
+    """A driver for one truck along one cycle (or a manual pass-through when `cycle` is None)."""
+
+    def __init__(self, params: DriverParams, truck: Truck, cycle: SpeedCycle | None) -> None:
+        self.params = params
+        self.truck = truck
+        self.cycle = cycle
+        self.gear_count = len(truck.gearbox.gears)
+        if params.start_gear > self.gear_count:
+            raise UserInputError(
+                f"driver.start_gear must be within [1, {self.gear_count}] for truck {truck.name}, "
+                f"got {params.start_gear}"
+            )
+        engine = truck.engine
+        if params.start_engine_speed_rpm <= engine.idle_speed_rpm + params.anti_stall_margin_rpm:
+            raise UserInputError(
+                f"driver.start_engine_speed_rpm must exceed idle + anti_stall_margin_rpm "
+                f"({engine.idle_speed_rpm + params.anti_stall_margin_rpm:g} rpm), "
+                f"got {params.start_engine_speed_rpm:g}"
+            )
+        self.tables = driver_tables(params, truck, cycle)
+        self.ratios = self.tables.ratios
+        self.equivalent_mass_kg = self.tables.equivalent_mass_kg
+        self.engine_brake_stages = fmr_params_for_engine(engine).engine_brake_stages
+        # the kernels' state, updated in place (the closed loop's compiled periods hold views of them)
+        self.state_f = np.zeros(dk.STATE_FLOATS)
+        self.state_i = np.zeros(dk.STATE_INTS, dtype=np.int64)
+        self.manual_controls = DriverControls()
+        self._obs = np.zeros(dk.OBS_SIZE)
+        self._controls = np.zeros(dk.CONTROLS_SIZE)
+        self.restore(DriverState(phase=MANUAL if cycle is None else STANDING))
+
+    @classmethod
+    def manual(cls, truck: Truck, params: DriverParams | None = None) -> Driver:
+        """A driver whose controls come from outside (cockpit, API) and pass through unchanged."""
+        return cls(params or DriverParams(), truck, None)
+
+    @property
+    def is_manual(self) -> bool:
+        return self.cycle is None
+
+    @property
+    def phase_name(self) -> str:
+        return PHASE_NAMES[int(self.state_i[dk.I_PHASE])]
+
+    # --- snapshot ------------------------------------------------------------------------------------
+    @property
+    def state(self) -> DriverState:
+        """The driver's whole state as an immutable value."""
+        # NaN as the one `math.nan`, so equal snapshots compare equal (a tuple compares identity first)
+        values = {name: float(v) if v == v else math.nan for name, v in
+                  ((name, self.state_f[k]) for name, k in _FLOAT_FIELDS)}
+        values.update({name: int(self.state_i[k]) for name, k in _INT_FIELDS})
+        values["start_off"] = bool(values["start_off"])
+        return DriverState(**values, manual_controls=self.manual_controls)
+
+    def snapshot(self) -> DriverState:
+        return self.state
+
+    def restore(self, snapshot: DriverState) -> None:
+        if not isinstance(snapshot, DriverState):
+            raise UserInputError(f"driver snapshot must be a DriverState, got {type(snapshot).__name__}")
+        for name, k in _FLOAT_FIELDS:
+            self.state_f[k] = getattr(snapshot, name)
+        for name, k in _INT_FIELDS:
+            self.state_i[k] = int(getattr(snapshot, name))
+        self.manual_controls = snapshot.manual_controls
+
+    # --- manual mode ---------------------------------------------------------------------------------
+    def set_controls(self, controls: DriverControls) -> None:
+        """Controls for a manual driver, checked against the truck."""
+        if not self.is_manual:
+            raise UserInputError("set_controls is for a manual driver; this driver follows a cycle")
+        self.manual_controls = controls.validate(self.gear_count, self.engine_brake_stages)
+
+    # --- the truck as the driver knows it (driver_kernels) -------------------------------------------
+    def full_load_nm(self, engine_speed_rpm: float) -> float:
+        return dk.full_load_nm(engine_speed_rpm, self.tables)
+
+    def drag_nm(self, engine_speed_rpm: float) -> float:
+        return dk.drag_nm(engine_speed_rpm, self.tables)
+
+    def pedal_torque_nm(self, pedal: float, engine_speed_rpm: float) -> float:
+        return dk.pedal_torque_nm(pedal, engine_speed_rpm, self.tables)
+
+    def acceleration_limits(self, speed_kmh: float) -> tuple[float, float]:
+        return dk.acceleration_limits(speed_kmh, self.tables)
+
+    def resistance_n(self, speed_kmh: float, gradient_pct: float) -> float:
+        return dk.resistance_n(speed_kmh, gradient_pct, self.tables)
+
+    def shift_lines_rpm(self, engine_torque_nm: float) -> tuple[float, float]:
+        return dk.shift_lines_rpm(engine_torque_nm, self.tables)
+
+    def gear_choice(self, gear: int, engine_speed_rpm: float, engine_torque_nm: float) -> int:
+        return dk.gear_choice(gear, engine_speed_rpm, engine_torque_nm, self.tables)
+
+    def gearbox_speed_rpm(self, speed_kmh: float, gear: int) -> float:
+        return dk.gearbox_speed_rpm(speed_kmh, gear, self.tables)
+
+    def gear_for_speed(self, speed_kmh: float) -> int:
+        return dk.gear_for_speed(speed_kmh, self.tables)
+
+    def estimated_engine_torque_nm(self, obs: Observation) -> float:
+        return dk.estimated_engine_torque_nm(observation_array(obs, self._obs), self.tables)
+
+    # --- the driver's task ---------------------------------------------------------------------------
+    def update(self, obs: Observation) -> DriverControls:
+        """One driver task: read the observation, return the controls to apply until the next one."""
+        if not self.is_manual:
+            for name in ("time_s", "distance_m", "vehicle_speed_kmh", "engine_speed_rpm",
+                         "road_gradient_pct"):
+                if not math.isfinite(getattr(obs, name)):
+                    raise UserInputError(f"observation.{name} must be finite, got {getattr(obs, name)!r}")
+        return self.update_array(observation_array(obs, self._obs))
+
+    def update_array(self, obs: np.ndarray) -> DriverControls:
+        """`update` on the kernels' observation array (B_* order); a non-finite observation (a plant
+        whose state became non-finite: the loop stops on its row) leaves the driver and its controls as
+        they were."""
+        if self.is_manual:
+            self.state_f[dk.F_LAST_TIME_S] = obs[dk.B_TIME_S]
+            return self.manual_controls
+        dk.driver_update(obs, self.state_f, self.state_i, self.tables, self._controls)
+        return controls_from_array(self._controls)

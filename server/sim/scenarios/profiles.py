@@ -1,0 +1,545 @@
+"""Driver profiles (YAML in driver_profiles/), closed loop and open loop, and the runs they make.
+
+A closed-loop profile: truck, cycle, driver, faults, expectations.
+
+    truck: v8_420kw_40t            # preset name or .vecto path (relative to the profile)
+    turbo: physical                # or lolimot:PATH (relative to the profile)
+    cycle: [[0, 60], [300, 60, -3]] # inline [time_s, speed_kmh(, gradient_pct)] rows, or a .vdri/.csv path
+    driver: {cruise_kmh: 60}       # DriverParams settings
+    initial: {vehicle_speed_kmh: 60, gear: 10}   # also engine_speed_rpm
+    duration_s: 120                # or omit with a cycle: until the cycle ends (bounded)
+    seed: 1
+    faults:                        # relays switched at exact steps
+      - {target: cyl4, kind: injector_off, start_s: 10, end_s: 20}
+    record: [turbo_speed_rpm]      # more signals; the issue's list is always recorded
+    expectations:
+      - {signal: engine_speed_rpm, window_s: [8, 10], min: 560, max: 640}   # every sample in bounds
+      - {check: mean, signal: vehicle_speed_kmh, window_s: [50, 60], min: 58, max: 62}
+      - {check: ratio, signal: injection_quantity_mg, window_s: [25, 30], over_window_s: [5, 10],
+         min: 1.1, max: 1.2}      # mean over window_s / mean over over_window_s
+
+A profile with a `schedule:` and no `cycle:` is an open-loop profile: truck, road, initial state and an
+input schedule for the plant alone (`hilbench run` without the ECU):
+
+    truck: v8_420kw_40t          # optional: preset name or .vecto path (relative to the profile)
+    turbo: input                 # optional: input (charge_air_pressure_bar is scheduled, default) or
+                                 # physical (the mean-value turbocharger in the plant gives it)
+    duration_s: 60
+    road: [[0, 0.0], [500, 2.0]] # optional: [distance_m, gradient_pct] points, linear between
+    initial: {vehicle_speed_kmh: 30, gear: 6}   # optional; also engine_speed_rpm
+    schedule:                    # input changes; each holds until the next change of that input
+      - {time_s: 0, injection_quantity_mg: 200, charge_air_pressure_bar: 2.4}
+      - {time_s: 20, gear: 7}
+      - {time_s: 30, cut_cylinders: [3]}
+
+Every error names the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from server.errors import UserInputError
+from server.paths import PROFILES_DIR
+from server.sim.driver.cycles import SpeedCycle, cycle_from_table, load_cycle
+from server.sim.driver.model import DriverParams
+from server.sim.ecu.faults import ScheduledFault
+from server.sim.identify.surrogate import parse_turbo_setting
+from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopResult
+from server.sim.plant.stepper import DEFAULT_STEP_S, SCALAR_INPUTS, Plant, ScheduleEntry
+from server.sim.scenarios.recording import events_from_dtcs, events_from_faults, write_recording
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
+
+CLOSED_LOOP_KEYS = {"name", "description", "truck", "turbo", "cycle", "driver", "initial", "duration_s",
+                    "seed", "faults", "record", "expectations", "bus"}
+INITIAL_KEYS = {"vehicle_speed_kmh", "gear", "engine_speed_rpm"}
+OPEN_LOOP_KEYS = {"name", "description", "truck", "turbo", "duration_s", "road", "initial", "schedule"}
+OPEN_LOOP_TURBO_MODELS = ("input", "physical")
+ENTRY_INPUTS = {*SCALAR_INPUTS, "gear", "injection_quantity_mg"}
+FAULT_KEYS = {"target", "kind", "start_s", "end_s", "value"}
+CHECKS = ("all", "mean", "min", "max", "range", "ratio", "increases")
+EXPECTATION_KEYS = {"signal", "check", "window_s", "over_window_s", "min", "max", "note"}
+DURATION_MAX_S = 36000.0
+# every recording carries these (then cylN_torque_nm and cylN_pulse_width_ms, then `record:` extras)
+RECORDED_SIGNALS = (
+    "time_s", "engine_speed_rpm", "engine_speed_measured_rpm", "engine_torque_nm", "crank_angle_deg",
+    "vehicle_speed_kmh", "distance_m", "road_gradient_pct", "gear", "clutch", "pedal", "brake",
+    "driveshaft_torque_nm", "charge_air_pressure_bar", "injection_quantity_mg", "pulse_width_ms",
+    "injectors_active", "smoke_limited", "speed_limit_kmh", "cruise_set_kmh", "torque_demand_nm",
+    "fuel_rate_gph",
+)
+CYCLE_END_MARGIN = 1.5  # a cycle run is bounded by 1.5 x the cycle's own time (or 3.6 s per km + 600 s)
+
+
+@dataclass(frozen=True)
+class Expectation:
+    """A bound on a signal over a time window, or on a value derived from it (`check`)."""
+
+    signal: str
+    check: str
+    window_s: tuple[float, float]
+    over_window_s: tuple[float, float] | None
+    min: float
+    max: float
+    note: str = ""
+
+    def describe(self) -> str:
+        return f"{self.check}({self.signal}, {self.window_s[0]:g}..{self.window_s[1]:g} s)"
+
+    def evaluate(self, time_s: np.ndarray, values: np.ndarray) -> dict:
+        """The checked value and whether it lies in [min, max]."""
+        a, b = self.window_s
+        inside = (time_s >= a - 1e-9) & (time_s <= b + 1e-9)
+        if not inside.any():
+            return self._result(math.nan, False, "no samples in the window")
+        v = values[inside]
+        if self.check == "all":
+            low, high = float(v.min()), float(v.max())
+            ok = bool(low >= self.min and high <= self.max)
+            return self._result([low, high], ok, "")
+        if self.check == "ratio":
+            c, d = self.over_window_s
+            base = values[(time_s >= c - 1e-9) & (time_s <= d + 1e-9)]
+            if base.size == 0 or base.mean() == 0.0:
+                return self._result(math.nan, False, "no samples (or zero mean) in over_window_s")
+            value = float(v.mean() / base.mean())
+        elif self.check == "increases":
+            value = float(np.count_nonzero(np.diff(v) > 0))
+        else:
+            value = float({"mean": np.mean, "min": np.min, "max": np.max, "range": np.ptp}[self.check](v))
+        return self._result(value, bool(self.min <= value <= self.max), "")
+
+    def _result(self, value, ok: bool, message: str) -> dict:
+        return {"expectation": self.describe(), "signal": self.signal, "check": self.check,
+                "window_s": list(self.window_s), "min": self.min, "max": self.max, "value": value,
+                "passed": ok, **({"message": message} if message else {}), **({"note": self.note} if self.note
+                                                                               else {})}
+
+
+@dataclass(frozen=True)
+class DriveProfile:
+    """A parsed closed-loop profile."""
+
+    path: Path
+    truck: str | None
+    turbo: str
+    cycle: SpeedCycle | None
+    driver: DriverParams
+    initial: dict
+    duration_s: float | None
+    seed: int
+    bus: str
+    faults: tuple[ScheduledFault, ...]
+    record: tuple[str, ...]
+    expectations: tuple[Expectation, ...]
+
+
+def read_yaml(path: Path) -> object:
+    """The YAML document of a profile, or a UserInputError with the line."""
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" line {mark.line + 1}" if mark is not None else ""
+        raise UserInputError(f"{path}:{line} is not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    except OSError as exc:
+        raise UserInputError(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def is_closed_loop(name_or_path: str) -> bool:
+    """True unless the profile is an open-loop one (a `schedule:` and no `cycle:`)."""
+    doc = read_yaml(resolve_profile_path(name_or_path))
+    return not (isinstance(doc, dict) and "schedule" in doc and "cycle" not in doc)
+
+
+def _number(where: str, value: object, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+            math.isfinite(value) and lo <= value <= hi):
+        raise UserInputError(f"{where}: expected a number within [{lo:g}, {hi:g}], got {value!r}")
+    return float(value)
+
+
+def _window(where: str, value: object) -> tuple[float, float]:
+    if not (isinstance(value, list) and len(value) == 2):
+        raise UserInputError(f"{where}: expected [start_s, end_s], got {value!r}")
+    a = _number(f"{where}[0]", value[0], 0.0, DURATION_MAX_S)
+    b = _number(f"{where}[1]", value[1], a, DURATION_MAX_S)
+    return a, b
+
+
+def _mapping(where: str, value: object, keys: set[str]) -> dict:
+    if not isinstance(value, dict):
+        raise UserInputError(f"{where}: expected a mapping with keys {', '.join(sorted(keys))}, "
+                             f"got {value!r}")
+    unknown = sorted(set(value) - keys)
+    if unknown:
+        raise UserInputError(f"{where}: unknown key {unknown[0]!r}; keys are {', '.join(sorted(keys))}")
+    return value
+
+
+def resolve_profile_path(name_or_path: str) -> Path:
+    """A path as given, or a name in driver_profiles/ (with or without .yaml)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    for candidate in (PROFILES_DIR / name_or_path, PROFILES_DIR / f"{name_or_path}.yaml"):
+        if candidate.is_file():
+            return candidate
+    available = ", ".join(sorted(p.stem for p in PROFILES_DIR.glob("*.yaml"))) or "none"
+    raise UserInputError(
+        f"profile {name_or_path!r} not found (as a path or in driver_profiles/: {available})"
+    )
+
+
+def load_drive_profile(name_or_path: str) -> DriveProfile:
+    """Read and check a closed-loop profile (values against the truck are checked by the loop)."""
+    path = resolve_profile_path(name_or_path)
+    doc = _mapping(str(path), read_yaml(path), CLOSED_LOOP_KEYS)
+    where = str(path)
+    truck = doc.get("truck")
+    if truck is not None:
+        if not isinstance(truck, str):
+            raise UserInputError(f"{where}: truck: expected a preset name or a .vecto path, got {truck!r}")
+        if truck.lower().endswith(".vecto") and not Path(truck).is_absolute():
+            truck = str((path.parent / truck).resolve())
+    turbo = doc.get("turbo", "physical")
+    if not isinstance(turbo, str):
+        raise UserInputError(f"{where}: turbo: expected `physical` or `lolimot:PATH`, got {turbo!r}")
+    cycle = _cycle(path, doc.get("cycle"))
+    driver = DriverParams.from_mapping(doc.get("driver", {}) or {}, f"{where}: driver")
+    initial = dict(_mapping(f"{where}: initial", doc.get("initial", {}) or {}, INITIAL_KEYS))
+    duration = doc.get("duration_s")
+    if duration is not None:
+        duration = _number(f"{where}: duration_s", duration, 0.01, DURATION_MAX_S)
+    elif cycle is None:
+        raise UserInputError(f"{where}: duration_s is missing (seconds > 0; needed without a cycle)")
+    seed = doc.get("seed", 1)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 1 <= seed < 2**31 - 1:
+        raise UserInputError(f"{where}: seed: expected an integer within [1, {2**31 - 2}], got {seed!r}")
+    bus = doc.get("bus", "inprocess")
+    if not isinstance(bus, str):
+        raise UserInputError(f"{where}: bus: expected inprocess, virtual:CHANNEL or socketcan:CHANNEL")
+    record = doc.get("record", []) or []
+    if not (isinstance(record, list) and all(isinstance(r, str) for r in record)):
+        raise UserInputError(f"{where}: record: expected a list of signal names, got {record!r}")
+    return DriveProfile(path, truck, turbo, cycle, driver, initial, duration, seed, bus,
+                        _faults(where, doc.get("faults")), tuple(record),
+                        _expectations(where, doc.get("expectations")))
+
+
+def _cycle(path: Path, value: object) -> SpeedCycle | None:
+    where = f"{path}: cycle"
+    if value is None:
+        return None
+    if isinstance(value, str):
+        file = Path(value)
+        if not file.is_absolute():
+            file = path.parent / file
+        if not file.is_file():
+            raise UserInputError(f"{where}: file {file} does not exist (a .vdri or .csv path, relative to "
+                                 f"the profile)")
+        return load_cycle(file, referenced_by=str(path))
+    return cycle_from_table(value, where)
+
+
+def _faults(where: str, value: object) -> tuple[ScheduledFault, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, list):
+        raise UserInputError(f"{where}: faults: expected a list of {{target, kind, start_s, end_s, value}}")
+    faults = []
+    for i, item in enumerate(value):
+        w = f"{where}: faults[{i}]"
+        item = _mapping(w, item, FAULT_KEYS)
+        for key in ("target", "kind", "start_s"):
+            if key not in item:
+                raise UserInputError(f"{w}: {key} is missing")
+        if not isinstance(item["target"], str) or not isinstance(item["kind"], str):
+            raise UserInputError(f"{w}: target and kind must be names")
+        start = _number(f"{w}.start_s", item["start_s"], 0.0, DURATION_MAX_S)
+        end = _number(f"{w}.end_s", item["end_s"], start, DURATION_MAX_S) if "end_s" in item else math.inf
+        fault_value = _number(f"{w}.value", item.get("value", 0.0), -1e6, 1e6)
+        faults.append(ScheduledFault(item["target"], item["kind"], start, end, fault_value))
+    return tuple(faults)
+
+
+def _expectations(where: str, value: object) -> tuple[Expectation, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, list):
+        raise UserInputError(f"{where}: expectations: expected a list of {{signal, window_s, min, max}}")
+    out = []
+    for i, item in enumerate(value):
+        w = f"{where}: expectations[{i}]"
+        item = _mapping(w, item, EXPECTATION_KEYS)
+        if not isinstance(item.get("signal"), str):
+            raise UserInputError(f"{w}.signal: expected a signal name, got {item.get('signal')!r}")
+        check = item.get("check", "all")
+        if check not in CHECKS:
+            raise UserInputError(f"{w}.check: expected one of {', '.join(CHECKS)}, got {check!r}")
+        if "window_s" not in item:
+            raise UserInputError(f"{w}.window_s is missing ([start_s, end_s])")
+        if "min" not in item and "max" not in item:
+            raise UserInputError(f"{w}: needs min, max or both")
+        lo = _number(f"{w}.min", item["min"], -1e12, 1e12) if "min" in item else -math.inf
+        hi = _number(f"{w}.max", item["max"], lo, 1e12) if "max" in item else math.inf
+        over = None
+        if check == "ratio":
+            if "over_window_s" not in item:
+                raise UserInputError(f"{w}.over_window_s is missing (the ratio's denominator window)")
+            over = _window(f"{w}.over_window_s", item["over_window_s"])
+        elif "over_window_s" in item:
+            raise UserInputError(f"{w}.over_window_s: only for check: ratio")
+        note = item.get("note", "")
+        if not isinstance(note, str):
+            raise UserInputError(f"{w}.note: expected text")
+        out.append(Expectation(item["signal"], check, _window(f"{w}.window_s", item["window_s"]), over,
+                               lo, hi, note))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class OpenLoopProfile:
+    """A parsed profile; values are checked against the truck by `apply_initial` and `check_schedule`."""
+
+    path: Path
+    truck: str | None
+    duration_s: float
+    road: tuple[tuple[float, float], ...]
+    initial: dict
+    schedule: tuple[ScheduleEntry, ...]
+    turbo: str = "input"
+
+
+def load_profile(name_or_path: str) -> OpenLoopProfile:
+    """Read and check the structure of an open-loop profile."""
+    path = resolve_profile_path(name_or_path)
+    doc = _mapping(str(path), read_yaml(path), OPEN_LOOP_KEYS)
+    if "duration_s" not in doc:
+        raise UserInputError(f"{path}: duration_s is missing (a number of seconds > 0)")
+    duration = _number(f"{path}: duration_s", doc["duration_s"], 1e-3, DURATION_MAX_S)
+    truck = doc.get("truck")
+    if truck is not None:
+        if not isinstance(truck, str):
+            raise UserInputError(f"{path}: truck: expected a preset name or a .vecto path, got {truck!r}")
+        if truck.lower().endswith(".vecto") and not Path(truck).is_absolute():
+            truck = str((path.parent / truck).resolve())
+    turbo = doc.get("turbo", "input")
+    if turbo not in OPEN_LOOP_TURBO_MODELS:
+        raise UserInputError(f"{path}: turbo: expected one of {', '.join(OPEN_LOOP_TURBO_MODELS)}, "
+                             f"got {turbo!r}")
+    schedule = _schedule(path, doc.get("schedule"), duration)
+    if turbo == "physical":
+        for i, entry in enumerate(schedule):
+            if "charge_air_pressure_bar" in entry.inputs:
+                raise UserInputError(f"{path}: schedule[{i}].charge_air_pressure_bar: the physical turbo "
+                                     "gives the charge-air pressure (remove it, or set turbo: input)")
+    return OpenLoopProfile(
+        path=path,
+        truck=truck,
+        duration_s=duration,
+        road=_road(path, doc.get("road")),
+        initial=_initial(path, doc.get("initial")),
+        schedule=schedule,
+        turbo=turbo,
+    )
+
+
+def _road(path: Path, road: object) -> tuple[tuple[float, float], ...]:
+    if road is None:
+        return ()
+    if not isinstance(road, list) or not road:
+        raise UserInputError(f"{path}: road: expected a list of [distance_m, gradient_pct] points")
+    points = []
+    for i, point in enumerate(road):
+        if not isinstance(point, list | tuple) or len(point) != 2:
+            raise UserInputError(f"{path}: road[{i}]: expected [distance_m, gradient_pct], got {point!r}")
+        distance = _number(f"{path}: road[{i}] distance_m", point[0], 0.0, 1e7)
+        gradient = _number(f"{path}: road[{i}] gradient_pct", point[1], -40.0, 40.0)
+        if points and distance <= points[-1][0]:
+            raise UserInputError(
+                f"{path}: road[{i}] distance_m: expected more than {points[-1][0]:g} (increasing), "
+                f"got {distance:g}"
+            )
+        points.append((distance, gradient))
+    return tuple(points)
+
+
+def _initial(path: Path, initial: object) -> dict:
+    if initial is None:
+        return {}
+    return dict(_mapping(f"{path}: initial", initial, INITIAL_KEYS))
+
+
+def _schedule(path: Path, schedule: object, duration_s: float) -> tuple[ScheduleEntry, ...]:
+    if schedule is None:
+        return ()
+    if not isinstance(schedule, list):
+        raise UserInputError(f"{path}: schedule: expected a list of entries with time_s and inputs")
+    entries = []
+    last = -math.inf
+    allowed = ", ".join(sorted([*ENTRY_INPUTS, "cut_cylinders", "time_s"]))
+    for i, entry in enumerate(schedule):
+        where = f"{path}: schedule[{i}]"
+        if not isinstance(entry, dict) or "time_s" not in entry:
+            raise UserInputError(f"{where}: expected a mapping with time_s and inputs ({allowed})")
+        time_s = _number(f"{where}.time_s", entry["time_s"], 0.0, duration_s)
+        if time_s < last:
+            raise UserInputError(
+                f"{where}.time_s: expected >= {last:g} (entries in time order), got {time_s:g}"
+            )
+        last = time_s
+        unknown = set(entry) - ENTRY_INPUTS - {"time_s", "cut_cylinders"}
+        if unknown:
+            raise UserInputError(f"{where}: unknown key {sorted(unknown)[0]!r}; keys are {allowed}")
+        cut = entry.get("cut_cylinders", [])
+        if not isinstance(cut, list):
+            raise UserInputError(f"{where}.cut_cylinders: expected a list of cylinder numbers, got {cut!r}")
+        inputs = {k: v for k, v in entry.items() if k in ENTRY_INPUTS}
+        entries.append(ScheduleEntry(time_s, inputs, tuple(cut)))
+    return tuple(entries)
+
+
+def apply_initial(profile: OpenLoopProfile, plant: Plant) -> None:
+    """Reset the plant to the profile's initial state with its first inputs (those at time 0) and the
+    profile's turbo model (a physical turbo settled at those inputs)."""
+    first = {}
+    for entry in profile.schedule:
+        if entry.time_s == 0.0:
+            first.update(entry.inputs)
+    initial = profile.initial
+    plant.set_turbo_model(physical=profile.turbo == "physical")
+    try:
+        plant.reset(
+            engine_speed_rpm=initial.get("engine_speed_rpm"),
+            vehicle_speed_kmh=initial.get("vehicle_speed_kmh", 0.0),
+            gear=initial.get("gear", 0),
+            inputs=first,
+        )
+    except UserInputError as exc:
+        raise UserInputError(f"{profile.path}: initial: {exc}") from None
+
+
+def check_schedule(profile: OpenLoopProfile, plant: Plant) -> None:
+    """Try every schedule entry on the plant (then put its state back), so a bad value is reported with
+    its file and key before the run starts."""
+    snap = plant.snapshot()
+    try:
+        for i, entry in enumerate(profile.schedule):
+            for key, value in entry.inputs.items():
+                try:
+                    plant.set_input(key, value)
+                except UserInputError as exc:
+                    raise UserInputError(f"{profile.path}: schedule[{i}].{key}: {exc}") from None
+            try:
+                plant.cut_cylinders(list(entry.cut_cylinders))
+            except UserInputError as exc:
+                raise UserInputError(f"{profile.path}: schedule[{i}].cut_cylinders: {exc}") from None
+    finally:
+        plant.restore(snap)
+
+
+def cycle_duration_bound_s(cycle: SpeedCycle) -> float:
+    """How long a run following a cycle may take at most: time-based, 1.5 x its time; distance-based,
+    its length at a third of its top speed plus ten minutes for stops and start-offs."""
+    if not cycle.is_distance_based:
+        return min(CYCLE_END_MARGIN * cycle.end, DURATION_MAX_S)
+    slow_m_s = max(cycle.max_speed_kmh / 3.6 / 3.0, 1.0)
+    return min(cycle.end / slow_m_s + 600.0, DURATION_MAX_S)
+
+
+def check_expectations(expectations: tuple[Expectation, ...], names: tuple[str, ...],
+                       data: np.ndarray, where: str) -> list[dict]:
+    """Each expectation's result on a recording (columns `names`, time first)."""
+    results = []
+    for i, e in enumerate(expectations):
+        if e.signal not in names:
+            raise UserInputError(f"{where}: expectations[{i}].signal: no signal {e.signal!r} in the "
+                                 f"recording; signals are {', '.join(names)}")
+        results.append(e.evaluate(data[:, 0], data[:, names.index(e.signal)]))
+    return results
+
+
+@dataclass(frozen=True)
+class DriveRun:
+    """A closed-loop run of a profile: the result and each expectation's outcome."""
+
+    profile: DriveProfile
+    truck_name: str
+    result: ClosedLoopResult
+    expectations: list[dict]
+
+    @property
+    def passed(self) -> bool:
+        return self.result.success and all(e["passed"] for e in self.expectations)
+
+
+def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
+               compensate: bool = True, plant_factory: Callable[..., Plant] = Plant) -> ClosedLoop:
+    """The closed loop of a profile (truck overridable), reset to its initial state; plant_factory as
+    ClosedLoop's (the fixed-step Plant, or another integration of the same plant)."""
+    where = str(profile.path)
+    truck_model = load_truck(truck or profile.truck or DEFAULT_TRUCK)
+    turbo = parse_turbo_setting(profile.turbo, profile.path.parent)
+    loop = ClosedLoop(truck_model, profile.cycle, driver_params=profile.driver, step_s=step_s,
+                      compensate=compensate, bus=profile.bus, turbo=turbo, faults=profile.faults,
+                      seed=profile.seed, plant_factory=plant_factory)
+    try:
+        loop.reset(**profile.initial)
+    except UserInputError as exc:
+        raise UserInputError(f"{where}: initial: {exc}") from None
+    missing = [name for name in profile.record if name not in loop.names]
+    if missing:
+        raise UserInputError(f"{where}: record: no signal {missing[0]!r}; "
+                             f"signals are {', '.join(loop.names)}")
+    return loop
+
+
+def run_drive_profile(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
+                      compensate: bool = True, duration_s: float | None = None,
+                      plant_factory: Callable[..., Plant] = Plant) -> DriveRun:
+    """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
+    and check its expectations."""
+    loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate, plant_factory=plant_factory)
+    duration = duration_s if duration_s is not None else profile.duration_s
+    until_cycle_end = duration is None
+    if until_cycle_end:
+        duration = cycle_duration_bound_s(profile.cycle)
+    result = loop.run(duration, stop_when_cycle_ends=until_cycle_end)
+    checks = check_expectations(profile.expectations, result.names, result.data, str(profile.path))
+    return DriveRun(profile, loop.truck.name, result, checks)
+
+
+def cycle_profile(cycle_path: str, driver: dict | None = None) -> DriveProfile:
+    """The profile `hilbench run --truck T --cycle PATH` runs: the driver follows that cycle to its end."""
+    path = Path(cycle_path)
+    if not path.is_file():
+        raise UserInputError(f"--cycle: file {path} does not exist (a .vdri or .csv cycle)")
+    return DriveProfile(path, None, "physical", load_cycle(path), DriverParams.from_mapping(driver or {}),
+                        {}, None, 1, "inprocess", (), (), ())
+
+
+def recorded_columns(names: tuple[str, ...], extra: tuple[str, ...], cylinders: int) -> list[int]:
+    """Column indices of what a recording keeps: the issue's signals, per-cylinder torque and pulse
+    width, then the profile's `record:` extras."""
+    wanted = [*RECORDED_SIGNALS, *(f"cyl{i + 1}_torque_nm" for i in range(cylinders)),
+              *(f"cyl{i + 1}_pulse_width_ms" for i in range(cylinders))]
+    wanted += [name for name in extra if name not in wanted]
+    return [names.index(name) for name in wanted]
+
+
+def write_loop_recording(path: str, result: ClosedLoopResult, record: tuple[str, ...]) -> None:
+    """A closed-loop run to a recording (.csv with its units sidecar, or .mf4): the recorded columns
+    (`recorded_columns`, with the profile's `record:` extras) and the faults and DTCs as events."""
+    names = result.names
+    cylinders = sum(1 for n in names if n.startswith("cyl") and n.endswith("_pulse_width_ms"))
+    columns = recorded_columns(names, record, cylinders)
+    events = [*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)]
+    write_recording(path, result.data[:, columns[0]],
+                    {names[i]: result.data[:, i] for i in columns[1:]}, events=events)
