@@ -31,10 +31,9 @@ def run_closed_loop(args: argparse.Namespace) -> int:
     else:
         profile = dp.cycle_profile(args.cycle)
     run = dp.run_drive_profile(profile, truck=args.truck, step_s=args.step,
-                               compensate=not args.no_compensation, duration_s=args.duration)
+                               compensate=not args.no_compensation, duration_s=args.duration,
+                               keep_rows=False, out=args.out)
     result = run.result
-    if args.out is not None:
-        dp.write_loop_recording(args.out, result, profile.record)
     final = result.final_values()
     if args.json:
         summary = {

@@ -27,18 +27,28 @@ planned deceleration meets every lower speed and stop ahead (`SpeedCycle.lookahe
 The task itself is compiled (`kernels.driver_update`, on two state arrays), so the closed loop's
 compiled periods run it without returning to Python; `Driver.update` runs the same kernel for every other
 caller. A snapshot is a frozen `DriverState`, so a run is deterministic and restorable. A manual driver
-(`Driver.manual(truck)`) passes the controls given with `set_controls` through unchanged.
+(`Driver.manual(truck)`) takes the controls given with `set_controls`: through unchanged (clutch pedal and
+gear as given), or through the automated gearbox (`automated`: a selected gear, or D). A person can take
+over from the cycle-following driver at any moment (`take_over`); from then on the driver is manual.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from server.errors import UserInputError
 from server.sim.driver import kernels as dk
+from server.sim.driver.automated import (
+    AMT_ENGAGED,
+    AMT_NEUTRAL,
+    AMT_SHIFTING,
+    SELECT_DRIVE,
+    TransmissionState,
+    automated_controls,
+)
 from server.sim.driver.controls import DriverControls, Observation
 from server.sim.driver.cycles import DISTANCE_BASED, SpeedCycle
 from server.sim.driver.kernels import (
@@ -161,6 +171,9 @@ class DriverState:
     cruise_buttons: int = 0  # FMR cruise buttons pressed at this task
     cruise_pressed_s: float = -math.inf  # when SET was last pressed
     manual_controls: DriverControls = DriverControls()
+    selector: int | None = None  # manual: None clutch pedal and gear as given, else automated.SELECT_*
+    transmission: TransmissionState = TransmissionState()  # the automated gearbox's state
+    taken_over: bool = False  # a person took over from the cycle-following driver
 
 
 # DriverState's fields in the kernels' arrays
@@ -258,7 +271,6 @@ class Driver:
 
     def __init__(self, params: DriverParams, truck: Truck, cycle: SpeedCycle | None) -> None:
         self.params = params
-        self.truck = truck
         self.cycle = cycle
         self.gear_count = len(truck.gearbox.gears)
         if params.start_gear > self.gear_count:
@@ -273,17 +285,25 @@ class Driver:
                 f"({engine.idle_speed_rpm + params.anti_stall_margin_rpm:g} rpm), "
                 f"got {params.start_engine_speed_rpm:g}"
             )
-        self.tables = driver_tables(params, truck, cycle)
-        self.ratios = self.tables.ratios
-        self.equivalent_mass_kg = self.tables.equivalent_mass_kg
+        self.set_truck(truck)
         self.engine_brake_stages = fmr_params_for_engine(engine).engine_brake_stages
         # the kernels' state, updated in place (the closed loop's compiled periods hold views of them)
         self.state_f = np.zeros(dk.STATE_FLOATS)
         self.state_i = np.zeros(dk.STATE_INTS, dtype=np.int64)
         self.manual_controls = DriverControls()
+        self.selector: int | None = None
+        self.transmission = TransmissionState()
+        self.taken_over = False
         self._obs = np.zeros(dk.OBS_SIZE)
         self._controls = np.zeros(dk.CONTROLS_SIZE)
         self.restore(DriverState(phase=MANUAL if cycle is None else STANDING))
+
+    def set_truck(self, truck: Truck) -> None:
+        """The truck the driver knows (built, or its payload changed while running): the kernels' tables."""
+        self.truck = truck
+        self.tables = driver_tables(self.params, truck, self.cycle)
+        self.ratios = self.tables.ratios
+        self.equivalent_mass_kg = self.tables.equivalent_mass_kg
 
     @classmethod
     def manual(cls, truck: Truck, params: DriverParams | None = None) -> Driver:
@@ -292,11 +312,11 @@ class Driver:
 
     @property
     def is_manual(self) -> bool:
-        return self.cycle is None
+        return self.cycle is None or self.taken_over
 
     @property
     def phase_name(self) -> str:
-        return PHASE_NAMES[int(self.state_i[dk.I_PHASE])]
+        return "manual" if self.taken_over else PHASE_NAMES[int(self.state_i[dk.I_PHASE])]
 
     # --- snapshot ------------------------------------------------------------------------------------
     @property
@@ -307,7 +327,8 @@ class Driver:
                   ((name, self.state_f[k]) for name, k in _FLOAT_FIELDS)}
         values.update({name: int(self.state_i[k]) for name, k in _INT_FIELDS})
         values["start_off"] = bool(values["start_off"])
-        return DriverState(**values, manual_controls=self.manual_controls)
+        return DriverState(**values, manual_controls=self.manual_controls, selector=self.selector,
+                           transmission=self.transmission, taken_over=self.taken_over)
 
     def snapshot(self) -> DriverState:
         return self.state
@@ -320,13 +341,47 @@ class Driver:
         for name, k in _INT_FIELDS:
             self.state_i[k] = int(getattr(snapshot, name))
         self.manual_controls = snapshot.manual_controls
+        self.selector = snapshot.selector
+        self.transmission = snapshot.transmission
+        self.taken_over = snapshot.taken_over
 
     # --- manual mode ---------------------------------------------------------------------------------
-    def set_controls(self, controls: DriverControls) -> None:
-        """Controls for a manual driver, checked against the truck."""
+    def set_controls(self, controls: DriverControls, selector: int | None = None) -> None:
+        """Controls for a manual driver, checked against the truck; `selector` None: clutch pedal and gear
+        as given; automated.SELECT_GEAR: the automated clutch with the gear given; SELECT_DRIVE: D."""
         if not self.is_manual:
             raise UserInputError("set_controls is for a manual driver; this driver follows a cycle")
         self.manual_controls = controls.validate(self.gear_count, self.engine_brake_stages)
+        if selector != self.selector and selector is not None and self.selector is None:
+            self.transmission = TransmissionState(AMT_NEUTRAL)  # the gearbox takes over from the clutch pedal
+        self.selector = selector
+
+    def controls_now(self, applied: DriverControls) -> DriverControls:
+        """A manual driver's controls between two tasks, right after `set_controls`: pedal, brake and
+        levers act at once; with the automated gearbox, gear and clutch stay as it last set them (and the
+        pedal stays cut while it shifts)."""
+        controls = self.manual_controls
+        if self.selector is not None:
+            shifting = self.transmission.phase == AMT_SHIFTING
+            controls = replace(controls, gear=applied.gear, clutch_pedal=applied.clutch_pedal,
+                               pedal=0.0 if shifting else controls.pedal)
+        return self._take_buttons(controls)
+
+    def _take_buttons(self, controls: DriverControls) -> DriverControls:
+        """Cruise buttons are pressed once: the controls that carry them, and none after."""
+        if self.manual_controls.cruise_buttons:
+            self.manual_controls = replace(self.manual_controls, cruise_buttons=0)
+        return controls
+
+    def take_over(self, controls: DriverControls, gear_engaged: int) -> None:
+        """A person takes over from the cycle-following driver, in D, from the controls as they are."""
+        if self.is_manual:
+            return
+        self.taken_over = True
+        self.manual_controls = controls
+        self.selector = SELECT_DRIVE
+        self.transmission = (TransmissionState(AMT_ENGAGED, gear_engaged) if gear_engaged > 0
+                             else TransmissionState(AMT_NEUTRAL))
 
     # --- the truck as the driver knows it (driver_kernels) -------------------------------------------
     def full_load_nm(self, engine_speed_rpm: float) -> float:
@@ -375,6 +430,11 @@ class Driver:
         they were."""
         if self.is_manual:
             self.state_f[dk.F_LAST_TIME_S] = obs[dk.B_TIME_S]
-            return self.manual_controls
+            if self.selector is None:
+                return self._take_buttons(self.manual_controls)
+            self.transmission, controls = automated_controls(self.transmission, self.manual_controls,
+                                                             self.selector, obs, self.tables,
+                                                             self.params.period_s)
+            return self._take_buttons(controls)
         dk.driver_update(obs, self.state_f, self.state_i, self.tables, self._controls)
         return controls_from_array(self._controls)

@@ -163,6 +163,7 @@ class ClosedLoop:
         self.event_angles_deg = self.pld.params.crank_event_angles_deg()
         self._event_angles = self.event_angles_deg.tolist()
         self.analog = sn.AnalogSensors(seed=seed)
+        self.analog_noise_v = self.analog.params[:, 4].copy()  # as specified (tuning scales it)
         self.relays = FaultRelays(self.analog.names, self.cylinders)
         self.diagnostics = Diagnostics(self.analog.names, self.cylinders, self.pld.params.task_s)
         self.cross_checks = EcuCrossChecks(self.analog.names)
@@ -209,7 +210,7 @@ class ClosedLoop:
         self.loop_i = np.zeros(pk.LOOP_INTS, dtype=np.int64)
         self.loop_i[pk.L_LAST_CHUNK_STEPS] = 1
         self._task_error = np.zeros(ek.ERROR_SIZE, dtype=np.int64)
-        self._constants = np.array([  # in period_kernels.C_* order
+        self.constants = np.array([  # in period_kernels.C_* order
             CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC, COOLANT_TEMPERATURE_DEGC,
             LOW_LOAD_QUANTITY_MG, LOW_LOAD_SPEED_RPM, LOW_LOAD_SETTLE_S, self.pld.params.task_s,
             self.fmr.params.speed_limit_kmh, self.step_s])
@@ -342,9 +343,15 @@ class ClosedLoop:
         self.fault_events.append(event)
         return event
 
-    def set_controls(self, controls: DriverControls) -> None:
-        """The manual driver's controls from outside (the driver must be manual)."""
-        self.driver.set_controls(controls)
+    def set_controls(self, controls: DriverControls, selector: int | None = None) -> None:
+        """A person's controls from outside (cockpit, API), acting from now; `selector` as
+        `Driver.set_controls`. A driver following a cycle hands over to the person, in D."""
+        driver = self.driver
+        if not driver.is_manual:
+            driver.take_over(self.controls, int(self.plant.modes[md.M_GEAR]))
+        driver.set_controls(controls, selector)
+        self.controls = driver.controls_now(self.controls)
+        pk.apply_driver_controls(self.plant.u, controls_array(self.controls, self._controls))
 
     # --- stepping --------------------------------------------------------------------------------------
     @property
@@ -406,7 +413,7 @@ class ClosedLoop:
         physical[:] = (pressure_bar, CHARGE_AIR_TEMPERATURE_DEGC, FUEL_TEMPERATURE_DEGC,
                        COOLANT_TEMPERATURE_DEGC,
                        self.controls.pedal, self.controls.pedal, max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0))
-        low_load = pk.low_load_task(x, pld.state_f, self._constants, self.loop_i)
+        low_load = pk.low_load_task(x, pld.state_f, self.constants, self.loop_i)
         c = self.controls
         if self._compiled_ecu:
             changed = ek.ecu_task(step, c.brake, c.cruise_buttons, c.engine_brake_stage,
@@ -472,8 +479,8 @@ class ClosedLoop:
         pld, x = self.pld, self.plant.x
         turbo_rpm = x[md.X_TURBO_SHAFT_SPEED_RAD_S] * RPM_PER_RAD_S if self.lolimot is None else 0.0
         pk.ecu_row(row, len(self.plant_names), self._quantity_column, self._brake_column, self.controls.pedal,
-                   self.controls.brake, turbo_rpm, self.fmr.params.speed_limit_kmh, self.meter_f, pld.state_f,
-                   pld.state_i, pld.pulse_width_ms, self.relays.injector_enabled, self.fmr.out)
+                   self.controls.brake, turbo_rpm, self.constants[pk.C_SPEED_LIMIT_KMH], self.meter_f,
+                   pld.state_f, pld.state_i, pld.pulse_width_ms, self.relays.injector_enabled, self.fmr.out)
 
     def advance_task(self, row: np.ndarray | None = None) -> None:
         """One ECU period of plant steps (split at crank events and fault switchings), then the ECU task,
@@ -524,7 +531,7 @@ class ClosedLoop:
         done, stopped = pk.run_periods(
             periods, not driver_last, data, first_row, task, controls_array(self.controls, self._controls),
             self.driver_steps if driver_inside else 0, stop_when_cycle_ends, self._obs, driver.state_f,
-            driver.state_i, driver.tables, self._constants, self._row_columns, plant.x, plant.modes, plant.u,
+            driver.state_i, driver.tables, self.constants, self._row_columns, plant.x, plant.modes, plant.u,
             self._buffer, self.physical, self.meter_f, pld.state_f, pld.state_i, pld.pulse_width_ms,
             self.relays.injector_enabled, self.fmr.out, self._task_error, self.loop_i, self._plant_args,
             self._ecu_args, self._lolimot_args,
@@ -548,49 +555,78 @@ class ClosedLoop:
     def _driver_due(self, step: int) -> bool:
         return pk.driver_due(step, self.driver_steps, self.task_steps)
 
-    def run(self, duration_s: float, *, stop_when_cycle_ends: bool = False) -> ClosedLoopResult:
-        """Run for duration_s (whole ECU periods) from the present state; one row per ECU period, the first
-        at the start. With `stop_when_cycle_ends` it ends once the driver has finished its cycle."""
-        if not (math.isfinite(duration_s) and 0.0 < duration_s <= 36000.0):
-            raise UserInputError(f"duration must be within (0, 36000] s, got {duration_s}")
-        tasks = max(1, round(duration_s / (self.task_steps * self.step_s)))
-        data = np.zeros((tasks + 1, len(self.names)))
+    def first_row(self, row: np.ndarray) -> None:
+        """The present state as a recorded row (what a run records first)."""
         self.plant.advance(0)
         self._buffer[0, : len(self.plant_names)] = list(self.plant.observe().values())
-        data[0, : len(self.plant_names)] = self._buffer[0]
-        self._ecu_row(data[0])
-        start_step = self.plant.step_count
-        compile_start = time.perf_counter()
-        batches = self._compiled_plant and self._compiled_ecu
-        if isinstance(self.bus, InProcessBus):  # compile (or load) every kernel outside the timed run
+        row[: len(self.plant_names)] = self._buffer[0]
+        self._ecu_row(row)
+
+    def load_kernels(self) -> float:
+        """Compile (or load from the cache) every kernel a run calls, from a throw-away period that leaves
+        the loop as it was; returns the seconds it took."""
+        start = time.perf_counter()
+        if isinstance(self.bus, InProcessBus):
             snap = self.snapshot()
             self.advance_task()
-            if batches:
-                self._run_batch(np.zeros((2, len(self.names))), 0, 1, stop_when_cycle_ends)
+            if self._compiled_plant and self._compiled_ecu:
+                self._run_batch(np.zeros((2, len(self.names))), 0, 1, False)
             self.restore(snap)
-        compile_s = time.perf_counter() - compile_start
-        wall = time.perf_counter()
-        rows = 1
-        message = "ok"
-        while rows <= tasks:
-            done = self._run_batch(data, rows, tasks + 1 - rows, stop_when_cycle_ends) if batches else 0
+        return time.perf_counter() - start
+
+    def advance_periods(self, data: np.ndarray, first_row: int, tasks: int,
+                        stop_when_cycle_ends: bool = False) -> tuple[int, str]:
+        """Up to `tasks` ECU periods from the present state, one row each into data[first_row:]. Returns the
+        rows recorded and "ok", or the rows up to the first non-finite one and that message; with
+        `stop_when_cycle_ends` it stops after the period in which the driver finished its cycle."""
+        batches = self._compiled_plant and self._compiled_ecu
+        rows = first_row
+        end = first_row + tasks
+        while rows < end:
+            done = self._run_batch(data, rows, end - rows, stop_when_cycle_ends) if batches else 0
             if done < 0:
-                rows -= done
-                message = "state became non-finite"
-                break
+                return rows - done - first_row, "state became non-finite"
             if done == 0:
                 self.advance_task(data[rows])
                 done = 1
                 if not np.isfinite(data[rows]).all():
-                    rows += 1
-                    message = "state became non-finite"
-                    break
+                    return rows + 1 - first_row, "state became non-finite"
             rows += done
             if stop_when_cycle_ends and self.driver.phase_name == "finished":
                 break
+        return rows - first_row, "ok"
+
+    def run(self, duration_s: float, *, stop_when_cycle_ends: bool = False,
+            on_rows: Callable[[np.ndarray], None] | None = None, chunk_rows: int = 6000) -> ClosedLoopResult:
+        """Run for duration_s (whole ECU periods) from the present state; one row per ECU period, the first
+        at the start. With `stop_when_cycle_ends` it ends once the driver has finished its cycle. With
+        `on_rows` the rows go to it in chunks of up to `chunk_rows` as the run goes, so memory stays flat
+        however long it runs, and the result keeps only the last row."""
+        if not (math.isfinite(duration_s) and 0.0 < duration_s <= 36000.0):
+            raise UserInputError(f"duration must be within (0, 36000] s, got {duration_s}")
+        tasks = max(1, round(duration_s / (self.task_steps * self.step_s)))
+        data = np.zeros((tasks + 1 if on_rows is None else min(tasks + 1, chunk_rows), len(self.names)))
+        self.first_row(data[0])
+        start_step = self.plant.step_count
+        compile_s = self.load_kernels()
+        wall = time.perf_counter()
+        rows, done_tasks, message = 1, 0, "ok"
+        while done_tasks < tasks and message == "ok":
+            if rows == data.shape[0]:
+                on_rows(data)
+                rows = 0
+            done, message = self.advance_periods(data, rows, min(tasks - done_tasks, data.shape[0] - rows),
+                                                 stop_when_cycle_ends)
+            rows += done
+            done_tasks += done
+            if stop_when_cycle_ends and self.driver.phase_name == "finished":
+                break
         wall = time.perf_counter() - wall
+        if on_rows is not None:
+            on_rows(data[:rows])
+            data = data[rows - 1 : rows].copy()
+            rows = 1
         steps = self.plant.step_count - start_step
         return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
                                 tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
                                 message, compile_s)
-

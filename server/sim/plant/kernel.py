@@ -246,7 +246,8 @@ def held_terms(x, modes, u, t, held):
     reference evaluates them at every right-hand-side call."""
     dp = t.dp
     vp = t.vp
-    grade = vh.road_gradient_pct(x[X_DISTANCE_M], t.road_distance_m, t.road_gradient_pct)
+    grade = vh.road_gradient_pct(x[X_DISTANCE_M], t.road_distance_m, t.road_gradient_pct) + vp[
+        vh.VP_GRADIENT_OFFSET_PCT]
     sin_slope, cos_slope = vh.slope_sin_cos(grade)
     held[H_GRADIENT_PCT] = grade
     held[H_SIN_SLOPE] = sin_slope

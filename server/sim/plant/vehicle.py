@@ -28,7 +28,9 @@ VP_GRAVITY_M_S2 = 5
 VP_BRAKE_MAX_FORCE_N = 6
 VP_INV_DYNAMIC_RADIUS_PER_M = 7  # 1 / r, for the kernels to multiply by
 VP_INV_EQUIVALENT_MASS_PER_KG = 8
-VP_SIZE = 9
+VP_GRADIENT_OFFSET_PCT = 9  # added to the road's gradient everywhere (tuned at run time; 0 as built)
+VP_HEAD_WIND_M_S = 10  # wind against the direction of travel (tuned at run time; 0 as built)
+VP_SIZE = 11
 
 
 def rolling_resistance_coefficient(truck: Truck) -> float:
@@ -108,8 +110,9 @@ def rolling_force_n(cos_slope: float, vp: np.ndarray) -> float:
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
 def aero_force_n(speed_m_s: float, vp: np.ndarray) -> float:
-    """0.5 rho CdxA v |v|, N, opposing the speed."""
-    return vp[VP_DRAG_FACTOR_KG_M] * speed_m_s * abs(speed_m_s)
+    """0.5 rho CdxA a |a|, N, opposing the air speed a = v + head wind."""
+    air_m_s = speed_m_s + vp[VP_HEAD_WIND_M_S]
+    return vp[VP_DRAG_FACTOR_KG_M] * air_m_s * abs(air_m_s)
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")

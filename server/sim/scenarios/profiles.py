@@ -53,7 +53,8 @@ from server.sim.ecu.faults import ScheduledFault
 from server.sim.identify.surrogate import parse_turbo_setting
 from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopResult
 from server.sim.plant.stepper import DEFAULT_STEP_S, SCALAR_INPUTS, Plant, ScheduleEntry
-from server.sim.scenarios.recording import events_from_dtcs, events_from_faults, write_recording
+from server.sim.scenarios.recorder import RecordingStream
+from server.sim.scenarios.recording import events_from_dtcs, events_from_faults
 from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 CLOSED_LOOP_KEYS = {"name", "description", "truck", "turbo", "cycle", "driver", "initial", "duration_s",
@@ -454,16 +455,57 @@ def cycle_duration_bound_s(cycle: SpeedCycle) -> float:
     return min(cycle.end / slow_m_s + 600.0, DURATION_MAX_S)
 
 
+class ExpectationTracker:
+    """Each expectation's samples kept as rows stream by (only those inside its windows), and its verdict
+    as soon as the run has passed the end of its windows; the same verdicts as on the whole recording."""
+
+    def __init__(self, expectations: tuple[Expectation, ...], names: tuple[str, ...], where: str) -> None:
+        for i, e in enumerate(expectations):
+            if e.signal not in names:
+                raise UserInputError(f"{where}: expectations[{i}].signal: no signal {e.signal!r} in the "
+                                     f"recording; signals are {', '.join(names)}")
+        self.expectations = expectations
+        self._columns = [names.index(e.signal) for e in expectations]
+        self._windows = [(e.window_s, *((e.over_window_s,) if e.over_window_s else ())) for e in expectations]
+        self._samples: list[list[np.ndarray]] = [[] for _ in expectations]
+        self._results: list[dict | None] = [None] * len(expectations)
+
+    def update(self, rows: np.ndarray) -> list[dict]:
+        """Take rows (time first); returns the results of the expectations these rows completed."""
+        if rows.shape[0] == 0:
+            return []
+        time_s = rows[:, 0]
+        done = []
+        for i, column in enumerate(self._columns):
+            if self._results[i] is not None:
+                continue
+            inside = np.zeros(time_s.shape, dtype=bool)
+            for a, b in self._windows[i]:
+                inside |= (time_s >= a - 1e-9) & (time_s <= b + 1e-9)
+            if inside.any():
+                self._samples[i].append(rows[inside][:, [0, column]])
+            if time_s[-1] > max(b for _, b in self._windows[i]) + 1e-9:
+                done.append(self._finish(i))
+        return done
+
+    def _finish(self, i: int) -> dict:
+        parts = self._samples[i]
+        samples = np.concatenate(parts) if parts else np.zeros((0, 2))
+        self._results[i] = self.expectations[i].evaluate(samples[:, 0], samples[:, 1])
+        self._samples[i] = []
+        return self._results[i]
+
+    def results(self) -> list[dict]:
+        """Every expectation's result (those whose windows the run did not reach, on what it did)."""
+        return [r if r is not None else self._finish(i) for i, r in enumerate(self._results)]
+
+
 def check_expectations(expectations: tuple[Expectation, ...], names: tuple[str, ...],
                        data: np.ndarray, where: str) -> list[dict]:
     """Each expectation's result on a recording (columns `names`, time first)."""
-    results = []
-    for i, e in enumerate(expectations):
-        if e.signal not in names:
-            raise UserInputError(f"{where}: expectations[{i}].signal: no signal {e.signal!r} in the "
-                                 f"recording; signals are {', '.join(names)}")
-        results.append(e.evaluate(data[:, 0], data[:, names.index(e.signal)]))
-    return results
+    tracker = ExpectationTracker(expectations, names, where)
+    tracker.update(data)
+    return tracker.results()
 
 
 @dataclass(frozen=True)
@@ -503,17 +545,38 @@ def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float
 
 def run_drive_profile(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
                       compensate: bool = True, duration_s: float | None = None,
-                      plant_factory: Callable[..., Plant] = Plant) -> DriveRun:
+                      plant_factory: Callable[..., Plant] = Plant, keep_rows: bool = True,
+                      out: str | None = None) -> DriveRun:
     """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
-    and check its expectations."""
+    and check its expectations. With `out` the recording is written as the run goes (`recorded_columns`,
+    faults and DTCs as events); without `keep_rows` the result keeps only the last row, so a run of any
+    length takes the same memory."""
     loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate, plant_factory=plant_factory)
     duration = duration_s if duration_s is not None else profile.duration_s
     until_cycle_end = duration is None
     if until_cycle_end:
         duration = cycle_duration_bound_s(profile.cycle)
-    result = loop.run(duration, stop_when_cycle_ends=until_cycle_end)
-    checks = check_expectations(profile.expectations, result.names, result.data, str(profile.path))
-    return DriveRun(profile, loop.truck.name, result, checks)
+    tracker = ExpectationTracker(profile.expectations, loop.names, str(profile.path))
+    columns = recorded_columns(loop.names, profile.record, loop.cylinders)
+    stream = RecordingStream(out, [loop.names[i] for i in columns]) if out is not None else None
+
+    def take(rows: np.ndarray) -> None:
+        tracker.update(rows)
+        if stream is not None:
+            stream.write(rows[:, columns])
+
+    try:
+        result = loop.run(duration, stop_when_cycle_ends=until_cycle_end, on_rows=None if keep_rows else take)
+        if keep_rows:
+            take(result.data)
+        if stream is not None:
+            stream.add_events([*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)])
+            stream.close()
+    except BaseException:
+        if stream is not None:
+            stream.abort()
+        raise
+    return DriveRun(profile, loop.truck.name, result, tracker.results())
 
 
 def cycle_profile(cycle_path: str, driver: dict | None = None) -> DriveProfile:
@@ -535,11 +598,12 @@ def recorded_columns(names: tuple[str, ...], extra: tuple[str, ...], cylinders: 
 
 
 def write_loop_recording(path: str, result: ClosedLoopResult, record: tuple[str, ...]) -> None:
-    """A closed-loop run to a recording (.csv with its units sidecar, or .mf4): the recorded columns
-    (`recorded_columns`, with the profile's `record:` extras) and the faults and DTCs as events."""
+    """A finished closed-loop run to a recording (.csv with its units sidecar, or .mf4): the recorded
+    columns (`recorded_columns`, with the profile's `record:` extras) and the faults and DTCs as events."""
     names = result.names
     cylinders = sum(1 for n in names if n.startswith("cyl") and n.endswith("_pulse_width_ms"))
     columns = recorded_columns(names, record, cylinders)
-    events = [*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)]
-    write_recording(path, result.data[:, columns[0]],
-                    {names[i]: result.data[:, i] for i in columns[1:]}, events=events)
+    stream = RecordingStream(path, [names[i] for i in columns])
+    stream.write(result.data[:, columns])
+    stream.add_events([*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)])
+    stream.close()

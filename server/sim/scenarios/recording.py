@@ -125,7 +125,8 @@ def _extension(path: Path) -> str:
     return suffix
 
 
-def _check_path(path: Path) -> str:
+def check_recording_path(path: Path) -> str:
+    """The extension of a path a recording may be written to, or a UserInputError naming the path."""
     suffix = _extension(path)
     if path.is_dir():
         raise UserInputError(f"recording {path}: is a directory, expected a file name")
@@ -187,7 +188,7 @@ def write_recording(
     and naming the signal for bad data.
     """
     target = Path(path)
-    suffix = _check_path(target)
+    suffix = check_recording_path(target)
     time_array = np.asarray(time_s, dtype=np.float64)
     checked = _check_data(target, time_array, signals, events)
     given = dict(units or {})
@@ -203,12 +204,13 @@ def write_recording(
     return target
 
 
-def _temporary(target: Path) -> Path:
+def temporary_path(target: Path) -> Path:
     """A hidden name in the target's folder that keeps its extension (asammdf insists on .mf4)."""
     return target.with_name(f".{target.stem}.{os.getpid()}.tmp{target.suffix}")
 
 
-def _replace(tmp: Path, target: Path) -> None:
+def replace_file(tmp: Path, target: Path) -> None:
+    """Rename a finished temporary file over the target (removing it if that fails)."""
     try:
         os.replace(tmp, target)
     except OSError as exc:
@@ -216,7 +218,8 @@ def _replace(tmp: Path, target: Path) -> None:
         raise UserInputError(f"recording {target}: cannot write ({exc.strerror})") from None
 
 
-def _cell(value: object) -> str:
+def cell_text(value: object) -> str:
+    """A CSV cell: floats in full precision (repr), anything else as str."""
     return repr(float(value)) if isinstance(value, float) else str(value)
 
 
@@ -224,14 +227,19 @@ def _write_csv(
     target: Path, time_s: np.ndarray, signals: dict[str, np.ndarray], units: dict[str, str],
     events: list[RecordedEvent],
 ) -> None:
-    sidecar = sidecar_path(target)
     columns = [time_s.tolist(), *(values.tolist() for values in signals.values())]
-    tmp = _temporary(target)
+    tmp = temporary_path(target)
     with tmp.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow([TIME_NAME, *signals])
         for row in zip(*columns, strict=True):
-            writer.writerow([_cell(v) for v in row])
+            writer.writerow([cell_text(v) for v in row])
+    write_sidecar(target, tmp, units, events)
+
+
+def write_sidecar(target: Path, tmp: Path, units: Mapping[str, str], events: Sequence[RecordedEvent]) -> None:
+    """The units-and-events sidecar of a CSV recording; then both files renamed into place."""
+    sidecar = sidecar_path(target)
     meta = {
         "format": SIDECAR_FORMAT,
         "units": {TIME_NAME: "s", **units},
@@ -239,10 +247,10 @@ def _write_csv(
             {"time_s": e.time_s, "kind": e.kind, "name": e.name, "detail": e.detail} for e in events
         ],
     }
-    tmp_meta = _temporary(sidecar)
+    tmp_meta = temporary_path(sidecar)
     tmp_meta.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-    _replace(tmp, target)
-    _replace(tmp_meta, sidecar)
+    replace_file(tmp, target)
+    replace_file(tmp_meta, sidecar)
 
 
 def sidecar_path(csv_path: Path) -> Path:
@@ -259,6 +267,17 @@ def _write_mf4(
     mdf = MDF(version="4.10")
     channels = [Signal(values, time_s, name=name, unit=units[name]) for name, values in signals.items()]
     mdf.append(channels, acq_name=SIGNALS_GROUP, comment="hilbench recording")
+    save_mdf(mdf, target, events)
+
+
+def save_mdf(mdf, target: Path, events: Sequence[RecordedEvent]) -> None:
+    """Add the events to an MDF4 file being written, save it under a temporary name and rename it into
+    place. Events go in twice: as the `events` string group (what `read_recording` reads back) and as
+    EV blocks, which MDF viewers draw as markers on the time axis (timestamps in ns)."""
+    from asammdf import Signal
+    from asammdf.blocks import v4_constants as v4c
+    from asammdf.blocks.v4_blocks import EventBlock
+
     if events:
         stamps = np.array([e.time_s for e in events])
         texts = {
@@ -270,14 +289,21 @@ def _write_mf4(
             [Signal(np.array([t.encode("utf-8") for t in values]), stamps, name=name, encoding="utf-8")
              for name, values in texts.items()],
             acq_name=EVENTS_GROUP,
-            comment="fault switchings and diagnostic trouble codes",
+            comment="faults, DTCs, shifts, commands, parameter changes, snapshots",
         )
-    tmp = _temporary(target)
+        for event in events:
+            block = EventBlock(event_type=v4c.EVENT_TYPE_MARKER, sync_type=v4c.EVENT_SYNC_TYPE_S,
+                               range_type=v4c.EVENT_RANGE_TYPE_POINT, cause=v4c.EVENT_CAUSE_TOOL,
+                               sync_base=int(round(event.time_s * 1e9)), sync_factor=1e-9)
+            block.name = f"{event.kind} {event.name}"
+            block.comment = event.detail
+            mdf.events.append(block)
+    tmp = temporary_path(target)
     try:
         written = Path(mdf.save(tmp, overwrite=True))
     finally:
         mdf.close()
-    _replace(written, target)
+    replace_file(written, target)
 
 
 def read_recording(path: str | Path) -> Recording:

@@ -1,0 +1,103 @@
+"""The automated gearbox and clutch of a truck driven by hand (an AMT, as trucks have).
+
+A person at the cockpit works pedal and brake; the gear selector says `D` (the gearbox chooses the gear
+with the driver model's own shift strategy, `kernels.gear_choice`) or a gear (the person chooses; the
+gearbox still works the clutch). The clutch is automatic in both: pressed while standing in gear and
+during a shift (with the pedal cut, the torque interruption of an AMT), released progressively at a
+start-off as the person presses the pedal (paused, and pressed again, when the engine speed falls
+toward idle, so it never stalls), and pressed when the truck slows to a stop in gear. The third way
+to drive, the clutch pedal itself, bypasses all of this (`Driver.set_controls` with `automated=None`).
+
+It runs at the driver's task period on the same observation array as the driver model and keeps its
+state in a frozen `TransmissionState`, so a snapshot is a value and a run stays reproducible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from server.sim.driver import kernels as dk
+from server.sim.driver.controls import DriverControls
+
+SELECT_GEAR, SELECT_DRIVE = 0, 1  # the selector: a gear the person chose (0 neutral), or D
+AMT_NEUTRAL, AMT_STANDING, AMT_LAUNCHING, AMT_ENGAGED, AMT_SHIFTING, AMT_CLOSING = range(6)
+PHASES = ("neutral", "standing", "launching", "engaged", "shifting", "closing")
+STANDSTILL_KMH = 0.5  # below this the truck counts as standing
+LAUNCH_PEDAL = 0.02  # pedal beyond this at a standstill starts the launch
+PRESSED, RELEASED = 1.0, 0.0  # clutch pedal positions
+
+
+@dataclass(frozen=True)
+class TransmissionState:
+    """What the automated gearbox remembers between tasks."""
+
+    phase: int = AMT_NEUTRAL
+    gear: int = 0  # the gear it has requested from the gearbox
+    clutch_pedal: float = 0.0
+    last_shift_s: float = -1e9
+
+
+def automated_controls(state: TransmissionState, request: DriverControls, selector: int, obs: np.ndarray,
+                       tables: dk.DriverTables, period_s: float) -> tuple[TransmissionState, DriverControls]:
+    """One task: the controls to apply for the person's `request` (pedal, brake, levers; its gear is the
+    selected gear unless `selector` is SELECT_DRIVE), and the state after it."""
+    p = tables.params
+    speed_kmh = obs[dk.B_VEHICLE_SPEED_KMH]
+    engine_rpm = obs[dk.B_ENGINE_SPEED_RPM]
+    time_s = obs[dk.B_TIME_S]
+    idle = p[dk.P_IDLE_SPEED_RPM]
+    stall_rpm = idle + p[dk.P_ANTI_STALL_MARGIN_RPM]
+    press_step = period_s / p[dk.P_ANTI_STALL_PRESS_S]
+    pedal = request.pedal
+    wanted = request.gear if selector == SELECT_GEAR else -1
+    if wanted == 0:
+        state = TransmissionState(AMT_NEUTRAL, 0, RELEASED, state.last_shift_s)
+        return state, replace(request, gear=0, clutch_pedal=RELEASED)
+    phase, gear, clutch = state.phase, state.gear, state.clutch_pedal
+    standing = abs(speed_kmh) < STANDSTILL_KMH
+    if phase == AMT_NEUTRAL:
+        gear = wanted if wanted > 0 else (int(p[dk.P_START_GEAR]) if standing else
+                                          dk.gear_for_speed(max(speed_kmh, 0.0), tables))
+        phase, clutch = (AMT_STANDING, PRESSED) if standing else (AMT_CLOSING, PRESSED)
+    elif phase in (AMT_ENGAGED, AMT_CLOSING) and wanted > 0 and wanted != gear:
+        phase, gear, clutch = AMT_SHIFTING, wanted, PRESSED
+        state = replace(state, last_shift_s=time_s)
+    elif phase == AMT_ENGAGED and wanted < 0 and time_s - state.last_shift_s >= p[dk.P_SHIFT_HOLD_S]:
+        torque = dk.pedal_torque_nm(pedal, engine_rpm, tables)
+        choice = dk.gear_choice(gear, engine_rpm, torque, tables)
+        if choice != gear:
+            phase, gear, clutch = AMT_SHIFTING, choice, PRESSED
+            state = replace(state, last_shift_s=time_s)
+    if phase == AMT_ENGAGED and engine_rpm < stall_rpm and pedal < 0.5:
+        phase = AMT_CLOSING  # slowing toward a stop in gear: the clutch opens before the engine stalls
+    if phase == AMT_SHIFTING:
+        clutch = PRESSED
+        if obs[dk.B_SHIFTING] == 0.0 and int(obs[dk.B_GEAR]) == gear:
+            phase = AMT_CLOSING
+    elif phase == AMT_STANDING:
+        clutch = PRESSED
+        if pedal > LAUNCH_PEDAL:
+            phase = AMT_LAUNCHING
+    elif phase in (AMT_LAUNCHING, AMT_CLOSING):
+        if standing and pedal <= LAUNCH_PEDAL:
+            phase, clutch = AMT_STANDING, PRESSED
+            if wanted < 0:
+                gear = int(p[dk.P_START_GEAR])
+        else:
+            release_s = p[dk.P_CLUTCH_RELEASE_S] if phase == AMT_LAUNCHING else p[dk.P_SHIFT_CLUTCH_RELEASE_S]
+            if engine_rpm < stall_rpm:
+                clutch = min(clutch + press_step, PRESSED)
+            else:
+                clutch = max(clutch - period_s / release_s * max(pedal, 0.3), RELEASED)
+            if obs[dk.B_CLUTCH_LOCKED] != 0.0 or clutch == RELEASED:
+                phase, clutch = AMT_ENGAGED, RELEASED
+            elif phase == AMT_CLOSING and wanted < 0 and clutch == PRESSED and not standing:
+                best = dk.gear_for_speed(max(speed_kmh, 0.0), tables)  # coasting down with the clutch open
+                if best != gear:
+                    phase, gear = AMT_SHIFTING, best
+                    state = replace(state, last_shift_s=time_s)
+    out_pedal = 0.0 if phase == AMT_SHIFTING else pedal
+    state = TransmissionState(phase, gear, clutch, state.last_shift_s)
+    return state, replace(request, pedal=out_pedal, gear=gear, clutch_pedal=clutch)
