@@ -12,8 +12,8 @@ from server import __version__
 from server.errors import UserInputError
 
 # Each name is a module in server.commands with `register(subparsers)`.
-COMMAND_MODULES: tuple[str, ...] = ("serve", "demo", "truck", "run", "identify", "reference", "compare",
-                                    "bench")
+COMMAND_MODULES: tuple[str, ...] = ("serve", "demo", "truck", "run", "replay", "identify", "reference",
+                                    "compare", "bench")
 
 
 class OneLineParser(argparse.ArgumentParser):

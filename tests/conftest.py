@@ -1,7 +1,9 @@
-"""Shared fixtures: the VECTO data folder, a live bench server on a free port, a headless chromium."""
+"""Shared fixtures: a data folder of the test session's own, the VECTO data folder, a live bench server on a
+free port, a headless chromium."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import socket
 import threading
@@ -16,6 +18,20 @@ from server.paths import vecto_dir
 CHROMIUM_PATH = "/usr/bin/chromium"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def data_dir(tmp_path_factory) -> Path:
+    """Recordings and the run registry of this test session, never the user's (HILBENCH_DATA_DIR)."""
+    path = tmp_path_factory.mktemp("hilbench-data")
+    os.environ["HILBENCH_DATA_DIR"] = str(path)
+    return path
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 @pytest.fixture(scope="session")
 def vecto() -> Path:
     """The VECTO reference data folder; tests that need it skip, saying why, where it is absent."""
@@ -25,12 +41,6 @@ def vecto() -> Path:
     return folder
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="session")
 def live_server() -> Iterator[str]:
     """A real uvicorn server running the bench app in a thread; yields its base URL."""
@@ -38,7 +48,7 @@ def live_server() -> Iterator[str]:
 
     from server.api.main import create_app
 
-    port = _free_port()
+    port = free_port()
     server = uvicorn.Server(uvicorn.Config(create_app(), host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()

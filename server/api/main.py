@@ -1,18 +1,84 @@
-"""Wires the routers and the static cockpit into one FastAPI app."""
+"""Wires the routers, the access guard, the error handlers, the session's lifespan and the cockpit."""
 
 from __future__ import annotations
 
-from fastapi import FastAPI
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import __version__
-from server.api import health
-from server.paths import WEB_DIR
+from server.api import catalog, faults, health, runs, sim, state, tuning, ws
+from server.api.config import ServiceConfig
+from server.api.security import AccessGuard
+from server.errors import UserInputError
+from server.paths import WEB_DIR, data_dir
+from server.service.errors import Conflict
+from server.service.lease import LeaseHeld
+from server.service.models import ErrorView
+from server.service.session import Session
+from server.service.specs import NotFound
+
+ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status, text in (
+    (401, "a token is needed"), (404, "no such profile, truck, cycle, run, fault or snapshot"),
+    (409, "the command does not fit the state, or another client holds the control lease"),
+    (413, "body over 1 MB"), (422, "a value out of range, of the wrong type, or unknown"))}
+ROUTERS = (health.router, state.router, sim.router, faults.router, tuning.router, catalog.router, runs.router)
 
 
-def create_app() -> FastAPI:
-    """The bench app: `/api/...` routes, and the cockpit from web/ at `/`."""
-    app = FastAPI(title="hilbench", version=__version__)
-    app.include_router(health.router, prefix="/api")
+def create_app(config: ServiceConfig | None = None, session: Session | None = None) -> FastAPI:
+    """The bench app: `/api/...` routes, `/ws`, and the cockpit from web/ at `/`. The session (one per
+    app, started and stopped with it) owns the simulation."""
+    config = config or ServiceConfig(data_dir=data_dir())
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        app.state.session = session or Session(config.data_dir)
+        app.state.session.start()
+        try:
+            yield
+        finally:
+            app.state.session.shutdown()
+
+    app = FastAPI(title="hilbench", version=__version__, lifespan=lifespan,
+                  description="The live bench: run control, driver's controls, faults, tuning, snapshots, "
+                              "recordings and the run registry; frames over the WebSocket /ws.")
+    app.state.config = config
+    for router in ROUTERS:
+        app.include_router(router, prefix="/api", responses=ERROR_RESPONSES)
+    app.include_router(ws.router)
+    _error_handlers(app)
     app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="cockpit")
+    app.add_middleware(AccessGuard, token=config.token)
     return app
+
+
+def _error_handlers(app: FastAPI) -> None:
+    def reply(status: int):
+        async def handler(request: Request, exc: Exception) -> JSONResponse:
+            return JSONResponse({"detail": str(exc)}, status_code=status)
+        return handler
+
+    app.add_exception_handler(NotFound, reply(404))
+    app.add_exception_handler(UserInputError, reply(422))
+    app.add_exception_handler(Conflict, reply(409))
+    app.add_exception_handler(LeaseHeld, reply(409))
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        """One line naming the field and what is allowed, then pydantic's own list."""
+        errors = exc.errors()
+        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+        where = ".".join(str(p) for p in first["loc"] if p != "body") or "body"
+        shown = "input" in first and not isinstance(first["input"], dict)
+        given = f" (got {first['input']!r})" if shown else ""
+        return JSONResponse({"detail": f"{where}: {first['msg']}{given}", "errors": _plain(errors)},
+                            status_code=422)
+
+
+def _plain(errors: list) -> list:
+    """Pydantic's errors without the exception objects they may carry (not JSON)."""
+    return [{k: (str(v) if k == "ctx" else v) for k, v in e.items() if k in ("loc", "msg", "type", "ctx")}
+            for e in errors]

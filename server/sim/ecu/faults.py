@@ -528,6 +528,20 @@ class Diagnostics:
                 self._open.pop(key).clear_time_s = time_s
         self._refresh_active()
 
+    def clear(self, time_s: float) -> list[DtcRecord]:
+        """Clear every DTC as a diagnostic tester does: confirmations and debounce counters to zero,
+        active records closed at time_s (returned). A fault still present is detected again and its DTC
+        set again once debounced."""
+        cleared = self.active
+        for record in cleared:
+            record.clear_time_s = time_s
+        self._open.clear()
+        for array in (self.counter, self.confirmed, self.before, self.set_order, self.detected):
+            array[...] = 0
+        self.summary[[D_LIMP_HOME, D_INJECTOR_MASK, D_ACTIVE_COUNT, D_LATEST_DTC]] = 0
+        self._refresh_active()
+        return cleared
+
     def _refresh_active(self) -> None:
         """The active DTCs, recomputed only when a confirmation changed (read every ECU task)."""
         self._active = [record for record in self.records if record.clear_time_s is None]

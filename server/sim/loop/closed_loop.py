@@ -82,6 +82,12 @@ ECU_SIGNALS = (
 )
 
 
+def loop_signal_names(cylinders: int) -> tuple[str, ...]:
+    """A closed loop's recorded columns: the plant's signals, the ECU's, then each cylinder's pulse width."""
+    pulse_widths = (f"cyl{i + 1}_pulse_width_ms" for i in range(cylinders))
+    return (*md.signal_names(cylinders), *ECU_SIGNALS, *pulse_widths)
+
+
 @dataclass(frozen=True)
 class ClosedLoopResult(RecordedRun):
     """A finished run: time first, one named column per signal, the faults and DTCs with their times."""
@@ -196,11 +202,7 @@ class ClosedLoop:
         self.physical = np.zeros(len(self.analog.names))
         self.controls = DriverControls()
         self.plant_names = self.plant.signal_names
-        self.names = (
-            *self.plant_names,
-            *ECU_SIGNALS,
-            *(f"cyl{i + 1}_pulse_width_ms" for i in range(self.cylinders)),
-        )
+        self.names = loop_signal_names(self.cylinders)
         self._column = {name: i for i, name in enumerate(self.plant_names)}
         self._buffer = np.zeros((self.task_steps + 1, len(self.plant_names)))
         self._angles = np.zeros(self.task_steps + 1)
@@ -335,6 +337,13 @@ class ClosedLoop:
         self.loop_f[:], self.loop_i[:] = snap.scalars
         self.fault_events = list(snap.fault_events)
         self._bind_kernel_arguments()
+
+    def invalidate_cached_terms(self) -> None:
+        """Forget the plant's cached held terms and cylinder start terms, after a parameter they read (the
+        vehicle's mass, the gradient offset) changed; the next step computes them afresh."""
+        for work in (self._work, self.plant._work):
+            work[md.W_HELD_KEY, md.K_VALID] = 0.0
+            work[md.W_START_TERMS_VALID, 0] = 0.0
 
     # --- commands from outside -------------------------------------------------------------------------
     def switch_fault(self, target: str, kind: str, value: float = 0.0, active: bool = True) -> FaultEvent:

@@ -468,16 +468,16 @@ class ExpectationTracker:
         self._columns = [names.index(e.signal) for e in expectations]
         self._windows = [(e.window_s, *((e.over_window_s,) if e.over_window_s else ())) for e in expectations]
         self._samples: list[list[np.ndarray]] = [[] for _ in expectations]
-        self._results: list[dict | None] = [None] * len(expectations)
+        self.verdicts: list[dict | None] = [None] * len(expectations)  # each result, once its windows passed
 
-    def update(self, rows: np.ndarray) -> list[dict]:
-        """Take rows (time first); returns the results of the expectations these rows completed."""
+    def update(self, rows: np.ndarray) -> list[int]:
+        """Take rows (time first); returns the indices of the expectations these rows completed."""
         if rows.shape[0] == 0:
             return []
         time_s = rows[:, 0]
         done = []
         for i, column in enumerate(self._columns):
-            if self._results[i] is not None:
+            if self.verdicts[i] is not None:
                 continue
             inside = np.zeros(time_s.shape, dtype=bool)
             for a, b in self._windows[i]:
@@ -485,19 +485,20 @@ class ExpectationTracker:
             if inside.any():
                 self._samples[i].append(rows[inside][:, [0, column]])
             if time_s[-1] > max(b for _, b in self._windows[i]) + 1e-9:
-                done.append(self._finish(i))
+                self._finish(i)
+                done.append(i)
         return done
 
     def _finish(self, i: int) -> dict:
         parts = self._samples[i]
         samples = np.concatenate(parts) if parts else np.zeros((0, 2))
-        self._results[i] = self.expectations[i].evaluate(samples[:, 0], samples[:, 1])
+        self.verdicts[i] = self.expectations[i].evaluate(samples[:, 0], samples[:, 1])
         self._samples[i] = []
-        return self._results[i]
+        return self.verdicts[i]
 
     def results(self) -> list[dict]:
         """Every expectation's result (those whose windows the run did not reach, on what it did)."""
-        return [r if r is not None else self._finish(i) for i, r in enumerate(self._results)]
+        return [r if r is not None else self._finish(i) for i, r in enumerate(self.verdicts)]
 
 
 def check_expectations(expectations: tuple[Expectation, ...], names: tuple[str, ...],

@@ -1,0 +1,38 @@
+"""How the service is set up: where it listens, its token, its data folder, its viewers."""
+
+from __future__ import annotations
+
+import ipaddress
+from dataclasses import dataclass
+from pathlib import Path
+
+from server.errors import UserInputError
+
+LOOPBACK_NAMES = {"localhost"}
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and localhost; False for every other address, 0.0.0.0 included."""
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """`hilbench serve`'s settings (a token is needed to bind beyond loopback)."""
+
+    data_dir: Path
+    host: str = "127.0.0.1"
+    port: int = 8000
+    token: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.token is not None and len(self.token) < 16:
+            raise UserInputError("--token must be at least 16 characters (or set HILBENCH_TOKEN)")
+        if not is_loopback(self.host) and self.token is None:
+            raise UserInputError(f"--host {self.host} is beyond loopback: give --token (or HILBENCH_TOKEN), "
+                                 "which every request will then need")

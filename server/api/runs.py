@@ -1,0 +1,82 @@
+"""The run registry: runs with their status and figures, recordings to download, command logs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from typing import Annotated, Literal
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Path, Query
+from fastapi.responses import FileResponse
+
+from server.api.deps import SessionDep
+from server.service.models import CommandRecord, RunView
+from server.service.registry import RUN_ID, RunRow
+from server.sim.scenarios.recorder import RecordingStream
+from server.sim.scenarios.recording import read_recording
+
+router = APIRouter(tags=["runs"])
+RunId = Annotated[str, Path(pattern=RUN_ID.pattern, description="a run id, as GET /api/runs lists them")]
+
+
+def _view(row: RunRow) -> RunView:
+    return RunView(**vars(row))
+
+
+def _row(session, run_id: str) -> RunRow:
+    row = session.registry.get(run_id)
+    if row is None:
+        raise HTTPException(404, f"no run {run_id!r} in the registry")
+    return row
+
+
+@router.get("/runs", response_model=list[RunView], summary="Every run, newest first")
+def runs(session: SessionDep):
+    return [_view(r) for r in session.registry.list()]
+
+
+@router.get("/runs/{run_id}", response_model=RunView)
+def run(run_id: RunId, session: SessionDep):
+    return _view(_row(session, run_id))
+
+
+@router.get("/runs/{run_id}/recording", summary="The run's recording as MDF4 or CSV",
+            response_class=FileResponse, responses={200: {"content": {"application/octet-stream": {}}}})
+def recording(run_id: RunId, session: SessionDep, format: Literal["mf4", "csv"] = Query("mf4")):  # noqa: A002
+    row = _row(session, run_id)
+    if row.recording is None:
+        raise HTTPException(409, f"run {run_id} has no recording yet (status {row.status}); "
+                                 "a running run's recording is written when it ends")
+    mf4 = session.registry.run_dir(run_id) / "recording.mf4"
+    if format == "mf4":
+        return FileResponse(mf4, media_type="application/octet-stream", filename=f"{run_id}.mf4")
+    csv = mf4.with_suffix(".csv")
+    if not csv.exists():
+        source = read_recording(mf4)
+        stream = RecordingStream(csv, ["time_s", *source.signals], source.units)
+        stream.write(np.column_stack([source.time_s, *source.signals.values()]))
+        stream.add_events(source.events)
+        stream.close()
+    return FileResponse(csv, media_type="text/csv", filename=f"{run_id}.csv")
+
+
+@router.get("/runs/{run_id}/commands", response_model=list[CommandRecord], summary="The stamped command log")
+def commands(run_id: RunId, session: SessionDep):
+    _row(session, run_id)
+    path = session.registry.run_dir(run_id) / "commands.jsonl"
+    if not path.exists():
+        return []
+    lines = path.read_text(encoding="utf-8").splitlines()
+    return [CommandRecord(**json.loads(line)) for line in lines if line]
+
+
+@router.delete("/runs/{run_id}", summary="Delete a finished run and its files")
+def delete(run_id: RunId, session: SessionDep) -> dict:
+    _row(session, run_id)
+    live = session.run
+    if live is not None and live.id == run_id:
+        raise HTTPException(409, f"run {run_id} is running; stop it first")
+    shutil.rmtree(session.registry.run_dir(run_id), ignore_errors=True)
+    session.registry.delete(run_id)
+    return {"deleted": run_id}

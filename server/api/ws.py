@@ -1,0 +1,143 @@
+"""`/ws`: frames of the subscribed signals at the client's rate, events as they happen, and controls.
+
+Each connection has a sender that wakes at the client's rate (default 50 Hz, 1 to 200) and sends the
+newest frame with the events since its last send; a slow client simply gets fewer, newer frames, and no
+client can hold the simulation back. Messages from the client: `{"subscribe": [...], "rate_hz": n}`,
+`{"controls": {...}}` (the schema of PUT /api/controls), `{"command": "pause" | "resume" | "stop" |
+"reset" | "release"}` and `{"ping": ...}`; each gets an `ack` or an `error` with the reason.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from server.api.deps import command
+from server.api.security import CLIENT_ID
+from server.errors import UserInputError
+from server.service.errors import Conflict
+from server.service.lease import LeaseHeld
+from server.service.models import ControlsUpdate
+from server.service.session import Session
+
+router = APIRouter()
+DEFAULT_RATE_HZ = 50.0
+RATE_RANGE_HZ = (1.0, 200.0)
+KEEPALIVE_S = 1.0
+SIMPLE_COMMANDS = ("pause", "resume", "stop", "reset", "dtcs_clear")
+_connections = itertools.count(1)
+
+
+class Subscription:
+    """What one client wants: which signals (None: all), how often."""
+
+    def __init__(self) -> None:
+        self.signals: list[str] | None = None
+        self.rate_hz = DEFAULT_RATE_HZ
+
+    def change(self, message: dict, known: tuple[str, ...]) -> None:
+        if "subscribe" in message:
+            wanted = message["subscribe"]
+            if not (isinstance(wanted, list) and all(isinstance(n, str) for n in wanted)):
+                raise UserInputError("subscribe must be a list of signal names")
+            unknown = [n for n in wanted if n not in known]
+            if unknown:
+                raise UserInputError(f"subscribe: no signal {unknown[0]!r} (GET /api/signals lists them)")
+            self.signals = wanted or None
+        if "rate_hz" in message:
+            rate = message["rate_hz"]
+            lo, hi = RATE_RANGE_HZ
+            if isinstance(rate, bool) or not isinstance(rate, int | float) or not lo <= rate <= hi:
+                raise UserInputError(f"rate_hz must be a number within [{lo:g}, {hi:g}], got {rate!r}")
+            self.rate_hz = float(rate)
+
+
+def frame_message(session: Session, subscription: Subscription, events: list) -> dict:
+    frame = session.hub.frame
+    values = frame.values if subscription.signals is None else {
+        n: frame.values[n] for n in subscription.signals if n in frame.values}
+    return {"type": "frame", "seq": frame.seq, "run_id": frame.run_id, "t": frame.time_s, "step": frame.step,
+            "status": frame.state.get("status", session.status), "values": values, "state": frame.state,
+            "events": [e.as_dict() for e in events]}
+
+
+@router.websocket("/ws")
+async def websocket(socket: WebSocket) -> None:
+    session: Session = socket.app.state.session
+    requested = socket.query_params.get("client_id")
+    client = requested if requested and CLIENT_ID.match(requested) else f"ws-{next(_connections)}"
+    await socket.accept()
+    subscription = Subscription()
+    await socket.send_json({"type": "hello", "client_id": client, "rate_hz": subscription.rate_hz})
+    sender = asyncio.create_task(_send_frames(socket, session, subscription))
+    try:
+        while True:
+            text = await socket.receive_text()
+            await socket.send_json(await _handle(text, session, subscription, client))
+    except WebSocketDisconnect:
+        pass
+    finally:
+        sender.cancel()
+
+
+async def _handle(text: str, session: Session, subscription: Subscription, client: str) -> dict:
+    try:
+        message = json.loads(text)
+        if not isinstance(message, dict):
+            raise UserInputError("a message must be a JSON object")
+        session.lease.seen(client)
+        if "subscribe" in message or "rate_hz" in message:
+            subscription.change(message, session.run.names if session.run else session.signal_names)
+            return {"type": "ack", "subscribe": subscription.signals, "rate_hz": subscription.rate_hz}
+        if "controls" in message:
+            body = ControlsUpdate.model_validate(message["controls"]).model_dump(exclude_none=True)
+            return {"type": "ack", "result": await command(session, "controls", body, client)}
+        if "command" in message:
+            name = message["command"]
+            if name == "release":
+                return {"type": "ack", "result": {"released": session.lease.release(client)}}
+            if name not in SIMPLE_COMMANDS:
+                raise UserInputError(f"command must be one of {', '.join(SIMPLE_COMMANDS)} or release, "
+                                     f"got {name!r}")
+            return {"type": "ack", "result": await command(session, name, {}, client)}
+        if "ping" in message:
+            return {"type": "pong", "ping": message["ping"]}
+        raise UserInputError("a message has subscribe/rate_hz, controls, command or ping")
+    except json.JSONDecodeError as exc:
+        return {"type": "error", "status": 422, "message": f"not JSON: {exc.msg}"}
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        return {"type": "error", "status": 422, "message": f"{where}: {first['msg']}"}
+    except (LeaseHeld, Conflict) as exc:
+        return {"type": "error", "status": 409, "message": str(exc)}
+    except UserInputError as exc:
+        return {"type": "error", "status": 422, "message": str(exc)}
+
+
+async def _send_frames(socket: WebSocket, session: Session, subscription: Subscription) -> None:
+    loop = asyncio.get_running_loop()
+    cursor = session.hub.last_event_seq
+    last_seq, last_sent = -1, 0.0
+    due = loop.time()
+    try:
+        while True:
+            due += 1.0 / subscription.rate_hz
+            now = loop.time()
+            if due < now:  # fell behind (a slow client): take up the rate from now, drop what was missed
+                due = now + 1.0 / subscription.rate_hz
+            await asyncio.sleep(due - now)
+            events = session.hub.events_after(cursor)
+            frame = session.hub.frame
+            if frame.seq == last_seq and not events and loop.time() - last_sent < KEEPALIVE_S:
+                continue
+            if events:
+                cursor = events[-1].seq
+            await socket.send_json(frame_message(session, subscription, events))
+            last_seq, last_sent = frame.seq, loop.time()
+    except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
+        return

@@ -1,0 +1,294 @@
+"""The service's commands and views as pydantic models: one schema for REST, the WebSocket and the client.
+
+Commands are strict (no type coercion, no unknown fields) and carry their bounds, so a bad value is
+refused before it reaches the session with a message naming the field and its range. Limits that depend
+on the truck (its number of gears, of engine-brake stages) are checked by the session.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$"
+PATH_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\- /]{0,299}$"
+RECORD_HZ = (100, 50, 25, 20, 10, 5, 1)  # whole numbers of 10 ms ECU tasks per sample
+Mode = Literal["realtime", "fast", "paused"]
+CruiseButton = Literal["set", "resume", "plus", "minus", "off"]
+
+
+class Command(BaseModel):
+    """A request's body: strict types, no unknown fields."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class StartRequest(Command):
+    """Start a run: a driver profile, a truck with a VECTO cycle, or (neither) the truck at idle by hand."""
+
+    profile: Annotated[str, Field(pattern=NAME_PATTERN, description=(
+        "a profile in driver_profiles/"))] | None = None
+    truck: Annotated[str, Field(pattern=PATH_PATTERN, description=(
+        "a preset name, or a .vecto job relative to the VECTO folder"))] | None = None
+    cycle: Annotated[str, Field(pattern=PATH_PATTERN, description=(
+        "a .vdri or .csv cycle relative to the VECTO folder"))] | None = None
+    mode: Mode = "realtime"
+    rate: float = Field(1.0, ge=0.05, le=20.0, description="real-time factor in realtime mode (1: real time)")
+    step_us: int = Field(500, ge=50, le=2000, description="fixed base step, microseconds")
+    compensation: bool = Field(True, description="events located inside the step (false: on the grid)")
+    seed: int = Field(1, ge=1, le=2**31 - 2, description="sensor noise seed")
+    record_hz: int = Field(100, description=f"recording rate, one of {', '.join(map(str, RECORD_HZ))} Hz")
+
+    @field_validator("record_hz")
+    @classmethod
+    def _record_rate(cls, value: int) -> int:
+        if value not in RECORD_HZ:
+            raise ValueError(f"record_hz must be one of {', '.join(map(str, RECORD_HZ))}, got {value}")
+        return value
+
+
+class ModeRequest(Command):
+    mode: Literal["realtime", "fast"]
+    rate: float | None = Field(None, ge=0.05, le=20.0, description="real-time factor (realtime mode)")
+
+
+class StepRequest(Command):
+    tasks: int = Field(1, ge=1, le=100_000, description="ECU tasks of 10 ms to advance while paused")
+
+
+class ControlsUpdate(Command):
+    """A partial update of the cockpit's controls; a field left out keeps its value."""
+
+    pedal: float | None = Field(None, ge=0.0, le=1.0, description="accelerator pedal 0..1")
+    brake: float | None = Field(None, ge=0.0, le=1.0, description="service brake pedal 0..1")
+    gear: Literal["N", "D"] | Annotated[int, Field(ge=0, le=24)] | None = Field(
+        None, description="N, D (automated gearbox) or a gear 1..n (0 is N)")
+    clutch: Literal["auto", "pedal"] | None = Field(
+        None, description="auto: the gearbox works the clutch; pedal: clutch_pedal does")
+    clutch_pedal: float | None = Field(None, ge=0.0, le=1.0,
+                                       description="0 released .. 1 pressed (with clutch: pedal)")
+    cruise: CruiseButton | None = Field(None, description="a cruise control button, pressed once")
+    engine_brake_stage: int | None = Field(None, ge=0, le=8, description="engine brake lever stage")
+    retarder: float | None = Field(None, ge=0.0, le=1.0, description="retarder lever 0..1")
+
+
+class FaultRequest(Command):
+    target: str = Field(pattern=r"^[a-z][a-z0-9_]{0,63}$", description="a sensor name or cylN")
+    kind: str = Field(pattern=r"^[a-z_]{1,32}$", description="a relay kind, or injector_off")
+    value: float = Field(0.0, ge=-1e6, le=1e6, description="offset or noise in the sensor's unit")
+
+
+class ParamsPatch(Command):
+    values: dict[Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,63}$")], float | int] = Field(
+        description="parameter name -> new value (all are checked before any is set)")
+
+
+class SnapshotRequest(Command):
+    label: str = Field("", max_length=100, description="free text shown in the list")
+
+
+# --- views --------------------------------------------------------------------------------------------
+
+
+class View(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ErrorView(View):
+    detail: str = Field(description="what was wrong: the field and what is allowed, or what refused")
+    errors: list[dict] | None = Field(None, description="every problem found, for a 422 from validation")
+
+
+class Health(View):
+    status: str
+    version: str
+
+
+class CompileProgress(View):
+    done: int
+    total: int
+    current: str
+    seconds: float
+
+
+class Timing(View):
+    real_time_factor: float | None = Field(description="simulated over wall time in the last seconds")
+    target_rate: float | None
+    lateness_ms: dict[str, float] = Field(description="p50, p95, p99 and max of each burst's lateness")
+    overruns: int = Field(description="bursts finished later than one ECU task period (real time)")
+    stalls: int = Field(description="times the session fell so far behind that it re-synchronised")
+    bursts: int
+    wall_time_s: float
+
+
+class Lamps(View):
+    dtc: bool
+    limp_home: bool
+    smoke_limit: bool
+    speed_limit: bool
+    cruise: bool
+
+
+class LeaseView(View):
+    holder: str | None
+    expires_in_s: float | None
+
+
+class CycleProgress(View):
+    kind: str = Field(description="time or distance")
+    position: float = Field(description="s or m along the cycle")
+    end: float
+    target_speed_kmh: float
+    phase: str
+
+
+class ExpectationView(View):
+    expectation: str
+    passed: bool | None = Field(description="None until its window has passed")
+    value: float | list[float] | None
+    min: float | None
+    max: float | None
+    note: str = ""
+
+
+class State(View):
+    status: Literal["compiling", "idle", "running", "paused"]
+    compile: CompileProgress | None
+    run_id: str | None
+    branch_of: str | None = Field(description="the run this run's snapshot came from, for a branch")
+    source: str | None
+    truck: str | None
+    time_s: float
+    step: int
+    mode: Mode | None
+    rate: float | None
+    gear: int
+    selector: str
+    values: dict[str, float]
+    lamps: Lamps
+    driver: str
+    cycle: CycleProgress | None
+    expectations: list[ExpectationView]
+    timing: Timing
+    lease: LeaseView
+
+
+class Stamped(View):
+    """What a command did and when it took effect."""
+
+    run_id: str | None
+    time_s: float
+    step: int
+    result: dict = Field(default_factory=dict)
+
+
+class EventView(View):
+    time_s: float
+    kind: str
+    name: str
+    detail: str = ""
+
+
+class FaultView(View):
+    id: str
+    target: str
+    kind: str
+    value: float
+    start_s: float
+    source: str = Field(description="command or profile")
+
+
+class FaultCatalogue(View):
+    sensors: list[str]
+    kinds: list[str]
+    kinds_with_value: list[str]
+    cylinders: int
+    active: list[FaultView]
+
+
+class DtcView(View):
+    code: str
+    source: str
+    check: str
+    set_time_s: float
+    clear_time_s: float | None
+
+
+class DtcList(View):
+    active: list[DtcView]
+    history: list[DtcView]
+
+
+class ParamView(View):
+    name: str
+    group: str
+    unit: str
+    min: float
+    max: float
+    value: float | None
+    description: str
+
+
+class SnapshotView(View):
+    id: str
+    run_id: str
+    time_s: float
+    step: int
+    label: str
+
+
+class SignalView(View):
+    name: str
+    unit: str
+    description: str
+
+
+class ProfileView(View):
+    name: str
+    description: str
+    truck: str | None
+    duration_s: float | None
+    cycle: str | None
+
+
+class TruckView(View):
+    name: str
+    source: str
+    gears: int
+    engine_brake_stages: int
+    mass_kg: float
+
+
+class CanMessageView(View):
+    name: str
+    frame_id: int
+    sender: str
+    period_ms: int
+    rate_hz: float
+    last_arrival_s: float | None
+    signals: dict[str, float]
+
+
+class RunView(View):
+    id: str
+    source: str
+    truck: str
+    spec: dict
+    spec_hash: str
+    started_at: str
+    duration_s: float
+    status: str
+    summary: dict
+    recording: str | None
+    parent_run: str | None
+    parent_snapshot: str | None
+
+
+class CommandRecord(View):
+    seq: int
+    step: int
+    time_s: float
+    client: str
+    command: str
+    body: dict

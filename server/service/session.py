@@ -1,0 +1,571 @@
+"""The live session: one thread owns the closed loop; everything else posts commands to it.
+
+Requests never touch simulation state. They post a command (a name and a body checked by the models)
+to the session's queue and wait on a future; the session applies commands between bursts, that is at
+ECU task boundaries, and stamps each with the simulated instant it took effect. Commands that change
+the trace go into the run's log, so the same commands at the same instants give the same run bit for
+bit (`hilbench replay`). After each burst the session publishes a frame (`frames.FrameHub`).
+
+At start-up the session compiles (or loads) the kernels before it serves a command, so a start waits
+for them rather than failing; `status` says `compiling` meanwhile, with progress.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import queue
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from server.errors import UserInputError
+from server.service.errors import Conflict
+from server.service.frames import Frame, FrameHub, RowSink
+from server.service.lease import ANONYMOUS, LEASE_S, ControlLease
+from server.service.live_run import LiveRun, PersonControls
+from server.service.models import (
+    ControlsUpdate,
+    FaultRequest,
+    ModeRequest,
+    ParamsPatch,
+    StartRequest,
+    StepRequest,
+)
+from server.service.pacing import Pacer
+from server.service.registry import RunRegistry, new_run_id
+from server.service.specs import NotFound, build_run
+from server.sim.ecu import fmr
+from server.sim.loop import tuning
+from server.sim.loop.closed_loop import ClosedLoopSnapshot, loop_signal_names
+from server.sim.scenarios.recorder import finish_spool
+
+log = logging.getLogger("hilbench.session")
+
+AUTO_SNAPSHOT_S = 5.0  # a snapshot into the ring every this much simulated time (compare windows)
+AUTO_SNAPSHOTS = 64
+USER_SNAPSHOTS = 200
+PUBLISH_EVERY_S = 0.004  # frames at most this often in wall time (the fastest client asks 200 Hz)
+IDLE_POLL_S = 0.2
+DEFAULT_CYLINDERS = 8  # the preset truck's
+WARM_UP_TRUCK_SPEC = {"profile": None, "truck": None, "cycle": None, "mode": "paused", "rate": 1.0,
+                      "step_us": 500, "compensation": True, "seed": 1, "record_hz": 100}
+
+
+@dataclass
+class StoredSnapshot:
+    """A snapshot of the whole session state at a task boundary."""
+
+    id: str
+    run_id: str
+    spec: dict
+    truck: str
+    time_s: float
+    step: int
+    label: str
+    loop: ClosedLoopSnapshot
+    params: dict[str, float]
+    person: PersonControls
+    faults: dict
+    fault_count: int
+    tracker: object
+    dtcs_seen: list
+    row: object  # the run's recorded row at that instant: a branch's first row
+
+
+@dataclass
+class CompileState:
+    done: int = 0
+    total: int = 1
+    current: str = ""
+    started: float = field(default_factory=time.monotonic)
+    seconds: float = 0.0
+
+
+class Session:
+    """See the module docstring. Thread-safe entry points: `start`, `shutdown`, `submit`, `call` and the
+    read-only attributes `status`, `hub`, `lease`, `pacer`, `compile`."""
+
+    def __init__(self, data_dir: Path, sinks: tuple[RowSink, ...] = (),
+                 warm_up: Callable[[Callable[[int, int, str], None]], object] | None = None,
+                 lease_s: float = LEASE_S) -> None:
+        self.registry = RunRegistry(data_dir)
+        self.hub = FrameHub()
+        self.lease = ControlLease(lease_s)
+        self.sinks = sinks
+        self.pacer = Pacer(task_s=0.01)
+        self.compile = CompileState()
+        self.status = "compiling"
+        self.mode: str | None = None
+        self.run: LiveRun | None = None
+        self.snapshots: dict[str, StoredSnapshot] = {}
+        self.ring: deque[StoredSnapshot] = deque(maxlen=AUTO_SNAPSHOTS)
+        self.error: str | None = None
+        self.signal_names = loop_signal_names(DEFAULT_CYLINDERS)  # until a run says otherwise
+        self._warm_up = warm_up or default_warm_up
+        self._queue: queue.Queue = queue.Queue()
+        self._stopping = threading.Event()
+        self._snapshot_count = 0
+        self._last_publish = 0.0
+        self._next_auto_snapshot_s = 0.0
+        self._resume_mode = "realtime"
+        self._thread = threading.Thread(target=self._main, name="hilbench-session", daemon=True)
+
+    # --- from any thread ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self.recover_interrupted()
+        self._thread.start()
+
+    def shutdown(self, timeout_s: float = 60.0) -> None:
+        """Finish the running run's recording and stop the thread."""
+        if not self._thread.is_alive():
+            return
+        self._stopping.set()
+        self._queue.put(None)
+        self._thread.join(timeout_s)
+
+    def submit(self, command: str, body: dict | None = None, client: str = ANONYMOUS,
+               control: bool = True) -> Future:
+        """Post a command; control commands take (or need) the lease. The future's result is the command's,
+        or its exception (UserInputError, NotFound, Conflict)."""
+        if control:
+            self.lease.acquire(client)
+        else:
+            self.lease.seen(client)
+        future: Future = Future()
+        if self._stopping.is_set() or self.error:
+            future.set_exception(Conflict(self.error or "the session is shutting down"))
+            return future
+        self._queue.put((command, body or {}, client, future))
+        return future
+
+    def call(self, command: str, body: dict | None = None, client: str = ANONYMOUS, control: bool = True,
+             timeout_s: float | None = None):
+        return self.submit(command, body, client, control).result(timeout_s)
+
+    def recover_interrupted(self) -> list[str]:
+        """Runs a killed server left `running`: finish their spools into recordings, mark `interrupted`."""
+        recovered = []
+        for row in self.registry.with_status("running"):
+            folder = self.registry.run_dir(row.id)
+            recording = None
+            if (folder / "spool").is_dir():
+                try:
+                    recording = str(finish_spool(folder / "spool", folder / "recording.mf4"))
+                except UserInputError as exc:
+                    log.warning("run %s: spool not finished: %s", row.id, exc)
+            self.registry.update(row.id, status="interrupted", recording=recording)
+            recovered.append(row.id)
+        return recovered
+
+    # --- the thread -----------------------------------------------------------------------------------
+    def _main(self) -> None:
+        try:
+            self._compile()
+            self.status = "idle"
+            self._publish(force=True)
+            while not self._stopping.is_set():
+                self._serve_commands()
+                self._expire_lease()
+                if self.run is not None and self.mode in ("realtime", "fast"):
+                    self._burst()
+        except BaseException as exc:  # the session must say why it died, not hang its clients
+            self.error = f"session stopped: {exc!r}"
+            log.error("session thread failed\n%s", traceback.format_exc())
+        finally:
+            if self.run is not None:
+                self._end_run("finished")
+            self._fail_pending()
+
+    def _compile(self) -> None:
+        def progress(done: int, total: int, name: str) -> None:
+            self.compile.done, self.compile.total, self.compile.current = done, total, name
+            self.compile.seconds = time.monotonic() - self.compile.started
+
+        self._warm_up(progress)
+        self.compile.seconds = time.monotonic() - self.compile.started
+        self.compile.done = self.compile.total
+
+    def _fail_pending(self) -> None:
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if item is not None:
+                item[3].set_exception(Conflict(self.error or "the session has stopped"))
+
+    def _serve_commands(self) -> None:
+        """Apply every queued command; wait for one when nothing is due."""
+        timeout = IDLE_POLL_S
+        if self.run is not None and self.mode in ("realtime", "fast"):
+            tasks, wait_s = self.pacer.due_tasks(self.run.loop.time_s)
+            timeout = 0.0 if tasks else min(wait_s, IDLE_POLL_S)
+        while True:
+            try:
+                item = self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if item is None:
+                return
+            command, body, client, future = item
+            try:
+                result = self._apply(command, body, client)
+            except (UserInputError, Conflict) as exc:
+                future.set_exception(exc)
+            except Exception as exc:  # a bug in one command must not kill the session
+                log.error("command %s failed\n%s", command, traceback.format_exc())
+                future.set_exception(exc)
+            else:
+                self._publish(force=True)  # before the answer: a read right after it sees the effect
+                future.set_result(result)
+            timeout = 0.0
+
+    def _burst(self) -> None:
+        run = self.run
+        loop = run.loop
+        tasks, _ = self.pacer.due_tasks(loop.time_s)
+        if tasks == 0:
+            return
+        remaining = self._remaining_tasks()
+        if remaining is not None:
+            tasks = min(tasks, remaining)
+        done, message = run.advance(tasks)
+        self.pacer.burst_done(loop.time_s)
+        if loop.time_s >= self._next_auto_snapshot_s:
+            self.ring.append(self._snapshot("", auto=True))
+            self._next_auto_snapshot_s = loop.time_s + AUTO_SNAPSHOT_S
+        if message != "ok":
+            run.event(loop.time_s, "run", "failed", message)
+            self._end_run("failed")
+        elif self._run_is_over():
+            self._end_run("finished")
+        self._publish(force=self.run is None)
+
+    def _remaining_tasks(self) -> int | None:
+        run = self.run
+        if run.setup.duration_s is None or run.loop.driver.taken_over:
+            return None
+        left_s = run.setup.duration_s - run.loop.time_s
+        return max(int(round(left_s / run.task_s)), 0)
+
+    def _run_is_over(self) -> bool:
+        run = self.run
+        if run.setup.duration_s is None or run.loop.driver.taken_over:
+            return False
+        ends_with_cycle = run.setup.profile is not None and run.setup.profile.duration_s is None
+        finished = ends_with_cycle and run.loop.driver.phase_name == "finished"
+        return finished or self._remaining_tasks() == 0
+
+    def _expire_lease(self) -> None:
+        holder = self.lease.expire()
+        if holder is not None and self.run is not None and self.run.loop.driver.is_manual:
+            # the holder went silent: the pedal is released (and logged, so replay does the same)
+            body = {"pedal": 0.0, "retarder": 0.0}
+            self.run.apply("controls", body)
+            self.run.log_command("server", "controls", body)
+            self.run.event(self.run.loop.time_s, "lease", "expired", f"holder {holder}")
+
+    # --- commands -----------------------------------------------------------------------------------
+    def _apply(self, command: str, body: dict, client: str):
+        handler = getattr(self, f"_cmd_{command}", None)
+        if handler is None:
+            raise UserInputError(f"unknown command {command!r}")
+        return handler(body, client)
+
+    def _need_run(self) -> LiveRun:
+        if self.run is None:
+            raise Conflict("no run is active: POST /api/sim/start first")
+        return self.run
+
+    def _stamp(self, result: dict | None = None) -> dict:
+        run = self.run
+        return {"run_id": run.id if run else None, "time_s": run.loop.time_s if run else 0.0,
+                "step": run.loop.plant.step_count if run else 0, "result": result or {}}
+
+    def _cmd_start(self, body: dict, client: str) -> dict:
+        spec = StartRequest.model_validate(body).model_dump()
+        setup = build_run(spec)  # a bad spec fails here and leaves the present run as it is
+        if self.run is not None:
+            self._end_run("finished")
+        self.mode = spec["mode"]
+        self._begin_run(spec, setup)
+        self.pacer.reset_figures()
+        self.pacer.restart(self.run.loop.time_s, realtime=self.mode == "realtime", rate=spec["rate"])
+        return self._stamp({"source": setup.source, "truck": setup.truck})
+
+    def _begin_run(self, spec: dict, setup, parent_run: str | None = None, parent_snapshot: str | None = None,
+                   command_seq: int = 0, first_row=None) -> None:
+        run_id = new_run_id()
+        folder = self.registry.run_dir(run_id)
+        folder.mkdir(parents=True)
+        self.registry.add(run_id, setup.source, setup.truck, spec, parent_run, parent_snapshot)
+        self.run = LiveRun(run_id, spec, setup, folder, self.hub, self.sinks, parent_run, parent_snapshot,
+                           command_seq)
+        self.run.begin(first_row)
+        self.status = "paused" if self.mode == "paused" else "running"
+        self._next_auto_snapshot_s = self.run.loop.time_s
+
+    def _end_run(self, status: str) -> None:
+        run, self.run = self.run, None
+        try:
+            recording = str(run.finish())
+        except UserInputError as exc:
+            log.warning("run %s: recording not written: %s", run.id, exc)
+            recording = None
+        duration_s = run.loop.time_s - run.started_step * run.loop.step_s
+        self.registry.update(run.id, status=status, duration_s=duration_s, summary=run.summary(),
+                             recording=recording)
+        self.status = "idle"
+        self.mode = None
+
+    def _cmd_stop(self, body: dict, client: str) -> dict:
+        run = self._need_run()
+        stamp = self._stamp({"stopped": run.id})
+        self._end_run("finished")
+        return stamp
+
+    def _cmd_reset(self, body: dict, client: str) -> dict:
+        run = self._need_run()
+        spec, mode = dict(run.spec), self.mode
+        setup = build_run(spec)
+        self._end_run("finished")
+        self.mode = mode
+        self._begin_run(spec, setup)
+        self.pacer.restart(0.0, realtime=self.mode == "realtime")
+        return self._stamp({"reset_from": run.id})
+
+    def _cmd_pause(self, body: dict, client: str) -> dict:
+        run = self._need_run()
+        if self.mode != "paused":
+            self._resume_mode = self.mode
+            self.mode, self.status = "paused", "paused"
+            run.log_command(client, "pause", {})
+        return self._stamp()
+
+    def _cmd_resume(self, body: dict, client: str) -> dict:
+        run = self._need_run()
+        if self.mode == "paused":
+            self.mode, self.status = self._resume_mode, "running"
+            self.pacer.restart(run.loop.time_s, realtime=self.mode == "realtime")
+            run.log_command(client, "resume", {"mode": self.mode})
+        return self._stamp()
+
+    def _cmd_mode(self, body: dict, client: str) -> dict:
+        request = ModeRequest.model_validate(body)
+        run = self._need_run()
+        self.mode, self.status = request.mode, "running"
+        self.pacer.restart(run.loop.time_s, realtime=request.mode == "realtime", rate=request.rate)
+        run.log_command(client, "mode", {"mode": request.mode, "rate": self.pacer.rate})
+        return self._stamp({"mode": self.mode, "rate": self.pacer.rate})
+
+    def _cmd_step(self, body: dict, client: str) -> dict:
+        request = StepRequest.model_validate(body)
+        run = self._need_run()
+        if self.mode != "paused":
+            raise Conflict(f"step needs a paused run; the run is in {self.mode} mode (POST /api/sim/pause)")
+        left = request.tasks
+        while left > 0 and self.run is run:
+            done, message = run.advance(min(left, 1000))
+            left -= done
+            if message != "ok" or done == 0:
+                run.event(run.loop.time_s, "run", "failed", message)
+                self._end_run("failed")
+                break
+        return self._stamp({"tasks": request.tasks - left})
+
+    def _trace_command(self, command: str, body: dict, client: str) -> dict:
+        run = self._need_run()
+        result = run.apply(command, body)
+        run.log_command(client, command, body)
+        return self._stamp(result)
+
+    def _cmd_controls(self, body: dict, client: str) -> dict:
+        update = ControlsUpdate.model_validate(body).model_dump(exclude_none=True)
+        return self._trace_command("controls", update, client)
+
+    def _cmd_fault_add(self, body: dict, client: str) -> dict:
+        request = FaultRequest.model_validate(body)
+        return self._trace_command("fault_add", request.model_dump(), client)
+
+    def _cmd_fault_remove(self, body: dict, client: str) -> dict:
+        run = self._need_run()
+        fault = next((f for f in run.faults.values() if f.id == body.get("id")), None)
+        if fault is None:
+            raise NotFound(f"no active fault {body.get('id')!r}; active: "
+                           f"{', '.join(f.id for f in run.faults.values()) or 'none'}")
+        return self._trace_command("fault_remove", {"target": fault.target, "id": fault.id}, client)
+
+    def _cmd_dtcs_clear(self, body: dict, client: str) -> dict:
+        return self._trace_command("dtcs_clear", {}, client)
+
+    def _cmd_params(self, body: dict, client: str) -> dict:
+        values = ParamsPatch.model_validate(body).values
+        return self._trace_command("params", values, client)
+
+    def _cmd_release(self, body: dict, client: str) -> dict:
+        return {"released": self.lease.release(client)}
+
+    # --- snapshots --------------------------------------------------------------------------------------
+    def _snapshot(self, label: str, auto: bool = False) -> StoredSnapshot:
+        run = self.run
+        loop = run.loop
+        if not auto:
+            self._snapshot_count += 1
+        return StoredSnapshot(
+            id=f"s{self._snapshot_count}" if not auto else f"auto{loop.plant.step_count}", run_id=run.id,
+            spec=dict(run.spec), truck=run.setup.truck, time_s=loop.time_s, step=loop.plant.step_count,
+            label=label, loop=loop.snapshot(), params=tuning.current_values(loop),
+            person=replace(run.person), faults=copy.deepcopy(run.faults), fault_count=run.fault_count,
+            tracker=copy.deepcopy(run.tracker), dtcs_seen=list(run._dtcs_seen), row=run.last_row.copy())
+
+    def _cmd_snapshot(self, body: dict, client: str) -> dict:
+        run = self._need_run()
+        label = str(body.get("label", ""))
+        snap = self._snapshot(label)
+        if len(self.snapshots) >= USER_SNAPSHOTS:
+            self.snapshots.pop(next(iter(self.snapshots)))
+        self.snapshots[snap.id] = snap
+        run.log_command(client, "snapshot", {"id": snap.id, "label": label})
+        run.event(snap.time_s, "snapshot", snap.id, label)
+        return self._stamp({"snapshot": snapshot_view(snap)})
+
+    def _cmd_restore(self, body: dict, client: str) -> dict:
+        snap = self.snapshots.get(body.get("id", ""))
+        if snap is None:
+            known = ", ".join(self.snapshots) or "none"
+            raise NotFound(f"no snapshot {body.get('id')!r}; snapshots: {known}")
+        run = self._need_run()
+        if snap.spec != run.spec:
+            origin = snap.spec.get("profile") or snap.spec.get("cycle") or "manual"
+            raise Conflict(f"snapshot {snap.id} belongs to a run of another set-up ({origin}, {snap.truck}); "
+                           "start that set-up to restore it")
+        previous = run.id
+        run.event(run.loop.time_s, "restore", snap.id, f"branch from {snap.run_id} at {snap.time_s:g} s")
+        run.log_command(client, "restore", {"id": snap.id})
+        loop, setup, seq, mode = run.loop, run.setup, run.command_seq, self.mode
+        self._end_run("branched")
+        loop.restore(snap.loop)
+        tuning.apply_values(loop, snap.params)
+        loop.invalidate_cached_terms()
+        self.mode = mode
+        self._begin_run(snap.spec, setup, parent_run=snap.run_id, parent_snapshot=snap.id, command_seq=seq,
+                        first_row=snap.row)
+        branch = self.run
+        branch.person = replace(snap.person)
+        branch.faults = copy.deepcopy(snap.faults)
+        branch.fault_count = snap.fault_count
+        branch.tracker = copy.deepcopy(snap.tracker)
+        branch._dtcs_seen = list(snap.dtcs_seen)
+        branch._faults_seen = len(loop.fault_events)
+        branch.log_command(client, "restore", {"id": snap.id, "from_run": previous})
+        self.pacer.restart(loop.time_s, realtime=self.mode == "realtime")
+        return self._stamp({"branch_of": snap.run_id, "previous_run": previous, "snapshot": snap.id})
+
+    # --- queries (read the state in the session thread; not logged) --------------------------------------
+    def _cmd_query(self, body: dict, client: str):
+        what = body.get("what")
+        run = self.run
+        if what == "snapshots":
+            return [snapshot_view(s) for s in self.snapshots.values()]
+        if run is None:
+            raise Conflict("no run is active: POST /api/sim/start first")
+        if what == "faults":
+            return [vars(f) for f in run.faults.values()]
+        if what == "dtcs":
+            return [vars(r) for r in run.loop.diagnostics.records]
+        if what == "params":
+            return tuning.current_values(run.loop)
+        if what == "can":
+            return can_view(run)
+        raise UserInputError(f"unknown query {what!r}")
+
+    # --- frames ---------------------------------------------------------------------------------------
+    def _publish(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_publish < PUBLISH_EVERY_S:
+            return
+        self._last_publish = now
+        run = self.run
+        if run is None:
+            self.hub.publish(Frame(self.hub.frame.seq + 1, None, 0.0, 0, {}, {"status": self.status}))
+            return
+        values = {name: float(v) for name, v in zip(run.names, run.last_row, strict=True)}
+        self.hub.publish(Frame(self.hub.frame.seq + 1, run.id, run.loop.time_s, run.loop.plant.step_count,
+                               values, frame_state(self, run)))
+
+
+def snapshot_view(s: StoredSnapshot) -> dict:
+    return {"id": s.id, "run_id": s.run_id, "time_s": s.time_s, "step": s.step, "label": s.label}
+
+
+def frame_state(session: Session, run: LiveRun) -> dict:
+    """What /api/state shows beside the signal values, as the session thread sees it after a burst."""
+    loop = run.loop
+    out = loop.fmr.out
+    driver = loop.driver
+    cycle = None
+    profile = run.setup.profile
+    if profile is not None and profile.cycle is not None:
+        c = profile.cycle
+        position = c.position_of(loop.time_s, float(run.last_row[run.column["distance_m"]]))
+        cycle = {"kind": "distance" if c.is_distance_based else "time", "position": position, "end": c.end,
+                 "target_speed_kmh": c.target_speed_at(min(position, c.end)), "phase": driver.phase_name}
+    verdicts = run.tracker.verdicts if run.tracker is not None else []
+    expectations = []
+    for e, verdict in zip(run.tracker.expectations if run.tracker else (), verdicts, strict=True):
+        expectations.append({"expectation": e.describe(),
+                             "passed": None if verdict is None else verdict["passed"],
+                             "value": None if verdict is None else _finite(verdict["value"]),
+                             "min": _finite(e.min), "max": _finite(e.max), "note": e.note})
+    person = run.person
+    selector = "auto" if not driver.is_manual else (
+        str(person.gear) if person.clutch == "auto" else f"{person.gear} (clutch pedal)")
+    return {
+        "status": session.status, "run_id": run.id, "branch_of": run.parent_run, "source": run.setup.source,
+        "truck": run.setup.truck, "mode": session.mode,
+        "rate": session.pacer.rate if session.mode == "realtime" else None,
+        "selector": selector, "driver": driver.phase_name, "cycle": cycle,
+        "expectations": expectations,
+        "lamps": {"dtc": bool(loop.diagnostics.active), "limp_home": loop.diagnostics.limp_home,
+                  "smoke_limit": bool(run.last_row[run.column["smoke_limited"]]),
+                  "speed_limit": bool(out[fmr.O_SPEED_LIMITED]),
+                  "cruise": int(out[fmr.O_CRUISE_STATE]) == fmr.CRUISE_ACTIVE},
+    }
+
+
+def _finite(value):
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value if isinstance(value, int | float) and math.isfinite(value) else None
+
+
+def can_view(run: LiveRun) -> list[dict]:
+    """Every message of the DBC with its latest decoded signals as the receiving unit got them."""
+    loop = run.loop
+    messages = []
+    received = {**loop.fmr.mailbox.values, **loop.pld.mailbox.values}
+    arrived = {**loop.fmr.mailbox.arrived_step, **loop.pld.mailbox.arrived_step}
+    for m in loop.codec.messages:
+        step = arrived.get(m.name, -1)
+        messages.append({"name": m.name, "frame_id": m.frame_id, "sender": m.sender,
+                         "period_ms": m.cycle_time_ms,
+                         "rate_hz": 1000.0 / m.cycle_time_ms if m.cycle_time_ms else 0.0,
+                         "last_arrival_s": step * loop.step_s if step >= 0 else None,
+                         "signals": {k: float(v) for k, v in received.get(m.name, {}).items()}})
+    return messages
+
+
+def default_warm_up(progress: Callable[[int, int, str], None]) -> None:
+    """Compile (or load) the closed loop's kernels: build a loop and run its kernels once."""
+    progress(0, 1, "closed loop")
+    setup = build_run(WARM_UP_TRUCK_SPEC)
+    setup.loop.load_kernels()
+    setup.loop.run(0.1)
+    progress(1, 1, "closed loop")
