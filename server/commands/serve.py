@@ -14,7 +14,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to bind (default 127.0.0.1; any other needs --token)")
     parser.add_argument("--port", type=int_in(1, 65535), default=8000, help="port (default 8000)")
-    parser.add_argument("--token", default=os.environ.get("HILBENCH_TOKEN"),
+    parser.add_argument("--token", default=os.environ.get("HILBENCH_TOKEN") or None,
                         help="a secret of 16 characters or more that every request must carry "
                              "(default $HILBENCH_TOKEN)")
     parser.set_defaults(func=run)
