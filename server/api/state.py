@@ -36,6 +36,7 @@ def state_view(session: Session) -> State:
                 "lateness_ms": pacer.lateness_ms(), "overruns": pacer.overruns, "stalls": pacer.stalls,
                 "bursts": pacer.bursts, "wall_time_s": pacer.wall_time_s},
         lease={"holder": holder, "expires_in_s": expires},
+        viewers=session.viewers,
     )
 
 

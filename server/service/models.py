@@ -152,6 +152,14 @@ class ExpectationView(View):
     note: str = ""
 
 
+class Viewers(View):
+    """Where the viewers beside the service are (None where one is not running)."""
+
+    rerun: str | None = Field(None, description="Rerun's web viewer, connected to the live stream")
+    rerun_grpc: str | None = Field(None, description="Rerun's gRPC server, for a native viewer")
+    viser: str | None = Field(None, description="the viser 3D scene of the truck and its crank train")
+
+
 class State(View):
     status: Literal["compiling", "idle", "running", "paused"]
     compile: CompileProgress | None
@@ -172,6 +180,7 @@ class State(View):
     expectations: list[ExpectationView]
     timing: Timing
     lease: LeaseView
+    viewers: Viewers
 
 
 class Stamped(View):

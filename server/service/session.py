@@ -108,6 +108,7 @@ class Session:
         self.ring: deque[StoredSnapshot] = deque(maxlen=AUTO_SNAPSHOTS)
         self.error: str | None = None
         self.signal_names = loop_signal_names(DEFAULT_CYLINDERS)  # until a run says otherwise
+        self.viewers: dict[str, str | None] = {}  # name -> URL of a viewer running beside the service
         self._warm_up = warm_up or default_warm_up
         self._queue: queue.Queue = queue.Queue()
         self._stopping = threading.Event()
