@@ -8,6 +8,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server import __version__
 from server.api import catalog, faults, health, runs, sim, state, tuning, ws
@@ -65,6 +66,13 @@ def _error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(UserInputError, reply(422))
     app.add_exception_handler(Conflict, reply(409))
     app.add_exception_handler(LeaseHeld, reply(409))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        """FastAPI's own refusals; a body it cannot parse (not UTF-8, not JSON) is a 422 as bad input is."""
+        status = 422 if exc.status_code == 400 else exc.status_code
+        detail = f"body: not valid JSON ({exc.detail})" if exc.status_code == 400 else exc.detail
+        return JSONResponse({"detail": detail}, status_code=status, headers=getattr(exc, "headers", None))
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -42,7 +42,8 @@ def run(run_id: RunId, session: SessionDep):
 
 
 @router.get("/runs/{run_id}/recording", summary="The run's recording as MDF4 or CSV",
-            response_class=FileResponse, responses={200: {"content": {"application/octet-stream": {}}}})
+            response_class=FileResponse,
+            responses={200: {"content": {"application/octet-stream": {}, "text/csv": {}}}})
 def recording(run_id: RunId, session: SessionDep, format: Literal["mf4", "csv"] = Query("mf4")):  # noqa: A002
     row = _row(session, run_id)
     if row.recording is None:

@@ -54,7 +54,7 @@ class ModeRequest(Command):
 
 
 class StepRequest(Command):
-    tasks: int = Field(1, ge=1, le=100_000, description="ECU tasks of 10 ms to advance while paused")
+    tasks: int = Field(1, ge=1, le=10_000, description="ECU tasks of 10 ms to advance while paused")
 
 
 class ControlsUpdate(Command):
