@@ -1,5 +1,6 @@
-"""`hilbench bench`: the first source's Table 1 on this bench (server.sim.reference.bench), as JSON or a table
-with the source's own figures beside ours."""
+"""`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
+(server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; with a name one
+of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service)."""
 
 from __future__ import annotations
 
@@ -32,7 +33,9 @@ def register(verbs: argparse._SubParsersAction) -> None:
     from server.sim.reference import bench
 
     parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
-                                            "fixed step with and without compensation")
+                                            "fixed step with and without compensation; or a named benchmark")
+    parser.add_argument("name", nargs="?", choices=sorted(NAMED),
+                        help="a benchmark beside Table 1: service (the live service under load)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -41,12 +44,32 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         default=list(bench.SWEEP_STEPS_US),
                         help="steps of the sweep in us, comma-separated, each dividing the 10 ms ECU "
                              "period (default 50,100,250,500,1000)")
+    parser.add_argument("--realtime-s", type=float_in(5.0, 3600.0), default=60.0,
+                        help="service: seconds of real time under the full client load (default 60)")
+    parser.add_argument("--soak-s", type=float_in(10.0, 36000.0), default=600.0,
+                        help="service: seconds of real time of the memory soak (default 600)")
+    parser.add_argument("--cold", action="store_true",
+                        help="service: also time serve-to-first-second with an empty kernel cache")
     parser.set_defaults(func=run)
+
+
+def run_service(args: argparse.Namespace) -> int:
+    from server.benchmarks.service import run_service_bench
+
+    summary = run_service_bench(args.realtime_s, args.soak_s, args.cold)
+    json.dump(summary, sys.stdout, indent=2 if args.json else None)
+    sys.stdout.write("\n")
+    return 0
+
+
+NAMED = {"service": run_service}
 
 
 def run(args: argparse.Namespace) -> int:
     from server.sim.reference import bench
 
+    if args.name is not None:
+        return NAMED[args.name](args)
     steps = bench.check_steps_us(args.steps_us)
     progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
     summary = bench.run_bench(args.duration, steps, progress=progress)
