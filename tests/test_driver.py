@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -241,14 +242,16 @@ def test_at_the_end_of_the_cycle_the_truck_stops_and_stays(stop_cycle):
     assert driver.state.phase == FINISHED and c.gear == 0 and c.brake > 0.0 and c.pedal == 0.0
 
 
-def test_manual_driver_passes_controls_through_unchanged():
+def test_manual_driver_passes_controls_through_and_presses_cruise_buttons_once():
     driver = Driver.manual(TRUCK)
     assert driver.update(observe(time_s=0.0)) == DriverControls()
     controls = DriverControls(pedal=0.7, brake=0.0, clutch_pedal=0.2, gear=3, cruise_buttons=1,
                               engine_brake_stage=2, retarder=0.5)
     driver.set_controls(controls)
-    for k in range(3):
-        assert driver.update(observe(time_s=0.05 * k, engine_speed_rpm=1500.0, gear=3)) is controls
+    assert driver.update(observe(time_s=0.0, engine_speed_rpm=1500.0, gear=3)) is controls
+    for k in range(1, 3):  # a button press is one press: held, SET or + would act again every task
+        assert driver.update(observe(time_s=0.05 * k, engine_speed_rpm=1500.0, gear=3)) == replace(
+            controls, cruise_buttons=0)
     with pytest.raises(UserInputError, match=r"gear must be an integer within \[0, 16\], got 17"):
         driver.set_controls(DriverControls(gear=17))
     with pytest.raises(UserInputError, match="for a manual driver"):
