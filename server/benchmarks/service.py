@@ -227,17 +227,21 @@ def _peak_rss_mb(command: list[str]) -> tuple[float, float]:
 
 
 def measure_long_run_memory() -> dict | None:
-    """Peak memory of `hilbench run` on the Long Haul mission against a 100 s run of the same truck."""
+    """Peak memory of `hilbench run` on the Long Haul mission against a 100 s run of the same truck, with
+    a CSV recording (the target); and to MDF4 (asammdf and what it imports, pandas among them, add some
+    80 MB of their own, the same for a run of any length)."""
     base = vecto_dir()
     truck, cycle = (base / p for p in LONG_HAUL)
     if not truck.is_file():
         return None
     with tempfile.TemporaryDirectory() as tmp:
         run = [sys.executable, "-m", "server", "run", "--truck", str(truck), "--cycle", str(cycle)]
-        long_mb, long_s = _peak_rss_mb([*run, "--out", f"{tmp}/long.mf4"])
-        short_mb, short_s = _peak_rss_mb([*run, "--duration", "100", "--out", f"{tmp}/short.mf4"])
+        long_mb, long_s = _peak_rss_mb([*run, "--out", f"{tmp}/long.csv"])
+        short_mb, _ = _peak_rss_mb([*run, "--duration", "100", "--out", f"{tmp}/short.csv"])
+        long_mf4_mb, _ = _peak_rss_mb([*run, "--out", f"{tmp}/long.mf4"])
     return {"long_haul_peak_mb": long_mb, "long_haul_wall_s": long_s, "run_100_s_peak_mb": short_mb,
-            "ratio": long_mb / short_mb, "targets": {"long_haul_peak_mb_below": 250.0, "ratio_within": 1.2}}
+            "ratio": long_mb / short_mb, "long_haul_to_mf4_peak_mb": long_mf4_mb,
+            "targets": {"long_haul_peak_mb_below": 250.0, "ratio_within": 1.2}}
 
 
 def measure_first_second(cold: bool) -> dict:
