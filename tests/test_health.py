@@ -20,3 +20,15 @@ def test_cockpit_page_is_served(tmp_path, monkeypatch):
         response = client.get("/")
     assert response.status_code == 200
     assert "hilbench" in response.text
+
+
+def test_api_docs_load_everything_from_the_bench_itself():
+    """/docs is Swagger UI vendored from its npm package: no script or style from another host."""
+    import re
+
+    with TestClient(create_app()) as client:
+        page = client.get("/docs").text
+        sources = re.findall(r'(?:src|href)="([^"]+)"', page) + re.findall(r"url: '([^']+)'", page)
+        assert sources and all(s.startswith("/") for s in sources), sources
+        for source in sources:
+            assert client.get(source).status_code == 200, source

@@ -6,6 +6,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -22,6 +23,7 @@ from server.service.models import ErrorView
 from server.service.session import Session
 from server.service.specs import NotFound
 
+SWAGGER = "/vendor/swagger-ui-dist"
 ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status, text in (
     (401, "a token is needed"), (404, "no such profile, truck, cycle, run, fault or snapshot"),
     (409, "the command does not fit the state, or another client holds the control lease"),
@@ -43,13 +45,21 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
         finally:
             app.state.session.shutdown()
 
-    app = FastAPI(title="hilbench", version=__version__, lifespan=lifespan,
+    app = FastAPI(title="hilbench", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="The live bench: run control, driver's controls, faults, tuning, snapshots, "
                               "recordings and the run registry; frames over the WebSocket /ws.")
     app.state.config = config
     for router in ROUTERS:
         app.include_router(router, prefix="/api", responses=ERROR_RESPONSES)
     app.include_router(ws.router)
+
+    @app.get("/docs", include_in_schema=False)
+    def docs():
+        """The API page, with Swagger UI from web/vendor (its npm package), not a CDN."""
+        return get_swagger_ui_html(openapi_url=app.openapi_url, title="hilbench API",
+                                   swagger_js_url=f"{SWAGGER}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{SWAGGER}/swagger-ui.css", swagger_favicon_url="")
+
     _error_handlers(app)
     app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="cockpit")
     app.add_middleware(AccessGuard, token=config.token)
