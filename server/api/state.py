@@ -29,6 +29,7 @@ def state_view(session: Session) -> State:
         run_id=frame.run_id, branch_of=extra.get("branch_of"), source=extra.get("source"),
         truck=extra.get("truck"), time_s=frame.time_s, step=frame.step, mode=extra.get("mode"),
         rate=extra.get("rate"), gear=int(frame.values.get("gear", 0)), selector=extra.get("selector", "N"),
+        controls=extra.get("controls"),
         values=frame.values, lamps=extra.get("lamps", NO_LAMPS), driver=extra.get("driver", ""),
         cycle=extra.get("cycle"), expectations=extra.get("expectations", []),
         timing={"real_time_factor": pacer.achieved_rate() if frame.run_id else None,

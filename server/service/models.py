@@ -160,6 +160,18 @@ class Viewers(View):
     viser: str | None = Field(None, description="the viser 3D scene of the truck and its crank train")
 
 
+class PersonControlsView(View):
+    """The driver's controls as the person last set them (what the cockpit's levers show)."""
+
+    pedal: float
+    brake: float
+    gear: str | int = Field(description="the selector: N, D or a gear number")
+    clutch: str = Field(description="auto or pedal")
+    clutch_pedal: float
+    engine_brake_stage: int
+    retarder: float
+
+
 class State(View):
     status: Literal["compiling", "idle", "running", "paused"]
     compile: CompileProgress | None
@@ -173,6 +185,8 @@ class State(View):
     rate: float | None
     gear: int
     selector: str
+    controls: PersonControlsView | None = Field(
+        description="the person's controls (their last setting; a driver model drives until one takes over)")
     values: dict[str, float]
     lamps: Lamps
     driver: str

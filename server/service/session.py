@@ -532,7 +532,7 @@ def frame_state(session: Session, run: LiveRun) -> dict:
         "status": session.status, "run_id": run.id, "branch_of": run.parent_run, "source": run.setup.source,
         "truck": run.setup.truck, "mode": session.mode,
         "rate": session.pacer.rate if session.mode == "realtime" else None,
-        "selector": selector, "driver": driver.phase_name, "cycle": cycle,
+        "selector": selector, "controls": dict(vars(person)), "driver": driver.phase_name, "cycle": cycle,
         "expectations": expectations,
         "lamps": {"dtc": bool(loop.diagnostics.active), "limp_home": loop.diagnostics.limp_home,
                   "smoke_limit": bool(run.last_row[run.column["smoke_limited"]]),
