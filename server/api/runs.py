@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 import shutil
 from typing import Annotated, Literal
 
@@ -11,7 +12,7 @@ from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import FileResponse
 
 from server.api.deps import SessionDep
-from server.service.models import CommandRecord, RunView
+from server.service.models import CommandRecord, EventView, RunView
 from server.service.registry import RUN_ID, RunRow
 from server.sim.scenarios.recorder import RecordingStream
 from server.sim.scenarios.recording import read_recording
@@ -31,6 +32,15 @@ def _row(session, run_id: str) -> RunRow:
     return row
 
 
+def _recording(session, run_id: str) -> pathlib.Path:
+    """The run's finished MDF4 recording, or 409 while it has none."""
+    row = _row(session, run_id)
+    if row.recording is None:
+        raise HTTPException(409, f"run {run_id} has no recording yet (status {row.status}); "
+                                 "a running run's recording is written when it ends")
+    return session.registry.run_dir(run_id) / "recording.mf4"
+
+
 @router.get("/runs", response_model=list[RunView], summary="Every run, newest first")
 def runs(session: SessionDep):
     return [_view(r) for r in session.registry.list()]
@@ -45,11 +55,7 @@ def run(run_id: RunId, session: SessionDep):
             response_class=FileResponse,
             responses={200: {"content": {"application/octet-stream": {}, "text/csv": {}}}})
 def recording(run_id: RunId, session: SessionDep, format: Literal["mf4", "csv"] = Query("mf4")):  # noqa: A002
-    row = _row(session, run_id)
-    if row.recording is None:
-        raise HTTPException(409, f"run {run_id} has no recording yet (status {row.status}); "
-                                 "a running run's recording is written when it ends")
-    mf4 = session.registry.run_dir(run_id) / "recording.mf4"
+    mf4 = _recording(session, run_id)
     if format == "mf4":
         return FileResponse(mf4, media_type="application/octet-stream", filename=f"{run_id}.mf4")
     csv = mf4.with_suffix(".csv")
@@ -60,6 +66,14 @@ def recording(run_id: RunId, session: SessionDep, format: Literal["mf4", "csv"] 
         stream.add_events(source.events)
         stream.close()
     return FileResponse(csv, media_type="text/csv", filename=f"{run_id}.csv")
+
+
+@router.get("/runs/{run_id}/events", response_model=list[EventView],
+            summary="The recording's events: faults, DTCs, shifts, commands, parameters, snapshots")
+def events(run_id: RunId, session: SessionDep):
+    """What the cockpit marks on the traces when it replays a finished run."""
+    recorded = read_recording(_recording(session, run_id)).events
+    return [EventView(time_s=e.time_s, kind=e.kind, name=e.name, detail=e.detail) for e in recorded]
 
 
 @router.get("/runs/{run_id}/commands", response_model=list[CommandRecord], summary="The stamped command log")
