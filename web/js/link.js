@@ -1,0 +1,76 @@
+/** The WebSocket /ws: newest frame, events, replies to what the page sends, and reconnection by itself. */
+
+import { ApiError, clientId } from "./api.js";
+
+const RETRY_MS = [250, 500, 1000, 2000, 3000];
+const PING_MS = 2000;
+
+/** Events it dispatches: `status` (detail: connecting | open | closed), `frame` (detail: the frame). */
+export class Link extends EventTarget {
+  constructor(rateHz) {
+    super();
+    this.rateHz = rateHz;
+    this.status = "connecting";
+    this.frame = null;
+    this.received = 0;
+    this._pending = [];
+    this._attempt = 0;
+    this._socket = null;
+    this._pinger = null;
+  }
+
+  connect() {
+    const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+    const socket = new WebSocket(`${scheme}//${location.host}/ws?client_id=${encodeURIComponent(clientId)}`);
+    this._socket = socket;
+    this._setStatus("connecting");
+    socket.onopen = () => {
+      this._attempt = 0;
+      this._setStatus("open");
+      this.send({ rate_hz: this.rateHz }).catch(() => {});
+      this._pinger = setInterval(() => this.send({ ping: Date.now() }).catch(() => {}), PING_MS);
+    };
+    socket.onmessage = (message) => this._receive(JSON.parse(message.data));
+    socket.onclose = () => {
+      clearInterval(this._pinger);
+      for (const waiting of this._pending.splice(0)) waiting.reject(new ApiError(0, "connection lost"));
+      this._setStatus("closed");
+      const delay = RETRY_MS[Math.min(this._attempt++, RETRY_MS.length - 1)];
+      setTimeout(() => this.connect(), delay);
+    };
+  }
+
+  /** Send a message; resolves to the server's ack or pong, rejects with its error (as ApiError). */
+  send(message) {
+    if (this.status !== "open") return Promise.reject(new ApiError(0, "not connected to the bench"));
+    return new Promise((resolve, reject) => {
+      this._pending.push({ resolve, reject });
+      this._socket.send(JSON.stringify(message));
+    });
+  }
+
+  /** Ask for frames at another rate (1..200 Hz). */
+  setRate(rateHz) {
+    this.rateHz = rateHz;
+    return this.send({ rate_hz: rateHz });
+  }
+
+  _receive(message) {
+    if (message.type === "frame") {
+      this.frame = message;
+      this.received += 1;
+      this.dispatchEvent(new CustomEvent("frame", { detail: message }));
+      return;
+    }
+    if (message.type === "hello") return;
+    const waiting = this._pending.shift();
+    if (!waiting) return;
+    if (message.type === "error") waiting.reject(new ApiError(message.status, message.message));
+    else waiting.resolve(message);
+  }
+
+  _setStatus(status) {
+    this.status = status;
+    this.dispatchEvent(new CustomEvent("status", { detail: status }));
+  }
+}

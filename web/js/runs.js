@@ -1,0 +1,148 @@
+/** The run registry (status, figures, downloads of MDF4 and CSV) and the replay of a finished run: its
+ * recording played back through the instruments and traces, its events as markers. */
+
+import { api } from "./api.js";
+import { act } from "./notify.js";
+import { el, fixed } from "./format.js";
+import { History } from "./history.js";
+
+function parseCsv(text) {
+  const lines = text.trim().split("\n");
+  const names = lines[0].split(",").map((n) => n.trim());
+  const rows = lines.slice(1).map((line) => line.split(",").map(Number));
+  return { names, rows };
+}
+
+function expectationsText(summary) {
+  const results = summary?.expectations ?? [];
+  if (!results.length) return "";
+  const passed = results.filter((r) => r.passed).length;
+  return passed === results.length ? `✓ all ${passed} passed` : `✗ ${results.length - passed} of ${results.length} failed`;
+}
+
+/** A finished run's recording, played back at a chosen speed from a chosen position. */
+export class Replay {
+  constructor() {
+    this.bar = document.getElementById("replay-bar");
+    this.slider = document.getElementById("replay-position");
+    this.playButton = document.getElementById("replay-play");
+    this.timeOut = document.getElementById("replay-time");
+    this.speed = document.getElementById("replay-speed");
+    this.active = false;
+    this.playing = false;
+    this.history = new History(1 << 18);
+    this.markers = [];
+    this.onChange = () => {};
+    this.playButton.addEventListener("click", () => this.setPlaying(!this.playing));
+    this.slider.addEventListener("input", () => this.seek(Number(this.slider.value)));
+    document.getElementById("replay-close").addEventListener("click", () => this.close());
+  }
+
+  async open(run) {
+    const [csv, events] = await Promise.all([
+      fetch(`/api/runs/${run.id}/recording?format=csv`).then((r) => {
+        if (!r.ok) throw new Error(`run ${run.id}: recording not available (${r.status})`);
+        return r.text();
+      }),
+      api("GET", `/runs/${run.id}/events`)]);
+    const { names, rows } = parseCsv(csv);
+    const signals = names.slice(1);
+    this.history.reset(signals);
+    for (const row of rows) {
+      const values = {};
+      signals.forEach((n, i) => { values[n] = row[i + 1]; });
+      this.history.push(row[0], values);
+    }
+    this.run = run;
+    this.signals = signals;
+    this.markers = events;
+    this.start = rows.length ? rows[0][0] : 0;
+    this.end = rows.length ? rows.at(-1)[0] : 0;
+    this.slider.min = String(this.start);
+    this.slider.max = String(this.end);
+    document.getElementById("replay-label").textContent = `Replay of ${run.id} (${run.source})`;
+    this.bar.hidden = false;
+    this.active = true;
+    this.seek(this.start);
+    this.setPlaying(true);
+    this.onChange(true);
+  }
+
+  close() {
+    this.active = false;
+    this.setPlaying(false);
+    this.bar.hidden = true;
+    this.onChange(false);
+  }
+
+  setPlaying(playing) {
+    this.playing = playing && this.active;
+    this.playButton.textContent = this.playing ? "Pause" : "Play";
+    this._lastWall = null;
+  }
+
+  seek(t) {
+    this.position = Math.min(Math.max(t, this.start), this.end);
+    this.slider.value = String(this.position);
+    this.timeOut.textContent = `${fixed(this.position, 1)} s`;
+  }
+
+  /** Advance the playback by the wall time since the last animation frame. */
+  tick(nowMs) {
+    if (!this.playing) return;
+    if (this._lastWall !== null) this.seek(this.position + ((nowMs - this._lastWall) / 1000) * Number(this.speed.value));
+    this._lastWall = nowMs;
+    if (this.position >= this.end) this.setPlaying(false);
+  }
+
+  /** The recording at the playback position, as a frame (lamps a recording does not hold are unknown). */
+  frame() {
+    const t = this.position;
+    const values = Object.fromEntries(this.signals.map((n) => [n, this.history.valueAt(n, t)]));
+    let dtcs = 0;
+    for (const e of this.markers) {
+      if (e.time_s > t) break;
+      if (e.kind === "dtc_set") dtcs += 1;
+      if (e.kind === "dtc_cleared") dtcs -= 1;
+    }
+    const gear = values.gear ? String(values.gear) : "N";
+    return { t, values, state: { selector: gear, lamps: { dtc: dtcs > 0, smoke_limit: values.smoke_limited > 0,
+      limp_home: null, speed_limit: null, cruise: null } } };
+  }
+}
+
+export class Runs {
+  constructor(replay) {
+    this.body = document.querySelector("#runs tbody");
+    this.replay = replay;
+  }
+
+  async refresh() {
+    const runs = await api("GET", "/runs");
+    this.body.replaceChildren(...runs.map((r) => this._row(r)));
+    if (!runs.length) this.body.append(el("tr", {}, el("td", { colSpan: 7, className: "empty" }, "no runs yet")));
+    return runs;
+  }
+
+  _row(r) {
+    const actions = el("td", { className: "actions" });
+    if (r.recording) {
+      actions.append(
+        el("a", { href: `/api/runs/${r.id}/recording?format=mf4`, download: `${r.id}.mf4` }, "MF4"), " ",
+        el("a", { href: `/api/runs/${r.id}/recording?format=csv`, download: `${r.id}.csv` }, "CSV"), " ");
+      const replay = el("button", { type: "button", "aria-label": `replay run ${r.id}` }, "Replay");
+      replay.addEventListener("click", () => act(() => this.replay.open(r)));
+      actions.append(replay, " ");
+    }
+    const again = el("button", { type: "button", "aria-label": `run ${r.id}'s set-up again` }, "Run again");
+    again.addEventListener("click", () => act(() => api("POST", "/sim/start", r.spec)));
+    actions.append(again);
+    const final = r.summary?.final;
+    return el("tr", { dataset: { run: r.id, status: r.status } },
+      el("td", {}, r.id, r.parent_run ? el("div", { className: "hint" }, `branch of ${r.parent_run}`) : null),
+      el("td", {}, r.source, el("div", { className: "hint" }, r.truck)), el("td", {}, r.status),
+      el("td", {}, fixed(r.duration_s, 1)), el("td", {}, expectationsText(r.summary)),
+      el("td", {}, final ? `${fixed(final.vehicle_speed_kmh, 1)} km/h, ${fixed(final.distance_m / 1000, 2)} km` : ""),
+      actions);
+  }
+}

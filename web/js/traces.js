@@ -1,0 +1,258 @@
+/** Strip charts (uPlot) of signals the user picks, several per chart, with event markers on time. */
+
+import uPlot from "../vendor/uplot/uPlot.esm.js";
+import { SERIES_COLOURS, MARKER_STYLES } from "./palette.js";
+
+const STORE_KEY = "hilbench.traces";
+const DEFAULT_CHARTS = [
+  ["engine_speed_rpm"], ["vehicle_speed_kmh"], ["engine_torque_nm", "torque_demand_nm"],
+  ["charge_air_pressure_bar"], ["pulse_width_ms"],
+];
+const DASHES = [[], [6, 3], [2, 3], [10, 3, 2, 3]];
+
+function loadCharts() {
+  try {
+    const saved = JSON.parse(localStorage.getItem(STORE_KEY));
+    if (Array.isArray(saved) && saved.every((c) => Array.isArray(c))) return saved;
+  } catch { /* a bad entry: the defaults */ }
+  return DEFAULT_CHARTS.map((c) => [...c]);
+}
+
+/** Vertical lines at events (faults, DTCs, shifts, parameters, snapshots) drawn over a chart. */
+function markerPlugin(traces) {
+  return {
+    hooks: {
+      draw: [(u) => {
+        const { ctx, bbox } = u;
+        const [min, max] = [u.scales.x.min, u.scales.x.max];
+        ctx.save();
+        ctx.font = `${Math.round(10 * devicePixelRatio)}px sans-serif`;
+        for (const m of traces.view.markers) {
+          if (m.time_s < min || m.time_s > max) continue;
+          const style = MARKER_STYLES[m.kind];
+          if (!style) continue;
+          const x = Math.round(u.valToPos(m.time_s, "x", true));
+          ctx.strokeStyle = style.colour;
+          ctx.fillStyle = style.colour;
+          ctx.lineWidth = style.width * devicePixelRatio;
+          ctx.setLineDash(style.dash.map((d) => d * devicePixelRatio));
+          const top = style.tick ? bbox.top + bbox.height * 0.85 : bbox.top;
+          ctx.beginPath();
+          ctx.moveTo(x, top);
+          ctx.lineTo(x, bbox.top + bbox.height);
+          ctx.stroke();
+          if (style.label) ctx.fillText(style.label, x + 2 * devicePixelRatio, bbox.top + 10 * devicePixelRatio);
+        }
+        ctx.restore();
+      }],
+    },
+  };
+}
+
+/** The charts panel: see the module docstring. `draw()` is called from the page's animation frame. */
+export class Traces {
+  constructor(root, history) {
+    this.root = root;
+    this.live = { history, markers: [] };
+    this.view = this.live;
+    this.catalogue = [];
+    this.units = new Map();
+    this.charts = loadCharts();
+    this.plots = [];
+    this.windowS = 60;
+    this.paused = false;
+    this.zoomed = false;
+    this._drawnVersion = -1;
+    new ResizeObserver(() => this._resize()).observe(root);
+  }
+
+  /** The signals one may add (GET /api/signals): [{name, unit, description}]. */
+  setCatalogue(signals) {
+    this.catalogue = signals;
+    this.units = new Map(signals.map((s) => [s.name, s.unit]));
+    this.rebuild();
+  }
+
+  setWindow(seconds) {
+    this.windowS = seconds;
+    this._drawnVersion = -1;
+  }
+
+  setPaused(paused) {
+    this.paused = paused;
+    this._drawnVersion = -1;
+  }
+
+  follow() {
+    this.zoomed = false;
+    this.invalidate();
+  }
+
+  /** Draw again at the next frame even without new points (a moved replay position, a new window). */
+  invalidate() {
+    this._drawnVersion = -1;
+  }
+
+  /** Draw the live data (null), or another source such as a replay: {history, markers}. */
+  showSource(source) {
+    this.view = source ?? this.live;
+    this.follow();
+  }
+
+  addMarkers(events) {
+    const markers = this.live.markers;
+    for (const e of events) if (MARKER_STYLES[e.kind]) markers.push(e);
+    if (markers.length > 5000) markers.splice(0, markers.length - 5000);
+    this.invalidate();
+  }
+
+  /** A restore went back to time t: forget the live markers after it. */
+  truncateAfter(t) {
+    this.live.markers = this.live.markers.filter((m) => m.time_s <= t);
+  }
+
+  clearMarkers() {
+    this.live.markers = [];
+  }
+
+  addChart(signals = ["engine_speed_rpm"]) {
+    this.charts.push(signals);
+    this._save();
+    this.rebuild();
+  }
+
+  _save() {
+    localStorage.setItem(STORE_KEY, JSON.stringify(this.charts));
+  }
+
+  rebuild() {
+    for (const p of this.plots) p.destroy();
+    this.plots = [];
+    this.root.replaceChildren();
+    this.charts.forEach((signals, index) => this.root.append(this._chartElement(signals, index)));
+    this._resize();
+    this._drawnVersion = -1;
+  }
+
+  _chartElement(signals, index) {
+    const box = document.createElement("div");
+    box.className = "chart";
+    box.dataset.chart = String(index);
+    const head = document.createElement("div");
+    head.className = "chart-head";
+    signals.forEach((name, i) => {
+      const chip = document.createElement("span");
+      chip.className = "chip";
+      chip.style.setProperty("--colour", SERIES_COLOURS[i % SERIES_COLOURS.length]);
+      chip.textContent = name;
+      const remove = document.createElement("button");
+      remove.type = "button";
+      remove.textContent = "×";
+      remove.setAttribute("aria-label", `remove ${name} from chart ${index + 1}`);
+      remove.onclick = () => {
+        signals.splice(i, 1);
+        if (!signals.length) this.charts.splice(index, 1);
+        this._save();
+        this.rebuild();
+      };
+      chip.append(remove);
+      head.append(chip);
+    });
+    const picker = document.createElement("select");
+    picker.setAttribute("aria-label", `add a signal to chart ${index + 1}`);
+    picker.append(new Option("+ signal", ""));
+    for (const s of this.catalogue) {
+      if (s.name === "time_s" || signals.includes(s.name)) continue;
+      const option = new Option(s.unit ? `${s.name} (${s.unit})` : s.name, s.name);
+      option.title = s.description;
+      picker.append(option);
+    }
+    picker.onchange = () => {
+      if (!picker.value) return;
+      signals.push(picker.value);
+      this._save();
+      this.rebuild();
+    };
+    head.append(picker);
+    box.append(head);
+    const plotBox = document.createElement("div");
+    plotBox.className = "plot";
+    box.append(plotBox);
+    const plot = new uPlot(this._options(signals), this._data(signals), plotBox);
+    plot.over.addEventListener("dblclick", () => this.follow());
+    plot.signals = signals;
+    this.plots.push(plot);
+    return box;
+  }
+
+  _options(signals) {
+    const unitOf = (name) => this.units.get(name) ?? "";
+    const units = [...new Set(signals.map(unitOf))];
+    const axisStyle = { stroke: "#c8c8c8", grid: { stroke: "#333a", width: 1 }, ticks: { stroke: "#555" } };
+    const axes = [{ ...axisStyle, size: 30, values: (u, splits) => splits.map((v) => `${v.toFixed(v % 1 ? 1 : 0)} s`) }];
+    units.slice(0, 2).forEach((unit, i) => axes.push({
+      ...axisStyle, scale: unit || "1", side: i === 0 ? 3 : 1, size: 58, label: unit, labelSize: 14,
+      grid: i === 0 ? axisStyle.grid : { show: false },
+    }));
+    const scales = { x: { time: false } };
+    for (const unit of units) scales[unit || "1"] = { auto: true };
+    return {
+      width: 400, height: 140, legend: { show: false },
+      cursor: { drag: { x: true, y: false, setScale: false }, sync: { key: "hilbench" } },
+      scales, axes,
+      series: [{ label: "t s", value: (u, v) => (v == null ? "—" : v.toFixed(2)) },
+        ...signals.map((name, i) => ({
+          label: name, scale: unitOf(name) || "1", stroke: SERIES_COLOURS[i % SERIES_COLOURS.length],
+          dash: DASHES[i % DASHES.length], width: 1.5, points: { show: false },
+          value: (u, v) => (v == null ? "—" : Math.abs(v) >= 100 ? v.toFixed(0) : v.toPrecision(3)),
+        }))],
+      hooks: { setSelect: [(u) => this._zoomTo(u)] },
+      plugins: [markerPlugin(this)],
+    };
+  }
+
+  _zoomTo(u) {
+    if (u.select.width < 5) return;
+    const min = u.posToVal(u.select.left, "x");
+    const max = u.posToVal(u.select.left + u.select.width, "x");
+    this.zoomed = true;
+    for (const p of this.plots) {
+      p.setScale("x", { min, max });
+      p.setSelect({ left: 0, width: 0, top: 0, height: 0 }, false);
+    }
+  }
+
+  _data(signals) {
+    const history = this.view.history;
+    return [history.time(), ...signals.map((n) => history.column(n) ?? new Float32Array(history.length))];
+  }
+
+  _resize() {
+    if (!this.plots.length) return;
+    const width = Math.max(this.root.clientWidth - 4, 200);
+    const panel = this.root.closest(".panel");
+    const top = this.root.getBoundingClientRect().top - (panel?.getBoundingClientRect().top ?? 0);
+    const room = panel && panel.clientHeight > 300 ? panel.clientHeight - top - 36 : 700;
+    const each = Math.min(Math.max(room / this.plots.length - 30, 80), 260);
+    for (const p of this.plots) p.setSize({ width, height: Math.round(each) });
+    this._drawnVersion = -1;
+  }
+
+  /** Redraw if there is something new; at most once per animation frame (the page's loop calls it). */
+  draw(nowS = null) {
+    if (this.paused || this.zoomed) return false;
+    const version = this.view.history.version;
+    if (version === this._drawnVersion) return false;
+    this._drawnVersion = version;
+    const end = nowS ?? this.view.history.lastTime;
+    const min = Math.max(end - this.windowS, 0);
+    const max = Math.max(end, min + this.windowS);
+    for (const p of this.plots) {
+      p.batch(() => {
+        p.setData(this._data(p.signals), false);
+        p.setScale("x", { min, max });
+      });
+    }
+    return true;
+  }
+}
