@@ -103,6 +103,9 @@ export class Drive {
 
   /** The gear buttons and the engine brake's stages for the live run's truck (GET /api/trucks). */
   setTruck(truck) {
+    if (truck.gears === this.gears && String(truck.engine_brake_stages) === this.sliders.engine_brake_stage.input.max) {
+      return;
+    }
     const names = ["N", "D", ...Array.from({ length: truck.gears }, (_, i) => String(i + 1))];
     this.gears = truck.gears;
     this.gearBox.replaceChildren(...names.map((name) => {

@@ -49,6 +49,7 @@ const layout = new Layout((tab) => refreshPanel(tab));
 
 let state = null; // the newest GET /api/state
 let runId = null;
+let runRow = null; // the live run as the registry has it (its spec names the truck)
 let trucks = [];
 let profiles = [];
 let drawnSeq = -1;
@@ -82,6 +83,7 @@ link.addEventListener("frame", (e) => {
 function runChanged(frame) {
   const previous = runId;
   runId = frame.run_id;
+  runRow = null;
   if (previous && !runId) {
     api("GET", `/runs/${previous}`).then((row) => driverSim.showFinished(row), () => {});
   }
@@ -93,7 +95,10 @@ function runChanged(frame) {
       history.reset(Object.keys(frame.values));
       traces.clearMarkers();
     }
-    api("GET", `/runs/${runId}`).then((row) => drive.setTruck(truckOf(row)), () => {});
+    api("GET", `/runs/${runId}`).then((row) => {
+      runRow = row;
+      drive.setTruck(truckOf(row));
+    }, () => {});
     api("GET", "/signals").then((signals) => traces.setCatalogue(signals), () => {});
   }
   for (const name of Object.keys(PANELS)) refreshPanel(name);
@@ -270,6 +275,7 @@ replay.onChange = (active) => {
 async function loadCatalogues() {
   try {
     [trucks, profiles] = await Promise.all([driverSim.load(), api("GET", "/profiles")]);
+    if (runRow) drive.setTruck(truckOf(runRow));
     traces.setCatalogue(await api("GET", "/signals"));
   } catch (error) {
     toast(error.message);

@@ -8,6 +8,7 @@ const DEFAULT_CHARTS = [
   ["engine_speed_rpm"], ["vehicle_speed_kmh"], ["engine_torque_nm", "torque_demand_nm"],
   ["charge_air_pressure_bar"], ["pulse_width_ms"],
 ];
+const LABEL_GAP_PX = 44; // a marker's label is left out where another one is nearer than this
 const DASHES = [[], [6, 3], [2, 3], [10, 3, 2, 3]];
 
 function loadCharts() {
@@ -27,21 +28,27 @@ function markerPlugin(traces) {
         const [min, max] = [u.scales.x.min, u.scales.x.max];
         ctx.save();
         ctx.font = `${Math.round(10 * devicePixelRatio)}px sans-serif`;
-        for (const m of traces.view.markers) {
-          if (m.time_s < min || m.time_s > max) continue;
+        const shown = traces.view.markers.filter((m) => m.time_s >= min && m.time_s <= max && MARKER_STYLES[m.kind]);
+        shown.sort((a, b) => MARKER_STYLES[a.kind].layer - MARKER_STYLES[b.kind].layer);
+        for (const m of shown) {
           const style = MARKER_STYLES[m.kind];
-          if (!style) continue;
           const x = Math.round(u.valToPos(m.time_s, "x", true));
           ctx.strokeStyle = style.colour;
-          ctx.fillStyle = style.colour;
           ctx.lineWidth = style.width * devicePixelRatio;
           ctx.setLineDash(style.dash.map((d) => d * devicePixelRatio));
-          const top = style.tick ? bbox.top + bbox.height * 0.85 : bbox.top;
           ctx.beginPath();
-          ctx.moveTo(x, top);
+          ctx.moveTo(x, style.tick ? bbox.top + bbox.height * 0.85 : bbox.top);
           ctx.lineTo(x, bbox.top + bbox.height);
           ctx.stroke();
-          if (style.label) ctx.fillText(style.label, x + 2 * devicePixelRatio, bbox.top + 10 * devicePixelRatio);
+        }
+        const labelled = [];
+        for (const m of shown.reverse()) {
+          const style = MARKER_STYLES[m.kind];
+          const x = Math.round(u.valToPos(m.time_s, "x", true));
+          if (!style.label || labelled.some((other) => Math.abs(other - x) < LABEL_GAP_PX * devicePixelRatio)) continue;
+          labelled.push(x);
+          ctx.fillStyle = style.colour;
+          ctx.fillText(style.label, x + 2 * devicePixelRatio, bbox.top + 10 * devicePixelRatio);
         }
         ctx.restore();
       }],

@@ -1,0 +1,184 @@
+"""The cockpit in a real browser, driven by hand: the accelerator moves the tachometer and its trace, an
+injection valve switched off lights the DTC lamp and changes its cylinder's torque trace, a refused value
+shows the server's message, and the layout holds at 1280x800 and on a 1024x768 tablet."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pytest
+from cockpit_support import TABLET, BenchProcess, Cockpits, screenshot, sim_time, start_by_hand
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+FIRING_NM = 2000.0  # a cylinder's torque above this only while it fires (V8 preset, half load, gear 4)
+
+
+@pytest.fixture(scope="module")
+def bench(browser, tmp_path_factory):
+    server = BenchProcess(tmp_path_factory.mktemp("cockpit-drive")).start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def cockpits(browser, bench):
+    with Cockpits(browser, bench.url) as pages:
+        yield pages
+
+
+def state(bench) -> dict:
+    return httpx.get(bench.url + "/api/state").json()
+
+
+def chart_series(page, chart: int, name: str) -> tuple[list[float], list[float]]:
+    """What chart number `chart` draws for signal `name`: its times and values."""
+    return page.evaluate("""([chart, name]) => {
+        const plot = window.cockpit.traces.plots[chart];
+        const i = plot.signals.indexOf(name) + 1;
+        return [Array.from(plot.data[0]), Array.from(plot.data[i])];
+    }""", [chart, name])
+
+
+def test_the_accelerator_raises_the_tachometer_and_its_trace(bench, cockpits, tmp_path):
+    page = cockpits.open()
+    start_by_hand(page)
+    idle = float(page.get_attribute("#tacho", "data-value"))
+    assert 500 < idle < 700
+    page.click("#gear-buttons [data-gear=N]")
+    page.locator("body").focus()
+    for _ in range(6):
+        page.keyboard.press("ArrowUp")
+    assert page.text_content("#pedal-value") == "60 %"
+    page.wait_for_function("Number(document.getElementById('tacho').dataset.value) > 1200", timeout=15000)
+    times, speeds = chart_series(page, 0, "engine_speed_rpm")
+    assert max(speeds) > 1200 and speeds[0] < 700 and times[-1] > times[0]
+    assert page.evaluate("window.cockpit.traces.plots[0].scales.x.max") >= times[-1]
+    screenshot(page, tmp_path, "accelerator")
+    page.keyboard.press("p")
+    page.wait_for_function("window.cockpit.link.frame.status === 'paused'", timeout=10000)
+    time.sleep(0.3)
+    server = state(bench)
+    assert server["status"] == "paused" and server["controls"]["pedal"] == pytest.approx(0.6)
+    assert page.text_content("#sim-time") == f"{server['time_s']:.2f} s"
+    assert float(page.get_attribute("#tacho", "data-value")) == server["values"]["engine_speed_rpm"]
+    assert page.text_content("#selector-value") == server["selector"] == "N"
+    page.click("#run-pause")
+    assert not page.errors
+
+
+def test_injection_valve_3_off_lights_the_dtc_lamp_and_changes_its_torque(bench, cockpits, tmp_path):
+    page = cockpits.open()
+    page.select_option("#frame-rate", "200")
+    start_by_hand(page)
+    page.eval_on_selector("#pedal", "e => { e.value = '50'; e.dispatchEvent(new Event('input')); }")
+    page.click("#gear-buttons [data-gear='4']")
+    page.select_option("#charts .chart[data-chart='2'] select", "cyl3_torque_nm")
+    page.wait_for_function("window.cockpit.link.frame.t > 4", timeout=20000)
+    page.click("#tabbutton-faults")
+    page.click("#valves [data-cylinder='3']")
+    page.wait_for_selector("#valves [data-cylinder='3'][aria-pressed=true]", timeout=10000)
+    switched = float(page.text_content("#active-faults tbody tr[data-fault] td:nth-child(5)"))
+    assert page.text_content("#active-faults tbody tr[data-fault] td:nth-child(2)") == "cyl3"
+    page.wait_for_selector("#lamp-dtc[data-on=true]", timeout=15000)
+    page.wait_for_selector("#dtcs tbody tr[data-code]", timeout=10000)
+    assert page.text_content("#dtcs tbody tr[data-code] td:nth-child(2)") == "cyl3"
+    page.wait_for_function(f"window.cockpit.link.frame.t > {switched + 3}", timeout=20000)
+    times, torque = chart_series(page, 2, "cyl3_torque_nm")
+    before = [v for t, v in zip(times, torque, strict=True) if switched - 3 < t < switched]
+    after = [v for t, v in zip(times, torque, strict=True) if switched + 0.5 < t < switched + 3]
+    # a firing cylinder's torque peaks near 4000 Nm at half load; without combustion only the gas spring of
+    # compression and expansion is left, which stays near 1200 Nm
+    assert len(before) > 100 and len(after) > 100
+    assert max(before) > FIRING_NM > max(after)
+    assert page.evaluate("window.cockpit.traces.live.markers.some(m => m.kind === 'fault_on' && m.name === 'cyl3')")
+    screenshot(page, tmp_path, "valve-3-off")
+    page.click("#valves [data-cylinder='3']")
+    page.wait_for_selector("#valves [data-cylinder='3'][aria-pressed=false]", timeout=10000)
+    page.click("#dtcs-clear")
+    page.wait_for_selector("#dtcs tbody tr[data-code] td:nth-child(5):not(:text('active'))", timeout=10000)
+    page.click("#tabbutton-can")
+    page.wait_for_selector("#can tbody tr[data-message]", timeout=10000)
+    assert page.locator("#can tbody tr[data-message]").count() >= 3
+    assert not page.errors
+
+
+# The browser's Gamepad API as a connected standard gamepad presents it (this machine has none).
+GAMEPAD = """
+const pad = { id: "standard gamepad (test)", index: 0, connected: true, mapping: "standard", timestamp: 0,
+  axes: [0, 0, 0, 0], buttons: Array.from({ length: 17 }, () => ({ pressed: false, touched: false, value: 0 })) };
+navigator.getGamepads = () => [pad];
+window.testPad = pad;
+addEventListener("load", () => dispatchEvent(Object.assign(new Event("gamepadconnected"), { gamepad: pad })));
+"""
+
+
+def test_a_gamepads_triggers_work_the_accelerator_and_the_brake(bench, cockpits):
+    page = cockpits.open(init_script=GAMEPAD)
+    assert page.text_content("#gamepad-status").startswith("Gamepad: standard gamepad (test)")
+    start_by_hand(page, mode="paused")
+    page.evaluate("window.testPad.buttons[7].value = 0.7")
+    page.wait_for_function("document.getElementById('pedal-value').textContent === '70 %'", timeout=5000)
+    page.evaluate("window.testPad.buttons[7].value = 0; window.testPad.buttons[6].value = 0.4")
+    page.wait_for_function("document.getElementById('brake-value').textContent === '40 %'", timeout=5000)
+    time.sleep(1.0)
+    controls = state(bench)["controls"]
+    assert (controls["pedal"], controls["brake"]) == (0.0, 0.4)
+
+
+def test_a_value_the_server_refuses_is_shown_in_its_words(bench, cockpits, tmp_path):
+    page = cockpits.open()
+    start_by_hand(page, mode="paused")
+    page.click("#tabbutton-tuning")
+    page.wait_for_selector("#param-idle_speed_rpm:not([disabled])")
+    page.fill("#param-idle_speed_rpm", "2000")
+    page.press("#param-idle_speed_rpm", "Enter")
+    message = page.locator("#param-idle_speed_rpm-message")
+    message.wait_for()
+    page.wait_for_function("document.getElementById('param-idle_speed_rpm-message').textContent.length > 0")
+    assert message.text_content() == "idle_speed_rpm must be a number within [450, 900] rpm, got 2000"
+    assert page.locator(".toast.error").first.text_content().startswith("idle_speed_rpm must be")
+    page.fill("#param-idle_speed_rpm", "620")
+    page.click("[data-param=idle_speed_rpm] button")
+    page.wait_for_function("document.getElementById('param-idle_speed_rpm-message').textContent.startsWith('set to 620')")
+    assert state(bench)["time_s"] == sim_time(page)
+    page.check("#clutch-manual")
+    page.click("#gear-buttons [data-gear=D]")
+    page.wait_for_function("document.getElementById('drive-message').textContent.length > 0", timeout=10000)
+    assert page.text_content("#drive-message").startswith("gear D needs clutch auto")
+    page.wait_for_function("window.cockpit.traces.live.markers.some(m => m.kind === 'param')", timeout=10000)
+    screenshot(page, tmp_path, "refused")
+
+
+@pytest.mark.parametrize("viewport", [None, TABLET], ids=["1280x800", "1024x768"])
+def test_the_layout_fits_every_control_is_labelled_and_hidden_panels_stay_hidden(cockpits, tmp_path,
+                                                                                 viewport):
+    page = cockpits.open(**({"viewport": viewport} if viewport else {}))
+    start_by_hand(page, mode="paused")
+    width = page.evaluate("innerWidth")
+    assert page.evaluate("document.documentElement.scrollWidth") <= width
+    for box in ("#panel-drive", "#panel-instruments", "#panel-traces", "#panel-tabs"):
+        bounds = page.locator(box).bounding_box()
+        assert bounds["x"] >= 0 and bounds["x"] + bounds["width"] <= width + 1, box
+    unlabelled = page.evaluate("""() => [...document.querySelectorAll('input, select, button')]
+        .filter(e => e.offsetParent !== null)
+        .filter(e => !(e.labels && e.labels.length) && !e.getAttribute('aria-label') && !e.textContent.trim())
+        .map(e => e.id || e.outerHTML.slice(0, 60))""")
+    assert unlabelled == []
+    page.evaluate("scrollTo(0, 0)")
+    screenshot(page, tmp_path, f"layout-{width}")
+    page.click(".panels-menu summary")
+    page.uncheck("#show-traces")
+    page.uncheck("#show-can")
+    assert page.locator("#panel-traces").is_hidden()
+    page.reload()
+    page.wait_for_selector("#link-status[data-state=open]")
+    assert page.locator("#panel-traces").is_hidden() and page.locator("#tabbutton-can").count() == 0
+    page.click(".panels-menu summary")
+    page.check("#show-traces")
+    page.check("#show-can")
+    assert page.locator("#panel-traces").is_visible()
+    page.locator("#tabbutton-driver").focus()
+    page.keyboard.press("ArrowRight")
+    assert page.evaluate("document.activeElement.id") == "tabbutton-faults"
+    assert page.locator("#tab-faults").is_visible()

@@ -1,0 +1,99 @@
+"""The cockpit's driver simulation, snapshots and runs in a real browser: the source's cruise-control
+experiment run from the driver panel to its end with every expectation passed, a snapshot restored into a
+branch, and a finished run replayed through the instruments and traces."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+from cockpit_support import BenchProcess, Cockpits, screenshot, sim_time, start_by_hand
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def bench(browser, tmp_path_factory):
+    server = BenchProcess(tmp_path_factory.mktemp("cockpit-driver")).start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def cockpits(browser, bench):
+    with Cockpits(browser, bench.url) as pages:
+        yield pages
+
+
+def test_cruise_control_gradient_runs_from_the_driver_panel_with_every_expectation_passed(bench, cockpits,
+                                                                                         tmp_path):
+    page = cockpits.open()
+    page.click("#tabbutton-driver")
+    page.check("input[name=source][value=profile]")
+    page.select_option("#start-profile", "cruise_control_gradient")
+    assert "cruise control set at 60 km/h" in page.text_content("#profile-description")
+    page.select_option("#start-mode", "realtime")
+    page.click("#start-run")
+    page.wait_for_function("window.cockpit.link.frame?.state?.cycle && window.cockpit.link.frame.t > 1")
+    assert page.text_content("#target-speed") == "60.0"
+    assert 55 < float(page.text_content("#actual-speed")) < 65
+    assert "lamp" and page.get_attribute("#lamp-cruise", "data-on") == "true"
+    assert page.locator("#take-over").is_visible()
+    assert page.locator("#expectations tbody tr[data-verdict=pending]").count() == 7
+    screenshot(page, tmp_path, "cruise-running")
+    page.select_option("#run-mode", "fast")
+    page.wait_for_function("document.getElementById('run-result').textContent.includes('every expectation passed')",
+                           timeout=120000)
+    assert page.locator("#expectations tbody tr[data-verdict=pass]").count() == 7
+    assert page.text_content("#run-result").endswith("every expectation passed (7 of 7)")
+    page.click("#tabbutton-runs")
+    row = page.locator("#runs tbody tr[data-status=finished]").first
+    row.wait_for()
+    assert "profile:cruise_control_gradient" in row.text_content() and "✓ all 7 passed" in row.text_content()
+    screenshot(page, tmp_path, "cruise-finished")
+    assert not page.errors
+
+
+def test_a_restored_snapshot_goes_back_in_time_and_starts_a_listed_branch(bench, cockpits, tmp_path):
+    page = cockpits.open()
+    first = start_by_hand(page)
+    page.click("#gear-buttons [data-gear=D]")
+    page.eval_on_selector("#pedal", "e => { e.value = '40'; e.dispatchEvent(new Event('input')); }")
+    page.wait_for_function("window.cockpit.link.frame.t > 2")
+    page.click("#tabbutton-snapshots")
+    page.fill("#snapshot-label", "before the hill")
+    page.click("#snapshot-take")
+    page.wait_for_selector("#snapshots tbody tr[data-snapshot]")
+    taken = float(page.text_content("#snapshots tbody tr[data-snapshot] td:nth-child(4)"))
+    assert page.text_content("#snapshots tbody tr[data-snapshot] td:nth-child(2)") == "before the hill"
+    page.wait_for_function(f"window.cockpit.link.frame.t > {taken + 3}")
+    assert "(not a branch)" in page.text_content("#branch-info")
+    page.click("#snapshots tbody tr[data-snapshot] button")
+    page.wait_for_function(f"window.cockpit.link.frame.state.branch_of === '{first}'", timeout=15000)
+    assert sim_time(page) < taken + 1.5
+    assert page.text_content("#branch-info").endswith(f"branched from {first}")
+    branch = page.evaluate("window.cockpit.link.frame.run_id")
+    assert httpx.get(bench.url + "/api/state").json()["branch_of"] == first
+    assert page.evaluate("window.cockpit.history.lastTime") < taken + 1.5  # the trace went back too
+    page.click("#tabbutton-runs")
+    page.wait_for_selector(f"#runs tbody tr[data-run='{branch}']")
+    assert f"branch of {first}" in page.text_content(f"#runs tbody tr[data-run='{branch}']")
+    assert page.text_content(f"#runs tbody tr[data-run='{first}'] td:nth-child(3)") == "branched"
+    screenshot(page, tmp_path, "branch")
+
+
+def test_a_finished_run_replays_through_the_instruments_and_traces(bench, cockpits, tmp_path):
+    page = cockpits.open()
+    page.click("#tabbutton-runs")
+    row = page.locator("#runs tbody tr", has_text="profile:cruise_control_gradient").first
+    row.wait_for()
+    row.locator("button", has_text="Replay").click()
+    page.wait_for_selector("#replay-bar:not([hidden])", timeout=30000)
+    page.click("#replay-play")  # pause, then look at the recording 100 s in (downhill on cruise control)
+    page.eval_on_selector("#replay-position", "e => { e.value = '100'; e.dispatchEvent(new Event('input')); }")
+    page.wait_for_function("Math.abs(Number(document.getElementById('speedo').dataset.value) - 60) < 5")
+    assert "Replay of run" in page.text_content("#banner")
+    assert page.evaluate("window.cockpit.traces.view.markers.length") > 0
+    assert page.locator("#pedal").is_disabled()
+    screenshot(page, tmp_path, "replay")
+    page.click("#replay-close")
+    assert page.locator("#replay-bar").is_hidden()
