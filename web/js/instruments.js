@@ -92,11 +92,14 @@ export class Instruments {
     this.out["gear-indicator"].textContent = gearText(state?.selector, v.gear);
     this.out["clock-time"].textContent = values ? fixed(timeS, 2) : "—";
     for (const name of LAMPS) {
-      const on = Boolean(state?.lamps?.[name]);
+      const value = state?.lamps?.[name];
+      const on = value === null ? "null" : String(Boolean(value)); // null: a recording does not tell
       const lamp = this.lamps[name];
-      if (lamp.dataset.on !== String(on)) {
-        lamp.dataset.on = String(on);
-        lamp.setAttribute("aria-label", `${lamp.textContent.slice(1)}: ${on ? "on" : "off"}`);
+      if (lamp.dataset.on !== on) {
+        lamp.dataset.on = on;
+        const said = { true: "on", false: "off", null: "not recorded" }[on];
+        lamp.setAttribute("aria-label", `${lamp.textContent.slice(1)}: ${said}`);
+        lamp.title = on === "null" ? "not in the recording" : "";
       }
     }
   }

@@ -188,7 +188,7 @@ function applyAccess() {
   document.body.dataset.access = access;
   drive.setEnabled(mayControl && running && !replay.active);
   for (const node of document.querySelectorAll(".needs-control, #panel-tabs button:not([role=tab])")) {
-    if (node.closest("#replay-bar") || node.id === "replay-close") continue;
+    if (node.closest("#replay-bar") || node.classList.contains("view-only")) continue;
     node.disabled = !mayControl;
   }
   for (const id of ["run-pause", "run-step", "run-reset", "run-stop"]) $(id).disabled = !mayControl || !running;

@@ -130,7 +130,8 @@ export class Runs {
       actions.append(
         el("a", { href: `/api/runs/${r.id}/recording?format=mf4`, download: `${r.id}.mf4` }, "MF4"), " ",
         el("a", { href: `/api/runs/${r.id}/recording?format=csv`, download: `${r.id}.csv` }, "CSV"), " ");
-      const replay = el("button", { type: "button", "aria-label": `replay run ${r.id}` }, "Replay");
+      const replay = el("button", { type: "button", className: "view-only", "aria-label": `replay run ${r.id}` },
+        "Replay");
       replay.addEventListener("click", () => act(() => this.replay.open(r)));
       actions.append(replay, " ");
     }
