@@ -107,10 +107,22 @@ def start_by_hand(page, mode: str = "realtime") -> str:
     page.select_option("#start-mode", mode)
     before = page.evaluate("window.cockpit.link.frame?.run_id ?? null")
     page.click("#start-run")
-    page.wait_for_function("([before]) => { const id = window.cockpit.link.frame?.run_id; return id && id !== before "
-                           "&& !document.getElementById('pedal').disabled; }", arg=[before], timeout=30000)
+    page.wait_for_function("""([before]) => { const id = window.cockpit.link.frame?.run_id;
+        return id && id !== before && !document.getElementById('pedal').disabled; }""",
+                           arg=[before], timeout=30000)
     return page.evaluate("window.cockpit.link.frame.run_id")
 
 
 def sim_time(page) -> float:
     return float(page.evaluate("window.cockpit.link.frame.t"))
+
+
+def wait_sim_time(page, seconds: float, timeout_ms: float = 30000) -> None:
+    """Wait until the page's newest frame is past `seconds` of simulated time."""
+    page.wait_for_function("([s]) => window.cockpit.link.frame?.t > s", arg=[seconds], timeout=timeout_ms)
+
+
+def slide(page, selector: str, value: float) -> None:
+    """Move a range input to `value` as a drag does (the input event)."""
+    page.eval_on_selector(selector, "(e, v) => { e.value = String(v); e.dispatchEvent(new Event('input')); }",
+                          value)

@@ -10,7 +10,8 @@ import time
 
 import httpx
 import pytest
-from cockpit_support import BenchProcess, Cockpits, screenshot, start_by_hand
+from cockpit_support import BenchProcess, Cockpits, screenshot, start_by_hand, wait_sim_time
+from playwright.sync_api import expect
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -46,7 +47,7 @@ def test_a_second_browser_is_a_read_only_viewer_while_the_first_holds_the_lease(
     driver.locator("body").focus()
     driver.keyboard.press("ArrowUp")
     driver.keyboard.press("ArrowUp")
-    viewer.wait_for_function("document.getElementById('pedal-value').textContent === '20 %'", timeout=10000)
+    expect(viewer.locator("#pedal-value")).to_have_text("20 %", timeout=10000)
     assert httpx.get(bench.url + "/api/state").json()["controls"]["pedal"] == pytest.approx(0.2)
     screenshot(viewer, tmp_path, "viewer")
     driver.click("#release")
@@ -72,7 +73,7 @@ def test_the_page_stays_responsive_in_fast_mode_with_200_hz_frames(bench, cockpi
     interval, latency = report["frame_interval_ms"], report["input_latency_ms"]
     assert interval["p95"] < 100 and interval["max"] < 1000  # never froze
     assert latency["n"] >= 30 and latency["p95"] < 250
-    assert page.text_content("#pedal-value") == "90 %"  # nine rounds of +20 -10 %, the last two up capped at 100 %
+    assert page.text_content("#pedal-value") == "90 %"  # ten rounds of +20 -10 %, capped at 100 %
     screenshot(page, tmp_path, "fast-200hz")
 
 
@@ -84,10 +85,10 @@ def test_a_page_that_goes_away_has_its_pedal_released_when_the_lease_lapses(benc
     for _ in range(5):
         driver.keyboard.press("ArrowUp")
     watcher = cockpits.open()
-    watcher.wait_for_function("document.getElementById('pedal-value').textContent === '50 %'", timeout=10000)
+    expect(watcher.locator("#pedal-value")).to_have_text("50 %", timeout=10000)
     driver.context.close()  # the browser went away without a word
     watcher.wait_for_selector("#role[data-role=free]", timeout=20000)
-    watcher.wait_for_function("document.getElementById('pedal-value').textContent === '0 %'", timeout=10000)
+    expect(watcher.locator("#pedal-value")).to_have_text("0 %", timeout=10000)
     server = httpx.get(bench.url + "/api/state").json()
     assert server["lease"]["holder"] is None and server["controls"]["pedal"] == 0.0
     assert "lease lapsed" in watcher.locator(".toast").last.text_content()
@@ -113,6 +114,6 @@ def test_a_killed_server_shows_as_disconnected_and_the_page_reconnects_when_it_i
     page.wait_for_selector("#banner", state="hidden", timeout=10000)
     assert page.text_content("#role") == "control free"
     start_by_hand(page)
-    page.wait_for_function("window.cockpit.link.frame.t > 0.5")
+    wait_sim_time(page, 0.5)
     screenshot(page, tmp_path, "reconnected")
     assert not page.errors

@@ -4,11 +4,22 @@ shows the server's message, and the layout holds at 1280x800 and on a 1024x768 t
 
 from __future__ import annotations
 
+import re
 import time
 
 import httpx
 import pytest
-from cockpit_support import TABLET, BenchProcess, Cockpits, screenshot, sim_time, start_by_hand
+from cockpit_support import (
+    TABLET,
+    BenchProcess,
+    Cockpits,
+    screenshot,
+    sim_time,
+    slide,
+    start_by_hand,
+    wait_sim_time,
+)
+from playwright.sync_api import expect
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 FIRING_NM = 2000.0  # a cylinder's torque above this only while it fires (V8 preset, half load, gear 4)
@@ -71,10 +82,10 @@ def test_injection_valve_3_off_lights_the_dtc_lamp_and_changes_its_torque(bench,
     page = cockpits.open()
     page.select_option("#frame-rate", "200")
     start_by_hand(page)
-    page.eval_on_selector("#pedal", "e => { e.value = '50'; e.dispatchEvent(new Event('input')); }")
+    slide(page, "#pedal", 50)
     page.click("#gear-buttons [data-gear='4']")
     page.select_option("#charts .chart[data-chart='2'] select", "cyl3_torque_nm")
-    page.wait_for_function("window.cockpit.link.frame.t > 4", timeout=20000)
+    wait_sim_time(page, 4)
     page.click("#tabbutton-faults")
     page.click("#valves [data-cylinder='3']")
     page.wait_for_selector("#valves [data-cylinder='3'][aria-pressed=true]", timeout=10000)
@@ -83,7 +94,7 @@ def test_injection_valve_3_off_lights_the_dtc_lamp_and_changes_its_torque(bench,
     page.wait_for_selector("#lamp-dtc[data-on=true]", timeout=15000)
     page.wait_for_selector("#dtcs tbody tr[data-code]", timeout=10000)
     assert page.text_content("#dtcs tbody tr[data-code] td:nth-child(2)") == "cyl3"
-    page.wait_for_function(f"window.cockpit.link.frame.t > {switched + 3}", timeout=20000)
+    wait_sim_time(page, switched + 3)
     times, torque = chart_series(page, 2, "cyl3_torque_nm")
     before = [v for t, v in zip(times, torque, strict=True) if switched - 3 < t < switched]
     after = [v for t, v in zip(times, torque, strict=True) if switched + 0.5 < t < switched + 3]
@@ -91,7 +102,8 @@ def test_injection_valve_3_off_lights_the_dtc_lamp_and_changes_its_torque(bench,
     # compression and expansion is left, which stays near 1200 Nm
     assert len(before) > 100 and len(after) > 100
     assert max(before) > FIRING_NM > max(after)
-    assert page.evaluate("window.cockpit.traces.live.markers.some(m => m.kind === 'fault_on' && m.name === 'cyl3')")
+    markers = page.evaluate("window.cockpit.traces.live.markers")
+    assert any(m["kind"] == "fault_on" and m["name"] == "cyl3" for m in markers)
     screenshot(page, tmp_path, "valve-3-off")
     page.click("#valves [data-cylinder='3']")
     page.wait_for_selector("#valves [data-cylinder='3'][aria-pressed=false]", timeout=10000)
@@ -105,8 +117,9 @@ def test_injection_valve_3_off_lights_the_dtc_lamp_and_changes_its_torque(bench,
 
 # The browser's Gamepad API as a connected standard gamepad presents it (this machine has none).
 GAMEPAD = """
+const buttons = Array.from({ length: 17 }, () => ({ pressed: false, touched: false, value: 0 }));
 const pad = { id: "standard gamepad (test)", index: 0, connected: true, mapping: "standard", timestamp: 0,
-  axes: [0, 0, 0, 0], buttons: Array.from({ length: 17 }, () => ({ pressed: false, touched: false, value: 0 })) };
+  axes: [0, 0, 0, 0], buttons };
 navigator.getGamepads = () => [pad];
 window.testPad = pad;
 addEventListener("load", () => dispatchEvent(Object.assign(new Event("gamepadconnected"), { gamepad: pad })));
@@ -118,9 +131,9 @@ def test_a_gamepads_triggers_work_the_accelerator_and_the_brake(bench, cockpits)
     assert page.text_content("#gamepad-status").startswith("Gamepad: standard gamepad (test)")
     start_by_hand(page, mode="paused")
     page.evaluate("window.testPad.buttons[7].value = 0.7")
-    page.wait_for_function("document.getElementById('pedal-value').textContent === '70 %'", timeout=5000)
+    expect(page.locator("#pedal-value")).to_have_text("70 %")
     page.evaluate("window.testPad.buttons[7].value = 0; window.testPad.buttons[6].value = 0.4")
-    page.wait_for_function("document.getElementById('brake-value').textContent === '40 %'", timeout=5000)
+    expect(page.locator("#brake-value")).to_have_text("40 %")
     time.sleep(1.0)
     controls = state(bench)["controls"]
     assert (controls["pedal"], controls["brake"]) == (0.0, 0.4)
@@ -134,18 +147,16 @@ def test_a_value_the_server_refuses_is_shown_in_its_words(bench, cockpits, tmp_p
     page.fill("#param-idle_speed_rpm", "2000")
     page.press("#param-idle_speed_rpm", "Enter")
     message = page.locator("#param-idle_speed_rpm-message")
-    message.wait_for()
-    page.wait_for_function("document.getElementById('param-idle_speed_rpm-message').textContent.length > 0")
-    assert message.text_content() == "idle_speed_rpm must be a number within [450, 900] rpm, got 2000"
+    expect(message).to_have_text("idle_speed_rpm must be a number within [450, 900] rpm, got 2000")
     assert page.locator(".toast.error").first.text_content().startswith("idle_speed_rpm must be")
     page.fill("#param-idle_speed_rpm", "620")
     page.click("[data-param=idle_speed_rpm] button")
-    page.wait_for_function("document.getElementById('param-idle_speed_rpm-message').textContent.startsWith('set to 620')")
+    expect(message).to_have_text(re.compile(r"^set to 620 at "))
     assert state(bench)["time_s"] == sim_time(page)
     page.check("#clutch-manual")
     page.click("#gear-buttons [data-gear=D]")
-    page.wait_for_function("document.getElementById('drive-message').textContent.length > 0", timeout=10000)
-    assert page.text_content("#drive-message").startswith("gear D needs clutch auto")
+    refused = re.compile(r"^gear D needs clutch auto")
+    expect(page.locator("#drive-message")).to_have_text(refused, timeout=10000)
     page.wait_for_function("window.cockpit.traces.live.markers.some(m => m.kind === 'param')", timeout=10000)
     screenshot(page, tmp_path, "refused")
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from cockpit_support import BenchProcess, Cockpits, screenshot, sim_time, start_by_hand
+from cockpit_support import BenchProcess, Cockpits, screenshot, sim_time, slide, start_by_hand, wait_sim_time
+from playwright.sync_api import expect
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -36,13 +37,12 @@ def test_cruise_control_gradient_runs_from_the_driver_panel_with_every_expectati
     page.wait_for_function("window.cockpit.link.frame?.state?.cycle && window.cockpit.link.frame.t > 1")
     assert page.text_content("#target-speed") == "60.0"
     assert 55 < float(page.text_content("#actual-speed")) < 65
-    assert "lamp" and page.get_attribute("#lamp-cruise", "data-on") == "true"
+    assert page.get_attribute("#lamp-cruise", "data-on") == "true"
     assert page.locator("#take-over").is_visible()
     assert page.locator("#expectations tbody tr[data-verdict=pending]").count() == 7
     screenshot(page, tmp_path, "cruise-running")
     page.select_option("#run-mode", "fast")
-    page.wait_for_function("document.getElementById('run-result').textContent.includes('every expectation passed')",
-                           timeout=120000)
+    expect(page.locator("#run-result")).to_contain_text("every expectation passed", timeout=120000)
     assert page.locator("#expectations tbody tr[data-verdict=pass]").count() == 7
     assert page.text_content("#run-result").endswith("every expectation passed (7 of 7)")
     page.click("#tabbutton-runs")
@@ -57,15 +57,15 @@ def test_a_restored_snapshot_goes_back_in_time_and_starts_a_listed_branch(bench,
     page = cockpits.open()
     first = start_by_hand(page)
     page.click("#gear-buttons [data-gear=D]")
-    page.eval_on_selector("#pedal", "e => { e.value = '40'; e.dispatchEvent(new Event('input')); }")
-    page.wait_for_function("window.cockpit.link.frame.t > 2")
+    slide(page, "#pedal", 40)
+    wait_sim_time(page, 2)
     page.click("#tabbutton-snapshots")
     page.fill("#snapshot-label", "before the hill")
     page.click("#snapshot-take")
     page.wait_for_selector("#snapshots tbody tr[data-snapshot]")
     taken = float(page.text_content("#snapshots tbody tr[data-snapshot] td:nth-child(4)"))
     assert page.text_content("#snapshots tbody tr[data-snapshot] td:nth-child(2)") == "before the hill"
-    page.wait_for_function(f"window.cockpit.link.frame.t > {taken + 3}")
+    wait_sim_time(page, taken + 3)
     assert "(not a branch)" in page.text_content("#branch-info")
     page.click("#snapshots tbody tr[data-snapshot] button")
     page.wait_for_function(f"window.cockpit.link.frame.state.branch_of === '{first}'", timeout=15000)
@@ -89,7 +89,7 @@ def test_a_finished_run_replays_through_the_instruments_and_traces(bench, cockpi
     row.locator("button", has_text="Replay").click()
     page.wait_for_selector("#replay-bar:not([hidden])", timeout=30000)
     page.click("#replay-play")  # pause, then look at the recording 100 s in (downhill on cruise control)
-    page.eval_on_selector("#replay-position", "e => { e.value = '100'; e.dispatchEvent(new Event('input')); }")
+    slide(page, "#replay-position", 100)
     page.wait_for_function("Math.abs(Number(document.getElementById('speedo').dataset.value) - 60) < 5")
     assert "Replay of run" in page.text_content("#banner")
     assert page.evaluate("window.cockpit.traces.view.markers.length") > 0
