@@ -1,5 +1,6 @@
 """What the cockpit's browser tests share: a bench server in its own process (killed and started again on
-the same port), a cockpit page in its own browser context, and screenshots saved as artifacts."""
+the same port), a cockpit page in its own browser context, and screenshots saved as artifacts. Each test
+module imports the fixtures `bench` (a server of its own) and `cockpits` (pages) from here."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 from conftest import free_port
 
 from server.client import BenchClient
@@ -90,6 +92,21 @@ class Cockpits:
                     page.click("#release")
                     page.wait_for_selector("#release[disabled]", timeout=5000)
             context.close()
+
+
+@pytest.fixture(scope="module", name="bench")
+def bench_fixture(browser, tmp_path_factory):
+    """A bench server of the test module's own (skips with the browser where chromium is missing)."""
+    server = BenchProcess(tmp_path_factory.mktemp("cockpit")).start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(name="cockpits")
+def cockpits_fixture(browser, bench):
+    """Opens cockpit pages on the module's bench; they leave (releasing control) when the test ends."""
+    with Cockpits(browser, bench.url) as pages:
+        yield pages
 
 
 def screenshot(page, tmp_path: Path, name: str) -> Path:

@@ -10,23 +10,17 @@ import time
 
 import httpx
 import pytest
-from cockpit_support import BenchProcess, Cockpits, screenshot, start_by_hand, wait_sim_time
+from cockpit_support import (  # noqa: F401 (the fixtures bench and cockpits)
+    bench_fixture,
+    cockpits_fixture,
+    screenshot,
+    start_by_hand,
+    wait_sim_time,
+)
 from playwright.sync_api import expect
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-
-@pytest.fixture(scope="module")
-def bench(browser, tmp_path_factory):
-    server = BenchProcess(tmp_path_factory.mktemp("cockpit-connection")).start()
-    yield server
-    server.stop()
-
-
-@pytest.fixture
-def cockpits(browser, bench):
-    with Cockpits(browser, bench.url) as pages:
-        yield pages
 
 
 def test_a_second_browser_is_a_read_only_viewer_while_the_first_holds_the_lease(bench, cockpits, tmp_path):

@@ -9,10 +9,10 @@ import time
 
 import httpx
 import pytest
-from cockpit_support import (
+from cockpit_support import (  # noqa: F401 (the fixtures bench and cockpits)
     TABLET,
-    BenchProcess,
-    Cockpits,
+    bench_fixture,
+    cockpits_fixture,
     screenshot,
     sim_time,
     slide,
@@ -24,18 +24,6 @@ from playwright.sync_api import expect
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 FIRING_NM = 2000.0  # a cylinder's torque above this only while it fires (V8 preset, half load, gear 4)
 
-
-@pytest.fixture(scope="module")
-def bench(browser, tmp_path_factory):
-    server = BenchProcess(tmp_path_factory.mktemp("cockpit-drive")).start()
-    yield server
-    server.stop()
-
-
-@pytest.fixture
-def cockpits(browser, bench):
-    with Cockpits(browser, bench.url) as pages:
-        yield pages
 
 
 def state(bench) -> dict:

@@ -6,23 +6,19 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from cockpit_support import BenchProcess, Cockpits, screenshot, sim_time, slide, start_by_hand, wait_sim_time
+from cockpit_support import (  # noqa: F401 (the fixtures bench and cockpits)
+    bench_fixture,
+    cockpits_fixture,
+    screenshot,
+    sim_time,
+    slide,
+    start_by_hand,
+    wait_sim_time,
+)
 from playwright.sync_api import expect
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-
-@pytest.fixture(scope="module")
-def bench(browser, tmp_path_factory):
-    server = BenchProcess(tmp_path_factory.mktemp("cockpit-driver")).start()
-    yield server
-    server.stop()
-
-
-@pytest.fixture
-def cockpits(browser, bench):
-    with Cockpits(browser, bench.url) as pages:
-        yield pages
 
 
 def test_cruise_control_gradient_runs_from_the_driver_panel_with_every_expectation_passed(bench, cockpits,
