@@ -73,7 +73,7 @@ def test_a_restored_snapshot_goes_back_in_time_and_starts_a_listed_branch(bench,
     page.click("#tabbutton-runs")
     page.wait_for_selector(f"#runs tbody tr[data-run='{branch}']")
     assert f"branch of {first}" in page.text_content(f"#runs tbody tr[data-run='{branch}']")
-    assert page.text_content(f"#runs tbody tr[data-run='{first}'] td:nth-child(3)") == "branched"
+    assert page.get_attribute(f"#runs tbody tr[data-run='{first}']", "data-status") == "branched"
     screenshot(page, tmp_path, "branch")
 
 

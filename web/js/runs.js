@@ -120,7 +120,7 @@ export class Runs {
   async refresh() {
     const runs = await api("GET", "/runs");
     this.body.replaceChildren(...runs.map((r) => this._row(r)));
-    if (!runs.length) this.body.append(el("tr", {}, el("td", { colSpan: 7, className: "empty" }, "no runs yet")));
+    if (!runs.length) this.body.append(el("tr", {}, el("td", { colSpan: 4, className: "empty" }, "no runs yet")));
     return runs;
   }
 
@@ -140,10 +140,11 @@ export class Runs {
     actions.append(again);
     const final = r.summary?.final;
     return el("tr", { dataset: { run: r.id, status: r.status } },
-      el("td", {}, r.id, r.parent_run ? el("div", { className: "hint" }, `branch of ${r.parent_run}`) : null),
-      el("td", {}, r.source, el("div", { className: "hint" }, r.truck)), el("td", {}, r.status),
-      el("td", {}, fixed(r.duration_s, 1)), el("td", {}, expectationsText(r.summary)),
-      el("td", {}, final ? `${fixed(final.vehicle_speed_kmh, 1)} km/h, ${fixed(final.distance_m / 1000, 2)} km` : ""),
+      el("td", {}, r.id, el("div", { className: "hint" }, `${r.source} · ${r.truck}`),
+        r.parent_run ? el("div", { className: "hint" }, `branch of ${r.parent_run}`) : null),
+      el("td", { className: "status" }, r.status, el("div", { className: "hint" }, `${fixed(r.duration_s, 1)} s`)),
+      el("td", {}, expectationsText(r.summary), final ? el("div", { className: "hint" },
+        `${fixed(final.vehicle_speed_kmh, 1)} km/h, ${fixed(final.distance_m / 1000, 2)} km`) : null),
       actions);
   }
 }

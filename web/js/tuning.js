@@ -17,6 +17,7 @@ export class Tuning {
     for (const p of params) {
       const row = this.rows.get(p.name);
       if (document.activeElement !== row.input && !row.editing) row.input.value = p.value == null ? "" : String(p.value);
+      row.input.placeholder = p.value == null ? "no run" : "";
       row.input.disabled = p.value == null;
       row.apply.disabled = p.value == null;
     }
@@ -43,7 +44,7 @@ export class Tuning {
       this.rows.set(p.name, row);
       return el("tr", { dataset: { param: p.name } },
         el("td", {}, el("label", { htmlFor: id }, p.name), el("div", { className: "hint" }, p.description)),
-        el("td", {}, input, " ", p.unit, message),
+        el("td", {}, el("span", { className: "nowrap" }, input, " ", p.unit), message),
         el("td", {}, `${p.min} … ${p.max} ${p.unit}`), el("td", {}, apply));
     }));
   }
