@@ -156,9 +156,17 @@ def test_the_layout_fits_every_control_is_labelled_and_hidden_panels_stay_hidden
     start_by_hand(page, mode="paused")
     width = page.evaluate("innerWidth")
     assert page.evaluate("document.documentElement.scrollWidth") <= width
-    for box in ("#panel-drive", "#panel-instruments", "#panel-traces", "#panel-tabs"):
-        bounds = page.locator(box).bounding_box()
-        assert bounds["x"] >= 0 and bounds["x"] + bounds["width"] <= width + 1, box
+    panels = ("#panel-drive", "#panel-instruments", "#panel-traces", "#panel-tabs")
+    boxes = {p: page.locator(p).bounding_box() for p in panels}
+    for name, b in boxes.items():
+        assert b["x"] >= 0 and b["x"] + b["width"] <= width + 1, name
+        assert page.eval_on_selector(name, "e => e.scrollWidth <= e.clientWidth"), f"{name} too wide"
+    for i, a in enumerate(panels):
+        for other in panels[i + 1:]:
+            p, q = boxes[a], boxes[other]
+            apart = (p["x"] + p["width"] <= q["x"] + 1 or q["x"] + q["width"] <= p["x"] + 1 or
+                     p["y"] + p["height"] <= q["y"] + 1 or q["y"] + q["height"] <= p["y"] + 1)
+            assert apart, f"{a} overlaps {other}"
     unlabelled = page.evaluate("""() => [...document.querySelectorAll('input, select, button')]
         .filter(e => e.offsetParent !== null)
         .filter(e => !(e.labels && e.labels.length) && !e.getAttribute('aria-label') && !e.textContent.trim())

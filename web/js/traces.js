@@ -8,6 +8,8 @@ const DEFAULT_CHARTS = [
   ["engine_speed_rpm"], ["vehicle_speed_kmh"], ["engine_torque_nm", "torque_demand_nm"],
   ["charge_air_pressure_bar"], ["pulse_width_ms"],
 ];
+const STACKED = matchMedia("(max-width: 1199px)"); // cockpit.css: the panels stacked, the page scrolls
+const STACKED_CHART_PX = 130;
 const LABEL_GAP_PX = 44; // a marker's label is left out where another one is nearer than this
 const DASHES = [[], [6, 3], [2, 3], [10, 3, 2, 3]];
 
@@ -70,7 +72,7 @@ export class Traces {
     this.paused = false;
     this.zoomed = false;
     this._drawnVersion = -1;
-    new ResizeObserver(() => this._resize()).observe(root);
+    new ResizeObserver(() => this._resize()).observe(root.closest(".panel") ?? root);
   }
 
   /** The signals one may add (GET /api/signals): [{name, unit, description}]. */
@@ -237,10 +239,12 @@ export class Traces {
   _resize() {
     if (!this.plots.length) return;
     const width = Math.max(this.root.clientWidth - 4, 200);
-    const panel = this.root.closest(".panel");
-    const top = this.root.getBoundingClientRect().top - (panel?.getBoundingClientRect().top ?? 0);
-    const room = panel && panel.clientHeight > 300 ? panel.clientHeight - top - 36 : 700;
-    const each = Math.min(Math.max(room / this.plots.length - 30, 80), 260);
+    let each = STACKED_CHART_PX;
+    if (!STACKED.matches) { // the traces fill their column's height, shared by the charts
+      const panel = this.root.closest(".panel");
+      const top = this.root.getBoundingClientRect().top - panel.getBoundingClientRect().top;
+      each = Math.min(Math.max((panel.clientHeight - top - 36) / this.plots.length - 30, 80), 260);
+    }
     for (const p of this.plots) p.setSize({ width, height: Math.round(each) });
     this._drawnVersion = -1;
   }
