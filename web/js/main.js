@@ -50,9 +50,10 @@ const layout = new Layout((tab) => refreshPanel(tab));
 let state = null; // the newest GET /api/state
 let runId = null;
 let runRow = null; // the live run as the registry has it (its spec names the truck)
+const lineage = new Set(); // the runs the traces hold: a run and the branches restored from them
 let trucks = [];
-let profiles = [];
 let drawnSeq = -1;
+let drawnReplayS = null;
 let access = "offline";
 
 // --- panels that ask the server ---------------------------------------------------------------------------
@@ -88,13 +89,15 @@ function runChanged(frame) {
     api("GET", `/runs/${previous}`).then((row) => driverSim.showFinished(row), () => {});
   }
   if (runId) {
-    if (frame.state.branch_of) {
+    if (lineage.has(frame.state.branch_of)) { // a restore: the trace goes back, and on from there
       history.truncateAfter(frame.t);
       traces.truncateAfter(frame.t);
     } else {
       history.reset(Object.keys(frame.values));
       traces.clearMarkers();
+      lineage.clear();
     }
+    lineage.add(runId);
     api("GET", `/runs/${runId}`).then((row) => {
       runRow = row;
       drive.setTruck(truckOf(row));
@@ -105,7 +108,7 @@ function runChanged(frame) {
 }
 
 function truckOf(row) {
-  const profile = profiles.find((p) => `profile:${p.name}` === row.source);
+  const profile = driverSim.profiles.find((p) => `profile:${p.name}` === row.source);
   const name = row.spec.truck ?? profile?.truck ?? row.truck;
   return trucks.find((t) => t.name === name) ?? trucks.find((t) => t.name.endsWith(`/${row.truck}.vecto`)) ??
     trucks[0] ?? { gears: 12, engine_brake_stages: 3 };
@@ -144,10 +147,15 @@ function animate(now) {
   let drew = false;
   if (replay.active) {
     replay.tick(now);
-    showFrame(replay.frame(), true);
-    traces.invalidate();
-    drew = traces.draw(replay.position);
+    if (replay.position !== drawnReplayS) {
+      drawnReplayS = replay.position;
+      showFrame(replay.frame(), true);
+      traces.invalidate();
+      drew = true;
+    }
+    traces.draw(replay.position);
   } else {
+    drawnReplayS = null;
     const frame = link.frame;
     if (frame && frame.seq !== drawnSeq) {
       drawnSeq = frame.seq;
@@ -274,7 +282,7 @@ replay.onChange = (active) => {
 
 async function loadCatalogues() {
   try {
-    [trucks, profiles] = await Promise.all([driverSim.load(), api("GET", "/profiles")]);
+    trucks = await driverSim.load();
     if (runRow) drive.setTruck(truckOf(runRow));
     traces.setCatalogue(await api("GET", "/signals"));
   } catch (error) {
