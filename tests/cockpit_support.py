@@ -33,8 +33,10 @@ class BenchProcess:
 
     def start(self) -> BenchProcess:
         env = {**os.environ, "HILBENCH_DATA_DIR": str(self.data_dir)}
-        self.process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(self.port)],
-                                        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        log = self.log  # a file: a pipe nobody reads fills up and stalls the server
+        command = [sys.executable, "-m", "server", "serve", "--port", str(self.port)]
+        with log.open("a") as out:
+            self.process = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 60
         while True:
             try:
@@ -42,12 +44,17 @@ class BenchProcess:
                     break
             except httpx.TransportError:
                 pass
-            assert self.process.poll() is None, self.process.stderr.read()
+            assert self.process.poll() is None, log.read_text()
             assert time.monotonic() < deadline, "bench server did not answer within 60 s"
             time.sleep(0.1)
         with BenchClient(self.url) as bench:
             bench.wait_until(lambda s: s.status != "compiling", timeout=600, poll_s=0.2)
         return self
+
+    @property
+    def log(self) -> Path:
+        """What the server printed (its session's errors among it)."""
+        return self.data_dir / "serve.log"
 
     def kill(self) -> None:
         self.process.send_signal(signal.SIGKILL)

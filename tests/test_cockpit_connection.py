@@ -69,6 +69,8 @@ def test_the_page_stays_responsive_in_fast_mode_with_200_hz_frames(bench, cockpi
     assert latency["n"] >= 30 and latency["p95"] < 250
     assert page.text_content("#pedal-value") == "90 %"  # ten rounds of +20 -10 %, capped at 100 %
     screenshot(page, tmp_path, "fast-200hz")
+    page.click("#run-stop")
+    page.wait_for_selector("#run-stop[disabled]")
 
 
 def test_a_page_that_goes_away_has_its_pedal_released_when_the_lease_lapses(bench, cockpits, tmp_path):
@@ -80,8 +82,13 @@ def test_a_page_that_goes_away_has_its_pedal_released_when_the_lease_lapses(benc
         driver.keyboard.press("ArrowUp")
     watcher = cockpits.open()
     expect(watcher.locator("#pedal-value")).to_have_text("50 %", timeout=10000)
+    holder = driver.evaluate("window.cockpit.clientId")
     driver.context.close()  # the browser went away without a word
-    watcher.wait_for_selector("#role[data-role=free]", timeout=20000)
+    deadline = time.monotonic() + 25
+    while (lease := httpx.get(bench.url + "/api/state").json()["lease"])["holder"] is not None:
+        assert time.monotonic() < deadline, f"{holder} holds {lease}; {bench.log.read_text()[-2000:]}"
+        time.sleep(0.2)
+    watcher.wait_for_selector("#role[data-role=free]", timeout=5000)
     expect(watcher.locator("#pedal-value")).to_have_text("0 %", timeout=10000)
     server = httpx.get(bench.url + "/api/state").json()
     assert server["lease"]["holder"] is None and server["controls"]["pedal"] == 0.0
