@@ -46,9 +46,9 @@ def driven(tmp_path_factory):
 def test_the_branch_and_its_parent_replay_bit_for_bit(driven):
     registry = RunRegistry(driven)
     runs = registry.list()
-    assert [r.status for r in runs] == ["finished", "branched"]
-    branch, parent = runs
-    assert branch.parent_run == parent.id and branch.parent_snapshot == "s1"
+    branch = next(r for r in runs if r.parent_run is not None)
+    parent = registry.get(branch.parent_run)
+    assert (branch.status, parent.status) == ("finished", "branched") and branch.parent_snapshot == "s1"
     for row in (branch, parent):
         result = replay_run(registry, row.id)
         assert result.identical, result.first_difference
@@ -58,7 +58,7 @@ def test_the_branch_and_its_parent_replay_bit_for_bit(driven):
 
 def test_hilbench_replay_says_identical_and_writes_the_replayed_recording(driven, tmp_path):
     registry = RunRegistry(driven)
-    branch = registry.list()[0]
+    branch = next(r for r in registry.list() if r.parent_run is not None)
     out = tmp_path / "again.csv"
     child = subprocess.run([sys.executable, "-m", "server", "replay", branch.id, "--json", "--out", str(out)],
                            capture_output=True, text=True, env={"HILBENCH_DATA_DIR": str(driven),

@@ -26,7 +26,7 @@ def test_no_server_error_and_no_response_outside_the_schema(tmp_path):
         httpx.post(url + "/api/sim/start", json={"mode": "paused"})  # a run, so run-bound routes answer too
         run = subprocess.run([st, "run", f"{url}/openapi.json", "--checks", CHECKS, "--max-examples", "10",
                               "--workers", "1", "--seed", "1", "--no-color"],
-                             capture_output=True, text=True, timeout=600)
+                             capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert run.returncode == 0, run.stdout[-4000:]
     selected, total = map(int, re.search(r"Selected: (\d+)/(\d+)", run.stdout).groups())
     tested = int(re.search(r"Tested: (\d+)", run.stdout).group(1))
