@@ -98,7 +98,7 @@ class RunRegistry:
 
     def add(self, run_id: str, source: str, truck: str, spec: dict, parent_run: str | None = None,
             parent_snapshot: str | None = None) -> RunRow:
-        started = datetime.now(UTC).isoformat(timespec="seconds")
+        started = datetime.now(UTC).isoformat(timespec="milliseconds")
         row = RunRow(run_id, source, truck, spec, spec_hash(spec), started, 0.0, "running", {}, None,
                      parent_run, parent_snapshot)
         with closing(self._connect()) as db, db:
