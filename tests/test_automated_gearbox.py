@@ -57,3 +57,13 @@ def test_taking_over_a_profile_run_keeps_its_gear_and_hands_pedal_to_the_person(
     assert loop.driver.is_manual and loop.driver.phase_name == "manual"
     result = loop.run(5.0)
     assert result.column("pedal")[-1] == 0.0 and result.column("gear")[-1] >= gear - 2
+
+
+def test_a_light_pedal_pulls_away_at_idle_and_the_brake_holds_the_truck(truck):
+    loop = ClosedLoop(truck)
+    loop.set_controls(DriverControls(pedal=0.1, brake=0.3), SELECT_DRIVE)
+    held = loop.run(5.0)
+    assert held.column("vehicle_speed_kmh").max() < 0.1 and loop.driver.transmission.phase == AMT_STANDING
+    loop.set_controls(DriverControls(pedal=0.1), SELECT_DRIVE)
+    away = loop.run(20.0)
+    assert away.column("vehicle_speed_kmh")[-1] > 1.5 and away.column("engine_speed_rpm").min() > 400.0

@@ -4,8 +4,9 @@ A person at the cockpit works pedal and brake; the gear selector says `D` (the g
 with the driver model's own shift strategy, `kernels.gear_choice`) or a gear (the person chooses; the
 gearbox still works the clutch). The clutch is automatic in both: pressed while standing in gear and
 during a shift (with the pedal cut, the torque interruption of an AMT), released progressively at a
-start-off as the person presses the pedal (paused, and pressed again, when the engine speed falls
-toward idle, so it never stalls), and pressed when the truck slows to a stop in gear. The third way
+start-off as the person presses the pedal with the brake released (the idle governor pulls the truck away
+at a light pedal; the clutch is pressed again when the engine is dragged below idle, so it never stalls),
+and pressed when the truck slows to a stop in gear. The third way
 to drive, the clutch pedal itself, bypasses all of this (`Driver.set_controls` with `automated=None`).
 
 It runs at the driver's task period on the same observation array as the driver model and keeps its
@@ -25,7 +26,9 @@ SELECT_GEAR, SELECT_DRIVE = 0, 1  # the selector: a gear the person chose (0 neu
 AMT_NEUTRAL, AMT_STANDING, AMT_LAUNCHING, AMT_ENGAGED, AMT_SHIFTING, AMT_CLOSING = range(6)
 PHASES = ("neutral", "standing", "launching", "engaged", "shifting", "closing")
 STANDSTILL_KMH = 0.5  # below this the truck counts as standing
-LAUNCH_PEDAL = 0.02  # pedal beyond this at a standstill starts the launch
+LAUNCH_PEDAL = 0.02  # pedal beyond this at a standstill (brake released) starts the launch
+LAUNCH_BRAKE = 0.05  # with the brake pressed beyond this the truck stays standing
+BELOW_IDLE_RPM = 40.0  # dragged this far below idle, the clutch opens (the idle governor pulls up to idle)
 PRESSED, RELEASED = 1.0, 0.0  # clutch pedal positions
 
 
@@ -47,8 +50,8 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
     speed_kmh = obs[dk.B_VEHICLE_SPEED_KMH]
     engine_rpm = obs[dk.B_ENGINE_SPEED_RPM]
     time_s = obs[dk.B_TIME_S]
-    idle = p[dk.P_IDLE_SPEED_RPM]
-    stall_rpm = idle + p[dk.P_ANTI_STALL_MARGIN_RPM]
+    braking = request.brake >= LAUNCH_BRAKE  # braking, the clutch opens before the engine falls to idle
+    stall_rpm = p[dk.P_IDLE_SPEED_RPM] + (p[dk.P_ANTI_STALL_MARGIN_RPM] if braking else -BELOW_IDLE_RPM)
     press_step = period_s / p[dk.P_ANTI_STALL_PRESS_S]
     pedal = request.pedal
     wanted = request.gear if selector == SELECT_GEAR else -1
@@ -70,7 +73,7 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
         if choice != gear:
             phase, gear, clutch = AMT_SHIFTING, choice, PRESSED
             state = replace(state, last_shift_s=time_s)
-    if phase == AMT_ENGAGED and engine_rpm < stall_rpm and pedal < 0.5:
+    if phase == AMT_ENGAGED and pedal < 0.5 and engine_rpm < stall_rpm:
         phase = AMT_CLOSING  # slowing toward a stop in gear: the clutch opens before the engine stalls
     if phase == AMT_SHIFTING:
         clutch = PRESSED
@@ -78,7 +81,7 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
             phase = AMT_CLOSING
     elif phase == AMT_STANDING:
         clutch = PRESSED
-        if pedal > LAUNCH_PEDAL:
+        if pedal > LAUNCH_PEDAL and request.brake < LAUNCH_BRAKE:
             phase = AMT_LAUNCHING
     elif phase in (AMT_LAUNCHING, AMT_CLOSING):
         if standing and pedal <= LAUNCH_PEDAL:
