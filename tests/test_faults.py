@@ -43,6 +43,7 @@ class Bench:
         self.diagnostics = Diagnostics(self.names, CYLINDERS, TASK_S)
         self.physical = np.array([HEALTHY[name] for name in self.names])
         self.step = 0
+        self.fuel_cut = False  # no valve commanded (overrun, a shift)
         self.seen: list[np.ndarray] = []
         self.used: list[np.ndarray] = []
 
@@ -52,7 +53,7 @@ class Bench:
             relays = self.relays
             values = self.sensors.read(self.physical, relays.kind, relays.value, relays.stuck_v)
             reference = ecu_cross_checks(self.names, values, ambient_pressure_bar=1.0, low_load=True)
-            commanded = np.ones(CYLINDERS, dtype=np.int64)
+            commanded = np.full(CYLINDERS, 0 if self.fuel_cut else 1, dtype=np.int64)
             current = relays.injector_enabled.copy()
             used = self.diagnostics.update(
                 self.step,
@@ -198,6 +199,18 @@ def test_switched_off_injection_valve_sets_its_circuit_code():
     bench.run(0.5)
     assert bench.diagnostics.active == [] and record.clear_time_s is not None
     assert bench.diagnostics.injector_fault_mask == 0
+
+
+def test_a_valve_not_commanded_is_not_tested_so_its_dtc_holds_through_a_fuel_cut_off():
+    bench = Bench()
+    bench.relays.switch_injector(3, enabled=False)
+    bench.run(0.5)
+    bench.fuel_cut = True  # a shift or overrun: no pulse, no current, yet the valve is not healed
+    bench.run(0.5)
+    bench.fuel_cut = False
+    bench.run(0.5)
+    (record,) = bench.diagnostics.records
+    assert record.code == "P0203" and record.clear_time_s is None
 
 
 def test_schedule_switches_relays_at_whole_steps_and_reports_each_switching():

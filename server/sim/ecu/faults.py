@@ -325,7 +325,8 @@ def diagnosis_step(
     substitutes: np.ndarray,
     used: np.ndarray,
 ) -> bool:
-    """After `plausibility_step`: the valve checks (commanded but no current), the debounce, the last good
+    """After `plausibility_step`: the valve checks (commanded but no current; a valve not commanded in this
+    sample is not tested, so its debounce holds), the debounce, the last good
     value of each input (held while anything is suspicious) and the values to use (substitutes once
     confirmed). `before` receives the confirmations before this sample; returns True if any changed."""
     n = value.shape[0]
@@ -336,7 +337,13 @@ def diagnosis_step(
     for i in range(confirmed.shape[0]):
         for check in range(confirmed.shape[1]):
             before[i, check] = confirmed[i, check]
-    debounce_step(detected, counter, confirmed, limit)
+    debounce_step(detected[:n], counter[:n], confirmed[:n], limit)
+    for c in range(injector_commanded.shape[0]):
+        # a valve is tested only while commanded: in fuel cut-off (overrun, a shift) its DTC neither
+        # sets nor heals
+        if injector_commanded[c] != 0:
+            row = n + c
+            debounce_step(detected[row : row + 1], counter[row : row + 1], confirmed[row : row + 1], limit)
     changed = False
     for i in range(detected.shape[0]):
         suspicious = False
