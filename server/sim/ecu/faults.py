@@ -195,6 +195,8 @@ class FaultSchedule:
         ]
 
 
+DEBOUNCE_COUNT = 5  # samples of a detection (net of healthy ones) that confirm a DTC
+
 # Check slots per sensor, in the order of the diagnosis arrays.
 # (the redundant pedal track runs at half the voltage, 0.25..2.25 V, so its healthy window is 0.1..2.4 V)
 CHECKS = ("range_low", "range_high", "rate", "frozen", "cross_check")
@@ -446,7 +448,7 @@ class Diagnostics:
         cylinders: int,
         task_s: float,
         specs: Sequence[DiagnosticSpec] = DEFAULT_DIAGNOSTICS,
-        debounce_count: int = 5,
+        debounce_count: int = DEBOUNCE_COUNT,
     ) -> None:
         by_name = {spec.sensor: spec for spec in specs}
         missing = [name for name in sensor_names if name not in by_name]

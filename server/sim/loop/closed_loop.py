@@ -78,8 +78,14 @@ LOW_LOAD_SETTLE_S = 3.0  # the boost needs this long to decay before the ambient
 ECU_SIGNALS = (
     "engine_speed_measured_rpm", "pedal", "pulse_width_ms", "injectors_active", "smoke_limited",
     "speed_limit_kmh", "cruise_set_kmh", "torque_demand_nm", "engine_brake_request", "retarder_request",
-    "turbo_speed_rpm",
+    "turbo_speed_rpm", "limp_home",
 )
+
+
+def loop_signal_names(cylinders: int) -> tuple[str, ...]:
+    """The columns of a closed-loop row: the plant's signals, the ECU's, then each cylinder's pulse width."""
+    return (*md.signal_names(cylinders), *ECU_SIGNALS,
+            *(f"cyl{i + 1}_pulse_width_ms" for i in range(cylinders)))
 
 
 @dataclass(frozen=True)
@@ -196,11 +202,7 @@ class ClosedLoop:
         self.physical = np.zeros(len(self.analog.names))
         self.controls = DriverControls()
         self.plant_names = self.plant.signal_names
-        self.names = (
-            *self.plant_names,
-            *ECU_SIGNALS,
-            *(f"cyl{i + 1}_pulse_width_ms" for i in range(self.cylinders)),
-        )
+        self.names = loop_signal_names(self.cylinders)
         self._column = {name: i for i, name in enumerate(self.plant_names)}
         self._buffer = np.zeros((self.task_steps + 1, len(self.plant_names)))
         self._angles = np.zeros(self.task_steps + 1)

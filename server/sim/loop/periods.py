@@ -238,7 +238,7 @@ def ecu_row(row: np.ndarray, plant_columns: int, quantity_column: int, brake_col
     valid = fmr_out[fmr.O_VALID] != 0.0
     width_sum = 0.0
     active = 0
-    base = plant_columns + 11
+    base = plant_columns + 12
     for c in range(pld_pulse_width_ms.shape[0]):
         width = pld_pulse_width_ms[c] * injector_enabled[c]
         row[base + c] = width
@@ -258,6 +258,7 @@ def ecu_row(row: np.ndarray, plant_columns: int, quantity_column: int, brake_col
     row[plant_columns + 8] = fmr_out[fmr.O_ENGINE_BRAKE] if valid else 0.0
     row[plant_columns + 9] = fmr_out[fmr.O_RETARDER] if valid else 0.0
     row[plant_columns + 10] = turbo_speed_rpm
+    row[plant_columns + 11] = fmr_out[fmr.O_LIMP_HOME]
 
 
 # the closed loop's constants for `run_periods`, in `period_constants` order

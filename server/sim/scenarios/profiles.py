@@ -12,6 +12,7 @@ A closed-loop profile: truck, cycle, driver, faults, expectations.
     faults:                        # relays switched at exact steps
       - {target: cyl4, kind: injector_off, start_s: 10, end_s: 20}
     record: [turbo_speed_rpm]      # more signals; the issue's list is always recorded
+    params: {payload_kg: 10000}    # tuning catalogue values (server.sim.loop.tuning), set at time 0
     expectations:
       - {signal: engine_speed_rpm, window_s: [8, 10], min: 560, max: 640}   # every sample in bounds
       - {check: mean, signal: vehicle_speed_kmh, window_s: [50, 60], min: 58, max: 62}
@@ -51,6 +52,7 @@ from server.sim.driver.cycles import SpeedCycle, cycle_from_table, load_cycle
 from server.sim.driver.model import DriverParams
 from server.sim.ecu.faults import ScheduledFault
 from server.sim.identify.surrogate import parse_turbo_setting
+from server.sim.loop import tuning
 from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopResult
 from server.sim.plant.stepper import DEFAULT_STEP_S, SCALAR_INPUTS, Plant, ScheduleEntry
 from server.sim.scenarios.recorder import RecordingStream
@@ -58,7 +60,7 @@ from server.sim.scenarios.recording import events_from_dtcs, events_from_faults
 from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 CLOSED_LOOP_KEYS = {"name", "description", "truck", "turbo", "cycle", "driver", "initial", "duration_s",
-                    "seed", "faults", "record", "expectations", "bus"}
+                    "seed", "faults", "record", "expectations", "bus", "params"}
 INITIAL_KEYS = {"vehicle_speed_kmh", "gear", "engine_speed_rpm"}
 OPEN_LOOP_KEYS = {"name", "description", "truck", "turbo", "duration_s", "road", "initial", "schedule"}
 OPEN_LOOP_TURBO_MODELS = ("input", "physical")
@@ -139,6 +141,7 @@ class DriveProfile:
     faults: tuple[ScheduledFault, ...]
     record: tuple[str, ...]
     expectations: tuple[Expectation, ...]
+    params: tuple[tuple[str, float], ...] = ()
 
 
 def read_yaml(path: Path) -> object:
@@ -201,7 +204,13 @@ def resolve_profile_path(name_or_path: str) -> Path:
 def load_drive_profile(name_or_path: str) -> DriveProfile:
     """Read and check a closed-loop profile (values against the truck are checked by the loop)."""
     path = resolve_profile_path(name_or_path)
-    doc = _mapping(str(path), read_yaml(path), CLOSED_LOOP_KEYS)
+    return parse_drive_profile(read_yaml(path), path)
+
+
+def parse_drive_profile(doc: object, path: Path) -> DriveProfile:
+    """Check a closed-loop profile's document; relative paths in it are relative to `path`'s folder, and
+    every message names `path`."""
+    doc = _mapping(str(path), doc, CLOSED_LOOP_KEYS)
     where = str(path)
     truck = doc.get("truck")
     if truck is not None:
@@ -231,7 +240,19 @@ def load_drive_profile(name_or_path: str) -> DriveProfile:
         raise UserInputError(f"{where}: record: expected a list of signal names, got {record!r}")
     return DriveProfile(path, truck, turbo, cycle, driver, initial, duration, seed, bus,
                         _faults(where, doc.get("faults")), tuple(record),
-                        _expectations(where, doc.get("expectations")))
+                        parse_expectations(where, doc.get("expectations")), _params(where, doc.get("params")))
+
+
+def _params(where: str, value: object) -> tuple[tuple[str, float], ...]:
+    """The `params:` mapping, each value checked against the tuning catalogue."""
+    values = _mapping(f"{where}: params", value or {}, set(tuning.BY_NAME))
+    checked = []
+    for name, v in values.items():
+        try:
+            checked.append((name, tuning.check_value(name, v)))
+        except UserInputError as exc:
+            raise UserInputError(f"{where}: params.{exc}") from None
+    return tuple(checked)
 
 
 def _cycle(path: Path, value: object) -> SpeedCycle | None:
@@ -270,7 +291,8 @@ def _faults(where: str, value: object) -> tuple[ScheduledFault, ...]:
     return tuple(faults)
 
 
-def _expectations(where: str, value: object) -> tuple[Expectation, ...]:
+def parse_expectations(where: str, value: object) -> tuple[Expectation, ...]:
+    """A profile's `expectations:` list, each checked (its signal against the loop's when it runs)."""
     if value is None:
         return ()
     if not isinstance(value, list):
@@ -536,6 +558,7 @@ def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float
         loop.reset(**profile.initial)
     except UserInputError as exc:
         raise UserInputError(f"{where}: initial: {exc}") from None
+    tuning.apply_values(loop, dict(profile.params))
     missing = [name for name in profile.record if name not in loop.names]
     if missing:
         raise UserInputError(f"{where}: record: no signal {missing[0]!r}; "
@@ -546,11 +569,13 @@ def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float
 def run_drive_profile(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
                       compensate: bool = True, duration_s: float | None = None,
                       plant_factory: Callable[..., Plant] = Plant, keep_rows: bool = True,
-                      out: str | None = None) -> DriveRun:
+                      out: str | None = None,
+                      on_rows: Callable[[tuple[str, ...], np.ndarray], None] | None = None) -> DriveRun:
     """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
     and check its expectations. With `out` the recording is written as the run goes (`recorded_columns`,
     faults and DTCs as events); without `keep_rows` the result keeps only the last row, so a run of any
-    length takes the same memory."""
+    length takes the same memory. `on_rows(names, rows)` sees every row (all the loop's columns) in
+    chunks, in time order."""
     loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate, plant_factory=plant_factory)
     duration = duration_s if duration_s is not None else profile.duration_s
     until_cycle_end = duration is None
@@ -562,6 +587,8 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | None = None, step_s
 
     def take(rows: np.ndarray) -> None:
         tracker.update(rows)
+        if on_rows is not None:
+            on_rows(loop.names, rows)
         if stream is not None:
             stream.write(rows[:, columns])
 
