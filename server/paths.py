@@ -1,4 +1,5 @@
-"""Where the bench finds its own files (web/, driver_profiles/) and the user's data, from any cwd."""
+"""Where the bench finds its own files (web/, driver_profiles/, campaigns/) and the user's data, from any
+cwd."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 WEB_DIR = PROJECT_ROOT / "web"
 PROFILES_DIR = PROJECT_ROOT / "driver_profiles"
+CAMPAIGNS_DIR = PROJECT_ROOT / "campaigns"
 
 
 def data_dir() -> Path:
