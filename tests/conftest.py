@@ -1,7 +1,9 @@
-"""Shared fixtures: the VECTO data folder, a live bench server on a free port, a headless chromium."""
+"""Shared fixtures: the VECTO data folder, a live bench server on a free port, a headless chromium, a Dask
+cluster of two worker processes."""
 
 from __future__ import annotations
 
+import logging
 import shutil
 import socket
 import threading
@@ -84,3 +86,14 @@ def page(browser):
     new_page = context.new_page()
     yield new_page
     context.close()
+
+
+@pytest.fixture(scope="module")
+def dask_scheduler() -> Iterator[str]:
+    """A Dask LocalCluster of two worker processes (one thread each) on loopback, for one test module;
+    yields its scheduler's address and closes it after the module."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR) as cluster:
+        yield cluster.scheduler_address

@@ -43,11 +43,11 @@ def run_closed_loop(args: argparse.Namespace) -> int:
             **result.timing_summary(),
             "passed": run.passed,
             "final": final,
-            "expectations": [_json_safe(e) for e in run.expectations],
+            "expectations": [json_safe(e) for e in run.expectations],
             "faults": [vars(e) for e in result.fault_events],
             "dtcs": [vars(d) for d in result.dtcs],
         }
-        json.dump(_json_safe(summary), sys.stdout, indent=2)
+        json.dump(json_safe(summary), sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         print(f"{result.simulated_time_s:g} s simulated in {result.wall_time_s:.3f} s "
@@ -59,12 +59,12 @@ def run_closed_loop(args: argparse.Namespace) -> int:
     return 0 if run.passed else 1
 
 
-def _json_safe(value):
+def json_safe(value):
     """JSON has no infinities: unbounded limits and missing values become null."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
