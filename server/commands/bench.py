@@ -33,6 +33,8 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
     parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
                                             "fixed step with and without compensation")
+    parser.add_argument("name", nargs="?", choices=("campaign",),
+                        help="campaign: a 40-run campaign on one Dask worker and on two (without: Table 1)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -47,6 +49,10 @@ def register(verbs: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from server.sim.reference import bench
 
+    if args.name == "campaign":
+        from server.campaign.bench import run_campaign_bench_command
+
+        return run_campaign_bench_command(args.json)
     steps = bench.check_steps_us(args.steps_us)
     progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
     summary = bench.run_bench(args.duration, steps, progress=progress)
