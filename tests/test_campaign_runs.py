@@ -5,6 +5,7 @@ cluster on loopback only, and the same table from an external cluster."""
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -23,8 +24,10 @@ from server.campaign.execute import dtc_verdict
 from server.campaign.results import comparable, read_results
 from server.campaign.runner import run_campaign
 from server.campaign.spec import parse_campaign
-from server.campaign.store import RESULT_FILE, load_results, run_dir
+from server.campaign.store import RECORDING_FILE, RESULT_FILE, load_results, run_dir
 from server.sim.ecu.faults import DtcRecord
+from server.sim.scenarios.profiles import RECORDED_SIGNALS
+from server.sim.scenarios.recording import read_recording
 
 SMALL = {
     "name": "small",
@@ -108,6 +111,23 @@ def test_the_report_opens_without_a_server_failures_first_then_the_coverage_map(
     assert "cyl2 injector_off" in page and "P0202" in page and "idle_speed_rpm" in page
     assert page.count("data:image/png;base64,") == 2  # engine_speed_rpm and vehicle_speed_kmh
     assert "http://" not in page and "https://" not in page and "<script" not in page
+
+
+def test_record_keeps_each_run_s_recording_and_a_rerun_adds_those_missing(small, dask_scheduler, tmp_path):
+    spec, out, _ = small
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    result = run_campaign(spec, copy, scheduler=dask_scheduler, record=True)
+    assert (result.ran, result.skipped) == (5, 0)  # made before without recordings
+    recordings = sorted(copy.glob(f"runs/*/{RECORDING_FILE}"))
+    assert len(recordings) == 5
+    coarse = next(r for r in read_results(copy) if r["case"] == "coarse")
+    recording = read_recording(run_dir(copy, coarse["hash"]) / RECORDING_FILE)
+    assert set(RECORDED_SIGNALS) - {"time_s"} <= set(recording.signals)
+    assert recording.time_s[-1] == pytest.approx(2.5)
+    assert any("P0117" in event.name for event in recording.events)
+    again = run_campaign(spec, copy, scheduler=dask_scheduler, record=True)
+    assert (again.ran, again.skipped) == (0, 5)
 
 
 def test_a_worker_killed_mid_campaign_has_its_runs_made_again_and_each_run_is_there_once(dask_scheduler,

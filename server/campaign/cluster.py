@@ -87,7 +87,12 @@ def open_cluster(scheduler: str | None, workers: int | None) -> Iterator[tuple[C
             raise UserInputError(f"--scheduler: cannot reach a Dask scheduler at {scheduler!r} within "
                                  f"{CONNECT_TIMEOUT_S} s ({exc})") from None
     try:
-        client.register_plugin(KernelWarmUp())
+        try:
+            client.register_plugin(KernelWarmUp())
+        except Exception as exc:  # a worker without the bench installed cannot even unpickle the plugin
+            raise UserInputError(f"--scheduler: the workers at {client.scheduler.address} cannot load the "
+                                 f"bench's kernels (is hilbench installed beside them?): "
+                                 f"{type(exc).__name__}: {exc}") from None
         warm = client.run(lambda dask_worker: getattr(dask_worker, "hilbench_warm_up_s", float("nan")))
         if not warm:
             raise UserInputError(f"--scheduler: the Dask cluster at {scheduler} has no workers")

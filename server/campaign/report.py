@@ -43,6 +43,7 @@ def write_report(out_dir: Path, spec: CampaignSpec, runs: list[RunSpec], rows: l
     campaign ran on, how long it took) for the header."""
     labels = axis_labels(runs)
     axes = varied_axes(labels)
+    signals = {run.hash: load_signals(out_dir, run.hash) for run in runs}
     row_axis, column_axis = coverage_axes(spec, axes, labels)
     order = sorted(range(len(rows)), key=lambda i: OUTCOME_ORDER.get(rows[i]["outcome"], 9))
     parts = [
@@ -54,7 +55,7 @@ def write_report(out_dir: Path, spec: CampaignSpec, runs: list[RunSpec], rows: l
         f"<h2>Coverage: {_e(row_axis)} x {_e(column_axis or 'all runs')}</h2>",
         _coverage(rows, labels, row_axis, column_axis),
         "<h2>Signals across the variations</h2>",
-        *(_plot(out_dir, runs, rows, labels, name, row_axis, column_axis) for name in spec.plot),
+        *(_plot(signals, runs, rows, labels, name, row_axis, column_axis) for name in spec.plot),
         "<h2>Every run</h2>",
         _every_run(rows, labels, axes, order),
     ]
@@ -166,7 +167,8 @@ def _cell(members: list[dict]) -> str:
             f"{' <span class=lh>limp-home</span>' if limp else ''}</td>")
 
 
-def _plot(out_dir: Path, runs, rows, labels, signal: str, row_axis: str, column_axis: str | None) -> str:
+def _plot(kept: dict[str, dict], runs, rows, labels, signal: str, row_axis: str,
+          column_axis: str | None) -> str:
     """One signal over time: a panel per column value, a line per run (coloured by the row axis where it
     has few values, else grey when passed and red when not)."""
     panels = list(dict.fromkeys(one.get(column_axis, "all") for one in labels)) if column_axis else ["all"]
@@ -184,7 +186,7 @@ def _plot(out_dir: Path, runs, rows, labels, signal: str, row_axis: str, column_
         for i, run in enumerate(runs):
             if column_axis and labels[i].get(column_axis, "all") != panel:
                 continue
-            signals = load_signals(out_dir, run.hash)
+            signals = kept[run.hash]
             if signal not in signals:
                 continue
             plotted += 1
