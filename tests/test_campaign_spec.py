@@ -71,6 +71,11 @@ def test_a_bad_campaign_is_one_line_naming_file_key_and_allowed_and_nothing_runs
     ({"base": IDLE, "matrix": {"seeds": [1]}, "cases": [{"operating_point": "idle"}]},
      "cases[0].operating_point: expected one of matrix.operating_points"),
     ({"base": IDLE, "matrix": {"seeds": [1]}, "report": {"rows": "colour"}}, "report.rows"),
+    ({"base": IDLE, "matrix": {"seeds": [1]}, "report": {"plot": ["boost"]}},
+     "report.plot: no signal 'boost'"),
+    ({"base": IDLE, "matrix": {"seeds": [1]},
+      "expectations": [{"signal": "boost", "window_s": [0, 1], "min": 0}]},
+     "expectations: no signal 'boost'"),
 ])
 def test_values_are_checked_before_anything_runs(tmp_path, doc, needle):
     path = campaign(tmp_path, doc)

@@ -34,9 +34,6 @@ class RowColumns:
 
     def update(self, names: tuple[str, ...], rows: np.ndarray) -> None:
         if self._index is None:
-            missing = [name for name in self.wanted if name not in names]
-            if missing:
-                raise UserInputError(f"report.plot: no signal {missing[0]!r}; signals are {', '.join(names)}")
             self._index = [names.index(name) for name in self.wanted]
         self._parts.append(rows[:, self._index].copy())
 

@@ -18,12 +18,14 @@ from server.campaign.spec import (
     CampaignSpec,
     Variation,
     absolute_paths,
+    chain,
     combine,
 )
 from server.errors import UserInputError
 from server.sim.ecu.faults import FaultRelays, check_fault
 from server.sim.ecu.frames import task_steps
 from server.sim.ecu.pld import PldParams
+from server.sim.loop.closed_loop import loop_signal_names
 from server.sim.plant.stepper import DEFAULT_STEP_S
 from server.sim.scenarios import profiles
 from server.sim.scenarios.profiles import DURATION_MAX_S
@@ -63,7 +65,7 @@ def expand_runs(spec: CampaignSpec) -> list[RunSpec]:
     truck cannot make (`injectors` beyond its cylinders) are left out. Checks every run before any runs."""
     variations = []
     if spec.axes:
-        variations += [_chained(spec.base, combo)
+        variations += [chain((spec.base, *combo))
                        for combo in itertools.product(*(values for _, values in spec.axes))]
     variations += [combine(spec.base, case) for case in spec.cases]
     runs: dict[str, RunSpec] = {}
@@ -75,13 +77,6 @@ def expand_runs(spec: CampaignSpec) -> list[RunSpec]:
     if not runs:
         raise UserInputError(f"{spec.path}: matrix: no run left (every combination was left out)")
     return list(runs.values())
-
-
-def _chained(base: Variation, combo: tuple[Variation, ...]) -> Variation:
-    out = base
-    for part in combo:
-        out = combine(out, part)
-    return out
 
 
 def compose_run(spec: CampaignSpec, variation: Variation, sources: _Sources) -> RunSpec | None:
@@ -113,6 +108,13 @@ def compose_run(spec: CampaignSpec, variation: Variation, sources: _Sources) -> 
     doc["faults"] = [*(doc.get("faults") or []), *(f.profile_entry() for f in variation.faults)]
     doc["expectations"] = own + added
     parsed = profiles.parse_drive_profile(doc, Path(where))
+    signals = loop_signal_names(cylinders)
+    expected = [e.signal for e in parsed.expectations]
+    for key, wanted in (("report.plot", spec.plot), ("expectations", expected)):
+        missing = [name for name in wanted if name not in signals]
+        if missing:
+            raise UserInputError(f"{where}: {key}: no signal {missing[0]!r}; signals are "
+                                 f"{', '.join(signals)}")
     step_s = variation.step_s if variation.step_s is not None else DEFAULT_STEP_S
     try:
         task_steps(PldParams.task_s, step_s, "step_s (the ECU task period)")

@@ -121,7 +121,6 @@ class CampaignSpec:
     description: str
     base: Variation
     axes: tuple[tuple[str, tuple[Variation, ...]], ...]
-    operating_points: dict[str, Variation]
     cases: tuple[Variation, ...]
     expectations: tuple[CampaignExpectation, ...]
     plot: tuple[str, ...]
@@ -176,7 +175,7 @@ def parse_campaign(doc: object, path: Path) -> CampaignSpec:
         if key in report and report[key] not in axis_names:
             raise reader.error(f"report.{key}", f"expected one of the campaign's axes "
                                                 f"({', '.join(axis_names)}), got {report[key]!r}")
-    return CampaignSpec(path, name, description, base, axes, operating_points, cases,
+    return CampaignSpec(path, name, description, base, axes, cases,
                         reader.expectations(doc.get("expectations")), tuple(plot), report.get("rows"),
                         report.get("columns"))
 
@@ -219,7 +218,7 @@ class _Reader:
         path = Path(text)
         return str(path if path.is_absolute() else (self.folder / path).resolve())
 
-    def overrides(self, key: str, value: dict) -> dict:
+    def overrides(self, value: dict) -> dict:
         """Driver-profile keys with their paths made absolute."""
         return absolute_paths(value, self.path_value)
 
@@ -242,7 +241,7 @@ class _Reader:
             raise self.error(f"{key}.faults", f"expected a list of faults, got {listed!r}")
         faults = tuple(f for i, one in enumerate(listed) for f in self.family(f"{key}.faults[{i}]", one))
         return Variation(labels, self.profile_ref(f"{key}.profile", item["profile"]) if "profile" in item
-                         else False, self.overrides(key, overrides), faults,
+                         else False, self.overrides(overrides), faults,
                          self.step(f"{key}.step_s", item["step_s"]) if "step_s" in item else None,
                          self.flag(f"{key}.compensation", item["compensation"]) if "compensation" in item
                          else None)
@@ -271,8 +270,8 @@ class _Reader:
                 if not isinstance(truck, str):
                     raise self.error(f"matrix.trucks[{i}]", f"expected a preset name or a .vecto path, "
                                                              f"got {truck!r}")
-            axes.append(("truck", tuple(Variation((("truck", truck),), overrides=self.overrides(
-                "matrix.trucks", {"truck": truck})) for truck in trucks)))
+            axes.append(("truck", tuple(Variation((("truck", t),), overrides=self.overrides({"truck": t}))
+                                        for t in trucks)))
         if "params" in matrix:
             params = self.mapping("matrix.params", matrix["params"], set(tuning.BY_NAME))
             if not params:
@@ -391,7 +390,7 @@ class _Reader:
             own = {k: v for k, v in item.items() if k not in ("name", "operating_point")}
             case = self.variation(key, own, CASE_KEYS - {"name", "operating_point"}, labels)
             cases.append((operating_points[point], case) if point else (case,))
-        return tuple(_chain(parts) for parts in cases)
+        return tuple(chain(parts) for parts in cases)
 
     def expectations(self, value: object) -> tuple[CampaignExpectation, ...]:
         if value is None:
@@ -443,7 +442,7 @@ def _label(expectation: profiles.Expectation, after_fault_s: tuple[float, float]
             f"{'end' if end >= DURATION_MAX_S else f'{end:g}'} s)")
 
 
-def _chain(parts: tuple[Variation, ...]) -> Variation:
+def chain(parts: tuple[Variation, ...]) -> Variation:
     """Several variations applied in order, as one."""
     out = parts[0]
     for part in parts[1:]:

@@ -48,6 +48,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_campaign(spec, out, scheduler=args.scheduler, workers=args.workers, progress=bar,
                               record=args.record)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"hilbench campaign: interrupted; the runs made so far are in {out}, and the same command "
+              "makes the rest", file=sys.stderr)
+        return 130
     finally:
         bar.close()
     if args.json:
