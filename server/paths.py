@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from server.errors import UserInputError
+
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 WEB_DIR = PROJECT_ROOT / "web"
 PROFILES_DIR = PROJECT_ROOT / "driver_profiles"
@@ -26,3 +28,16 @@ def vecto_dir() -> Path:
     if configured:
         return Path(configured)
     return PROJECT_ROOT.parent / "shared" / "data" / "vecto"
+
+
+def find_yaml(name_or_path: str, folder: Path, kind: str) -> Path:
+    """A path as given, or a name in `folder` (with or without .yaml); else a UserInputError listing what
+    `folder` has (`kind` names the thing: profile, campaign)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    for candidate in (folder / name_or_path, folder / f"{name_or_path}.yaml"):
+        if candidate.is_file():
+            return candidate
+    available = ", ".join(sorted(p.stem for p in folder.glob("*.yaml"))) or "none"
+    raise UserInputError(f"{kind} {name_or_path!r} not found (as a path or in {folder.name}/: {available})")

@@ -41,7 +41,7 @@ from pathlib import Path
 
 from server.campaign.reactions import REACTION_CHECKS, expected_reaction
 from server.errors import UserInputError
-from server.paths import CAMPAIGNS_DIR, vecto_dir
+from server.paths import CAMPAIGNS_DIR, find_yaml, vecto_dir
 from server.sim.ecu.faults import FAULT_KIND_NAMES, INJECTOR_OFF
 from server.sim.ecu.sensors import DEFAULT_ANALOG_SENSORS
 from server.sim.loop import tuning
@@ -130,14 +130,7 @@ class CampaignSpec:
 
 def resolve_campaign_path(name_or_path: str) -> Path:
     """A path as given, or a name in campaigns/ (with or without .yaml)."""
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    for candidate in (CAMPAIGNS_DIR / name_or_path, CAMPAIGNS_DIR / f"{name_or_path}.yaml"):
-        if candidate.is_file():
-            return candidate
-    available = ", ".join(sorted(p.stem for p in CAMPAIGNS_DIR.glob("*.yaml"))) or "none"
-    raise UserInputError(f"campaign {name_or_path!r} not found (as a path or in campaigns/: {available})")
+    return find_yaml(name_or_path, CAMPAIGNS_DIR, "campaign")
 
 
 def load_campaign(name_or_path: str) -> CampaignSpec:

@@ -47,7 +47,7 @@ import numpy as np
 import yaml
 
 from server.errors import UserInputError
-from server.paths import PROFILES_DIR
+from server.paths import PROFILES_DIR, find_yaml
 from server.sim.driver.cycles import SpeedCycle, cycle_from_table, load_cycle
 from server.sim.driver.model import DriverParams
 from server.sim.ecu.faults import ScheduledFault
@@ -189,16 +189,7 @@ def _mapping(where: str, value: object, keys: set[str]) -> dict:
 
 def resolve_profile_path(name_or_path: str) -> Path:
     """A path as given, or a name in driver_profiles/ (with or without .yaml)."""
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    for candidate in (PROFILES_DIR / name_or_path, PROFILES_DIR / f"{name_or_path}.yaml"):
-        if candidate.is_file():
-            return candidate
-    available = ", ".join(sorted(p.stem for p in PROFILES_DIR.glob("*.yaml"))) or "none"
-    raise UserInputError(
-        f"profile {name_or_path!r} not found (as a path or in driver_profiles/: {available})"
-    )
+    return find_yaml(name_or_path, PROFILES_DIR, "profile")
 
 
 def load_drive_profile(name_or_path: str) -> DriveProfile:
