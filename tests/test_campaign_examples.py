@@ -38,6 +38,7 @@ def test_the_fault_matrix_every_fault_sets_its_dtc_in_time_and_none_stalls_the_e
     assert result.outcomes == {"passed": len(rows)}
 
 
+@pytest.mark.slow
 def test_payload_and_grade_on_the_vecto_truck(vecto, dask_scheduler, tmp_path):
     result = run_campaign(load_campaign("payload_grades"), tmp_path, scheduler=dask_scheduler)
     assert result.outcomes == {"passed": 12}

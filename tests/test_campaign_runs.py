@@ -59,6 +59,7 @@ def small(dask_scheduler, tmp_path_factory):
     return spec, out, run_campaign(spec, out, scheduler=dask_scheduler)
 
 
+@pytest.mark.slow
 def test_every_run_equals_the_same_run_made_alone_with_hilbench_run(small):
     spec, out, result = small
     assert result.ran == result.runs == 5 and result.outcomes == {"passed": 5}
@@ -130,6 +131,7 @@ def test_record_keeps_each_run_s_recording_and_a_rerun_adds_those_missing(small,
     assert (again.ran, again.skipped) == (0, 5)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_campaign_has_its_runs_made_again_and_each_run_is_there_once(dask_scheduler,
                                                                                         tmp_path):
     doc = {"name": "kill", "base": {**FULL_POWER, "duration_s": 10}, "matrix": {"seeds": list(range(1, 13))}}
@@ -221,6 +223,7 @@ def test_the_local_cluster_listens_on_loopback_only_and_stops_with_the_campaign(
     assert not alive
 
 
+@pytest.mark.slow
 def test_the_same_campaign_on_an_external_cluster_gives_the_same_results_table(small, tmp_path):
     spec, out, _ = small
     with socket.socket() as probe:
