@@ -4,6 +4,7 @@ as tasks keyed by their hash; a worker that dies has its runs made again on anot
 
 from __future__ import annotations
 
+import asyncio
 import importlib.util
 import logging
 import os
@@ -41,12 +42,13 @@ def warm_up_kernels() -> float:
 
 
 class KernelWarmUp(WorkerPlugin):
-    """Each worker loads the kernels once as it starts (and again after a restart), before its first run."""
+    """Each worker loads the kernels once as it starts (and again after a restart), before its first run;
+    in a thread, so that the worker keeps answering its scheduler while a cold cache compiles for minutes."""
 
     name = "hilbench-kernel-warm-up"
 
-    def setup(self, worker) -> None:
-        worker.hilbench_warm_up_s = warm_up_kernels()
+    async def setup(self, worker) -> None:
+        worker.hilbench_warm_up_s = await asyncio.get_running_loop().run_in_executor(None, warm_up_kernels)
 
 
 @dataclass(frozen=True)

@@ -86,7 +86,8 @@ class ProgressBar:
         if progress.phase == "starting":
             todo = progress.total - progress.skipped
             print(f"{progress.total} runs, {progress.skipped} already there"
-                  + (f"; starting Dask workers for {todo} (each loads the kernels once)" if todo else ""),
+                  + (f"; starting Dask workers for {todo} (each loads the kernels once: minutes when "
+                     "they were never compiled on this machine)" if todo else ""),
                   file=sys.stderr, flush=True)
         if progress.dashboard and not self.dashboard_shown:
             self.dashboard_shown = True
