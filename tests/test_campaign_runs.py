@@ -7,7 +7,6 @@ import math
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,6 +16,7 @@ from pathlib import Path
 import psutil
 import pytest
 import yaml
+from conftest import free_port
 from distributed import Client
 
 from server.campaign.cluster import open_cluster
@@ -226,9 +226,7 @@ def test_the_local_cluster_listens_on_loopback_only_and_stops_with_the_campaign(
 @pytest.mark.slow
 def test_the_same_campaign_on_an_external_cluster_gives_the_same_results_table(small, tmp_path):
     spec, out, _ = small
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     dask = Path(sys.executable).parent / "dask"
     address = f"tcp://127.0.0.1:{port}"
     processes = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port),

@@ -83,9 +83,9 @@ ECU_SIGNALS = (
 
 
 def loop_signal_names(cylinders: int) -> tuple[str, ...]:
-    """The columns of a closed-loop row: the plant's signals, the ECU's, then each cylinder's pulse width."""
-    return (*md.signal_names(cylinders), *ECU_SIGNALS,
-            *(f"cyl{i + 1}_pulse_width_ms" for i in range(cylinders)))
+    """A closed loop's recorded columns: the plant's signals, the ECU's, then each cylinder's pulse width."""
+    pulse_widths = (f"cyl{i + 1}_pulse_width_ms" for i in range(cylinders))
+    return (*md.signal_names(cylinders), *ECU_SIGNALS, *pulse_widths)
 
 
 @dataclass(frozen=True)
@@ -337,6 +337,13 @@ class ClosedLoop:
         self.loop_f[:], self.loop_i[:] = snap.scalars
         self.fault_events = list(snap.fault_events)
         self._bind_kernel_arguments()
+
+    def invalidate_cached_terms(self) -> None:
+        """Forget the plant's cached held terms and cylinder start terms, after a parameter they read (the
+        vehicle's mass, the gradient offset) changed; the next step computes them afresh."""
+        for work in (self._work, self.plant._work):
+            work[md.W_HELD_KEY, md.K_VALID] = 0.0
+            work[md.W_START_TERMS_VALID, 0] = 0.0
 
     # --- commands from outside -------------------------------------------------------------------------
     def switch_fault(self, target: str, kind: str, value: float = 0.0, active: bool = True) -> FaultEvent:
