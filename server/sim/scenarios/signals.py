@@ -35,6 +35,7 @@ DESCRIPTIONS = {
     "engine_brake_request": "the FMR's engine brake request 0..1",
     "retarder_request": "the FMR's retarder request 0..1",
     "turbo_speed_rpm": "turbocharger shaft speed (physical turbo; 0 with the LOLIMOT model)",
+    "limp_home": "1 while the ECU is in limp-home (a confirmed DTC on an input whose loss calls for it)",
 }
 _CYLINDER = re.compile(r"^cyl(\d+)_(torque_nm|pulse_width_ms)$")
 
