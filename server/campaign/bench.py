@@ -1,6 +1,8 @@
 """`hilbench bench campaign`: a 40-run campaign of 20 s closed-loop runs on a LocalCluster of one worker
 and of two, side by side in one call: throughput, the speed-up of two workers over one, Dask's overhead
-per run against the run's own time, and whether both made the same results table."""
+per run against the run's own time, the client's CPU per run in the run phase (scheduler, nannies and the
+results it keeps, all in this process, which shares the cores with the workers), and whether both made the
+same results table."""
 
 from __future__ import annotations
 
@@ -45,6 +47,7 @@ def run_campaign_bench(progress: Callable[[str], None] | None = None) -> dict:
                 "overhead_per_run_s": overhead_s, "overhead_pct": 100.0 * overhead_s / mean_run_s,
                 "start_and_warm_up_s": result.wall_time_s - result.run_phase_s,
                 "warm_up_s": list(result.cluster.warm_up_s), "outcomes": result.outcomes,
+                "client_cpu_per_run_s": result.client_cpu_s / result.ran,
             })
     one, two = configurations
     return {
@@ -61,11 +64,11 @@ def format_campaign_bench(summary: dict) -> str:
     """The figures as a table."""
     lines = [f"{summary['campaign']}, {summary['simulated_s_per_run']:g} s simulated each",
              f"{'workers':>8}{'runs':>6}{'wall s':>9}{'runs/s':>9}{'run s':>9}{'Dask s/run':>12}"
-             f"{'overhead':>10}{'start s':>9}"]
+             f"{'overhead':>10}{'start s':>9}{'client cpu s/run':>18}"]
     for c in summary["configurations"]:
         lines.append(f"{c['workers']:>8}{c['runs']:>6}{c['run_phase_s']:>9.2f}{c['runs_per_s']:>9.2f}"
                      f"{c['mean_run_s']:>9.3f}{c['overhead_per_run_s']:>12.4f}{c['overhead_pct']:>9.1f}%"
-                     f"{c['start_and_warm_up_s']:>9.1f}")
+                     f"{c['start_and_warm_up_s']:>9.1f}{c['client_cpu_per_run_s']:>18.4f}")
     lines += [f"speed-up of 2 workers over 1: {summary['speedup']:.2f} "
               f"(target >= {summary['target_speedup']:g})",
               f"Dask's overhead per run: target < {summary['target_overhead_pct']:g} % of the run's own time",

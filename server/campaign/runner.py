@@ -52,7 +52,8 @@ class CampaignProgress:
 @dataclass(frozen=True)
 class CampaignResult:
     """A finished (or stopped) campaign: where its files are, what its runs came to, what it ran on and how
-    long it took (`run_phase_s` from the first task to the last result, `run_time_s` the runs' own)."""
+    long it took (`run_phase_s` from the first task to the last result, `run_time_s` the runs' own,
+    `client_cpu_s` this process's CPU over the run phase: the local scheduler, nannies, results kept)."""
 
     name: str
     out_dir: Path
@@ -67,6 +68,7 @@ class CampaignResult:
     wall_time_s: float
     run_phase_s: float
     run_time_s: float
+    client_cpu_s: float
     cluster: ClusterInfo | None = None
     failures: list[dict] = field(default_factory=list)
 
@@ -83,7 +85,8 @@ class CampaignResult:
                 "signals": str(self.signals_path), "report": str(self.report_path), "runs": self.runs,
                 "ran": self.ran, "skipped": self.skipped, "outcomes": self.outcomes, "passed": self.passed,
                 "stopped": self.stopped, "wall_time_s": self.wall_time_s, "run_phase_s": self.run_phase_s,
-                "run_time_s": self.run_time_s, "cluster": cluster, "failures": self.failures}
+                "run_time_s": self.run_time_s, "client_cpu_s": self.client_cpu_s, "cluster": cluster,
+                "failures": self.failures}
 
 
 def run_campaign(spec: CampaignSpec, out_dir: Path, scheduler: str | None = None, workers: int | None = None,
@@ -149,7 +152,7 @@ def run_campaign(spec: CampaignSpec, out_dir: Path, scheduler: str | None = None
     tally.report("stopped" if stopped else "done")
     return CampaignResult(spec.name, out_dir, results_path, signals_path, report_path, outcomes, len(runs),
                           tally.ran, tally.skipped, stopped, time.perf_counter() - started, tally.run_phase_s,
-                          tally.run_time_s, cluster, failures)
+                          tally.run_time_s, tally.client_cpu_s, cluster, failures)
 
 
 class _Tally:
@@ -158,17 +161,19 @@ class _Tally:
     def __init__(self, total: int, skipped: int, progress, started: float) -> None:
         self.total, self.skipped, self.progress, self.started = total, skipped, progress, started
         self.ran = self.failed = 0
-        self.run_time_s = self.run_phase_s = 0.0
+        self.run_time_s = self.run_phase_s = self.client_cpu_s = 0.0
         self.first_task: float | None = None
+        self.first_cpu = 0.0
         self.dashboard: str | None = None
 
     def begin_runs(self) -> None:
-        self.first_task = time.perf_counter()
+        self.first_task, self.first_cpu = time.perf_counter(), time.process_time()
         self.report("running")
 
     def end_runs(self) -> None:
         if self.first_task is not None:
             self.run_phase_s = time.perf_counter() - self.first_task
+            self.client_cpu_s = time.process_time() - self.first_cpu
 
     def finished(self, run: RunSpec, result: dict) -> None:
         self.ran += 1
