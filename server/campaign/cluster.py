@@ -135,7 +135,7 @@ def run_tasks(client: Client, runs: list[RunSpec], plot: tuple[str, ...], record
             except TimeoutError:
                 continue
             for future in done:
-                run = futures[future]
+                run = futures.pop(future)  # dropping the future lets the cluster forget the result
                 try:
                     result = future.result()
                 except Exception as exc:  # KilledWorker and the like: the cluster's failure, not the run's
