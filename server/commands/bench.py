@@ -1,6 +1,7 @@
 """`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
 (server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; with a name one
-of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service)."""
+of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `campaign`:
+campaign throughput on Dask, server.campaign.bench)."""
 
 from __future__ import annotations
 
@@ -35,7 +36,8 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
                                             "fixed step with and without compensation; or a named benchmark")
     parser.add_argument("name", nargs="?", choices=sorted(NAMED),
-                        help="a benchmark beside Table 1: service (the live service under load)")
+                        help="a benchmark beside Table 1: service (the live service under load), campaign "
+                             "(a 40-run campaign on one Dask worker and on two)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -62,7 +64,13 @@ def run_service(args: argparse.Namespace) -> int:
     return 0
 
 
-NAMED = {"service": run_service}
+def run_campaign(args: argparse.Namespace) -> int:
+    from server.campaign.bench import run_campaign_bench_command
+
+    return run_campaign_bench_command(args.json)
+
+
+NAMED = {"service": run_service, "campaign": run_campaign}
 
 
 def run(args: argparse.Namespace) -> int:

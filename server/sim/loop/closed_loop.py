@@ -78,7 +78,7 @@ LOW_LOAD_SETTLE_S = 3.0  # the boost needs this long to decay before the ambient
 ECU_SIGNALS = (
     "engine_speed_measured_rpm", "pedal", "pulse_width_ms", "injectors_active", "smoke_limited",
     "speed_limit_kmh", "cruise_set_kmh", "torque_demand_nm", "engine_brake_request", "retarder_request",
-    "turbo_speed_rpm",
+    "turbo_speed_rpm", "limp_home",
 )
 
 
