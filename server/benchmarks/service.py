@@ -219,11 +219,20 @@ def measure_soak(soak_s: float) -> dict:
 
 
 def _peak_rss_mb(command: list[str]) -> tuple[float, float]:
-    """(peak RSS of a child process in MB, its wall seconds)."""
+    """(peak RSS of a child process in MB, its wall seconds): its VmHWM read every 20 ms until it exits.
+    Not wait4's ru_maxrss, which Linux carries over the exec from this (forking) process's memory."""
     start = time.monotonic()
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, _, usage = os.wait4(process.pid, 0)
-    return usage.ru_maxrss / 1024.0, time.monotonic() - start
+    status = Path(f"/proc/{process.pid}/status")
+    peak_kb = 0
+    while process.poll() is None:
+        try:
+            lines = status.read_text().splitlines()
+        except OSError:  # it exited between poll and read
+            break
+        peak_kb = max([peak_kb, *(int(line.split()[1]) for line in lines if line.startswith("VmHWM:"))])
+        time.sleep(0.02)
+    return peak_kb / 1024.0, time.monotonic() - start
 
 
 def measure_long_run_memory() -> dict | None:

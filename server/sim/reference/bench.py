@@ -9,7 +9,7 @@ the same accuracy.
 
 How it is measured. Every configuration runs in its own child process (multiprocessing, spawn), one
 after the other, so the peak memory of a row is that run's own: the child's peak resident set size
-(`resource.getrusage(RUSAGE_SELF).ru_maxrss`, which includes the interpreter, numpy, scipy and numba
+(`VmHWM` of /proc/self/status, which includes the interpreter, numpy, scipy and numba
 and, for a fixed-step run, the reference rows it is compared with). A first child runs every
 configuration for a few ECU tasks to compile the numba kernels into their on-disk cache
 (`compile_time_s`); each measured child then loads them and runs one ECU task before its clock starts
@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
-import resource
 import time
 from functools import partial
 from pathlib import Path
@@ -87,7 +86,12 @@ def source_table_1() -> list[list[str]] | None:
 
 
 def _peak_memory_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+    """This process's peak resident set (VmHWM). Not getrusage's ru_maxrss: Linux carries that over an
+    exec from the forking parent's memory, so a child spawned by a 2 GB test process would report 2 GB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0  # kB
+    raise RuntimeError("/proc/self/status has no VmHWM")
 
 
 def _warm_up(profile_name: str, step_s: float) -> None:
