@@ -48,7 +48,7 @@ XOR = 5
 RESET_SNAP_FRACTION = 1e-10
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, forceinline=True)
 def crossing_alpha(g_prev: float, g_now: float) -> float:
     """Place in the step, in [0, 1], where the linear interpolant of g goes through zero."""
     denom = g_prev - g_now
@@ -62,7 +62,7 @@ def crossing_alpha(g_prev: float, g_now: float) -> float:
     return alpha
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, forceinline=True)
 def crossed(g_prev: float, g_now: float, direction: int) -> bool:
     """True when g crossed zero inside the step in the given direction (rising: g_prev < 0 <= g_now)."""
     rising = g_prev < 0.0 <= g_now

@@ -106,7 +106,7 @@ def loss_tables(truck: Truck) -> tuple[np.ndarray, np.ndarray]:
     return grids, axes
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def saturation(speed_rad_s: float) -> float:
     """sign(speed), faded linearly to zero within +-SLIP_SPEED_RAD_S."""
     s = speed_rad_s * INV_SLIP_SPEED
@@ -117,7 +117,7 @@ def saturation(speed_rad_s: float) -> float:
     return s
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def loss_torque_nm(
     part: int, speed_rad_s: float, torque_nm: float, grids: np.ndarray, axes: np.ndarray
 ) -> float:
@@ -137,7 +137,7 @@ def loss_torque_nm(
     return max(low + wi * (high - low), 0.0)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def input_loss_torque_nm(
     part: int, speed_rad_s: float, output_torque_nm: float, grids: np.ndarray, axes: np.ndarray
 ) -> float:
@@ -149,7 +149,7 @@ def input_loss_torque_nm(
     return loss_torque_nm(part, speed_rad_s, output_torque_nm + drive * first, grids, axes)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def retarder_torque_nm(retarder: float, output_speed_rad_s: float, dp: np.ndarray) -> float:
     """Hydraulic retarder braking torque at the gearbox output, magnitude: quadratic in speed up to
     its maximum, times the retarder input 0..1."""
@@ -157,7 +157,7 @@ def retarder_torque_nm(retarder: float, output_speed_rad_s: float, dp: np.ndarra
     return retarder * dp[DP_RETARDER_MAX_TORQUE_NM] * min(ratio * ratio, 1.0)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def clutch_capacity_nm(clutch: float, shifting: bool, dp: np.ndarray) -> float:
     """Torque the clutch can transmit: clutch input 0..1 times its maximum; open while the AMT shifts."""
     if shifting:

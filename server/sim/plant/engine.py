@@ -100,7 +100,7 @@ def cylinder_offsets_rad(engine: Engine) -> np.ndarray:
     return offsets
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def interp1(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     """Piecewise-linear table lookup, held constant beyond the ends."""
     n = xs.shape[0]
@@ -120,7 +120,7 @@ def interp1(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     return ys[lo] + w * (ys[hi] - ys[lo])
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _grid_index(x: float, x0: float, dx: float, n: int) -> tuple[int, float]:
     f = (x - x0) / dx
     if f <= 0.0:
@@ -131,7 +131,7 @@ def _grid_index(x: float, x0: float, dx: float, n: int) -> tuple[int, float]:
     return i, f - i
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def grid_lookup(x: float, y: float, grid: np.ndarray, axes: np.ndarray) -> float:
     """Bilinear lookup on a uniform grid, held at the edges; axes = (x0, x_step, y0, y_step)."""
     i, wi = _grid_index(x, axes[0], axes[1], grid.shape[0])
@@ -168,7 +168,7 @@ def resample_scattered(
     return np.where(np.isfinite(linear), linear, nearest), axes
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def piston_travel_from_trig(sin_phi: float, cos_phi: float, radius: float, conrod: float, lam: float
                             ) -> float:
     """s = r(1 - cos phi) + l(1 - sqrt(1 - lambda^2 sin^2 phi)), from TDC, given sin and cos of phi and
@@ -176,7 +176,7 @@ def piston_travel_from_trig(sin_phi: float, cos_phi: float, radius: float, conro
     return radius * (1.0 - cos_phi) + conrod * (1.0 - math.sqrt(1.0 - lam * lam * sin_phi * sin_phi))
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def piston_lever_from_trig(sin_phi: float, cos_phi: float, radius: float, lam: float) -> float:
     """ds/dphi = r(sin phi + (lambda/2) sin 2 phi / sqrt(1 - lambda^2 sin^2 phi)), m/rad."""
     root = math.sqrt(1.0 - lam * lam * sin_phi * sin_phi)
@@ -215,7 +215,7 @@ def cylinder_volume_m3(phi: float, ep: np.ndarray) -> float:
     )
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def stroke_index(phi: float) -> int:
     """0 intake, 1 compression, 2 expansion, 3 exhaust, for phi in [0, 4 pi)."""
     k = int(phi / math.pi)
@@ -234,7 +234,7 @@ def effective_torque_nm(phi: float, indicated_torque_nm: float, ep: np.ndarray) 
     return a * x * x * math.exp(-ep[EP_EFFECTIVE_B_PER_RAD] * x)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def effective_work_from_tdc_j(x: float, indicated_torque_nm: float, ep: np.ndarray) -> float:
     """Integral of the effective torque from firing TDC to phi* = x (rad), J: with 2 a / b^3 = 4 pi M_ind,
     4 pi M_ind (1 - exp(-b x) (1 + b x + (b x)^2 / 2))."""
@@ -277,14 +277,14 @@ def cylinder_torque_nm(
     )
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _volume_from_trig(sin_phi: float, cos_phi: float, ep: np.ndarray) -> float:
     return ep[EP_CLEARANCE_VOLUME_M3] + ep[EP_PISTON_AREA_M2] * piston_travel_from_trig(
         sin_phi, cos_phi, ep[EP_CRANK_RADIUS_M], ep[EP_CONROD_M], ep[EP_ROD_RATIO]
     )
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _polytropic_volume_power(stroke: int, volume_m3: float, ep: np.ndarray) -> float:
     """V^(1-n), which the polytropic work of a compression or expansion segment takes at its ends; 0 in
     the other strokes (unused there)."""
@@ -293,7 +293,7 @@ def _polytropic_volume_power(stroke: int, volume_m3: float, ep: np.ndarray) -> f
     return 0.0
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _segment_work_j(
     stroke: int, v_a: float, v_a_power: float, effective_a_j: float, phi_b: float, v_b: float,
     v_b_power: float, indicated_torque_nm: float, charge_pressure_pa: float, ep: np.ndarray,
@@ -313,7 +313,7 @@ def _segment_work_j(
     return work
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def cylinder_start_terms(phi_start: float, sin_start: float, cos_start: float, indicated_torque_nm: float,
                          ep: np.ndarray) -> tuple[float, float, float, float]:
     """What `cylinder_work_from_start_j` takes of the start angle: (piston lever, cylinder volume,
@@ -328,7 +328,7 @@ def cylinder_start_terms(phi_start: float, sin_start: float, cos_start: float, i
             _polytropic_volume_power(stroke, volume, ep), effective)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def cylinder_work_from_start_j(
     phi_start: float, dphi: float, lever_a: float, v_a: float, v_a_power: float, effective_a_j: float,
     sin_end: float, cos_end: float, omega_rad_s: float, indicated_torque_nm: float,
@@ -363,7 +363,7 @@ def cylinder_work_from_start_j(
     return work
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def cylinder_work_trig_j(
     phi_start: float, dphi: float, sin_start: float, cos_start: float, sin_end: float, cos_end: float,
     omega_rad_s: float, indicated_torque_nm: float, charge_pressure_pa: float, friction_torque_nm: float,
@@ -392,7 +392,7 @@ def cylinder_work_j(
                                 friction_torque_nm, ep)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def indicated_torque_from_quantity_nm(quantity_mg: float, ep: np.ndarray) -> float:
     """M_ind = eta_i q H_u / (4 pi) of one cylinder for q mg per stroke."""
     return ep[EP_INDICATED_NM_PER_MG] * quantity_mg

@@ -35,6 +35,14 @@ integrated in the new mode. The 720 deg crank-angle wrap subtracts 720 deg (rese
 compensated); stroke boundaries and the quantity latch at firing TDC are located inside the step by
 the work integral (engine.py). Conventional (`compensate=False`): every transition happens at the grid
 point after it, the crank angle resets to 0, the cylinder torque is sampled at the grid angle.
+
+Inlining: the helpers of a step are compiled with `forceinline=True` (LLVM's alwaysinline), so LLVM puts
+each into its callers, as numba's own `inline="always"` did on numba's IR, but numba types and lowers each
+once instead of once per call site and level (which made the two chunk kernels take three minutes to
+compile). Every kernel a step calls says whether it is inlined: a kernel that does not say inherits its
+caller's setting when numba compiles it for that caller, so the machine code would depend on which kernel
+numba met first. A counter that starts at 0 and goes into a kernel is declared int64 (`locals`), or numba
+compiles that kernel once more for the literal 0 it sees first.
 """
 
 from __future__ import annotations
@@ -43,7 +51,7 @@ import math
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+from numba import int64, njit
 
 from server.sim.events.blocks import crossed, crossing_alpha
 from server.sim.plant import drivetrain as dt
@@ -238,7 +246,7 @@ def state_sizes(cylinders: int) -> tuple[int, int, int, int]:
 # --- the continuous dynamics ---------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def held_terms(x, modes, u, t, held):
     """The slowly varying terms at the state x (indices H_*): gradient and the forces that follow from
     it, and the magnitudes of the engine-brake, gear-loss, axle-loss and retarder torques. The kernel
@@ -282,7 +290,7 @@ def held_terms(x, modes, u, t, held):
         held[H_GEAR_LOSS_NM] = 0.0
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _store_held_key(x, modes, u, key):
     """Remember the inputs of the held terms just computed (see `_held_key_matches`)."""
     key[K_VALID] = 1.0
@@ -296,7 +304,7 @@ def _store_held_key(x, modes, u, key):
     key[K_RETARDER] = u[U_RETARDER]
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _held_key_matches(x, modes, u, key):
     """True when the held-terms row holds held_terms at exactly these inputs (a recorded row computed
     them at the state the next step starts from), so the step need not compute them again."""
@@ -308,20 +316,20 @@ def _held_key_matches(x, modes, u, key):
             and key[K_ENGINE_BRAKE] == u[U_ENGINE_BRAKE] and key[K_RETARDER] == u[U_RETARDER])
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=False)
 def plant_derivatives(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     """dx/dt of every state in the current modes: `_rhs`, which the RK4 stages inline."""
     _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, True)
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def plant_aux(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux):
     """The intermediate torques and forces of `plant_derivatives` into aux, without the turbocharger's
     derivatives (which no aux value needs; dx's turbo entries are left as they are): for recorded rows."""
     _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, False)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _rhs(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, dx, aux, with_turbo):
     """dx/dt of every state in the current modes, with the crankshaft torque given (step mean in the
     kernel, pointwise in the reference) and the slowly varying terms `held` (from `held_terms`);
@@ -454,7 +462,7 @@ def crank_torque_nm(x, modes, z, u, t, cylinder_torque):
     return total
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
     modes[M_CRANK_EVENTS] += 1
     if n_events < events.shape[0]:
@@ -464,7 +472,7 @@ def _log_crank_event(modes, step, cylinder, alpha, events, n_events):
     return n_events + 1
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, commit, cylinder_torque, start_terms,
                           events, n_events):
     """Crankshaft torque applied over the coming step, and the quantity latch at each firing TDC.
@@ -546,7 +554,7 @@ def step_engine_torque_nm(x, modes, z, u, t, step_s, compensate, accel, commit, 
 # --- mode logic ---------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def clutch_event_g(x, modes, aux):
     """Zero-crossing function of the clutch lock: slip speed times slip direction (falls through 0);
     +1 (no event) while locked or when the clutch cannot transmit torque."""
@@ -555,7 +563,7 @@ def clutch_event_g(x, modes, aux):
     return modes[M_CLUTCH] * (x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S])
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def motion_event_g(x, modes):
     """Zero-crossing function of coming to rest: speed times motion direction (falls through 0)."""
     if modes[M_MOTION] == 0:
@@ -563,7 +571,7 @@ def motion_event_g(x, modes):
     return modes[M_MOTION] * x[X_VEHICLE_SPEED_M_S]
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=False)
 def _merge_speeds(x, t):
     """Lock: engine and gearbox input take their common speed (angular momentum kept); the kinetic
     energy lost goes to the event account."""
@@ -577,7 +585,7 @@ def _merge_speeds(x, t):
     x[X_GEARBOX_INPUT_SPEED_RAD_S] = common
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=False)
 def apply_clutch_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
     """Slip speed reached zero: lock when the clutch can hold the torque, else slip the other way."""
     _merge_speeds(x, t)
@@ -587,7 +595,7 @@ def apply_clutch_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
         modes[M_CLUTCH] = 1 if aux[A_CLUTCH_TORQUE_NM] > 0.0 else -1
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=False)
 def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
     """Speed reached zero: stay at rest when brake and rolling resistance hold the truck, else roll on
     the other way."""
@@ -601,7 +609,7 @@ def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
         modes[M_MOTION] = 1 if drive > 0.0 else -1
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def check_mode_holds(x, modes, aux):
     """At the step start: a locked clutch slips when the torque exceeds its capacity (or a shift opens
     it), an open clutch's slip direction follows the speeds, a truck at rest moves when the drive force
@@ -628,7 +636,7 @@ def check_mode_holds(x, modes, aux):
     return changed
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def start_gear_change(x, modes, z, requested, step_s, t):
     """A new gear request at the step start: leave the gear (the shaft twist relaxes, its energy goes
     to the event account) and schedule the end of the shift after the shift time."""
@@ -653,7 +661,7 @@ def start_gear_change(x, modes, z, requested, step_s, t):
     z[Z_SHIFT_END_ALPHA] = min(max(shift_steps - (whole - 1), 1e-12), 1.0)
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=False)
 def end_shift(x, modes, t):
     """Engage the target gear: the synchronizer brings the gearbox input to the output speed (its
     energy goes to the event account); the clutch then slips until it locks."""
@@ -673,7 +681,7 @@ def end_shift(x, modes, t):
 # --- integration --------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _held_at_mid_step(modes, z, u, held):
     """Replace the step-start held terms by their extrapolation to the step's middle (when the values
     stored at the last step start came from the same gear and inputs with no transition since) and
@@ -692,7 +700,7 @@ def _held_at_mid_step(modes, z, u, held):
     z[Z_HELD_SPEED_HOLD_RPM] = u[U_ENGINE_SPEED_HOLD_RPM]
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out, k1, k2, k3, k4, tmp, aux):
     """Classical Runge-Kutta step of length h in fixed modes, from x into out (k1 must hold f(x))."""
     n = x.shape[0]
@@ -709,14 +717,14 @@ def rk4_step(x, modes, u, engine_torque_nm, held, ep, dp, vp, gear_ratio, h, out
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _copy_into(target, source):
     """target[:] = source element by element (no temporary, so it needs no allocation)."""
     for i in range(target.shape[0]):
         target[i] = source[i]
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, forceinline=False)
 def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
     """Apply transition kind (1 clutch lock, 2 coming to rest, 3 shift end) at the state x."""
     if kind == 1:
@@ -727,7 +735,7 @@ def _apply_event(kind, x, modes, u, t, torque, held, dx, aux):
         end_shift(x, modes, t)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def apply_held_inputs(x, modes, u):
     """What every step start imposes on the state from the inputs: the charge-air pressure input (when
     the turbo is input-driven) and, on the dynamometer (engine_speed_hold_rpm > 0), the held engine
@@ -742,7 +750,7 @@ def apply_held_inputs(x, modes, u):
             x[X_GEARBOX_INPUT_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True, locals={"pending": int64, "kind": int64})
 def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_key, cylinder_torque, events,
                n_events):
     """Advance the whole plant by one base step with its events; returns the crank events logged. The
@@ -885,7 +893,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_k
     return n_events
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def fuel_rate_gph(x, z, t):
     """Fuel flow from the fuel map at the engine speed and the mean torque of the latched quantities."""
     we = x[X_ENGINE_SPEED_RAD_S]
@@ -935,7 +943,7 @@ def work_array(cylinders: int) -> np.ndarray:
     return np.zeros((WORK_ROWS, max(X_SIZE, A_SIZE, H_SIZE, K_SIZE, cylinders)))
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def _record_step(x, modes, z, u, t, step_s, work, row):
     """The row of the step just done into row: the held terms at the state reached (kept, with their key,
     for the next step's start), the aux values at them and `record_row`."""
@@ -953,7 +961,7 @@ def _record_step(x, modes, z, u, t, step_s, work, row):
 
 # _nrt=False: the chunk allocates nothing (its scratch comes in), so it runs without numba's reference
 # counting, whose atomic increments on every array view and table access were half of the step time.
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, locals={"n_events": int64})
 def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, decimation, events,
                   stop_on_crank_event, work):
     """Advance n_steps base steps with the inputs u held. After every step whose counter is a multiple
@@ -977,7 +985,7 @@ def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, 
     return steps, rows, n_events
 
 
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, _nrt=False, locals={"n_events": int64})
 def advance_crank_chunk(x, modes, z, u, t, n_steps, step_s, compensate, angles_deg, speeds_rpm, out,
                         end_rows, events, work):
     """`advance_chunk` of n_steps for a closed loop that reads only the crank angle and the engine speed

@@ -174,7 +174,7 @@ def derived_constants(values: np.ndarray) -> np.ndarray:
     return d
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def compressor_flow_and_power(omega_rad_s: float, p2_pa: float, params: np.ndarray) -> tuple[float, float]:
     """Compressor mass flow [kg/s] and shaft power [W] at a shaft speed and outlet pressure."""
     omega = max(omega_rad_s, params[I_OMEGA_MIN])
@@ -186,19 +186,19 @@ def compressor_flow_and_power(omega_rad_s: float, p2_pa: float, params: np.ndarr
     return flow, flow * ideal_work * params[D_INV_ETA_C]
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def engine_air_flow(p2_pa: float, engine_speed_rpm: float, params: np.ndarray) -> float:
     """Air mass flow into the cylinders [kg/s], speed-density: eta_v * p2 / (R T2) * V_d * n / 120."""
     return params[D_AIR_FLOW_PER_PA_RPM] * p2_pa * max(engine_speed_rpm, 0.0)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def fuel_flow(injection_quantity_mg: float, engine_speed_rpm: float, params: np.ndarray) -> float:
     """Fuel mass flow [kg/s] of all cylinders: quantity per cylinder and cycle times cycles per second."""
     return max(injection_quantity_mg, 0.0) * params[D_FUEL_FLOW_PER_MG_RPM] * max(engine_speed_rpm, 0.0)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def turbine_power(air_flow_kg_s: float, exhaust_fuel_kg_s: float, params: np.ndarray) -> float:
     """Turbine shaft power [W] from the exhaust flow and energy, less what the waste gate bypasses."""
     exhaust_fuel = max(exhaust_fuel_kg_s, 0.0)
@@ -217,7 +217,7 @@ def turbine_power(air_flow_kg_s: float, exhaust_fuel_kg_s: float, params: np.nda
     return flow_per_area * params[D_TURBINE_POWER_PER_FLOW_K] * t3 * expansion
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def turbo_derivatives(
     state: np.ndarray, injection_quantity_mg: float, engine_speed_rpm: float, params: np.ndarray,
     out: np.ndarray,

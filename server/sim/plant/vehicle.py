@@ -80,13 +80,13 @@ def road_arrays(points: list[tuple[float, float]] | None) -> tuple[np.ndarray, n
     return distance, gradient
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def road_gradient_pct(distance_m: float, road_distance_m: np.ndarray, road_gradient: np.ndarray) -> float:
     """Gradient at a distance, percent."""
     return interp1(distance_m, road_distance_m, road_gradient)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def slope_sin_cos(gradient_pct: float) -> tuple[float, float]:
     """sin and cos of the slope angle atan(gradient / 100)."""
     g = gradient_pct / 100.0
@@ -94,25 +94,25 @@ def slope_sin_cos(gradient_pct: float) -> tuple[float, float]:
     return g / root, 1.0 / root
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def climbing_force_n(sin_slope: float, vp: np.ndarray) -> float:
     """m g sin(slope), N, positive uphill."""
     return vp[VP_MASS_KG] * vp[VP_GRAVITY_M_S2] * sin_slope
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def rolling_force_n(cos_slope: float, vp: np.ndarray) -> float:
     """Magnitude of the rolling resistance c_r m g cos(slope), N."""
     return vp[VP_ROLLING_COEFFICIENT] * vp[VP_MASS_KG] * vp[VP_GRAVITY_M_S2] * cos_slope
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def aero_force_n(speed_m_s: float, vp: np.ndarray) -> float:
     """0.5 rho CdxA v |v|, N, opposing the speed."""
     return vp[VP_DRAG_FACTOR_KG_M] * speed_m_s * abs(speed_m_s)
 
 
-@njit(cache=True, nogil=True, _nrt=False, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, forceinline=True)
 def brake_force_n(brake: float, vp: np.ndarray) -> float:
     """Magnitude of the service brake force for a brake input 0..1, N."""
     return brake * vp[VP_BRAKE_MAX_FORCE_N]
