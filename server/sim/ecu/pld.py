@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import int64, njit
 
 from server.errors import UserInputError
 from server.sim.ecu.can_bus import CanBus, CanMailbox, TruckCan
@@ -454,7 +454,7 @@ def byte_temperature(value_degc: float) -> float:
     return min(max(value_degc, -40.0), 215.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, locals={"active": int64})
 def pld_frame_values(which: int, state_f: np.ndarray, state_i: np.ndarray, sensors: np.ndarray,
                      quantity_mg: np.ndarray, pulse_width_ms: np.ndarray, diagnostics: np.ndarray,
                      scratch: np.ndarray, values: np.ndarray) -> None:
