@@ -555,7 +555,6 @@ class ClosedLoop:
             raise UserInputError(f"duration must be within (0, 36000] s, got {duration_s}")
         tasks = max(1, round(duration_s / (self.task_steps * self.step_s)))
         data = np.zeros((tasks + 1, len(self.names)))
-        self.plant.advance(0)
         self._buffer[0, : len(self.plant_names)] = list(self.plant.observe().values())
         data[0, : len(self.plant_names)] = self._buffer[0]
         self._ecu_row(data[0])
