@@ -11,8 +11,9 @@ How it is measured. Every configuration runs in its own child process (multiproc
 after the other, so the peak memory of a row is that run's own: the child's peak resident set size
 (`resource.getrusage(RUSAGE_SELF).ru_maxrss`, which includes the interpreter, numpy, scipy and numba
 and, for a fixed-step run, the reference rows it is compared with). A first child runs every
-configuration for a few ECU tasks to compile the numba kernels into their on-disk cache
-(`compile_time_s`); each measured child then loads them and runs one ECU task before its clock starts
+configuration for a few ECU tasks, as each measured child runs it, to compile the numba kernels into their
+on-disk cache (`compile_time_s`; `hilbench bench` has compiled them before when the cache was cold, so this
+is their load time); each measured child then loads them and runs one ECU task before its clock starts
 (`ClosedLoop.run`), so `wall_time_s` is the simulation alone. A fixed-step child times the run on the
 plain Plant and reads its peak memory, then repeats it on the logging plant the errors need (firing-TDC
 log, torque integral at every step, shift and clutch-lock detection), which must give the same rows
@@ -91,7 +92,9 @@ def _peak_memory_mb() -> float:
 
 
 def _warm_up(profile_name: str, step_s: float) -> None:
-    """Compile (or load) every kernel the measured runs use, into numba's on-disk cache."""
+    """Compile (or load) every kernel the measured runs use, into numba's on-disk cache: each measured
+    child's runs, briefly, so that none of them compiles (which would count in its peak memory)."""
+    from server.sim.plant.stepper import Plant
     from server.sim.reference import compare
     from server.sim.reference.plant import run_closed_reference
     from server.sim.scenarios import profiles
@@ -99,6 +102,8 @@ def _warm_up(profile_name: str, step_s: float) -> None:
     profile = profiles.load_drive_profile(profile_name)
     run_closed_reference(profile, step_s=step_s, duration_s=WARM_UP_S)
     for compensate in (True, False):
+        profiles.run_drive_profile(profile, step_s=step_s, compensate=compensate, duration_s=WARM_UP_S,
+                                   plant_factory=partial(Plant, fine_step=True))
         compare.run_fixed_step_loop(profile, step_s, compensate, WARM_UP_S)
 
 
