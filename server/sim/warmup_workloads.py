@@ -1,0 +1,106 @@
+"""What `warmup.warm_up` runs to compile the kernels missing from numba's cache: the commands' own code
+paths on the built-in truck, each for a few ECU tasks, so every kernel compiles for the types a run
+gives it. Each workload is a name (the one `warmup.KERNELS` gives its kernels) and a function."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from server.sim.driver.cycles import SpeedCycle, cycle_from_table
+from server.sim.ecu.faults import ScheduledFault
+from server.sim.events import blocks
+from server.sim.identify.surrogate import LolimotTurbo
+from server.sim.identify.turbo import identify_turbo, physical_training_data, physical_validation_data
+from server.sim.loop.closed_loop import ClosedLoop
+from server.sim.plant.stepper import Plant, ScheduleEntry, run_schedule
+from server.sim.plant.turbo import TurboParams
+from server.sim.reference.integrator import run_reference
+from server.sim.reference.plant import reference_plant_factory
+from server.sim.trucks.params import Truck
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
+
+RUN_S = 0.1  # ten ECU tasks, two of the driver's; the first task is the loop's own warm-up
+SAMPLE_S = 0.2  # the LOLIMOT turbo's sample time, as `hilbench identify turbo` by default
+
+
+def _truck() -> Truck:
+    return load_truck(DEFAULT_TRUCK)
+
+
+def _cycle() -> SpeedCycle:
+    """A drive-away, so the driver leaves its standing phase within the run."""
+    return cycle_from_table([[0.0, 0.0], [0.02, 20.0], [60.0, 20.0]], "warm-up cycle")
+
+
+def _open_loop() -> None:
+    """`hilbench run` of an open-loop profile: a schedule with a gear and a cylinder cut, the charge-air
+    pressure as an input and from the physical turbocharger."""
+    schedule = [ScheduleEntry(0.0, {"injection_quantity_mg": 80.0, "gear": 1}),
+                ScheduleEntry(0.005, cut_cylinders=(1,))]
+    for physical in (False, True):
+        plant = Plant(_truck())
+        plant.set_turbo_model(physical)
+        run_schedule(plant, schedule, 0.01, 2)
+
+
+def _closed_loop() -> None:
+    """`hilbench run` of a closed-loop profile: the compiled periods, the driver following a cycle, and at
+    a fault switching the period on its own (the fault falls in the period that ends at a driver task, so
+    that task runs from Python too)."""
+    loop = ClosedLoop(_truck(), _cycle(), faults=(ScheduledFault("cyl4", "injector_off", 0.045),))
+    loop.run(RUN_S)
+
+
+def _python_can_loop() -> None:
+    """A closed loop on python-can's virtual bus: the ECU unit by unit through its classes."""
+    loop = ClosedLoop(_truck(), _cycle(), bus=f"virtual:hilbench-warm-up-{id(object())}")
+    try:
+        loop.run(RUN_S)
+    finally:
+        loop.bus.close()
+
+
+def _identified_turbo() -> LolimotTurbo:
+    """`hilbench identify turbo` on a short record: a two-model LOLIMOT turbo."""
+    params = TurboParams()
+    identified = identify_turbo(physical_training_data(params, SAMPLE_S, duration_s=60.0),
+                                physical_validation_data(params, SAMPLE_S, duration_s=20.0), max_models=2,
+                                patience=1)
+    model = identified.model
+    return LolimotTurbo(Path("warm-up"), model.compile(), SAMPLE_S, model.names[0])
+
+
+def _lolimot_loop() -> None:
+    """A closed loop with the identified turbo (`turbo: lolimot:PATH`), a sampled-data model."""
+    ClosedLoop(_truck(), _cycle(), turbo=_identified_turbo()).run(RUN_S)
+
+
+def _reference() -> None:
+    """`hilbench reference` and `compare`: the variable-step reference, open loop and in the closed loop."""
+    plant = Plant(_truck())
+    plant.set_input("injection_quantity_mg", 80.0)
+    run_reference(plant, [ScheduleEntry(0.001, {"gear": 1})], 0.002)
+    ClosedLoop(_truck(), _cycle(), plant_factory=reference_plant_factory()).run(0.02)
+
+
+def _event_blocks() -> None:
+    """`hilbench demo`: the first source's reset integrators."""
+    samples = np.ones(11)
+    for compensated in (True, False):
+        blocks.self_reset_integrator(samples, 0.01, 0.055, compensated=compensated)
+    blocks.grid_reset_integrator(samples * 0.01, 0.055)
+    blocks.reset_integrator(samples, 0.01, blocks.compare(np.linspace(0.0, 1.0, 11), 0.5))
+
+
+WORKLOADS: dict[str, Callable[[], None]] = {
+    "open loop": _open_loop,
+    "closed loop": _closed_loop,
+    "closed loop on python-can": _python_can_loop,
+    "turbo identification": _identified_turbo,
+    "closed loop with the LOLIMOT turbo": _lolimot_loop,
+    "reference": _reference,
+    "event blocks": _event_blocks,
+}
