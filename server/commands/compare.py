@@ -9,6 +9,7 @@ import json
 import sys
 
 from server.commands.args import float_in
+from server.commands.kernels import compile_kernels, loop_workloads
 from server.errors import UserInputError
 
 SIGNAL_ROWS = (
@@ -53,11 +54,13 @@ def run(args: argparse.Namespace) -> int:
         if duration is None:
             raise UserInputError(f"{profile.path}: compare needs a duration (--duration or duration_s)")
         rtol = args.rtol or CLOSED_LOOP_RTOL
+        compile_kernels([*loop_workloads(profile), "open loop", "reference"])
         summary = compare_drive_profile(profile, args.step, duration, rtol, args.truck)
     else:
         profile = profiles.load_profile(args.profile)
         truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
         duration = args.duration if args.duration is not None else profile.duration_s
+        compile_kernels(["open loop", "reference"])
         summary = compare_profile(profile, truck, args.step, duration, args.rtol or DEFAULT_RTOL)
     if args.json:
         json.dump(summary, sys.stdout, indent=2)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from server.commands.args import float_in
+from server.commands.kernels import compile_kernels
 from server.errors import UserInputError
 
 POSITIVE = float_in(0.0, lo_open=True)
@@ -61,6 +62,7 @@ def run_reset_integrator(args: argparse.Namespace) -> int:
     from server.demos import reset_integrator as demo_module
 
     _check_rrd(args.rrd, args.step)
+    compile_kernels(["event blocks"])
     demo = demo_module.run_reset_integrator_demo(args.input, args.threshold, args.step, args.duration)
     if args.rrd is not None:
         from server.viz.rerun_file import seconds_to_ns, write_rrd

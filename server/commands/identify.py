@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from server.commands.args import float_in, int_in
+from server.commands.kernels import compile_kernels
 from server.errors import UserInputError
 
 
@@ -42,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None and not args.out.parent.is_dir():
         raise UserInputError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    compile_kernels(["turbo identification"])
     if args.data is None:
         params = TurboParams()
         train = physical_training_data(params, args.sample)

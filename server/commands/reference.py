@@ -8,6 +8,7 @@ import json
 import sys
 
 from server.commands.args import float_in, int_in
+from server.commands.kernels import compile_kernels, loop_workloads
 from server.errors import UserInputError
 
 
@@ -91,6 +92,7 @@ def _open_loop_reference(args: argparse.Namespace):
 
     profile = profiles.load_profile(args.profile)
     truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
+    compile_kernels(["open loop", "reference"])
     plant = Plant(truck, step_s=args.step, road=list(profile.road))
     profiles.apply_initial(profile, plant)
     profiles.check_schedule(profile, plant)
@@ -112,6 +114,7 @@ def _closed_loop_reference(args: argparse.Namespace):
     if args.decimate != 1:
         raise UserInputError("--decimate applies to open-loop profiles; a closed loop records every ECU task")
     profile = dp.load_drive_profile(args.profile)
+    compile_kernels([*loop_workloads(profile), "reference"])
     reference = run_closed_reference(profile, truck=args.truck, step_s=args.step, duration_s=args.duration,
                                      rtol=args.rtol or CLOSED_LOOP_RTOL)
     result = reference.run

@@ -8,6 +8,7 @@ import json
 import sys
 
 from server.commands.args import float_in, int_in
+from server.commands.kernels import compile_kernels
 from server.commands.run_closed import add_closed_loop_arguments, run_closed_loop
 from server.errors import UserInputError
 
@@ -44,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--out must name a .csv or .mf4 file, got {args.out!r}")
     profile = profiles.load_profile(args.profile)
     truck = load_truck(args.truck or profile.truck or DEFAULT_TRUCK)
+    compile_kernels(["open loop"])
     plant = Plant(truck, step_s=args.step, compensate=not args.no_compensation, road=list(profile.road))
     profiles.check_schedule(profile, plant)
     profiles.apply_initial(profile, plant)

@@ -12,6 +12,7 @@ import json
 import math
 import sys
 
+from server.commands.kernels import compile_kernels, loop_workloads
 from server.errors import UserInputError
 
 
@@ -30,6 +31,7 @@ def run_closed_loop(args: argparse.Namespace) -> int:
         profile = dp.load_drive_profile(args.profile)
     else:
         profile = dp.cycle_profile(args.cycle)
+    compile_kernels(loop_workloads(profile))
     run = dp.run_drive_profile(profile, truck=args.truck, step_s=args.step,
                                compensate=not args.no_compensation, duration_s=args.duration)
     result = run.result
