@@ -1,5 +1,6 @@
-"""`hilbench bench`: the first source's Table 1 on this bench (server.sim.reference.bench), as JSON or a table
-with the source's own figures beside ours."""
+"""`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
+(server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; `bench compile`
+what a cold numba cache costs (server.commands.bench_compile)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import json
 import sys
 
 from server.commands.args import float_in
+from server.commands.kernels import compile_kernels
+from server.errors import UserInputError
 
 TABLE_SIGNALS = (
     ("engine_speed_rpm", "engine speed, rpm"),
@@ -28,28 +31,61 @@ def steps_us_list(text: str) -> list[int]:
                                          ) from None
 
 
+NAMED_BENCHES = ("compile",)  # `hilbench bench NAME`; without a name, Table 1
+
+
 def register(verbs: argparse._SubParsersAction) -> None:
     from server.sim.reference import bench
 
-    parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
-                                            "fixed step with and without compensation")
+    parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench (reference against "
+                                            "fixed step with and without compensation), or a named bench: "
+                                            "compile (what a cold numba cache costs)")
+    parser.add_argument("name", nargs="?", choices=NAMED_BENCHES,
+                        help="compile: every kernel from an empty cache in a fresh process, loaded again "
+                             "from it, and the first run cold and warm; without a name, Table 1")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
-                        default=bench.DURATION_S,
-                        help=f"simulated seconds (default {bench.DURATION_S:g}, as the source's scenario)")
+                        help=f"Table 1: simulated seconds (default {bench.DURATION_S:g}, as the source's "
+                             "scenario)")
     parser.add_argument("--steps-us", type=steps_us_list,
-                        default=list(bench.SWEEP_STEPS_US),
-                        help="steps of the sweep in us, comma-separated, each dividing the 10 ms ECU "
-                             "period (default 50,100,250,500,1000)")
+                        help="Table 1: steps of the sweep in us, comma-separated, each dividing the 10 ms "
+                             "ECU period (default 50,100,250,500,1000)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.name == "compile":
+        return run_compile(args)
+    return run_table_1(args)
+
+
+def run_compile(args: argparse.Namespace) -> int:
+    from server.commands import bench_compile
+
+    if args.duration is not None or args.steps_us is not None:
+        raise UserInputError("--duration and --steps-us are Table 1's options (bench without a name), "
+                             "not bench compile's")
+    summary = bench_compile.measure(_progress(args) or (lambda text: None))
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(bench_compile.format_summary(summary))
+    return 0
+
+
+def _progress(args: argparse.Namespace):
+    """`... what runs now` on stderr before each measured run, unless the output is JSON."""
+    return None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
+
+
+def run_table_1(args: argparse.Namespace) -> int:
     from server.sim.reference import bench
 
-    steps = bench.check_steps_us(args.steps_us)
-    progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
-    summary = bench.run_bench(args.duration, steps, progress=progress)
+    duration = bench.DURATION_S if args.duration is None else args.duration
+    steps = bench.check_steps_us(list(bench.SWEEP_STEPS_US) if args.steps_us is None else args.steps_us)
+    compile_kernels(["closed loop", "open loop", "reference"])
+    summary = bench.run_bench(duration, steps, progress=_progress(args))
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -65,7 +101,8 @@ def format_tables(summary: dict, source: list[list[str]] | None) -> str:
     """Our Table 1, the source's beside it, then errors and the step sweep."""
     lines = [
         f"{summary['scenario']}: {summary['sim_time_s']:g} s simulated, closed loop, step "
-        f"{summary['step_us']} us (numba compile before timing: {summary['compile_time_s']:.1f} s)",
+        f"{summary['step_us']} us (numba kernels loaded or compiled before timing: "
+        f"{summary['compile_time_s']:.1f} s)",
         "",
         "this bench (one core each, one after the other)",
         f"{'configuration':<28}{'wall time s':>12}{'speed gain':>12}{'x real time':>13}{'peak MB':>10}",
