@@ -1,9 +1,11 @@
-"""Shared fixtures: the VECTO data folder, a live bench server on a free port, a headless chromium."""
+"""Shared fixtures: the VECTO data folder, a live bench server on a free port, a headless chromium; and
+every kernel compiled once before the first test."""
 
 from __future__ import annotations
 
 import shutil
 import socket
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -14,6 +16,19 @@ import pytest
 from server.paths import vecto_dir
 
 CHROMIUM_PATH = "/usr/bin/chromium"
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """A cold numba cache is compiled once for the whole run, here, rather than by whichever test (or
+    process a test starts: the CLI's, the bench's children) first calls each kernel; every test and
+    process then loads from the same cache folder."""
+    from server.commands.kernels import ProgressLine
+    from server.sim import warmup
+
+    if not warmup.cache_is_warm():
+        line = ProgressLine(sys.__stderr__)
+        warmup.warm_up(line.show)
+        line.end()
 
 
 @pytest.fixture(scope="session")
