@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import int64, njit
+from numba import njit
 
 from server.errors import UserInputError
 from server.sim.ecu.can_bus import CanBus, CanMailbox, TruckCan
@@ -454,7 +454,7 @@ def byte_temperature(value_degc: float) -> float:
     return min(max(value_degc, -40.0), 215.0)
 
 
-@njit(cache=True, nogil=True, locals={"active": int64})
+@njit(cache=True, nogil=True)
 def pld_frame_values(which: int, state_f: np.ndarray, state_i: np.ndarray, sensors: np.ndarray,
                      quantity_mg: np.ndarray, pulse_width_ms: np.ndarray, diagnostics: np.ndarray,
                      scratch: np.ndarray, values: np.ndarray) -> None:
@@ -470,7 +470,7 @@ def pld_frame_values(which: int, state_f: np.ndarray, state_i: np.ndarray, senso
         values[6] = state_i[P_ENGINE_BRAKE]
         values[7] = state_i[P_COUNTER] % 16
     elif which == 1:
-        active = 0
+        active = np.int64(0)  # not 0, which numba types as a literal and compiles numpy_sum once more for
         for c in range(quantity_mg.shape[0]):
             if quantity_mg[c] > 0:
                 scratch[active] = pulse_width_ms[c]

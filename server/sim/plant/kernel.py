@@ -41,8 +41,11 @@ each into its callers, as numba's own `inline="always"` did on numba's IR, but n
 once instead of once per call site and level (which made the two chunk kernels take three minutes to
 compile). Every kernel a step calls says whether it is inlined: a kernel that does not say inherits its
 caller's setting when numba compiles it for that caller, so the machine code would depend on which kernel
-numba met first. A counter that starts at 0 and goes into a kernel is declared int64 (`locals`), or numba
-compiles that kernel once more for the literal 0 it sees first.
+numba met first. `plant_step` itself is inlined on numba's IR into the two chunk kernels, and
+`advance_crank_chunk` into `periods.plant_until`: one level each (neither calls an `inline="always"`
+kernel), so no compiled unit of their own holds the whole step for LLVM to optimize once more in every
+kernel above it. A counter that starts at 0 and goes into a kernel starts as `np.int64(0)`: numba types a
+plain 0 as a literal first and would compile that kernel once more for it.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ import math
 from collections import namedtuple
 
 import numpy as np
-from numba import int64, njit
+from numba import njit
 
 from server.sim.events.blocks import crossed, crossing_alpha
 from server.sim.plant import drivetrain as dt
@@ -750,7 +753,7 @@ def apply_held_inputs(x, modes, u):
             x[X_GEARBOX_INPUT_SPEED_RAD_S] = x[X_ENGINE_SPEED_RAD_S]
 
 
-@njit(cache=True, nogil=True, _nrt=False, forceinline=True, locals={"pending": int64, "kind": int64})
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_key, cylinder_torque, events,
                n_events):
     """Advance the whole plant by one base step with its events; returns the crank events logged. The
@@ -798,7 +801,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_k
     shift_here = modes[M_SHIFT_TARGET] >= 0 and modes[M_SHIFT_END_STEP] == modes[M_STEP]
     locked_here = False  # a clutch lock merged the speeds: the step's speed change is no acceleration
     done = 0.0  # fraction of the step already integrated
-    pending = 0  # compensated: the event the next RK4 call integrates up to (0: a trial of the rest)
+    pending = np.int64(0)  # compensated: the event the next RK4 call ends at (0: a trial of the rest)
     fraction = 1.0  # share of the rest of the step the next RK4 call covers
     for _ in range(2 * MAX_EVENTS_PER_STEP + 1):
         remaining = 1.0 - done
@@ -828,7 +831,7 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_k
         motion_crossed = g_motion_1 < 0.0 and g_motion_0 == 0.0 or crossed(g_motion_0, g_motion_1, 2)
         clutch_crossed = clutch_crossed and g_clutch_1 <= 0.0
         motion_crossed = motion_crossed and g_motion_1 <= 0.0
-        kind = 0
+        kind = np.int64(0)
         alpha = 2.0
         if clutch_crossed:
             kind = 1
@@ -961,7 +964,7 @@ def _record_step(x, modes, z, u, t, step_s, work, row):
 
 # _nrt=False: the chunk allocates nothing (its scratch comes in), so it runs without numba's reference
 # counting, whose atomic increments on every array view and table access were half of the step time.
-@njit(cache=True, nogil=True, _nrt=False, locals={"n_events": int64})
+@njit(cache=True, nogil=True, _nrt=False)
 def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, decimation, events,
                   stop_on_crank_event, work):
     """Advance n_steps base steps with the inputs u held. After every step whose counter is a multiple
@@ -970,7 +973,7 @@ def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, 
     after the first step that logged one. `work` is `work_array(cylinders)`. Returns (steps done,
     rows written, crank events)."""
     rows = 0
-    n_events = 0
+    n_events = np.int64(0)
     steps = 0
     for _ in range(n_steps):
         before = n_events
@@ -985,7 +988,7 @@ def advance_chunk(x, modes, z, u, t, n_steps, step_s, compensate, out, out_row, 
     return steps, rows, n_events
 
 
-@njit(cache=True, nogil=True, _nrt=False, locals={"n_events": int64})
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def advance_crank_chunk(x, modes, z, u, t, n_steps, step_s, compensate, angles_deg, speeds_rpm, out,
                         end_rows, events, work):
     """`advance_chunk` of n_steps for a closed loop that reads only the crank angle and the engine speed
@@ -994,7 +997,7 @@ def advance_crank_chunk(x, modes, z, u, t, n_steps, step_s, compensate, angles_d
     out[n_steps - 1] (out has room for n_steps rows), which the loop reads after its last sub-chunk of an
     ECU period. The run is the same bit for bit as recording every row: a step computes the held terms a
     skipped row would have left it. Returns the crank events logged."""
-    n_events = 0
+    n_events = np.int64(0)
     last = n_steps - 1
     for k in range(n_steps):
         n_events = plant_step(x, modes, z, u, t, step_s, compensate, work, work[7], work[8], work[W_HELD_KEY],
