@@ -298,8 +298,10 @@ class ReferenceIntegrator:
                 break
             samples = min(len(sol.t), on_grid.size)
             if samples:
-                record_rows(sol.y[:, :samples], int(steps[0]), decimation, p.modes, p.z, p.u, self.t, step_s,
-                            self.held, self.cylinder_torque, self.aux, out, out_row + rows)
+                # contiguous, as the single-state calls' y[:, None]: one specialization of record_rows
+                states = np.ascontiguousarray(sol.y[:, :samples])
+                record_rows(states, int(steps[0]), decimation, p.modes, p.z, p.u, self.t, step_s, self.held,
+                            self.cylinder_torque, self.aux, out, out_row + rows)
                 rows += samples
                 next_step += samples * decimation
             if sol.status == 1:
