@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         if duration is None:
             raise UserInputError(f"{profile.path}: compare needs a duration (--duration or duration_s)")
         rtol = args.rtol or CLOSED_LOOP_RTOL
-        compile_kernels([*loop_workloads(profile), "open loop", "reference"])
+        compile_kernels(["open loop", *loop_workloads(profile, "reference")])  # open loop: the logging plant
         summary = compare_drive_profile(profile, args.step, duration, rtol, args.truck)
     else:
         profile = profiles.load_profile(args.profile)

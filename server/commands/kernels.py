@@ -42,9 +42,10 @@ def compile_kernels(workloads: Sequence[str] | None = None) -> None:
     line.end()
 
 
-def loop_workloads(profile) -> list[str]:
-    """The warm-up workloads a closed-loop drive profile runs: its bus and its turbo decide."""
-    workloads = ["closed loop"]
+def loop_workloads(profile, loop: str = "closed loop") -> list[str]:
+    """The warm-up workloads a closed-loop drive profile runs: the loop's (the compiled "closed loop", or
+    the "reference" plant's chunk by chunk), and what its bus and its turbo add."""
+    workloads = [loop]
     if profile.bus != "inprocess":
         workloads.append("closed loop on python-can")
     if profile.turbo != "physical":

@@ -114,7 +114,7 @@ def _closed_loop_reference(args: argparse.Namespace):
     if args.decimate != 1:
         raise UserInputError("--decimate applies to open-loop profiles; a closed loop records every ECU task")
     profile = dp.load_drive_profile(args.profile)
-    compile_kernels([*loop_workloads(profile), "reference"])
+    compile_kernels(loop_workloads(profile, "reference"))
     reference = run_closed_reference(profile, truck=args.truck, step_s=args.step, duration_s=args.duration,
                                      rtol=args.rtol or CLOSED_LOOP_RTOL)
     result = reference.run
