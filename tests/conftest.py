@@ -22,13 +22,9 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     """A cold numba cache is compiled once for the whole run, here, rather than by whichever test (or
     process a test starts: the CLI's, the bench's children) first calls each kernel; every test and
     process then loads from the same cache folder."""
-    from server.commands.kernels import ProgressLine
-    from server.sim import warmup
+    from server.commands.kernels import compile_kernels
 
-    if not warmup.cache_is_warm():
-        line = ProgressLine(sys.__stderr__)
-        warmup.warm_up(line.show)
-        line.end()
+    compile_kernels(stream=sys.__stderr__)
 
 
 @pytest.fixture(scope="session")

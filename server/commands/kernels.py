@@ -30,16 +30,18 @@ class ProgressLine:
         self.width = len(text)
 
 
-def compile_kernels(workloads: Sequence[str] | None = None) -> None:
-    """Make the kernels of these warm-up workloads (default: all) ready, showing progress if any must
-    compile."""
+def compile_kernels(workloads: Sequence[str] | None = None, stream: TextIO | None = None):
+    """When numba's cache lacks any kernel of these warm-up workloads (default: all), compile them now with
+    the progress line on `stream` (default stderr) and return the `warmup.WarmUpReport`; None when the
+    cache holds them all."""
     from server.sim import warmup
 
     if warmup.cache_is_warm(workloads):
-        return
-    line = ProgressLine()
-    warmup.warm_up(line.show, workloads)
+        return None
+    line = ProgressLine(stream)
+    report = warmup.warm_up(line.show, workloads)
     line.end()
+    return report
 
 
 def loop_workloads(profile, loop: str = "closed loop") -> list[str]:

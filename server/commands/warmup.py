@@ -8,7 +8,7 @@ import json
 import sys
 from dataclasses import asdict
 
-from server.commands.kernels import ProgressLine
+from server.commands.kernels import compile_kernels
 
 
 def register(verbs: argparse._SubParsersAction) -> None:
@@ -20,10 +20,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from server.sim import warmup
 
-    line = None if warmup.cache_is_warm() else ProgressLine()
-    report = warmup.warm_up(line.show if line else None)
-    if line:
-        line.end()
+    report = compile_kernels() or warmup.warm_up()  # a warm cache: every kernel loaded
     if args.json:
         json.dump(report_json(report), sys.stdout, indent=2)
         sys.stdout.write("\n")

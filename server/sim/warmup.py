@@ -15,6 +15,11 @@ commands give it.
 
 One warm-up at a time: a thread lock in the process and a file lock in the cache folder, so a campaign's
 workers starting together on a cold cache compile once and the others load what the first compiled.
+
+Which specializations the cache holds is read from numba's own index files, through numba's private
+cache objects (`FunctionCache._cache_file`, `_index_key`); should a numba release change them, the cache
+reads as cold: a command then shows the progress line while `warm_up` runs the workloads, which load
+what the cache holds instead of compiling it.
 """
 
 from __future__ import annotations
@@ -178,14 +183,14 @@ def warm_up(progress: Progress | None = None, workloads: Sequence[str] | None = 
         extra: list[str] = []
         by_function = {_dispatcher(name).py_func: name for name in names}
 
-        def compiled(dispatcher) -> None:
+        def on_compiled(dispatcher) -> None:
             name = by_function.get(dispatcher.py_func)
             if name is None:
                 extra.append(f"{dispatcher.py_func.__module__}.{dispatcher.py_func.__qualname__}")
             elif name not in ready:
                 done(name, compiled=True)
 
-        with _top_level_compiles(compiled):
+        with _top_level_compiles(on_compiled):
             for workload in KERNELS if workloads is None else workloads:
                 if any(name not in ready for name in KERNELS[workload]):
                     warmup_workloads.WORKLOADS[workload]()
