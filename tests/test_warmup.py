@@ -193,10 +193,3 @@ def test_hilbench_warmup_reports_every_kernel(capsys):
     assert main(["warmup"]) == 0
     assert re.fullmatch(rf"{warmup.kernel_count()} kernels ready in \d+\.\d s: 0 compiled, "
                         rf"{warmup.kernel_count()} loaded from the cache .+\n", capsys.readouterr().out)
-
-
-def test_bench_compile_takes_no_table_1_options(capsys):
-    assert main(["bench", "compile", "--duration", "3"]) == 2
-    err = capsys.readouterr().err
-    assert err == ("hilbench bench: error: --duration and --steps-us are Table 1's options (bench without "
-                   "a name), not bench compile's\n")

@@ -1,6 +1,7 @@
 """`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
-(server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; `bench compile`
-what a cold numba cache costs (server.commands.bench_compile)."""
+(server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; with a name one
+of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `compile`:
+what a cold numba cache costs, server.commands.bench_compile)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import sys
 
 from server.commands.args import float_in
 from server.commands.kernels import compile_kernels
-from server.errors import UserInputError
 
 TABLE_SIGNALS = (
     ("engine_speed_rpm", "engine speed, rpm"),
@@ -31,40 +31,44 @@ def steps_us_list(text: str) -> list[int]:
                                          ) from None
 
 
-NAMED_BENCHES = ("compile",)  # `hilbench bench NAME`; without a name, Table 1
-
-
 def register(verbs: argparse._SubParsersAction) -> None:
     from server.sim.reference import bench
 
-    parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench (reference against "
-                                            "fixed step with and without compensation), or a named bench: "
-                                            "compile (what a cold numba cache costs)")
-    parser.add_argument("name", nargs="?", choices=NAMED_BENCHES,
-                        help="compile: every kernel from an empty cache in a fresh process, loaded again "
-                             "from it, and the first run cold and warm; without a name, Table 1")
+    parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
+                                            "fixed step with and without compensation; or a named benchmark")
+    parser.add_argument("name", nargs="?", choices=sorted(NAMED),
+                        help="a benchmark beside Table 1: service (the live service under load), compile "
+                             "(every kernel from an empty cache in a fresh process, loaded again from it, "
+                             "and the first run cold and warm)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
-                        help=f"Table 1: simulated seconds (default {bench.DURATION_S:g}, as the source's "
-                             "scenario)")
+                        default=bench.DURATION_S,
+                        help=f"simulated seconds (default {bench.DURATION_S:g}, as the source's scenario)")
     parser.add_argument("--steps-us", type=steps_us_list,
-                        help="Table 1: steps of the sweep in us, comma-separated, each dividing the 10 ms "
-                             "ECU period (default 50,100,250,500,1000)")
+                        default=list(bench.SWEEP_STEPS_US),
+                        help="steps of the sweep in us, comma-separated, each dividing the 10 ms ECU "
+                             "period (default 50,100,250,500,1000)")
+    parser.add_argument("--realtime-s", type=float_in(5.0, 3600.0), default=60.0,
+                        help="service: seconds of real time under the full client load (default 60)")
+    parser.add_argument("--soak-s", type=float_in(10.0, 36000.0), default=600.0,
+                        help="service: seconds of real time of the memory soak (default 600)")
+    parser.add_argument("--cold", action="store_true",
+                        help="service: also time serve-to-first-second with an empty kernel cache")
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.name == "compile":
-        return run_compile(args)
-    return run_table_1(args)
+def run_service(args: argparse.Namespace) -> int:
+    from server.benchmarks.service import run_service_bench
+
+    summary = run_service_bench(args.realtime_s, args.soak_s, args.cold)
+    json.dump(summary, sys.stdout, indent=2 if args.json else None)
+    sys.stdout.write("\n")
+    return 0
 
 
 def run_compile(args: argparse.Namespace) -> int:
     from server.commands import bench_compile
 
-    if args.duration is not None or args.steps_us is not None:
-        raise UserInputError("--duration and --steps-us are Table 1's options (bench without a name), "
-                             "not bench compile's")
     summary = bench_compile.measure(_progress(args) or (lambda text: None))
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
@@ -79,13 +83,17 @@ def _progress(args: argparse.Namespace):
     return None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
 
 
-def run_table_1(args: argparse.Namespace) -> int:
+NAMED = {"service": run_service, "compile": run_compile}
+
+
+def run(args: argparse.Namespace) -> int:
     from server.sim.reference import bench
 
-    duration = bench.DURATION_S if args.duration is None else args.duration
-    steps = bench.check_steps_us(list(bench.SWEEP_STEPS_US) if args.steps_us is None else args.steps_us)
+    if args.name is not None:
+        return NAMED[args.name](args)
+    steps = bench.check_steps_us(args.steps_us)
     compile_kernels(["closed loop", "open loop", "reference"])
-    summary = bench.run_bench(duration, steps, progress=_progress(args))
+    summary = bench.run_bench(args.duration, steps, progress=_progress(args))
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")
