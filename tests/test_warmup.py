@@ -157,6 +157,17 @@ class Compiles(event.Listener):
 with event.install_listener("numba:compile", Compiles()), contextlib.redirect_stdout(io.StringIO()):
     for argv in json.loads(sys.argv[1]):
         assert main(argv) in (0, 1), argv
+    # the service's live run: the default truck, a person driving
+    from server.service.specs import build_run
+    from server.sim.driver.automated import SELECT_DRIVE
+    from server.sim.driver.controls import DriverControls
+    loop = build_run({"profile": None, "truck": None, "cycle": None, "step_us": 500, "compensation": True,
+                      "seed": 1}).loop
+    loop.load_kernels()
+    loop.set_controls(DriverControls(pedal=0.6, gear=1))
+    loop.run(0.1)
+    loop.set_controls(DriverControls(pedal=0.8), SELECT_DRIVE)
+    loop.run(0.1)
 print(json.dumps(compiled))
 """
 

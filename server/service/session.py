@@ -41,6 +41,7 @@ from server.service.models import (
 from server.service.pacing import Pacer
 from server.service.registry import RunRegistry, new_run_id
 from server.service.specs import NotFound, build_run
+from server.sim import warmup
 from server.sim.ecu import fmr
 from server.sim.loop import tuning
 from server.sim.loop.closed_loop import ClosedLoopSnapshot, loop_signal_names
@@ -54,8 +55,6 @@ USER_SNAPSHOTS = 200
 PUBLISH_EVERY_S = 0.004  # frames at most this often in wall time (the fastest client asks 200 Hz)
 IDLE_POLL_S = 0.2
 DEFAULT_CYLINDERS = 8  # the preset truck's
-WARM_UP_TRUCK_SPEC = {"profile": None, "truck": None, "cycle": None, "mode": "paused", "rate": 1.0,
-                      "step_us": 500, "compensation": True, "seed": 1, "record_hz": 100}
 
 
 @dataclass
@@ -564,9 +563,5 @@ def can_view(run: LiveRun) -> list[dict]:
 
 
 def default_warm_up(progress: Callable[[int, int, str], None]) -> None:
-    """Compile (or load) the closed loop's kernels: build a loop and run its kernels once."""
-    progress(0, 1, "closed loop")
-    setup = build_run(WARM_UP_TRUCK_SPEC)
-    setup.loop.load_kernels()
-    setup.loop.run(0.1)
-    progress(1, 1, "closed loop")
+    """Compile (or load) every kernel the bench runs (`server.sim.warmup`), each reported as it is ready."""
+    warmup.warm_up(progress)
