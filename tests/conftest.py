@@ -1,5 +1,6 @@
 """Shared fixtures: a data folder of the test session's own, the VECTO data folder, a live bench server on a
-free port, a headless chromium, a Dask cluster of two worker processes."""
+free port, a headless chromium, a Dask cluster of two worker processes; and every kernel compiled
+once before the first test."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import logging
 import os
 import shutil
 import socket
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -17,6 +19,15 @@ import pytest
 from server.paths import vecto_dir
 
 CHROMIUM_PATH = "/usr/bin/chromium"
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """A cold numba cache is compiled once for the whole run, here, rather than by whichever test (or
+    process a test starts: the CLI's, the bench's children) first calls each kernel; every test and
+    process then loads from the same cache folder."""
+    from server.commands.kernels import compile_kernels
+
+    compile_kernels(stream=sys.__stderr__)
 
 
 @pytest.fixture(scope="session", autouse=True)

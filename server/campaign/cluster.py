@@ -9,24 +9,21 @@ import importlib.util
 import logging
 import os
 import threading
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 
 from distributed import Client, LocalCluster, WorkerPlugin, wait
 
 from server.campaign.execute import execute_run
 from server.campaign.runs import RunSpec
 from server.errors import UserInputError
-from server.sim.scenarios.profiles import parse_drive_profile, run_drive_profile
+from server.sim.warmup import warm_up
 
 LOCAL = "local"
 CONNECT_TIMEOUT_S = 10
 WORKERS_MAX = 256
 POLL_S = 0.5
-WARM_UP_PROFILE = {"duration_s": 0.05, "initial": {"gear": 0}}
 
 
 class CampaignStopped(Exception):
@@ -34,11 +31,9 @@ class CampaignStopped(Exception):
 
 
 def warm_up_kernels() -> float:
-    """Compile (or load from the cache) the closed loop's kernels with a short idle run; returns seconds.
-    (Until issue 18's server.sim.warmup lands, which does this for every command.)"""
-    start = time.perf_counter()
-    run_drive_profile(parse_drive_profile(WARM_UP_PROFILE, Path("worker warm-up")), keep_rows=False)
-    return time.perf_counter() - start
+    """Compile (or load from the cache) the closed loop's kernels; returns seconds. Workers starting together
+    on a cold cache compile once: server.sim.warmup holds a file lock in the cache folder."""
+    return warm_up(workloads=["closed loop"]).total_s
 
 
 class KernelWarmUp(WorkerPlugin):

@@ -1,7 +1,8 @@
 """`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
 (server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; with a name one
 of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `campaign`:
-campaign throughput on Dask, server.campaign.bench)."""
+campaign throughput on Dask, server.campaign.bench; `compile`: what a cold numba cache costs,
+server.commands.bench_compile)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import json
 import sys
 
 from server.commands.args import float_in
+from server.commands.kernels import compile_kernels
 
 TABLE_SIGNALS = (
     ("engine_speed_rpm", "engine speed, rpm"),
@@ -37,7 +39,9 @@ def register(verbs: argparse._SubParsersAction) -> None:
                                             "fixed step with and without compensation; or a named benchmark")
     parser.add_argument("name", nargs="?", choices=sorted(NAMED),
                         help="a benchmark beside Table 1: service (the live service under load), campaign "
-                             "(a 40-run campaign on one Dask worker and on two)")
+                             "(a 40-run campaign on one Dask worker and on two), compile (every kernel from "
+                             "an empty cache in a fresh process, loaded again from it, and the first run "
+                             "cold and warm)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -70,7 +74,24 @@ def run_campaign(args: argparse.Namespace) -> int:
     return run_campaign_bench_command(args.json)
 
 
-NAMED = {"service": run_service, "campaign": run_campaign}
+def run_compile(args: argparse.Namespace) -> int:
+    from server.commands import bench_compile
+
+    summary = bench_compile.measure(_progress(args) or (lambda text: None))
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(bench_compile.format_summary(summary))
+    return 0
+
+
+def _progress(args: argparse.Namespace):
+    """`... what runs now` on stderr before each measured run, unless the output is JSON."""
+    return None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
+
+
+NAMED = {"service": run_service, "campaign": run_campaign, "compile": run_compile}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,8 +100,8 @@ def run(args: argparse.Namespace) -> int:
     if args.name is not None:
         return NAMED[args.name](args)
     steps = bench.check_steps_us(args.steps_us)
-    progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
-    summary = bench.run_bench(args.duration, steps, progress=progress)
+    compile_kernels(["closed loop", "open loop", "reference"])
+    summary = bench.run_bench(args.duration, steps, progress=_progress(args))
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -96,7 +117,8 @@ def format_tables(summary: dict, source: list[list[str]] | None) -> str:
     """Our Table 1, the source's beside it, then errors and the step sweep."""
     lines = [
         f"{summary['scenario']}: {summary['sim_time_s']:g} s simulated, closed loop, step "
-        f"{summary['step_us']} us (numba compile before timing: {summary['compile_time_s']:.1f} s)",
+        f"{summary['step_us']} us (numba kernels loaded or compiled before timing: "
+        f"{summary['compile_time_s']:.1f} s)",
         "",
         "this bench (one core each, one after the other)",
         f"{'configuration':<28}{'wall time s':>12}{'speed gain':>12}{'x real time':>13}{'peak MB':>10}",

@@ -470,7 +470,7 @@ def pld_frame_values(which: int, state_f: np.ndarray, state_i: np.ndarray, senso
         values[6] = state_i[P_ENGINE_BRAKE]
         values[7] = state_i[P_COUNTER] % 16
     elif which == 1:
-        active = 0
+        active = np.int64(0)  # not 0, which numba types as a literal and compiles numpy_sum once more for
         for c in range(quantity_mg.shape[0]):
             if quantity_mg[c] > 0:
                 scratch[active] = pulse_width_ms[c]

@@ -566,7 +566,6 @@ class ClosedLoop:
 
     def first_row(self, row: np.ndarray) -> None:
         """The present state as a recorded row (what a run records first)."""
-        self.plant.advance(0)
         self._buffer[0, : len(self.plant_names)] = list(self.plant.observe().values())
         row[: len(self.plant_names)] = self._buffer[0]
         self._ecu_row(row)
