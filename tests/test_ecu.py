@@ -509,14 +509,16 @@ def test_closed_loop_is_deterministic_and_snapshots_restore(codec):
 
 def test_compiled_ecu_kernels_equal_their_python_twins():
     p = pld_params()
-    scalars = np.array([600.0, 4.0, 20.0, 900.0, 0.01, 0.0159 / 8, 0.9, 20.0, 800.0])
+    scalars = np.array([600.0, 4.0, 20.0, 900.0, 0.01, 0.0159 / 8, 0.9, 800.0])
+    smoke_ratio = np.linspace(18.0, 24.0, p.full_load_speed_rpm.size)
+    pt1 = np.linspace(0.6, 0.2, p.full_load_speed_rpm.size)
     results = []
     for quantity_task, event, inverse in (
         (pld_quantity_task, pld_cylinder_event, inverse_torque_map),
         (pld_quantity_task.py_func, pld_cylinder_event.py_func, inverse_torque_map.py_func),
     ):
         stream = np.random.default_rng(9)
-        state_f, state_i = np.zeros(7), np.zeros(6, dtype=np.int64)
+        state_f, state_i = np.zeros(7), np.zeros(7, dtype=np.int64)
         outs = [np.zeros(CYLINDERS) for _ in range(4)]
         trace = []
         for k in range(300):
@@ -535,6 +537,8 @@ def test_compiled_ecu_kernels_equal_their_python_twins():
                 p.torque_map_nm,
                 p.full_load_speed_rpm,
                 p.full_load_torque_nm,
+                smoke_ratio,
+                pt1,
                 scalars,
                 state_f,
                 state_i,
@@ -813,7 +817,8 @@ def test_fmr_and_pld_task_kernels_equal_their_python_twins(codec):
             arrived = -1 if k < 3 else k * 20 - (k % 300)
             quantity = kernel(k * 20, STEP_S, 0.1, request, arrived, k % 50 == 0, sensors,
                               q.quantity_axis_mg, q.speed_axis_rpm, q.torque_map_nm, q.full_load_speed_rpm,
-                              q.full_load_torque_nm, pld.scalars, state_f, state_i)
+                              q.full_load_torque_nm, q.smoke_air_fuel_ratio, q.full_load_pt1_s, pld.scalars,
+                              state_f, state_i)
             widths = stream.uniform(0.3, 3.0, CYLINDERS)
             frames(1, state_f, state_i, sensors, np.full(CYLINDERS, quantity), widths, np.zeros(4), scratch,
                    values)

@@ -8,6 +8,7 @@ import math
 from typing import Any
 
 from server.errors import UserInputError
+from server.sim.scenarios.full_load import BUILD_UP_TOLERANCE, TORQUE_TOLERANCE
 from server.sim.trucks.params import Truck
 from server.sim.trucks.presets import load_truck
 from server.sim.trucks.vecto import truck_from_vecto
@@ -20,6 +21,10 @@ def register(verbs: argparse._SubParsersAction) -> None:
     show = actions.add_parser("show", help="print a truck's main parameters")
     show.add_argument("truck", metavar="NAME|PATH.vecto", help="a preset name or a VECTO job file")
     show.add_argument("--mission", help="declaration-mode VECTO job: the mission (default: the job's first)")
+    show.add_argument("--full-load-check", action="store_true",
+                      help="run the engine on a dynamometer in the closed loop at every speed of its "
+                           "full-load curve: the curve's torque, the settled torque at full pedal and the "
+                           "build-up time against the curve's PT1 constant, and where they differ")
     show.add_argument("--json", action="store_true", help="print the parameters as one JSON object")
     show.set_defaults(func=run_show)
 
@@ -155,6 +160,24 @@ def summary_text(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def full_load_text(points: list[dict]) -> str:
+    """The dynamometer check as aligned lines: one per speed, then where the engine differs."""
+    lines = ["full load on the dynamometer (settled: full pedal until the boost settles; build-up: drag to "
+             "63.2 % of full load)",
+             f"{'speed rpm':>10}{'curve Nm':>10}{'settled Nm':>12}{'error %':>9}{'build-up s':>12}"
+             f"{'PT1 s':>8}  verdict"]
+    for p in points:
+        faults = [name for name, ok in (("torque", p["torque_ok"]), ("build-up", p["build_up_ok"])) if not ok]
+        verdict = "differs: " + ", ".join(faults) if faults else "ok"
+        lines.append(f"{p['speed_rpm']:>10.0f}{p['curve_torque_nm']:>10.0f}{p['settled_torque_nm']:>12.1f}"
+                     f"{100.0 * p['torque_error']:>9.2f}{p['build_up_s']:>12.3f}{p['pt1_s']:>8.2f}"
+                     f"  {verdict}")
+    failed = [p for p in points if not (p["torque_ok"] and p["build_up_ok"])]
+    lines.append(f"{len(points) - len(failed)} of {len(points)} speeds within {TORQUE_TOLERANCE:.0%} of the "
+                 f"curve's torque and {BUILD_UP_TOLERANCE:.0%} of its PT1 constant")
+    return "\n".join(lines)
+
+
 def run_show(args: argparse.Namespace) -> int:
     if args.mission is None:
         truck = load_truck(args.truck)
@@ -163,5 +186,17 @@ def run_show(args: argparse.Namespace) -> int:
     else:
         raise UserInputError(f"--mission applies to a declaration-mode VECTO job, not to {args.truck!r}")
     summary = truck_summary(truck)
-    print(json.dumps(summary, indent=2) if args.json else summary_text(summary))
+    points = None
+    if args.full_load_check:
+        from server.sim.scenarios.full_load import full_load_check
+
+        points = [p.as_dict() for p in full_load_check(truck)]
+        summary["full_load_check"] = points
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(summary_text(summary))
+        if points is not None:
+            print()
+            print(full_load_text(points))
     return 0

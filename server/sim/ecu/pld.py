@@ -2,7 +2,9 @@
 
 Idle (or PTO) speed governor, PI with conditional integration (anti-windup); total torque -> quantity per
 cylinder through the inverse torque map; full-load limit; smoke limit from charge-air pressure (boost ->
-air mass per stroke -> minimum air/fuel ratio). At each cylinder's crank event (located inside the step
+air mass per stroke -> a minimum air/fuel ratio calibrated over engine speed); transient full-load limit
+(the torque rises toward full load no faster than a first-order lag with the engine's PT1 time constant at
+that speed, VECTO's transient full load, PT1.md). At each cylinder's crank event (located inside the step
 by the caller): start of injection and pulse width from maps (pulse width from quantity, pump pressure
 and fuel density).
 
@@ -103,7 +105,9 @@ class PldParams:
 
     torque_map_nm: mean crankshaft torque of the engine when every cylinder gets that quantity per stroke
     (indicated torque less friction), strictly rising with quantity; soi_map_deg: start of injection
-    before firing TDC; pressure_map_bar: pump (line) pressure at the nozzle.
+    before firing TDC; pressure_map_bar: pump (line) pressure at the nozzle. smoke_air_fuel_ratio and
+    full_load_pt1_s are curves over full_load_speed_rpm (a number holds at every speed): the smoke limit's
+    minimum air/fuel ratio, and the time constant of the transient full-load limit (0: none).
     """
 
     speed_axis_rpm: np.ndarray
@@ -116,7 +120,8 @@ class PldParams:
     firing_tdc_deg: np.ndarray  # firing TDC of cylinder 1, 2, ... in the 720 deg cycle
     displacement_m3: float = 0.0159
     volumetric_efficiency: float = 0.9
-    min_air_fuel_ratio: float = 20.0
+    smoke_air_fuel_ratio: np.ndarray | float = 20.0
+    full_load_pt1_s: np.ndarray | float = 0.0
     idle_speed_rpm: float = 600.0
     governor_kp_nm_per_rpm: float = 4.0
     governor_ki_nm_per_rpm_s: float = 8.0
@@ -155,6 +160,12 @@ class PldParams:
         check_table(
             "PldParams", "full_load_torque_nm", self.full_load_torque_nm, self.full_load_speed_rpm.shape
         )
+        for name, (lo, hi) in (("smoke_air_fuel_ratio", (10.0, 40.0)), ("full_load_pt1_s", (0.0, 10.0))):
+            curve = np.broadcast_to(float_array(getattr(self, name)), self.full_load_speed_rpm.shape).copy()
+            if not np.all(np.isfinite(curve) & (curve >= lo) & (curve <= hi)):
+                raise UserInputError(f"PldParams.{name} must be within [{lo:g}, {hi:g}] at every full-load "
+                                     f"speed, got {curve.tolist()}")
+            object.__setattr__(self, name, curve)
         if not np.all(np.diff(self.torque_map_nm, axis=0) > 0):
             raise UserInputError("PldParams.torque_map_nm must rise strictly with quantity at every speed")
         if np.any(self.pressure_map_bar <= 0):
@@ -166,7 +177,6 @@ class PldParams:
         checks = {
             "displacement_m3": (1e-3, 0.1),
             "volumetric_efficiency": (0.3, 1.2),
-            "min_air_fuel_ratio": (10, 40),
             "idle_speed_rpm": (300, 1200),
             "governor_max_torque_nm": (1, 5000),
             "event_before_tdc_deg": (30, 90),
@@ -231,8 +241,10 @@ def firing_tdc_deg(engine: Engine) -> np.ndarray:
 
 def pld_params_for_engine(engine: Engine, quantity_step_mg: float = 10.0, **settings) -> PldParams:
     """The PLD calibrated to a truck's engine: torque map from its indicated efficiency and drag curve (the
-    plant's own mean-torque relation), its full-load curve, firing TDCs, idle speed and displacement;
-    start of injection 4..12 deg before TDC rising with speed and load, pump pressure 300..1500 bar."""
+    plant's own mean-torque relation), its full-load curve and its PT1 build-up times, firing TDCs, idle
+    speed and displacement; start of injection 4..12 deg before TDC rising with speed and load, pump
+    pressure 300..1500 bar. The smoke limit's air/fuel ratio curve is the closed loop's calibration
+    against the turbocharger (`identify.smoke_map`); without `smoke_air_fuel_ratio` it is 20 throughout."""
     curves = engine.curves
     speed = float_array(curves.speed_rpm)
     drag = float_array(curves.drag_torque_nm)
@@ -252,6 +264,7 @@ def pld_params_for_engine(engine: Engine, quantity_step_mg: float = 10.0, **sett
     defaults = {
         "displacement_m3": engine.displacement_l * 1e-3,
         "idle_speed_rpm": engine.idle_speed_rpm,
+        "full_load_pt1_s": float_array(curves.full_load_pt1_s),
     }
     return PldParams(
         speed_axis_rpm=speed,
@@ -272,8 +285,19 @@ P_GOVERNOR_I, P_QUANTITY_MG, P_TORQUE_REQUEST_NM, P_TORQUE_NM, P_SPEED_RPM, P_SM
 )
 PLD_FLOATS = 7
 # int slots
-P_SMOKE_LIMITED, P_FULL_LOAD_LIMITED, P_GOVERNOR_ACTIVE, P_ENGINE_BRAKE, P_FMR_TIMEOUT, P_COUNTER = range(6)
-PLD_INTS = 6
+(P_SMOKE_LIMITED, P_FULL_LOAD_LIMITED, P_GOVERNOR_ACTIVE, P_ENGINE_BRAKE, P_FMR_TIMEOUT, P_COUNTER,
+ P_TRANSIENT_LIMITED) = range(7)
+PLD_INTS = 7
+
+
+@njit(cache=True, nogil=True)
+def transient_full_load_nm(full_load_nm: float, previous_nm: float, pt1_s: float, dt_s: float) -> float:
+    """The torque a task may ask for on the way to full load: from the torque the last task gave, the step
+    a first-order lag of time constant `pt1_s` takes toward full load in `dt_s` (VECTO's transient full
+    load as a continuous PT1); full load itself without a time constant."""
+    if pt1_s <= 0.0:
+        return full_load_nm
+    return previous_nm + (full_load_nm - previous_nm) * (1.0 - math.exp(-dt_s / pt1_s))
 
 
 @njit(cache=True, nogil=True)
@@ -290,26 +314,35 @@ def pld_quantity_task(
     torque_map_nm: np.ndarray,
     full_load_speed_rpm: np.ndarray,
     full_load_torque_nm: np.ndarray,
+    smoke_air_fuel_ratio: np.ndarray,
+    full_load_pt1_s: np.ndarray,
     scalars: np.ndarray,
     state_f: np.ndarray,
     state_i: np.ndarray,
 ) -> float:
     """The PLD's 10 ms torque path; returns the quantity per cylinder (also in state_f[P_QUANTITY_MG]).
 
-    scalars = (idle_rpm, kp, ki, governor_max_nm, dt_s, cylinder_displacement_m3, volumetric_efficiency,
-    min_air_fuel_ratio, limp_home_torque_nm).
+    The quantity is the least of the request's, the full load's, the smoke limit's (the trapped air over
+    the minimum air/fuel ratio at this speed) and the transient full load's (from the torque the last
+    task gave, state_f[P_TORQUE_NM]). scalars = (idle_rpm, kp, ki, governor_max_nm, dt_s,
+    cylinder_displacement_m3, volumetric_efficiency, limp_home_torque_nm).
     """
-    idle_rpm, kp, ki, governor_max, dt_s, cylinder_m3, vol_eff, min_afr, limp_nm = scalars
+    idle_rpm, kp, ki, governor_max, dt_s, cylinder_m3, vol_eff, limp_nm = scalars
     setpoint = max(idle_rpm, speed_reference_rpm)
     full_load_nm = interp1(speed_rpm, full_load_speed_rpm, full_load_torque_nm)
     q_full = inverse_torque_map(full_load_nm, speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
     q_smoke = smoke_limit_quantity_mg(
-        charge_air_pressure_bar, charge_air_temperature_degc, cylinder_m3, vol_eff, min_afr
+        charge_air_pressure_bar, charge_air_temperature_degc, cylinder_m3, vol_eff,
+        interp1(speed_rpm, full_load_speed_rpm, smoke_air_fuel_ratio),
     )
+    transient_nm = transient_full_load_nm(full_load_nm, state_f[P_TORQUE_NM],
+                                          interp1(speed_rpm, full_load_speed_rpm, full_load_pt1_s), dt_s)
+    q_transient = inverse_torque_map(transient_nm, speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
+    q_cap = min(q_full, q_smoke, q_transient)
     governor_view = state_f[P_GOVERNOR_I : P_GOVERNOR_I + 1]
-    # the governor asks for torque above the drag (q = 0) torque; full load and smoke cap what it can get
+    # the governor asks for torque above the drag (q = 0) torque; the limits cap what it can get
     drag_nm = interp2(0.0, speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
-    cap_nm = interp2(min(q_full, q_smoke), speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
+    cap_nm = interp2(q_cap, speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
     governor_nm = governor_step(
         setpoint, speed_rpm, governor_view, kp, ki, governor_max, dt_s, cap_nm - drag_nm
     )
@@ -318,9 +351,12 @@ def pld_quantity_task(
     if limp_home:
         request = min(request, limp_nm)
     q_request = inverse_torque_map(request, speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
-    quantity = min(q_request, q_full, q_smoke)
-    state_i[P_FULL_LOAD_LIMITED] = 1 if q_full < q_request and q_full <= q_smoke else 0
-    state_i[P_SMOKE_LIMITED] = 1 if q_smoke < q_request and q_smoke < q_full else 0
+    quantity = min(q_request, q_cap)
+    state_i[P_FULL_LOAD_LIMITED] = 1 if q_full < q_request and q_full <= q_smoke and q_full <= q_transient \
+        else 0
+    state_i[P_SMOKE_LIMITED] = 1 if q_smoke < q_request and q_smoke < q_full and q_smoke <= q_transient else 0
+    state_i[P_TRANSIENT_LIMITED] = 1 if q_transient < q_request and q_transient < q_full and \
+        q_transient < q_smoke else 0
     state_i[P_GOVERNOR_ACTIVE] = 1 if (not braking) and drag_nm + governor_nm > torque_demand_nm else 0
     state_i[P_ENGINE_BRAKE] = 1 if braking else 0
     state_f[P_QUANTITY_MG] = quantity
@@ -401,6 +437,8 @@ def pld_task_kernel(
     torque_map_nm: np.ndarray,
     full_load_speed_rpm: np.ndarray,
     full_load_torque_nm: np.ndarray,
+    smoke_air_fuel_ratio: np.ndarray,
+    full_load_pt1_s: np.ndarray,
     scalars: np.ndarray,
     state_f: np.ndarray,
     state_i: np.ndarray,
@@ -415,7 +453,7 @@ def pld_task_kernel(
     return pld_quantity_task(
         demand_nm, reference_rpm, brake, limp_home, sensors[S_SPEED_RPM], sensors[S_CHARGE_AIR_BAR],
         sensors[S_CHARGE_AIR_DEGC], quantity_axis_mg, speed_axis_rpm, torque_map_nm, full_load_speed_rpm,
-        full_load_torque_nm, scalars, state_f, state_i,
+        full_load_torque_nm, smoke_air_fuel_ratio, full_load_pt1_s, scalars, state_f, state_i,
     )
 
 
@@ -514,7 +552,6 @@ class Pld:
                 params.task_s,
                 params.cylinder_displacement_m3,
                 params.volumetric_efficiency,
-                params.min_air_fuel_ratio,
                 params.limp_home_torque_nm,
             ]
         )
@@ -550,7 +587,8 @@ class Pld:
         return pld_task_kernel(
             step, self.step_s, p.fmr_timeout_s, self.mailbox.value_array[m], int(self.mailbox.arrived[m]),
             bool(limp_home), self.sensor_values, p.quantity_axis_mg, p.speed_axis_rpm, p.torque_map_nm,
-            p.full_load_speed_rpm, p.full_load_torque_nm, self.scalars, self.state_f, self.state_i,
+            p.full_load_speed_rpm, p.full_load_torque_nm, p.smoke_air_fuel_ratio, p.full_load_pt1_s,
+            self.scalars, self.state_f, self.state_i,
         )
 
     def crank_event(self, cylinder: int) -> None:

@@ -98,7 +98,8 @@ def ecu_task(
     # PLD
     step_s: float, fmr_timeout_s: float, request_row: int, quantity_axis_mg: np.ndarray,
     speed_axis_rpm: np.ndarray, torque_map_nm: np.ndarray, full_load_speed_rpm: np.ndarray,
-    full_load_torque_nm: np.ndarray, pld_scalars: np.ndarray, pld_state_f: np.ndarray,
+    full_load_torque_nm: np.ndarray, smoke_air_fuel_ratio: np.ndarray, full_load_pt1_s: np.ndarray,
+    pld_scalars: np.ndarray, pld_state_f: np.ndarray,
     pld_state_i: np.ndarray, pld_sensors: np.ndarray, pld_quantity_mg: np.ndarray,
     pld_pulse_width_ms: np.ndarray, pld_diagnostics: np.ndarray, pld_sends: np.ndarray,
     pld_counter_period: int, pld_scratch: np.ndarray,
@@ -157,7 +158,8 @@ def ecu_task(
     pld_sensors[pld.S_COOLANT_DEGC] = used[3]
     pld.pld_task_kernel(step, step_s, fmr_timeout_s, pld_values[request_row], pld_arrived[request_row],
                         limp_home, pld_sensors, quantity_axis_mg, speed_axis_rpm, torque_map_nm,
-                        full_load_speed_rpm, full_load_torque_nm, pld_scalars, pld_state_f, pld_state_i)
+                        full_load_speed_rpm, full_load_torque_nm, smoke_air_fuel_ratio, full_load_pt1_s,
+                        pld_scalars, pld_state_f, pld_state_i)
     pld_diagnostics[0] = summary[ft.D_ACTIVE_COUNT]
     pld_diagnostics[1] = summary[ft.D_LATEST_DTC]
     pld_diagnostics[2] = 1.0 if limp_home else 0.0
@@ -207,7 +209,8 @@ def ecu_task_arguments(
         fp.pedal_axis, fp.speed_axis_rpm, fp.pedal_map_nm, fmr.scalars, fmr.state_f, fmr.state_i, fmr.out,
         fmr.diagnostics, fmr.sends, int(fmr.counter_period_steps), int(codec.index["PLD_EngineState"]),
         float(pld.step_s), float(pp.fmr_timeout_s), int(pld.request_message), pp.quantity_axis_mg,
-        pp.speed_axis_rpm, pp.torque_map_nm, pp.full_load_speed_rpm, pp.full_load_torque_nm, pld.scalars,
+        pp.speed_axis_rpm, pp.torque_map_nm, pp.full_load_speed_rpm, pp.full_load_torque_nm,
+        pp.smoke_air_fuel_ratio, pp.full_load_pt1_s, pld.scalars,
         pld.state_f, pld.state_i, pld.sensor_values, pld.quantity_mg, pld.pulse_width_ms, pld.diagnostics,
         pld.sends, int(pld.counter_period_steps), np.zeros(pld.params.cylinders),
         np.zeros(codec.layout_i.shape[1]), error,

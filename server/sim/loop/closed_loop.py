@@ -59,6 +59,7 @@ from server.sim.ecu.faults import (
 )
 from server.sim.ecu.fmr import O_ENGINE_BRAKE, O_RETARDER, Fmr, FmrInputs, fmr_params_for_engine
 from server.sim.ecu.pld import Pld, PldSensors, pld_params_for_engine
+from server.sim.identify.smoke_map import smoke_map
 from server.sim.identify.surrogate import LolimotTurbo
 from server.sim.loop import periods as pk
 from server.sim.plant import kernel as md
@@ -148,7 +149,9 @@ class ClosedLoop:
         self.codec = TruckCan(compiled=bus == "inprocess")  # cantools itself on a python-can bus
         self.bus = open_bus(bus, self.step_s, self.codec)
         self.fmr = Fmr(fmr_params_for_engine(truck.engine), self.codec, self.step_s)
-        self.pld = Pld(pld_params_for_engine(truck.engine), self.codec, self.step_s)
+        smoke = smoke_map(truck.engine).air_fuel_ratio  # the smoke limit calibrated against the turbo
+        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke), self.codec,
+                       self.step_s)
         self.task_steps = self.fmr.task_steps
         if self.pld.task_steps != self.task_steps:
             raise UserInputError("FMR and PLD task periods must be equal")

@@ -26,7 +26,7 @@ The identified LOLIMOT model (`server.sim.identify.surrogate`) can replace all o
 
 from __future__ import annotations
 
-from dataclasses import astuple, dataclass, fields
+from dataclasses import astuple, dataclass, fields, replace
 
 import numpy as np
 from numba import njit
@@ -95,8 +95,22 @@ class TurboParams:
 
 
 def turbo_params_for(engine: Engine) -> TurboParams:
-    """The mean-value turbo sized to an engine (displacement, cylinders); the rest as the V8's."""
-    return TurboParams(displacement_m3=engine.displacement_l * 1e-3, cylinders=float(engine.cylinders))
+    """The V8's turbocharger scaled to an engine's displacement by geometric similarity, so that it gives
+    the same boost over the same speed range: with s = V_d / 15.9 l, the flows (turbine and waste-gate
+    areas, the waste gate's fuel-flow set points) and the intake volume scale with s, the compressor
+    radius with sqrt(s) (its flow with the wheel's area at the same tip speed) and the shaft inertia with
+    s^2.5 (mass r^3 times r^2); pressures, temperatures, efficiencies and head coefficients stay."""
+    base = TurboParams()
+    displacement_m3 = engine.displacement_l * 1e-3
+    s = displacement_m3 / base.displacement_m3
+    return replace(
+        base, displacement_m3=displacement_m3, cylinders=float(engine.cylinders),
+        turbine_area_m2=base.turbine_area_m2 * s, wastegate_area_m2=base.wastegate_area_m2 * s,
+        wastegate_opening_fuel_kg_s=base.wastegate_opening_fuel_kg_s * s,
+        wastegate_span_fuel_kg_s=base.wastegate_span_fuel_kg_s * s,
+        intake_volume_m3=base.intake_volume_m3 * s, compressor_radius_m=base.compressor_radius_m * s**0.5,
+        shaft_inertia_kg_m2=base.shaft_inertia_kg_m2 * s**2.5,
+    )
 
 
 _FIELD_INDEX = {f.name: i for i, f in enumerate(fields(TurboParams))}
