@@ -555,10 +555,10 @@ def test_truck_show_mission(vecto: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert main(["truck", "show", job, "--mission", "Regional Delivery", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["vehicle"]["payload_kg"] == 12900.0
     assert main(["truck", "show", "v8_420kw_40t", "--mission", "Long haul"]) == 2
-    assert "--mission applies to a declaration-mode VECTO job" in capsys.readouterr().err
+    assert "--mission and --loading apply to a declaration-mode VECTO job" in capsys.readouterr().err
     engineering = str(vecto / "truck_40t_engineering" / JOB)
     assert main(["truck", "show", engineering, "--mission", "Long haul"]) == 2
-    assert "a mission can only be chosen for a declaration-mode job" in capsys.readouterr().err
+    assert "a mission or a loading can only be chosen for a declaration-mode job" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

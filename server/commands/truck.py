@@ -11,7 +11,7 @@ from server.errors import UserInputError
 from server.sim.scenarios.full_load import BUILD_UP_TOLERANCE, TORQUE_TOLERANCE
 from server.sim.trucks.params import Truck
 from server.sim.trucks.presets import load_truck
-from server.sim.trucks.vecto import truck_from_vecto
+from server.sim.trucks.vecto import LOADINGS, truck_from_vecto
 
 
 def register(verbs: argparse._SubParsersAction) -> None:
@@ -21,6 +21,8 @@ def register(verbs: argparse._SubParsersAction) -> None:
     show = actions.add_parser("show", help="print a truck's main parameters")
     show.add_argument("truck", metavar="NAME|PATH.vecto", help="a preset name or a VECTO job file")
     show.add_argument("--mission", help="declaration-mode VECTO job: the mission (default: the job's first)")
+    show.add_argument("--loading", choices=LOADINGS,
+                      help="declaration-mode VECTO job: the mission's loading (default: reference)")
     show.add_argument("--full-load-check", action="store_true",
                       help="run the engine on a dynamometer in the closed loop at every speed of its "
                            "full-load curve: the curve's torque, the settled torque at full pedal and the "
@@ -179,12 +181,13 @@ def full_load_text(points: list[dict]) -> str:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    if args.mission is None:
+    if args.mission is None and args.loading is None:
         truck = load_truck(args.truck)
     elif args.truck.lower().endswith(".vecto"):
-        truck = truck_from_vecto(args.truck, mission=args.mission)
+        truck = truck_from_vecto(args.truck, mission=args.mission, loading=args.loading)
     else:
-        raise UserInputError(f"--mission applies to a declaration-mode VECTO job, not to {args.truck!r}")
+        raise UserInputError(f"--mission and --loading apply to a declaration-mode VECTO job, not to "
+                             f"{args.truck!r}")
     summary = truck_summary(truck)
     points = None
     if args.full_load_check:

@@ -212,12 +212,20 @@ class ShiftPolygon:
 
 @dataclass(frozen=True)
 class Gearbox:
-    """Step gearbox: gears 1..N, torque interrupted for `shift_time_s` at every shift."""
+    """Step gearbox: gears 1..N, torque interrupted for `shift_time_s` at every shift; with the shift
+    strategy's settings of a VECTO gearbox file (.vgbx; the defaults are VECTO's generic AMT's)."""
 
     gears: tuple[Gear, ...]  # gear 1 first; ratios strictly decreasing
     input_inertia_kg_m2: float  # clutch disc, input shaft and what turns with it, kg m^2
-    shift_time_s: float  # torque interruption per shift, s
+    shift_time_s: float  # torque interruption per shift, s (VECTO TracInt)
     shift_polygon: ShiftPolygon | None = None
+    torque_reserve: float = 0.2  # share of full load an early upshift or a skip must leave spare (TqReserve)
+    start_torque_reserve: float = 0.2  # the same for the start gear at start-off (StartTqReserve)
+    start_speed_m_s: float = 2.0  # the start gear is chosen for this speed (StartSpeed)
+    start_acceleration_m_s2: float = 0.6  # ... and this acceleration (StartAcc)
+    min_shift_interval_s: float = 2.0  # least time between two shifts (ShiftTime)
+    skip_gears: bool = True  # shifts may skip gears (SkipGears)
+    early_upshift: bool = True  # upshift inside the polygon when the next gear has the reserve (EaryShiftUp)
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.gears) <= 24:
@@ -230,6 +238,14 @@ class Gearbox:
                 )
         _check_positive("gearbox", "input_inertia_kg_m2", self.input_inertia_kg_m2)
         _check_range("gearbox", "shift_time_s", self.shift_time_s, 0.0, 10.0)
+        _check_range("gearbox", "torque_reserve", self.torque_reserve, 0.0, 0.9)
+        _check_range("gearbox", "start_torque_reserve", self.start_torque_reserve, 0.0, 0.9)
+        _check_range("gearbox", "start_speed_m_s", self.start_speed_m_s, 0.1, 10.0)
+        _check_range("gearbox", "start_acceleration_m_s2", self.start_acceleration_m_s2, 0.0, 5.0)
+        _check_range("gearbox", "min_shift_interval_s", self.min_shift_interval_s, 0.0, 30.0)
+        for name in ("skip_gears", "early_upshift"):
+            if not isinstance(getattr(self, name), bool):
+                raise UserInputError(f"gearbox.{name} must be true or false, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)

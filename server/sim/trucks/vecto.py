@@ -160,6 +160,13 @@ class VectoGearbox:
     traction_interruption_s: float
     axle: VectoGear
     gears: tuple[VectoGear, ...]
+    torque_reserve: float  # TqReserve, as a share (the file gives percent)
+    start_torque_reserve: float  # StartTqReserve, as a share
+    start_speed_m_s: float  # StartSpeed
+    start_acceleration_m_s2: float  # StartAcc
+    min_shift_interval_s: float  # ShiftTime
+    skip_gears: bool  # SkipGears
+    early_upshift: bool  # EaryShiftUp (VECTO's spelling; EarlyShiftUp accepted)
 
 
 @dataclass(frozen=True)
@@ -169,6 +176,7 @@ class VectoJob:
     path: Path
     declaration_mode: bool
     mission: str | None
+    loading: str | None  # declaration mode: empty, reference or full
     vehicle: VectoVehicle
     engine: VectoEngine
     gearbox: VectoGearbox
@@ -276,10 +284,36 @@ def _read_declaration_table(path: Path, referrer: str) -> tuple[list[str], list[
     return header, [_TableRow(path, n, dict(zip(keys, cells, strict=False))) for n, cells in rows]
 
 
-def _find_segment(job: JsonFile, vehicle: JsonFile, mission: str | None, tables: Path) -> _Segment:
-    """The vehicle's class in SegmentTable.csv (category, axle configuration, GVW rating) for the mission."""
+def _segment_row(job: JsonFile, vehicle: JsonFile, tables: Path) -> _TableRow:
+    """The vehicle's row (its class) in SegmentTable.csv: category, axle configuration, GVW rating."""
     table_path = tables / "SegmentTable.csv"
-    header, rows = _read_declaration_table(table_path, f"declaration mode of {job.path}")
+    _, rows = _read_declaration_table(table_path, f"declaration mode of {job.path}")
+    category = vehicle.text("VehCat")
+    axle_configuration = vehicle.text("AxleConfig.Type")
+    gvw_t = vehicle.number("MassMax", lower_bound=0.0)
+    for row in rows:
+        if row.text("Valid") != "1" or row.text("Vehicle Category") != category:
+            continue
+        if row.text("Axle Conf.") != axle_configuration:
+            continue
+        if row.number("GVW_Min") < gvw_t <= row.number("GVW_Max"):
+            return row
+    raise UserInputError(
+        f"{vehicle.path}: no valid declaration segment in {table_path} for category {category!r}, "
+        f"axle configuration {axle_configuration!r}, gross vehicle mass rating {gvw_t:g} t"
+    )
+
+
+def _row_missions(row: _TableRow) -> tuple[str, ...]:
+    """The missions a segment row defines for its class (marked 1)."""
+    return tuple(name for name in _DECLARATION_MISSIONS if row.text(name) == "1")
+
+
+def _find_segment(job: JsonFile, vehicle: JsonFile, mission: str | None, loading: str,
+                  tables: Path) -> _Segment:
+    """The vehicle's class in SegmentTable.csv for the mission (default: the job's first), with the
+    cargo of the loading: the table's reference payload, none (empty), or what the gross vehicle mass
+    rating leaves after curb and body or trailer (full), as VECTO's declaration mode loads it."""
     cycles = job.strings("Cycles")
     wanted = mission if mission is not None else (cycles[0] if cycles else "")
     known = {_squash(name): name for name in _DECLARATION_MISSIONS}
@@ -289,36 +323,33 @@ def _find_segment(job: JsonFile, vehicle: JsonFile, mission: str | None, tables:
             f"{job.path}: {where} must be one of {', '.join(_DECLARATION_MISSIONS)}, got {wanted!r}"
         )
     mission_name = known[_squash(wanted)]
-    category = vehicle.text("VehCat")
-    axle_configuration = vehicle.text("AxleConfig.Type")
+    row = _segment_row(job, vehicle, tables)
     gvw_t = vehicle.number("MassMax", lower_bound=0.0)
-    for row in rows:
-        if row.text("Valid") != "1" or row.text("Vehicle Category") != category:
-            continue
-        if row.text("Axle Conf.") != axle_configuration:
-            continue
-        if not row.number("GVW_Min") < gvw_t <= row.number("GVW_Max"):
-            continue
-        if row.text(mission_name) != "1":
-            raise UserInputError(
-                f"{job.path}: the mission {mission_name!r} is not defined for a {category} "
-                f"{axle_configuration} of {gvw_t:g} t ({table_path} line {row.line_number})"
-            )
-        suffix = "Long haul" if mission_name == "Long haul" else "Other"
-        return _Segment(
-            path=table_path,
-            line_number=row.line_number,
-            mission=mission_name,
-            vehicle_class=row.text("HDV class"),
-            acceleration_file=row.text(".vacc file"),
-            body_trailer_mass_kg=row.number(f"Mass Extra - {mission_name}"),
-            cargo_mass_kg=row.number(f"Payload - {mission_name}"),
-            truck_axle_shares=row.truck_axle_shares(f"Truck Axles - {suffix}"),
-            trailer_axle_shares=row.trailer_axle_shares(f"Trailer Axles - {suffix}"),
+    defined = _row_missions(row)
+    if mission_name not in defined:
+        raise UserInputError(
+            f"{job.path}: the mission {mission_name!r} is not defined for a {vehicle.text('VehCat')} "
+            f"{vehicle.text('AxleConfig.Type')} of {gvw_t:g} t ({row.path} line {row.line_number}); "
+            f"its missions are {', '.join(defined)}"
         )
-    raise UserInputError(
-        f"{vehicle.path}: no valid declaration segment in {table_path} for category {category!r}, "
-        f"axle configuration {axle_configuration!r}, gross vehicle mass rating {gvw_t:g} t"
+    suffix = "Long haul" if mission_name == "Long haul" else "Other"
+    body_trailer = row.number(f"Mass Extra - {mission_name}")
+    if loading == "reference":
+        cargo = row.number(f"Payload - {mission_name}")
+    elif loading == "empty":
+        cargo = 0.0
+    else:
+        cargo = max(gvw_t * 1000.0 - vehicle.number("CurbWeight", lower_bound=0.0) - body_trailer, 0.0)
+    return _Segment(
+        path=row.path,
+        line_number=row.line_number,
+        mission=mission_name,
+        vehicle_class=row.text("HDV class"),
+        acceleration_file=row.text(".vacc file"),
+        body_trailer_mass_kg=body_trailer,
+        cargo_mass_kg=cargo,
+        truck_axle_shares=row.truck_axle_shares(f"Truck Axles - {suffix}"),
+        trailer_axle_shares=row.trailer_axle_shares(f"Trailer Axles - {suffix}"),
     )
 
 
@@ -508,6 +539,16 @@ def read_gearbox(path: Path, referenced_by: str) -> VectoGearbox:
     polygons: dict[Path, ShiftPolygon] = {}
     loss_maps: dict[Path, TransmissionLossMap] = {}
     gears = [_read_gear(gear, polygons, loss_maps) for gear in gear_docs]
+    defaults = Gearbox.__dataclass_fields__
+
+    def number(key: str, field: str, lo: float, hi: float, scale: float = 1.0) -> float:
+        """The file's value (times `scale`), else VECTO's generic AMT's (the bench's default)."""
+        return doc.number(key, lo, hi) * scale if doc.has(key) else defaults[field].default
+
+    def flag(keys: tuple[str, ...], field: str) -> bool:
+        present = [key for key in keys if doc.has(key)]
+        return doc.flag(present[0]) if present else defaults[field].default
+
     return VectoGearbox(
         path=path,
         model_name=doc.text("ModelName") if doc.has("ModelName") else "",
@@ -516,12 +557,25 @@ def read_gearbox(path: Path, referenced_by: str) -> VectoGearbox:
         traction_interruption_s=doc.number("TracInt", lower_bound=0.0),
         axle=gears[0],
         gears=tuple(gears[1:]),
+        torque_reserve=number("TqReserve", "torque_reserve", 0.0, 90.0, 0.01),
+        start_torque_reserve=number("StartTqReserve", "start_torque_reserve", 0.0, 90.0, 0.01),
+        start_speed_m_s=number("StartSpeed", "start_speed_m_s", 0.1, 10.0),
+        start_acceleration_m_s2=number("StartAcc", "start_acceleration_m_s2", 0.0, 5.0),
+        min_shift_interval_s=number("ShiftTime", "min_shift_interval_s", 0.0, 30.0),
+        skip_gears=flag(("SkipGears",), "skip_gears"),
+        early_upshift=flag(("EaryShiftUp", "EarlyShiftUp"), "early_upshift"),
     )
 
 
-def read_job(path: str | Path, mission: str | None = None) -> VectoJob:
-    """Read a .vecto job and every file it names; `mission` picks the declaration mission (default: first)."""
+LOADINGS = ("empty", "reference", "full")
+
+
+def read_job(path: str | Path, mission: str | None = None, loading: str | None = None) -> VectoJob:
+    """Read a .vecto job and every file it names; `mission` picks the declaration mission (default: the
+    job's first) and `loading` its loading (LOADINGS; default: reference)."""
     job_path = Path(path)
+    if loading is not None and loading not in LOADINGS:
+        raise UserInputError(f"loading must be one of {', '.join(LOADINGS)}, got {loading!r}")
     if job_path.suffix.lower() != ".vecto":
         raise UserInputError(f"{job_path}: expected a VECTO job file ending in .vecto")
     job = read_json(job_path)
@@ -535,11 +589,13 @@ def read_job(path: str | Path, mission: str | None = None) -> VectoJob:
     if declaration:
         tables = declaration_tables_dir(job_path)
         vehicle_path = _required_file(job, "VehicleFile")
-        segment = _find_segment(job, read_json(vehicle_path, job.where("VehicleFile")), mission, tables)
+        segment = _find_segment(job, read_json(vehicle_path, job.where("VehicleFile")), mission,
+                                loading or "reference", tables)
         acceleration_path = tables / segment.acceleration_file
         acceleration_referrer = f"{segment.path} line {segment.line_number}"
-    elif mission is not None:
-        raise UserInputError(f"{job_path}: a mission can only be chosen for a declaration-mode job")
+    elif mission is not None or loading is not None:
+        raise UserInputError(f"{job_path}: a mission or a loading can only be chosen for a declaration-mode "
+                             f"job (this one is in engineering mode: its vehicle file gives the masses)")
     vehicle = read_vehicle(_required_file(job, "VehicleFile"), job.where("VehicleFile"), segment, tables)
     engine = read_engine(_required_file(job, "EngineFile"), job.where("EngineFile"))
     gearbox = read_gearbox(_required_file(job, "GearboxFile"), job.where("GearboxFile"))
@@ -548,6 +604,7 @@ def read_job(path: str | Path, mission: str | None = None) -> VectoJob:
         path=job_path,
         declaration_mode=declaration,
         mission=segment.mission if segment else None,
+        loading=(loading or "reference") if segment else None,
         vehicle=vehicle,
         engine=engine,
         gearbox=gearbox,
@@ -731,6 +788,13 @@ def _truck(job: VectoJob) -> Truck:
         input_inertia_kg_m2=vecto_gearbox.inertia_kg_m2 or GEARBOX_INPUT_INERTIA_KG_M2,
         shift_time_s=vecto_gearbox.traction_interruption_s,
         shift_polygon=_shift_polygon(vecto_gearbox),
+        torque_reserve=vecto_gearbox.torque_reserve,
+        start_torque_reserve=vecto_gearbox.start_torque_reserve,
+        start_speed_m_s=vecto_gearbox.start_speed_m_s,
+        start_acceleration_m_s2=vecto_gearbox.start_acceleration_m_s2,
+        min_shift_interval_s=vecto_gearbox.min_shift_interval_s,
+        skip_gears=vecto_gearbox.skip_gears,
+        early_upshift=vecto_gearbox.early_upshift,
     )
     vecto_vehicle = job.vehicle
     vehicle = Vehicle(
@@ -759,7 +823,8 @@ def _truck(job: VectoJob) -> Truck:
         loss_speed_rpm=_values(losses.retarder_speed_rpm),
         loss_torque_nm=_values(losses.loss_torque_nm),
     )
-    mode = f"declaration mode, mission {job.mission}" if job.declaration_mode else "engineering mode"
+    mode = (f"declaration mode, mission {job.mission}, {job.loading} loading" if job.declaration_mode
+            else "engineering mode")
     not_applied = []
     if _squash(vecto_vehicle.cross_wind_correction) not in ("off", "nocorrection", ""):
         not_applied.append(f"cross-wind correction {vecto_vehicle.cross_wind_correction}")
@@ -780,6 +845,47 @@ def _truck(job: VectoJob) -> Truck:
     )
 
 
-def truck_from_vecto(path: str | Path, mission: str | None = None) -> Truck:
-    """Import a VECTO job (.vecto) as a bench truck; `mission`: the declaration mission (default: first)."""
-    return truck_from_job(read_job(path, mission))
+def truck_from_vecto(path: str | Path, mission: str | None = None, loading: str | None = None) -> Truck:
+    """Import a VECTO job (.vecto) as a bench truck; `mission` and `loading`: the declaration mission
+    (default: the job's first) and loading (default: reference)."""
+    return truck_from_job(read_job(path, mission, loading))
+
+
+@dataclass(frozen=True)
+class MissionChoice:
+    """Which declaration mission and loading a run uses, and why that mission."""
+
+    mission: str
+    loading: str
+    chosen_by: str  # "given", "the cycle's name" or "the job's first mission"
+
+
+def mission_of_cycle(cycle_path: str | Path) -> str | None:
+    """The VECTO mission a cycle file is named after (`RegionalDelivery.vdri` -> 'Regional delivery')."""
+    stem = _squash(Path(cycle_path).stem)
+    return next((name for name in _DECLARATION_MISSIONS if _squash(name) == stem), None)
+
+
+def declaration_mode(path: str | Path) -> bool:
+    """True for a job saved in declaration mode (its masses come from the segment table)."""
+    job = read_json(Path(path))
+    return job.flag("SavedInDeclMode") if job.has("SavedInDeclMode") else False
+
+
+def mission_for_run(path: str | Path, cycle_path: str | Path, mission: str | None,
+                    loading: str | None) -> MissionChoice:
+    """The mission a declaration-mode job drives a cycle with: the one given; else the one the cycle is
+    named after when the vehicle's class has it; else the job's first; and the loading (reference)."""
+    if mission is not None:
+        known = {_squash(name): name for name in _DECLARATION_MISSIONS}
+        return MissionChoice(known.get(_squash(mission), mission), loading or "reference", "given")
+    named = mission_of_cycle(cycle_path)
+    job_path = Path(path)
+    job = read_json(job_path)
+    vehicle = read_json(_required_file(job, "VehicleFile"), job.where("VehicleFile"))
+    row = _segment_row(job, vehicle, declaration_tables_dir(job_path))
+    if named is not None and named in _row_missions(row):
+        return MissionChoice(named, loading or "reference", "the cycle's name")
+    cycles = job.strings("Cycles") if job.has("Cycles") else ()
+    first = cycles[0] if cycles else _row_missions(row)[0]
+    return MissionChoice(first, loading or "reference", "the job's first mission")
