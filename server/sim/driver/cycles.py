@@ -23,6 +23,7 @@ from numba import njit
 
 from server.errors import UserInputError
 from server.sim.plant.tables import interp_held
+from server.sim.plant.vehicle import GRADIENT_LIMIT_PCT
 from server.sim.trucks.vecto_formats import (
     Column,
     read_rows,
@@ -35,7 +36,6 @@ from server.sim.trucks.vecto_formats import (
 DISTANCE_BASED = "distance"
 TIME_BASED = "time"
 EXTENSIONS = (".vdri", ".csv")
-GRADIENT_LIMIT_PCT = 40.0  # the plant's road accepts gradients within +-40 %
 SPEED_LIMIT_KMH = 200.0
 
 
@@ -202,7 +202,8 @@ def lookahead_kmh(position: float, decel_m_s2: float, served_stop_m: float, targ
 
 def _check_values(where: str, speed: np.ndarray, gradient: np.ndarray, line_of: Callable[[int, str], str]
                   ) -> None:
-    """Speeds within 0..200 km/h and gradients within +-40 %, naming the line of the first bad row."""
+    """Speeds within 0..200 km/h and gradients within the plant road's limit, naming the line of the first
+    bad row."""
     for values, name, lo, hi in ((speed, "speed", 0.0, SPEED_LIMIT_KMH),
                                  (gradient, "gradient", -GRADIENT_LIMIT_PCT, GRADIENT_LIMIT_PCT)):
         bad = np.flatnonzero((values < lo) | (values > hi))

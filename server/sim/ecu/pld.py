@@ -29,6 +29,7 @@ from server.sim.trucks.params import Engine
 
 AIR_GAS_CONSTANT_J_KG_K = 287.05
 KELVIN = 273.15
+GOVERNOR_DROOP = 0.05  # above the full-load curve's last speed the full load falls to zero fuel over 5 %
 
 
 @njit(cache=True, nogil=True)
@@ -322,7 +323,8 @@ def pld_quantity_task(
 ) -> float:
     """The PLD's 10 ms torque path; returns the quantity per cylinder (also in state_f[P_QUANTITY_MG]).
 
-    The quantity is the least of the request's, the full load's, the smoke limit's (the trapped air over
+    The quantity is the least of the request's, the full load's (falling to zero fuel within
+    GOVERNOR_DROOP above the curve's last speed), the smoke limit's (the trapped air over
     the minimum air/fuel ratio at this speed) and the transient full load's (from the torque the last
     task gave, state_f[P_TORQUE_NM]). scalars = (idle_rpm, kp, ki, governor_max_nm, dt_s,
     cylinder_displacement_m3, volumetric_efficiency, limp_home_torque_nm).
@@ -330,6 +332,11 @@ def pld_quantity_task(
     idle_rpm, kp, ki, governor_max, dt_s, cylinder_m3, vol_eff, limp_nm = scalars
     setpoint = max(idle_rpm, speed_reference_rpm)
     full_load_nm = interp1(speed_rpm, full_load_speed_rpm, full_load_torque_nm)
+    top_rpm = full_load_speed_rpm[full_load_speed_rpm.shape[0] - 1]
+    if speed_rpm > top_rpm:  # the governor breaks away: no fuel from GOVERNOR_DROOP above the curve's end
+        zero_fuel_nm = interp2(0.0, speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
+        share = max(1.0 - (speed_rpm - top_rpm) / (GOVERNOR_DROOP * top_rpm), 0.0)
+        full_load_nm = zero_fuel_nm + (full_load_nm - zero_fuel_nm) * share
     q_full = inverse_torque_map(full_load_nm, speed_rpm, quantity_axis_mg, speed_axis_rpm, torque_map_nm)
     q_smoke = smoke_limit_quantity_mg(
         charge_air_pressure_bar, charge_air_temperature_degc, cylinder_m3, vol_eff,

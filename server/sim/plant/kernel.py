@@ -173,7 +173,7 @@ SIGNALS_FIXED = (
     "time_s", "engine_speed_rpm", "engine_torque_nm", "crank_angle_deg", "vehicle_speed_kmh", "distance_m",
     "road_gradient_pct", "gear", "clutch", "clutch_locked", "driveshaft_torque_nm", "fuel_rate_gph",
     "charge_air_pressure_bar", "gearbox_input_speed_rpm", "brake", "retarder_torque_nm",
-    "engine_brake_torque_nm", "injection_quantity_mg",
+    "engine_brake_torque_nm", "injection_quantity_mg", "engine_mean_torque_nm",
 )
 
 PlantTables = namedtuple(
@@ -604,19 +604,22 @@ def apply_motion_event(x, modes, u, t, engine_torque_nm, held, dx, aux):
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
 def check_mode_holds(x, modes, aux):
     """At the step start: a locked clutch slips when the torque exceeds its capacity (or a shift opens
-    it), an open clutch's slip direction follows the speeds, a truck at rest moves when the drive force
-    exceeds what holds it. Returns True when a mode changed."""
+    it), an open clutch's slip direction follows the speeds, as does a slipping one's whose sides have
+    passed each other without a lock event, a truck at rest moves when the drive force exceeds what
+    holds it. Returns True when a mode changed."""
     changed = False
     clutch = aux[A_CLUTCH_TORQUE_NM]
     capacity = aux[A_CLUTCH_CAPACITY_NM]
+    slip = x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S]
     if modes[M_CLUTCH] == 0 and (abs(clutch) > capacity or modes[M_SHIFT_TARGET] >= 0):
-        slip = x[X_ENGINE_SPEED_RAD_S] - x[X_GEARBOX_INPUT_SPEED_RAD_S]
         modes[M_CLUTCH] = 1 if (clutch > 0.0 or (clutch == 0.0 and slip >= 0.0)) else -1
         changed = True
-    elif modes[M_CLUTCH] != 0 and capacity <= 0.0:
-        # an open clutch has no lock event to correct its slip direction: take it from the speeds, so
-        # that when the capacity rises from 0 the friction pulls the two sides together, not apart
-        direction = 1 if x[X_ENGINE_SPEED_RAD_S] >= x[X_GEARBOX_INPUT_SPEED_RAD_S] else -1
+    elif modes[M_CLUTCH] != 0 and (capacity <= 0.0 or modes[M_CLUTCH] * slip < 0.0):
+        # an open clutch has no lock event to correct its slip direction, and neither has a clutch whose
+        # lock could not hold (it slips on from equal speeds, so its slip never falls through zero) when a
+        # torque pulse turns the sides the other way: take the direction from the speeds, so the friction
+        # pulls the two sides together, not apart
+        direction = 1 if slip >= 0.0 else -1
         if direction != modes[M_CLUTCH]:
             modes[M_CLUTCH] = direction
             changed = True
@@ -886,6 +889,19 @@ def plant_step(x, modes, z, u, t, step_s, compensate, scratch, aux, held, held_k
 
 
 @njit(cache=True, nogil=True, _nrt=False, inline="always")
+def mean_engine_torque_nm(x, z, t):
+    """The engine's cycle-mean torque (recorded as engine_mean_torque_nm; VECTO's engine torque): the
+    cylinders' latched indicated torques less the friction (the drag curve, fading out at standstill as
+    in the crank torque); engine_torque_nm is the crank's, pulses and all."""
+    we = x[X_ENGINE_SPEED_RAD_S]
+    n_cyl = t.cylinder_offset_rad.shape[0]
+    indicated = 0.0
+    for i in range(n_cyl):
+        indicated += z[Z_INDICATED_TORQUE_BASE + i]
+    return indicated - en.interp1(we, t.friction_speed_rad_s, t.friction_torque_nm) * dt.saturation(we)
+
+
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def fuel_rate_gph(x, z, t):
     """Fuel flow from the fuel map at the engine speed and the mean torque of the latched quantities."""
     we = x[X_ENGINE_SPEED_RAD_S]
@@ -924,8 +940,9 @@ def record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, row):
     row[15] = aux[A_RETARDER_TORQUE_NM]
     row[16] = aux[A_ENGINE_BRAKE_TORQUE_NM]
     row[17] = quantity / n_cyl
+    row[18] = mean_engine_torque_nm(x, z, t)
     for i in range(n_cyl):
-        row[18 + i] = cylinder_torque[i]
+        row[19 + i] = cylinder_torque[i]
 
 
 def work_array(cylinders: int) -> np.ndarray:

@@ -18,6 +18,7 @@ from server.sim.plant.engine import interp1
 from server.sim.trucks.params import Truck
 
 ROLLING_LOAD_EXPONENT = 0.9  # VECTO's beta for the load dependence of the rolling resistance
+GRADIENT_LIMIT_PCT = 100.0  # the road's steepest grade, up or down (45 deg): beyond any truck's climb
 
 VP_MASS_KG = 0
 VP_EQUIVALENT_MASS_KG = 1  # mass plus wheel inertias / r^2
@@ -75,8 +76,10 @@ def road_arrays(points: list[tuple[float, float]] | None) -> tuple[np.ndarray, n
         return np.array([distance[0], distance[0] + 1.0]), np.array([gradient[0], gradient[0]])
     if np.any(np.diff(distance) <= 0.0):
         raise UserInputError(f"road.distance_m must increase strictly, got {distance.tolist()}")
-    if np.any(np.abs(gradient) > 40.0):
-        raise UserInputError(f"road.gradient_pct must be within [-40, 40], got {gradient.tolist()}")
+    if np.any(np.abs(gradient) > GRADIENT_LIMIT_PCT):
+        limit = GRADIENT_LIMIT_PCT
+        raise UserInputError(f"road.gradient_pct must be within [-{limit:g}, {limit:g}], "
+                             f"got {gradient.tolist()}")
     return distance, gradient
 
 
