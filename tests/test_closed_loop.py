@@ -121,10 +121,10 @@ def test_reset_puts_every_part_back_so_a_run_repeats_bit_for_bit(truck):
 
     cycle = cycle_from_table([[0, 0], [1, 0], [5, 20], [20, 20]], "start-off")
     loop = ClosedLoop(truck, cycle, faults=(ScheduledFault("cyl2", "injector_off", 0.7),), seed=7)
-    first = loop.run(3.0)
+    first = loop.run(4.0)
     assert first.dtcs and first.column("vehicle_speed_kmh")[-1] > 1.0
     for _ in range(3):
         loop.reset()
-        again = loop.run(3.0)
+        again = loop.run(4.0)
         assert np.array_equal(first.data, again.data)
         assert first.dtcs == again.dtcs and first.fault_events == again.fault_events

@@ -80,14 +80,15 @@ def test_lolimot_turbo_runs_in_the_compiled_periods_as_chunk_by_chunk(truck, cyc
 
 
 def test_a_run_to_the_cycle_end_stops_at_the_same_task_in_the_compiled_periods(truck):
-    """The driver's task runs inside the compiled periods; the run that stops once the driver has finished
-    its cycle stops at the same task, with the same rows, as the chunk-by-chunk path, which runs the
-    driver's task from Python."""
+    """The driver's task runs inside the compiled periods; the run that stops once the truck has reached
+    the end of its cycle stops at the same task, with the same rows, as the chunk-by-chunk path, which
+    runs the driver's task from Python."""
     short = cycle_from_table([[0, 0], [1, 0], [6, 15], [9, 15]], "short cycle")
     compiled = ClosedLoop(truck, short, seed=2)
     by_chunk = ClosedLoop(truck, short, seed=2, plant_factory=ChunkByChunkPlant)
     fast = compiled.run(60.0, stop_when_cycle_ends=True)
     slow = by_chunk.run(60.0, stop_when_cycle_ends=True)
-    assert compiled.driver.phase_name == by_chunk.driver.phase_name == "finished"
+    assert compiled.driver.cycle_ended and by_chunk.driver.cycle_ended
     assert np.array_equal(fast.data, slow.data)
-    assert 9.0 <= fast.column("time_s")[-1] < 30.0 and fast.column("vehicle_speed_kmh")[-1] < 0.3
+    # a time-based cycle ends at its last row's time, with the truck on its way
+    assert 9.0 <= fast.column("time_s")[-1] < 9.1 and fast.column("vehicle_speed_kmh")[-1] > 3.0

@@ -111,9 +111,10 @@ def test_bad_input_names_the_field(truck):
 
 @pytest.fixture(scope="module")
 def start_comparison(profile):
-    """The first 1.5 s of the full-power start at 500 us: the clutch slips, the truck starts to move."""
-    reference = run_closed_reference(profile, duration_s=1.5)
-    runs = {c: compare.run_fixed_step_loop(profile, 500e-6, c, 1.5) for c in (True, False)}
+    """The first 2.5 s of the full-power start at 500 us: the start gear engages, the clutch slips, the
+    truck starts to move."""
+    reference = run_closed_reference(profile, duration_s=2.5)
+    runs = {c: compare.run_fixed_step_loop(profile, 500e-6, c, 2.5) for c in (True, False)}
     return reference, runs
 
 

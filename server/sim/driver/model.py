@@ -11,12 +11,28 @@ driver sees (`controls.Observation`) and returns the `controls.DriverControls` t
 - driving: a PI on the speed error plus feed-forward of the grade, the driving resistances and the
   acceleration (limited by the truck's acceleration limits, VECTO Truck.vacc) sets the wheel force;
   the engine torque that gives it becomes the pedal through the engine's curves (the FMR's pedal map),
-  a force below what the engine's drag gives becomes service brake; up/downshifts by the truck's shift
-  polygon (speed lines over the engine torque the pedal asks for) or by engine-speed thresholds;
+  a force below what the engine's drag gives becomes service brake. The shift strategy is VECTO's
+  (Shift.md) with the AMT's foresight: up above the polygon's upshift line (or early, inside it, when the
+  next gear keeps the gearbox's torque reserve), skipping gears that keep the reserve too, but only into a
+  gear the truck can pull at the speed it will have when that gear pulls (the traction interruption
+  costs speed on a grade); down below the downshift line, or at full load below the full-load plateau,
+  into the highest gear that puts the engine back on the plateau; the gearbox's least time between
+  shifts, and a delay before shifting back the other way, keep it from hunting;
 - shifting: pedal released and clutch pressed while the gearbox changes gear (it interrupts the torque
   for its shift time), then releasing;
 - stopping: clutch pressed near a stop (or the end of the cycle), braking with the planned deceleration
   until the truck is at rest.
+
+Start-off and hill hold: the start gear is VECTO's (the highest gear with the start torque reserve for the
+start acceleration up the present grade); the brake holds the truck on the grade until the clutch, as it
+closes, transmits enough torque to hold it, then lets go; a truck rolling against its gear (backward) is
+braked with all the brake, the clutch pressed, and started again from rest; on a grade the engine cannot
+hold in the start gear the truck stays on the brake.
+
+Physics guard: the task reports a run that leaves physics (`kernels.TASK_GUARD`): the truck moving
+backward faster than 3 km/h for more than 5 s, the driver not doing what the cycle asks (standing or
+starting off while it asks to drive) for more than 30 s, or the engine stalled with a gear in and the
+clutch engaged; `Driver.guard_message` names the instant, place, phase and cause.
 
 With `cruise_kmh` set the driver presses the FMR's SET button near that speed and, while the cruise
 control holds the speed, keeps its feet off the pedals (it still shifts and brakes for stops ahead).
@@ -54,7 +70,7 @@ from server.sim.driver.kernels import (
 )
 from server.sim.ecu.fmr import fmr_params_for_engine
 from server.sim.plant.vehicle import rolling_resistance_coefficient
-from server.sim.trucks.params import Truck
+from server.sim.trucks.params import Engine, Truck
 
 __all__ = ["DRIVING", "ENGAGING", "FINISHED", "MANUAL", "RELEASING", "SHIFTING", "STANDING", "STOPPING",
            "Driver", "DriverParams", "DriverState"]
@@ -72,7 +88,7 @@ class DriverParams:
     follow_acceleration_limits: bool = True  # limit the accel/decel asked for to the truck's vacc table
     brake_decel_m_s2: float = 0.5  # planned deceleration for stops and lower speeds ahead (<= vacc), m/s^2
     drivetrain_efficiency: float = 0.95  # the driver's estimate of gearbox and axle efficiency
-    start_gear: int = 1
+    start_gear: int = 0  # 0: the start gear by the gearbox's start torque reserve (VECTO); else this gear
     start_engine_speed_rpm: float = 900.0  # engine speed the pedal holds while the clutch slips at start-off
     start_pedal_per_rpm: float = 0.002  # start-off pedal: P gain on the engine speed error, 1/rpm
     start_pedal_ki_per_rpm_s: float = 0.004  # start-off pedal: I gain, 1/(rpm s)
@@ -81,15 +97,15 @@ class DriverParams:
     shift_clutch_release_s: float = 0.4  # the same after a shift, s
     anti_stall_margin_rpm: float = 80.0  # clutch goes down when the engine falls below idle + this, rpm
     anti_stall_press_s: float = 0.3  # ... at this pace (pressed from released), s
-    brake_release_clutch: float = 0.8  # at start-off the brake is off once the clutch pedal is up to here
     upshift_speed_rpm: float = 1600.0  # thresholds used when the truck has no shift polygon, rpm
     downshift_speed_rpm: float = 900.0
-    shift_margin_rpm: float = 100.0  # after an upshift the engine must stay this far above the down line
-    max_gear_step: int = 2  # gears skipped at most per shift
-    shift_hold_s: float = 1.5  # no new shift for this long after a shift or start-off, s
+    shift_margin_rpm: float = 100.0  # a gear chosen must run the engine this far above the downshift line
+    max_gear_step: int = 2  # gears skipped at most per shift (with the gearbox's gear skipping)
+    upshift_min_accel_m_s2: float = 0.1  # the gear shifted up to must still give this (VECTO's minimum)
+    shift_delay_s: float = 6.0  # no shift back the other way this soon (VECTO's delays), unless forced
     stopping_speed_kmh: float = 6.0  # below this, with a stop ahead, clutch down and brake to rest
     stop_capture_m: float = 15.0  # at rest this close before a stop counts as at the stop, m
-    hold_brake: float = 0.4  # brake held while standing
+    hold_brake: float = 0.4  # brake held while standing (more on a grade, as it needs)
     start_threshold_kmh: float = 1.0  # start off when the target exceeds this, km/h
     cruise_kmh: float = 0.0  # > 0: press SET within 1 km/h of this speed, then leave the pedal to the FMR
 
@@ -101,9 +117,10 @@ class DriverParams:
             "start_pedal_per_rpm": (0.0, 0.1), "start_pedal_ki_per_rpm_s": (0.0, 0.1),
             "start_max_pedal": (0.05, 1.0), "clutch_release_s": (0.05, 20.0),
             "shift_clutch_release_s": (0.01, 10.0), "anti_stall_margin_rpm": (0.0, 1000.0),
-            "anti_stall_press_s": (0.01, 10.0), "brake_release_clutch": (0.0, 0.99),
+            "anti_stall_press_s": (0.01, 10.0),
             "upshift_speed_rpm": (300.0, 5000.0), "downshift_speed_rpm": (200.0, 5000.0),
-            "shift_margin_rpm": (0.0, 1000.0), "shift_hold_s": (0.0, 60.0), "stopping_speed_kmh": (0.5, 30.0),
+            "shift_margin_rpm": (0.0, 1000.0), "upshift_min_accel_m_s2": (0.0, 2.0),
+            "shift_delay_s": (0.0, 60.0), "stopping_speed_kmh": (0.5, 30.0),
             "stop_capture_m": (0.0, 200.0), "hold_brake": (0.0, 1.0), "start_threshold_kmh": (0.1, 20.0),
             "cruise_kmh": (0.0, 130.0),
         }
@@ -112,7 +129,7 @@ class DriverParams:
             if isinstance(value, bool) or not isinstance(value, int | float) or not (
                     math.isfinite(value) and lo <= value <= hi):
                 raise UserInputError(f"driver.{name} must be within [{lo:g}, {hi:g}], got {value!r}")
-        for name, lo, hi in (("start_gear", 1, 24), ("max_gear_step", 1, 6)):
+        for name, lo, hi in (("start_gear", 0, 24), ("max_gear_step", 1, 6)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
                 raise UserInputError(f"driver.{name} must be an integer within [{lo}, {hi}], got {value!r}")
@@ -156,10 +173,23 @@ class DriverState:
     start_off: bool = False  # releasing at a start-off (pedal holds engine speed) rather than after a shift
     last_time_s: float = math.nan
     last_shift_s: float = -math.inf
+    last_upshift_s: float = -math.inf
+    last_downshift_s: float = -math.inf
     served_stop_m: float = -math.inf  # the last stop waited out
     stop_until_s: float = math.nan  # end of the stop being waited out
     cruise_buttons: int = 0  # FMR cruise buttons pressed at this task
     cruise_pressed_s: float = -math.inf  # when SET was last pressed
+    backward_since_s: float = math.nan  # the physics guard: since when the truck rolls back
+    stalled_since_s: float = math.nan  # ... the engine has stalled
+    content_s: float = math.nan  # ... the driver last did what the cycle asks
+    cycle_ended: bool = False  # the truck has reached the cycle's end
+    guard: int = 0  # the guard's verdict (kernels.GUARD_*) and where it tripped
+    guard_phase: int = 0
+    guard_gear: int = 0
+    guard_time_s: float = math.nan
+    guard_distance_m: float = math.nan
+    guard_speed_kmh: float = math.nan
+    acceleration_m_s2: float = 0.0  # the truck's acceleration, filtered (the shift strategy judges it)
     manual_controls: DriverControls = DriverControls()
 
 
@@ -167,10 +197,16 @@ class DriverState:
 _FLOAT_FIELDS = (("pedal", dk.F_PEDAL), ("brake", dk.F_BRAKE), ("clutch_pedal", dk.F_CLUTCH_PEDAL),
                  ("speed_integral_m_s2", dk.F_SPEED_INTEGRAL_M_S2), ("start_integral", dk.F_START_INTEGRAL),
                  ("last_time_s", dk.F_LAST_TIME_S), ("last_shift_s", dk.F_LAST_SHIFT_S),
+                 ("last_upshift_s", dk.F_LAST_UPSHIFT_S), ("last_downshift_s", dk.F_LAST_DOWNSHIFT_S),
                  ("served_stop_m", dk.F_SERVED_STOP_M), ("stop_until_s", dk.F_STOP_UNTIL_S),
-                 ("cruise_pressed_s", dk.F_CRUISE_PRESSED_S))
+                 ("cruise_pressed_s", dk.F_CRUISE_PRESSED_S), ("backward_since_s", dk.F_BACKWARD_SINCE_S),
+                 ("stalled_since_s", dk.F_STALLED_SINCE_S), ("content_s", dk.F_CONTENT_S),
+                 ("guard_time_s", dk.F_GUARD_TIME_S), ("guard_distance_m", dk.F_GUARD_DISTANCE_M),
+                 ("guard_speed_kmh", dk.F_GUARD_SPEED_KMH), ("acceleration_m_s2", dk.F_ACCELERATION_M_S2))
 _INT_FIELDS = (("phase", dk.I_PHASE), ("gear", dk.I_GEAR), ("start_off", dk.I_START_OFF),
-               ("cruise_buttons", dk.I_CRUISE_BUTTONS))
+               ("cruise_buttons", dk.I_CRUISE_BUTTONS), ("guard", dk.I_GUARD),
+               ("guard_phase", dk.I_GUARD_PHASE), ("guard_gear", dk.I_GUARD_GEAR),
+               ("cycle_ended", dk.I_CYCLE_ENDED))
 _EMPTY = np.zeros(0)
 
 
@@ -199,6 +235,17 @@ def driver_tables(params: DriverParams, truck: Truck, cycle: SpeedCycle | None) 
         (dk.P_DRAG_FACTOR_KG_M, 0.5 * vehicle.air_density_kg_m3 * vehicle.cdxa_m2),
         (dk.P_PLANNED_DECEL_M_S2, planned_decel_m_s2), (dk.P_GEAR_COUNT, len(gearbox.gears)),
         (dk.P_DISTANCE_BASED, 1.0 if distance_based else 0.0), (dk.P_LOOKAHEAD_HORIZON, horizon),
+        (dk.P_TORQUE_RESERVE, gearbox.torque_reserve),
+        (dk.P_START_TORQUE_RESERVE, gearbox.start_torque_reserve),
+        (dk.P_START_SPEED_KMH, gearbox.start_speed_m_s * 3.6),
+        (dk.P_START_ACCEL_M_S2, gearbox.start_acceleration_m_s2),
+        (dk.P_MIN_SHIFT_INTERVAL_S, gearbox.min_shift_interval_s),
+        (dk.P_SKIP_GEARS, 1.0 if gearbox.skip_gears else 0.0),
+        (dk.P_EARLY_UPSHIFT, 1.0 if gearbox.early_upshift else 0.0),
+        (dk.P_TRACTION_INTERRUPTION_S, gearbox.shift_time_s),
+        (dk.P_CLUTCH_MAX_TORQUE_NM, truck.clutch.max_torque_nm),
+        (dk.P_PLATEAU_LOW_RPM, plateau_low_rpm(engine)), (dk.P_HIGH_SPEED_RPM, high_speed_rpm(engine)),
+        (dk.P_ENGINE_BRAKE_SPEED_RPM, engine_brake_speed_rpm(engine)),
     ):
         values[index] = float(value)
     curves = engine.curves
@@ -217,6 +264,34 @@ def driver_tables(params: DriverParams, truck: Truck, cycle: SpeedCycle | None) 
 
 def _floats(values) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=np.float64)
+
+
+def plateau_low_rpm(engine: Engine) -> float:
+    """Where the full-load plateau begins: the lowest speed with 99 % of the highest full-load torque
+    (VECTO's n_Tq99l), on the curve's linear interpolation."""
+    curves = engine.curves
+    speed = np.linspace(curves.speed_rpm[0], curves.speed_rpm[-1], 2001)
+    torque = np.interp(speed, curves.speed_rpm, curves.full_load_torque_nm)
+    return float(speed[np.argmax(torque >= 0.99 * torque.max())])
+
+
+def engine_brake_speed_rpm(engine: Engine) -> float:
+    """Where the engine brake works: the lowest speed of its curve with half its highest torque (0 for an
+    engine without one)."""
+    speeds, torques = np.asarray(engine.engine_brake_speed_rpm), np.asarray(engine.engine_brake_torque_nm)
+    if torques.max() <= 0.0:
+        return 0.0
+    grid = np.linspace(speeds[0], speeds[-1], 2001)
+    return float(grid[np.argmax(np.interp(grid, speeds, torques) >= 0.5 * torques.max())])
+
+
+def high_speed_rpm(engine: Engine) -> float:
+    """The highest speed with 95 % of the engine's full-load power (VECTO's n_95h): the driver does not
+    shift down into a gear that would run the engine faster, and shifts up above it whatever the delays."""
+    curves = engine.curves
+    speed = np.linspace(curves.speed_rpm[0], curves.speed_rpm[-1], 2001)
+    power = speed * np.interp(speed, curves.speed_rpm, curves.full_load_torque_nm)
+    return float(speed[np.nonzero(power >= 0.95 * power.max())[0][-1]])
 
 
 # Observation's and DriverControls' fields in the kernels' arrays
@@ -263,8 +338,8 @@ class Driver:
         self.gear_count = len(truck.gearbox.gears)
         if params.start_gear > self.gear_count:
             raise UserInputError(
-                f"driver.start_gear must be within [1, {self.gear_count}] for truck {truck.name}, "
-                f"got {params.start_gear}"
+                f"driver.start_gear must be within [0, {self.gear_count}] for truck {truck.name} (0: chosen "
+                f"by the start torque reserve), got {params.start_gear}"
             )
         engine = truck.engine
         if params.start_engine_speed_rpm <= engine.idle_speed_rpm + params.anti_stall_margin_rpm:
@@ -298,6 +373,12 @@ class Driver:
     def phase_name(self) -> str:
         return PHASE_NAMES[int(self.state_i[dk.I_PHASE])]
 
+    @property
+    def cycle_ended(self) -> bool:
+        """The truck has reached the end of its cycle (the last row's distance or time, or its last stop
+        served); a run until the cycle ends stops there."""
+        return bool(self.state_i[dk.I_CYCLE_ENDED])
+
     # --- snapshot ------------------------------------------------------------------------------------
     @property
     def state(self) -> DriverState:
@@ -307,6 +388,7 @@ class Driver:
                   ((name, self.state_f[k]) for name, k in _FLOAT_FIELDS)}
         values.update({name: int(self.state_i[k]) for name, k in _INT_FIELDS})
         values["start_off"] = bool(values["start_off"])
+        values["cycle_ended"] = bool(values["cycle_ended"])
         return DriverState(**values, manual_controls=self.manual_controls)
 
     def snapshot(self) -> DriverState:
@@ -347,17 +429,57 @@ class Driver:
     def shift_lines_rpm(self, engine_torque_nm: float) -> tuple[float, float]:
         return dk.shift_lines_rpm(engine_torque_nm, self.tables)
 
-    def gear_choice(self, gear: int, engine_speed_rpm: float, engine_torque_nm: float) -> int:
-        return dk.gear_choice(gear, engine_speed_rpm, engine_torque_nm, self.tables)
-
     def gearbox_speed_rpm(self, speed_kmh: float, gear: int) -> float:
         return dk.gearbox_speed_rpm(speed_kmh, gear, self.tables)
 
-    def gear_for_speed(self, speed_kmh: float) -> int:
-        return dk.gear_for_speed(speed_kmh, self.tables)
+    def gear_for_speed(self, speed_kmh: float, gradient_pct: float = 0.0) -> int:
+        """The gear to drive on in at a speed and grade, holding it (the resistances' force)."""
+        force_n = dk.resistance_n(speed_kmh, gradient_pct, self.tables)
+        return dk.gear_for_speed(speed_kmh, gradient_pct, force_n, self.tables)
+
+    def start_gear(self, gradient_pct: float) -> int:
+        return dk.start_gear(gradient_pct, self.tables)
+
+    def full_load_force(self, speed_kmh: float, gear: int) -> float:
+        return dk.full_load_force_n(speed_kmh, gear, self.tables)
+
+    @property
+    def high_speed_rpm(self) -> float:
+        return float(self.tables.params[dk.P_HIGH_SPEED_RPM])
+
+    def can_start(self, gear: int, gradient_pct: float) -> bool:
+        return dk.can_start(gear, gradient_pct, self.tables)
+
+    def can_pull(self, gear: int, speed_kmh: float, gradient_pct: float) -> bool:
+        return dk.can_pull(gear, speed_kmh, gradient_pct, self.tables)
+
+    def speed_after_shift_kmh(self, speed_kmh: float, gradient_pct: float) -> float:
+        return dk.speed_after_shift_kmh(speed_kmh, gradient_pct, self.tables)
 
     def estimated_engine_torque_nm(self, obs: Observation) -> float:
         return dk.estimated_engine_torque_nm(observation_array(obs, self._obs), self.tables)
+
+    def guard_message(self) -> str | None:
+        """What the physics guard found (None while it has not tripped): the instant, place, speed, gear
+        and phase, and the cause."""
+        i, f = self.state_i, self.state_f
+        verdict = int(i[dk.I_GUARD])
+        if verdict == dk.GUARD_NONE:
+            return None
+        where = (f"t = {f[dk.F_GUARD_TIME_S]:.2f} s, {f[dk.F_GUARD_DISTANCE_M]:.1f} m, "
+                 f"{f[dk.F_GUARD_SPEED_KMH]:.1f} km/h in gear {int(i[dk.I_GUARD_GEAR])}, "
+                 f"phase {PHASE_NAMES[int(i[dk.I_GUARD_PHASE])]}")
+        if verdict == dk.GUARD_ROLLED_BACK:
+            cause = (f"the truck has moved backward faster than {dk.GUARD_BACKWARD_KMH:g} km/h for more than "
+                     f"{dk.GUARD_BACKWARD_S:g} s")
+        elif verdict == dk.GUARD_STALLED:
+            stall_rpm = dk.GUARD_STALL_SHARE * self.truck.engine.idle_speed_rpm
+            cause = (f"the engine has stalled (below {stall_rpm:g} rpm with a gear in and the clutch engaged "
+                     f"for more than {dk.GUARD_STALL_S:g} s)")
+        else:
+            cause = (f"the driver has been standing or starting off for more than {dk.GUARD_STUCK_S:g} s "
+                     f"while the cycle asks to drive")
+        return f"physics guard: {where}: {cause}"
 
     # --- the driver's task ---------------------------------------------------------------------------
     def update(self, obs: Observation) -> DriverControls:

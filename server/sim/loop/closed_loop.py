@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -85,7 +85,9 @@ ECU_SIGNALS = (
 
 @dataclass(frozen=True)
 class ClosedLoopResult(RecordedRun):
-    """A finished run: time first, one named column per signal, the faults and DTCs with their times."""
+    """A finished run: time first, one named column per signal, the faults and DTCs with their times, and
+    what the plant summed over the run (`accounts`: each `Plant.energy_balance_j` entry's change from the
+    run's start to its end, J, and the fuel burnt, `fuel_g`; the trip summary reads them)."""
 
     names: tuple[str, ...]
     data: np.ndarray
@@ -97,6 +99,7 @@ class ClosedLoopResult(RecordedRun):
     success: bool
     message: str
     compile_time_s: float = 0.0
+    accounts: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -149,9 +152,9 @@ class ClosedLoop:
         self.codec = TruckCan(compiled=bus == "inprocess")  # cantools itself on a python-can bus
         self.bus = open_bus(bus, self.step_s, self.codec)
         self.fmr = Fmr(fmr_params_for_engine(truck.engine), self.codec, self.step_s)
-        smoke = smoke_map(truck.engine).air_fuel_ratio  # the smoke limit calibrated against the turbo
-        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke), self.codec,
-                       self.step_s)
+        smoke = smoke_map(truck.engine)  # the smoke limit calibrated against the turbo
+        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke.air_fuel_ratio),
+                       self.codec, self.step_s)
         self.task_steps = self.fmr.task_steps
         if self.pld.task_steps != self.task_steps:
             raise UserInputError("FMR and PLD task periods must be equal")
@@ -553,7 +556,8 @@ class ClosedLoop:
 
     def run(self, duration_s: float, *, stop_when_cycle_ends: bool = False) -> ClosedLoopResult:
         """Run for duration_s (whole ECU periods) from the present state; one row per ECU period, the first
-        at the start. With `stop_when_cycle_ends` it ends once the driver has finished its cycle."""
+        at the start. With `stop_when_cycle_ends` it ends once the truck has reached its cycle's end. A run
+        the driver's physics guard stops ends at once, failed, with the guard's message."""
         if not (math.isfinite(duration_s) and 0.0 < duration_s <= 36000.0):
             raise UserInputError(f"duration must be within (0, 36000] s, got {duration_s}")
         tasks = max(1, round(duration_s / (self.task_steps * self.step_s)))
@@ -572,6 +576,7 @@ class ClosedLoop:
                 self._run_batch(np.zeros((2, len(self.names))), 0, 1, stop_when_cycle_ends)
             self.restore(snap)
         compile_s = time.perf_counter() - compile_start
+        start_accounts = self._accounts()
         wall = time.perf_counter()
         rows = 1
         message = "ok"
@@ -589,11 +594,22 @@ class ClosedLoop:
                     message = "state became non-finite"
                     break
             rows += done
-            if stop_when_cycle_ends and self.driver.phase_name == "finished":
+            guard = self.driver.guard_message()
+            if guard is not None:  # the run left physics (the driver's guard): it ends, failed
+                message = guard
+                break
+            if stop_when_cycle_ends and self.driver.cycle_ended:
                 break
         wall = time.perf_counter() - wall
         steps = self.plant.step_count - start_step
+        accounts = {k: v - start_accounts[k] for k, v in self._accounts().items()}
         return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
                                 tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
-                                message, compile_s)
+                                message, compile_s, accounts)
+
+    def _accounts(self) -> dict[str, float]:
+        """The plant's energy accounts and fuel burnt now (`ClosedLoopResult.accounts`)."""
+        accounts = {k: float(v) for k, v in self.plant.energy_balance_j().items()}
+        accounts["fuel_g"] = float(self.plant.x[md.X_FUEL_G])
+        return accounts
 

@@ -264,7 +264,7 @@ def ecu_row(row: np.ndarray, plant_columns: int, quantity_column: int, brake_col
 (C_CHARGE_AIR_DEGC, C_FUEL_DEGC, C_COOLANT_DEGC, C_LOW_LOAD_QUANTITY_MG, C_LOW_LOAD_SPEED_RPM,
  C_LOW_LOAD_SETTLE_S, C_TASK_S, C_SPEED_LIMIT_KMH, C_STEP_S) = range(9)
 # what stopped `run_periods` (bits of its second result)
-R_DTC_CHANGED, R_TASK_ERROR, R_NOT_FINITE, R_CYCLE_ENDED = 1, 2, 4, 8
+R_DTC_CHANGED, R_TASK_ERROR, R_NOT_FINITE, R_CYCLE_ENDED, R_GUARD = 1, 2, 4, 8, 16
 # row_columns: plant columns, quantity column, brake column, turbo shaft speed in x (-1: none), road gradient
 RC_PLANT_COLUMNS, RC_QUANTITY, RC_BRAKE, RC_TURBO_SPEED, RC_ROAD_GRADIENT = range(5)
 
@@ -337,8 +337,9 @@ def run_periods(
     > 0, the driver's task at each of its instants (`kernels.driver_update`, its controls to the
     plant), and the recorded row data[first_row + k] (all but the last unless `record_last`: with
     `driver_steps` 0 the caller's driver acts before that one is recorded). Stops after a period whose
-    task changed a DTC confirmation or recorded a non-finite value, or, with `stop_when_cycle_ends`, in
-    which the driver finished its cycle, or inside a task that stopped; returns (periods run, R_* bits of
+    task changed a DTC confirmation or recorded a non-finite value, in which the driver's physics guard
+    tripped, or, with `stop_when_cycle_ends`, in which the truck reached the end of its cycle, or inside a
+    task that stopped; returns (periods run, R_* bits of
     what stopped it). row_columns: RC_*. `lolimot_args` are `lolimot_task`'s from model_arr on (an empty
     model_arr: the physical turbo in the plant gives the pressure)."""
     sampled_turbo = lolimot_args[0].shape[0] > 0
@@ -370,9 +371,12 @@ def run_periods(
         if driver_steps > 0 and driver_due(end, driver_steps, task_steps):
             observe_driver(obs, x, modes, constants[C_STEP_S], buffer[0, row_columns[RC_ROAD_GRADIENT]],
                            fmr_out, plant_args[-2])
-            if dk.driver_update(obs, driver_f, driver_i, driver_tables, controls) == dk.TASK_OK:
+            result = dk.driver_update(obs, driver_f, driver_i, driver_tables, controls)
+            if result != dk.TASK_NOT_FINITE:
                 apply_driver_controls(u, controls)
-            if stop_when_cycle_ends and driver_i[dk.I_PHASE] == dk.FINISHED:
+            if result == dk.TASK_GUARD:
+                stopped |= R_GUARD
+            if stop_when_cycle_ends and driver_i[dk.I_CYCLE_ENDED] != 0:
                 stopped |= R_CYCLE_ENDED
         if k < n_periods - 1 or record_last:
             row = data[first_row + k]
