@@ -64,9 +64,9 @@ def test_truck_and_cycle_alone_follow_the_cycle_to_its_end(tmp_path):
     result = run_cli("--truck", "v8_420kw_40t", "--cycle", str(cycle), "--json")
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
-    # the cycle covers 72 m; at its end the driver brakes to rest and the run ends (bound: 1.5 x 20 s)
-    assert summary["final"]["distance_m"] > 65.0 and summary["final"]["vehicle_speed_kmh"] == 0.0
-    assert 20.0 <= summary["simulated_time_s"] < 30.0
+    # the cycle covers 72 m in 20 s; the run ends at its end, the truck following it at about 20 km/h
+    assert summary["final"]["distance_m"] > 55.0 and summary["final"]["vehicle_speed_kmh"] > 15.0
+    assert 20.0 <= summary["simulated_time_s"] < 20.1
 
 
 def test_profile_errors_name_the_file_and_key(tmp_path):

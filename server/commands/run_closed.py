@@ -13,14 +13,30 @@ import math
 import sys
 
 from server.errors import UserInputError
+from server.sim.trucks.vecto import LOADINGS
+
+MISSIONS = ("LongHaul", "RegionalDelivery", "UrbanDelivery")  # VECTO's truck missions with a cycle
 
 
 def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cycle", help="a .vdri or .csv speed cycle for the driver to follow (with --truck)")
+    parser.add_argument("--from-rest", action="store_true",
+                        help="start a .vdri cycle whose first target speed is above zero at rest (by default "
+                             "the truck starts rolling at that speed in a suitable gear, as VECTO does)")
+    parser.add_argument("--mission", choices=MISSIONS,
+                        help="declaration-mode VECTO job: the mission whose body and payload the truck gets "
+                             "from the segment table (default: the cycle's, when it is one of VECTO's "
+                             "missions for this vehicle, else the job's first)")
+    parser.add_argument("--loading", choices=LOADINGS,
+                        help="declaration-mode VECTO job: the mission's loading (default: reference)")
+    parser.add_argument("--vsum", metavar="PATH",
+                        help="write the trip summary as a VECTO .vsum row to PATH (appended when PATH "
+                             "already has the same columns)")
 
 
 def run_closed_loop(args: argparse.Namespace) -> int:
     from server.sim.scenarios import profiles as dp
+    from server.sim.scenarios.trip import trip_summary, write_vsum
 
     if args.profile is None and args.cycle is None:
         raise UserInputError("run needs a PROFILE, or --truck and --cycle")
@@ -30,20 +46,32 @@ def run_closed_loop(args: argparse.Namespace) -> int:
         profile = dp.load_drive_profile(args.profile)
     else:
         profile = dp.cycle_profile(args.cycle)
-    run = dp.run_drive_profile(profile, truck=args.truck, step_s=args.step,
-                               compensate=not args.no_compensation, duration_s=args.duration)
+    truck, mission = truck_for_run(args.truck or profile.truck, profile, args.mission, args.loading)
+    run = dp.run_drive_profile(profile, truck=truck, step_s=args.step,
+                               compensate=not args.no_compensation, duration_s=args.duration,
+                               from_rest=args.from_rest)
     result = run.result
     if args.out is not None:
         dp.write_loop_recording(args.out, result, profile.record)
     final = result.final_values()
+    trip = trip_summary(result, run.truck)
+    if args.vsum is not None:
+        cycle = profile.cycle.source if profile.cycle is not None else str(profile.path)
+        input_file = str(args.truck or profile.truck or run.truck.name)
+        write_vsum(args.vsum, trip, job=run.truck.name, input_file=input_file, cycle=cycle,
+                   status="Success" if result.success else f"Aborted: {result.message}")
     if args.json:
         summary = {
             "profile": str(profile.path),
-            "truck": run.truck_name,
+            "truck": run.truck.name,
             "compensation": not args.no_compensation,
             **result.timing_summary(),
             "passed": run.passed,
+            **({"mission": mission} if mission else {}),
+            "start": {"vehicle_speed_kmh": float(result.data[0, result.names.index("vehicle_speed_kmh")]),
+                      "gear": int(result.data[0, result.names.index("gear")])},
             "final": final,
+            "trip": trip,
             "expectations": [_json_safe(e) for e in run.expectations],
             "faults": [vars(e) for e in result.fault_events],
             "dtcs": [vars(d) for d in result.dtcs],
@@ -54,10 +82,43 @@ def run_closed_loop(args: argparse.Namespace) -> int:
         print(f"{result.simulated_time_s:g} s simulated in {result.wall_time_s:.3f} s "
               f"({result.real_time_factor:.1f}x real time); final vehicle_speed_kmh "
               f"{final['vehicle_speed_kmh']:.2f}, engine_speed_rpm {final['engine_speed_rpm']:.1f}")
+        if not result.success:
+            print(f"FAIL {result.message}")
+        print(trip_line(trip))
         for e in run.expectations:
             print(f"{'PASS' if e['passed'] else 'FAIL'} {e['expectation']}: {e['value']} "
                   f"(allowed {e['min']}..{e['max']})")
     return 0 if run.passed else 1
+
+
+def trip_line(trip: dict) -> str:
+    """The trip summary's headline figures on one line (per-km figures only when the truck moved)."""
+    line = (f"trip {trip['distance_km']:.3f} km in {trip['time_s']:.1f} s, fuel {trip['fuel_g']:.0f} g, "
+            f"engine work {trip['engine_positive_work_kwh']:.3f} kWh")
+    if trip["fuel_g_per_km"] is None:
+        return line
+    return (f"{line}: {trip['average_speed_kmh']:.1f} km/h, {trip['fuel_l_per_100km']:.2f} l/100km, "
+            f"CO2 {trip['co2_g_per_km']:.0f} g/km")
+
+
+def truck_for_run(truck: str | None, profile, mission: str | None, loading: str | None):
+    """The truck to run (a name or path, or a declaration-mode job loaded for its mission) and, for a
+    declaration job, which mission and loading it got and why (for the JSON summary)."""
+    from server.sim.trucks.vecto import declaration_mode, mission_for_run, truck_from_vecto
+
+    is_job = truck is not None and truck.lower().endswith(".vecto")
+    if not (is_job and declaration_mode(truck)):
+        if mission is not None or loading is not None:
+            raise UserInputError(f"--mission and --loading apply to a declaration-mode VECTO job, not to "
+                                 f"{truck or 'the default truck'!r}")
+        return truck, None
+    cycle_name = profile.cycle.source if profile.cycle is not None else str(profile.path)
+    choice = mission_for_run(truck, cycle_name, mission, loading)
+    loaded = truck_from_vecto(truck, choice.mission, choice.loading)
+    vehicle = loaded.vehicle
+    return loaded, {"name": choice.mission, "loading": choice.loading, "chosen_by": choice.chosen_by,
+                    "payload_kg": vehicle.payload_kg, "body_trailer_kg": vehicle.curb_mass_extra_kg,
+                    "total_mass_kg": vehicle.total_mass_kg}
 
 
 def _json_safe(value):

@@ -48,12 +48,14 @@ import yaml
 from server.errors import UserInputError
 from server.paths import PROFILES_DIR
 from server.sim.driver.cycles import SpeedCycle, cycle_from_table, load_cycle
-from server.sim.driver.model import DriverParams
+from server.sim.driver.model import Driver, DriverParams
 from server.sim.ecu.faults import ScheduledFault
 from server.sim.identify.surrogate import parse_turbo_setting
 from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopResult
 from server.sim.plant.stepper import DEFAULT_STEP_S, SCALAR_INPUTS, Plant, ScheduleEntry
+from server.sim.plant.vehicle import GRADIENT_LIMIT_PCT
 from server.sim.scenarios.recording import events_from_dtcs, events_from_faults, write_recording
+from server.sim.trucks.params import Truck
 from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 CLOSED_LOOP_KEYS = {"name", "description", "truck", "turbo", "cycle", "driver", "initial", "duration_s",
@@ -68,7 +70,8 @@ EXPECTATION_KEYS = {"signal", "check", "window_s", "over_window_s", "min", "max"
 DURATION_MAX_S = 36000.0
 # every recording carries these (then cylN_torque_nm and cylN_pulse_width_ms, then `record:` extras)
 RECORDED_SIGNALS = (
-    "time_s", "engine_speed_rpm", "engine_speed_measured_rpm", "engine_torque_nm", "crank_angle_deg",
+    "time_s", "engine_speed_rpm", "engine_speed_measured_rpm", "engine_torque_nm", "engine_mean_torque_nm",
+    "crank_angle_deg",
     "vehicle_speed_kmh", "distance_m", "road_gradient_pct", "gear", "clutch", "pedal", "brake",
     "driveshaft_torque_nm", "charge_air_pressure_bar", "injection_quantity_mg", "pulse_width_ms",
     "injectors_active", "smoke_limited", "speed_limit_kmh", "cruise_set_kmh", "torque_demand_nm",
@@ -361,7 +364,8 @@ def _road(path: Path, road: object) -> tuple[tuple[float, float], ...]:
         if not isinstance(point, list | tuple) or len(point) != 2:
             raise UserInputError(f"{path}: road[{i}]: expected [distance_m, gradient_pct], got {point!r}")
         distance = _number(f"{path}: road[{i}] distance_m", point[0], 0.0, 1e7)
-        gradient = _number(f"{path}: road[{i}] gradient_pct", point[1], -40.0, 40.0)
+        limit = GRADIENT_LIMIT_PCT
+        gradient = _number(f"{path}: road[{i}] gradient_pct", point[1], -limit, limit)
         if points and distance <= points[-1][0]:
             raise UserInputError(
                 f"{path}: road[{i}] distance_m: expected more than {points[-1][0]:g} (increasing), "
@@ -471,7 +475,7 @@ class DriveRun:
     """A closed-loop run of a profile: the result and each expectation's outcome."""
 
     profile: DriveProfile
-    truck_name: str
+    truck: Truck
     result: ClosedLoopResult
     expectations: list[dict]
 
@@ -480,18 +484,33 @@ class DriveRun:
         return self.result.success and all(e["passed"] for e in self.expectations)
 
 
-def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
-               compensate: bool = True, plant_factory: Callable[..., Plant] = Plant) -> ClosedLoop:
-    """The closed loop of a profile (truck overridable), reset to its initial state; plant_factory as
-    ClosedLoop's (the fixed-step Plant, or another integration of the same plant)."""
+def cycle_start(cycle: SpeedCycle | None, driver: Driver) -> dict:
+    """How VECTO starts a distance-based cycle whose first target speed is above zero: rolling at that
+    speed in the gear the driver would drive it in on the cycle's first grade (`Driver.gear_for_speed`);
+    any other cycle starts at rest ({})."""
+    if cycle is None or not cycle.is_distance_based or cycle.is_stop[0] or cycle.target_speed_kmh[0] <= 0.0:
+        return {}
+    speed_kmh = float(cycle.target_speed_kmh[0])
+    gear = driver.gear_for_speed(speed_kmh, float(cycle.gradient_pct[0]))
+    return {"vehicle_speed_kmh": speed_kmh, "gear": gear}
+
+
+def build_loop(profile: DriveProfile, *, truck: str | Truck | None = None, step_s: float = DEFAULT_STEP_S,
+               compensate: bool = True, plant_factory: Callable[..., Plant] = Plant,
+               from_rest: bool = False) -> ClosedLoop:
+    """The closed loop of a profile (truck overridable: a name, a job path or a Truck), reset to its
+    initial state: the profile's `initial:`, else the cycle's start (`cycle_start`, at rest with
+    `from_rest`); plant_factory as ClosedLoop's (the fixed-step Plant, or another integration of the
+    same plant)."""
     where = str(profile.path)
-    truck_model = load_truck(truck or profile.truck or DEFAULT_TRUCK)
+    truck_model = truck if isinstance(truck, Truck) else load_truck(truck or profile.truck or DEFAULT_TRUCK)
     turbo = parse_turbo_setting(profile.turbo, profile.path.parent)
     loop = ClosedLoop(truck_model, profile.cycle, driver_params=profile.driver, step_s=step_s,
                       compensate=compensate, bus=profile.bus, turbo=turbo, faults=profile.faults,
                       seed=profile.seed, plant_factory=plant_factory)
+    initial = profile.initial or ({} if from_rest else cycle_start(profile.cycle, loop.driver))
     try:
-        loop.reset(**profile.initial)
+        loop.reset(**initial)
     except UserInputError as exc:
         raise UserInputError(f"{where}: initial: {exc}") from None
     missing = [name for name in profile.record if name not in loop.names]
@@ -501,19 +520,21 @@ def build_loop(profile: DriveProfile, *, truck: str | None = None, step_s: float
     return loop
 
 
-def run_drive_profile(profile: DriveProfile, *, truck: str | None = None, step_s: float = DEFAULT_STEP_S,
-                      compensate: bool = True, duration_s: float | None = None,
-                      plant_factory: Callable[..., Plant] = Plant) -> DriveRun:
+def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None,
+                      step_s: float = DEFAULT_STEP_S, compensate: bool = True,
+                      duration_s: float | None = None, plant_factory: Callable[..., Plant] = Plant,
+                      from_rest: bool = False) -> DriveRun:
     """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
     and check its expectations."""
-    loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate, plant_factory=plant_factory)
+    loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
+                      plant_factory=plant_factory, from_rest=from_rest)
     duration = duration_s if duration_s is not None else profile.duration_s
     until_cycle_end = duration is None
     if until_cycle_end:
         duration = cycle_duration_bound_s(profile.cycle)
     result = loop.run(duration, stop_when_cycle_ends=until_cycle_end)
     checks = check_expectations(profile.expectations, result.names, result.data, str(profile.path))
-    return DriveRun(profile, loop.truck.name, result, checks)
+    return DriveRun(profile, loop.truck, result, checks)
 
 
 def cycle_profile(cycle_path: str, driver: dict | None = None) -> DriveProfile:
