@@ -1,5 +1,6 @@
-"""`hilbench bench`: the first source's Table 1 on this bench (server.sim.reference.bench), as JSON or a table
-with the source's own figures beside ours."""
+"""`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
+(server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; `bench vecto`
+VECTO's truck and cycles against issue 16's targets (server.commands.bench_vecto)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 import sys
 
 from server.commands.args import float_in
+from server.errors import UserInputError
 
 TABLE_SIGNALS = (
     ("engine_speed_rpm", "engine speed, rpm"),
@@ -32,7 +34,11 @@ def register(verbs: argparse._SubParsersAction) -> None:
     from server.sim.reference import bench
 
     parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
-                                            "fixed step with and without compensation")
+                                            "fixed step with and without compensation; or a named bench: "
+                                            "vecto (VECTO's truck and cycles)")
+    parser.add_argument("name", nargs="?", choices=("vecto",),
+                        help="vecto: full load, the driver-strategy cycles, climbs and missions of VECTO's "
+                             "truck against their targets; without a name, Table 1")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -46,6 +52,14 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from server.sim.reference import bench
+
+    if args.name == "vecto":
+        from server.commands import bench_vecto
+
+        if args.duration != bench.DURATION_S or args.steps_us != list(bench.SWEEP_STEPS_US):
+            raise UserInputError("--duration and --steps-us are Table 1's options (bench without a name), "
+                                 "not bench vecto's")
+        return bench_vecto.run(args)
 
     steps = bench.check_steps_us(args.steps_us)
     progress = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
