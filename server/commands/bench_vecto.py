@@ -82,5 +82,6 @@ def format_tables(summary: dict) -> str:
                      f"{t['fuel_g_per_tkm']:>8.2f}{t['co2_g_per_km']:>10.1f}{t['energy_residual_share']:>10.3%}"
                      f"{m['driver_neutral_share']:>8.1%}  {_verdict(m['passed'])}"
                      + ("" if m["success"] else f": {m['message']}"))
-    lines += ["", "targets: " + ", ".join(f"{name} {_verdict(ok)}" for name, ok in summary["targets"].items())]
+    verdicts = ", ".join(f"{name} {_verdict(ok)}" for name, ok in summary["targets"].items())
+    lines += ["", f"targets: {verdicts}"]
     return "\n".join(lines)

@@ -36,7 +36,7 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_closed_loop(args: argparse.Namespace) -> int:
     from server.sim.scenarios import profiles as dp
-    from server.sim.scenarios.trip import trip_summary, write_vsum
+    from server.sim.scenarios.trip import vsum_appends, write_vsum
 
     if args.profile is None and args.cycle is None:
         raise UserInputError("run needs a PROFILE, or --truck and --cycle")
@@ -47,14 +47,14 @@ def run_closed_loop(args: argparse.Namespace) -> int:
     else:
         profile = dp.cycle_profile(args.cycle)
     truck, mission = truck_for_run(args.truck or profile.truck, profile, args.mission, args.loading)
+    if args.vsum is not None:
+        vsum_appends(args.vsum)  # a file with other columns is refused before the run
     run = dp.run_drive_profile(profile, truck=truck, step_s=args.step,
                                compensate=not args.no_compensation, duration_s=args.duration,
-                               from_rest=args.from_rest)
+                               keep_rows=False, out=args.out, from_rest=args.from_rest)
     result = run.result
-    if args.out is not None:
-        dp.write_loop_recording(args.out, result, profile.record)
     final = result.final_values()
-    trip = trip_summary(result, run.truck)
+    trip = run.trip
     if args.vsum is not None:
         cycle = profile.cycle.source if profile.cycle is not None else str(profile.path)
         input_file = str(args.truck or profile.truck or run.truck.name)
@@ -68,8 +68,7 @@ def run_closed_loop(args: argparse.Namespace) -> int:
             **result.timing_summary(),
             "passed": run.passed,
             **({"mission": mission} if mission else {}),
-            "start": {"vehicle_speed_kmh": float(result.data[0, result.names.index("vehicle_speed_kmh")]),
-                      "gear": int(result.data[0, result.names.index("gear")])},
+            "start": run.start,
             "final": final,
             "trip": trip,
             "expectations": [_json_safe(e) for e in run.expectations],

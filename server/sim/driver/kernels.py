@@ -272,10 +272,11 @@ def upshift_choice(gear: int, obs: np.ndarray, force_n: float, engine_torque_nm:
 
 
 @njit(cache=True, nogil=True, _nrt=False)
-def downshift_choice(gear: int, obs: np.ndarray, f: np.ndarray, force_n: float, engine_torque_nm: float,
-                     t: DriverTables) -> int:
-    """The gear to shift down to (itself when none is due), while the truck is not speeding up (the
-    filtered acceleration; for the shift delay after an upshift, unless it clearly slows) and will still
+def downshift_choice(gear: int, obs: np.ndarray, accel_m_s2: float, since_upshift_s: float, force_n: float,
+                     engine_torque_nm: float, t: DriverTables) -> int:
+    """The gear to shift down to (itself when none is due), while the truck is not speeding up
+    (`accel_m_s2`, the filtered acceleration; for the shift delay after an upshift, `since_upshift_s`,
+    unless it clearly slows) and will still
     roll at the start speed when the lower gear pulls (slower, it brakes to rest and starts off again).
     At full load: the gear within the gear step with the most full-load wheel force at the present
     speed, once it gives clearly more than the present gear (on a climb this keeps the engine at its
@@ -287,9 +288,8 @@ def downshift_choice(gear: int, obs: np.ndarray, f: np.ndarray, force_n: float, 
         return gear
     n = obs[B_ENGINE_SPEED_RPM]
     speed = obs[B_VEHICLE_SPEED_KMH]
-    accel = f[F_ACCELERATION_M_S2]
-    just_up = obs[B_TIME_S] - f[F_LAST_UPSHIFT_S] < p[P_SHIFT_DELAY_S]
-    if accel > 0.0 or (just_up and accel > DECELERATING_M_S2):
+    just_up = since_upshift_s < p[P_SHIFT_DELAY_S]
+    if accel_m_s2 > 0.0 or (just_up and accel_m_s2 > DECELERATING_M_S2):
         return gear  # the engine speed is rising again (or the new gear has not had its chance yet)
     after = speed_after_shift_kmh(speed, obs[B_ROAD_GRADIENT_PCT], t)
     if after < p[P_START_SPEED_KMH]:
@@ -317,6 +317,20 @@ def downshift_choice(gear: int, obs: np.ndarray, f: np.ndarray, force_n: float, 
         if candidate_rpm >= shift_lines_rpm(torque, t)[0] + p[P_SHIFT_MARGIN_RPM]:
             break
     return choice
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def gear_choice(gear: int, obs: np.ndarray, accel_m_s2: float, since_upshift_s: float,
+                engine_torque_nm: float, t: DriverTables) -> int:
+    """The shift strategy's gear for an engine torque someone else sets (the automated gearbox in D):
+    down when due (`downshift_choice`), else up when due (`upshift_choice`), for the wheel force that
+    torque gives in the present gear."""
+    p = t.params
+    force_n = engine_torque_nm * t.ratios[gear] * p[P_DRIVETRAIN_EFFICIENCY] / p[P_DYNAMIC_RADIUS_M]
+    target = downshift_choice(gear, obs, accel_m_s2, since_upshift_s, force_n, engine_torque_nm, t)
+    if target == gear:
+        target = upshift_choice(gear, obs, force_n, engine_torque_nm, t)
+    return target
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -704,7 +718,8 @@ def _driving(f: np.ndarray, i: np.ndarray, obs: np.ndarray, dt: float, t: Driver
     too_high = n > p[P_HIGH_SPEED_RPM]
     if obs[B_TIME_S] - f[F_LAST_SHIFT_S] < p[P_MIN_SHIFT_INTERVAL_S] and not (too_low or too_high):
         return
-    target = downshift_choice(gear, obs, f, force_n, torque_nm, t)
+    target = downshift_choice(gear, obs, f[F_ACCELERATION_M_S2], obs[B_TIME_S] - f[F_LAST_UPSHIFT_S], force_n,
+                              torque_nm, t)
     # running over its target while it needs braking, the truck keeps its gear or shifts down for the
     # engine brake; otherwise up when due (not within the shift delay after a downshift, unless too high)
     braking = force_n < 0.0 and obs[B_VEHICLE_SPEED_KMH] > reference + p[P_START_THRESHOLD_KMH]
@@ -761,6 +776,17 @@ def _fraction(value: float) -> float:
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def _lasted(f: np.ndarray, since: int, holds: bool, time_s: float, limit_s: float) -> bool:
+    """A condition has held for more than limit_s (f[since]: since when it holds; NaN while it does not)."""
+    if not holds:
+        f[since] = math.nan
+        return False
+    if math.isnan(f[since]):
+        f[since] = time_s
+    return time_s - f[since] > limit_s
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def _guard(f: np.ndarray, i: np.ndarray, obs: np.ndarray, content: bool, phase: int, t: DriverTables) -> int:
     """The physics guard after a task: GUARD_ROLLED_BACK when the truck has moved backward faster than
     GUARD_BACKWARD_KMH for GUARD_BACKWARD_S, GUARD_STALLED when the engine has run below GUARD_STALL_SHARE
@@ -769,22 +795,12 @@ def _guard(f: np.ndarray, i: np.ndarray, obs: np.ndarray, content: bool, phase: 
     instant, place, speed, gear and the phase the task began in."""
     time = obs[B_TIME_S]
     verdict = GUARD_NONE
-    if obs[B_VEHICLE_SPEED_KMH] < -GUARD_BACKWARD_KMH:
-        if math.isnan(f[F_BACKWARD_SINCE_S]):
-            f[F_BACKWARD_SINCE_S] = time
-        elif time - f[F_BACKWARD_SINCE_S] > GUARD_BACKWARD_S:
-            verdict = GUARD_ROLLED_BACK
-    else:
-        f[F_BACKWARD_SINCE_S] = math.nan
+    if _lasted(f, F_BACKWARD_SINCE_S, obs[B_VEHICLE_SPEED_KMH] < -GUARD_BACKWARD_KMH, time, GUARD_BACKWARD_S):
+        verdict = GUARD_ROLLED_BACK
     stalled = obs[B_ENGINE_SPEED_RPM] < GUARD_STALL_SHARE * t.params[P_IDLE_SPEED_RPM] and obs[B_GEAR] > 0 \
         and f[F_CLUTCH_PEDAL] < 0.5
-    if stalled:
-        if math.isnan(f[F_STALLED_SINCE_S]):
-            f[F_STALLED_SINCE_S] = time
-        elif time - f[F_STALLED_SINCE_S] > GUARD_STALL_S:
-            verdict = GUARD_STALLED
-    else:
-        f[F_STALLED_SINCE_S] = math.nan
+    if _lasted(f, F_STALLED_SINCE_S, stalled, time, GUARD_STALL_S):
+        verdict = GUARD_STALLED
     if content or math.isnan(f[F_CONTENT_S]):
         f[F_CONTENT_S] = time
     elif time - f[F_CONTENT_S] > GUARD_STUCK_S and verdict == GUARD_NONE:

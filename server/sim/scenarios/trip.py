@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from server.errors import UserInputError
 from server.sim.loop.closed_loop import ClosedLoopResult
 from server.sim.trucks.params import Truck
 
@@ -80,14 +81,15 @@ class DrivingPhases:
 
     def shares(self) -> dict[str, float]:
         total = max(int(self.counts.sum()), 1)
-        accelerating, decelerating = int(self.counts[0]), int(self.counts[1])
+        rows = np.maximum(self.counts[:2], 1)  # the mean over no rows is 0 (its sum is)
+        a_pos, a_neg = (self.acceleration_sums / rows).tolist()
         return {
             "accelerating_share": float(self.counts[0] / total),
             "decelerating_share": float(self.counts[1] / total),
             "cruising_share": float(self.counts[2] / total),
             "standing_share": float(self.counts[3] / total),
-            "mean_acceleration_m_s2": float(self.acceleration_sums[0] / accelerating) if accelerating else 0.0,
-            "mean_deceleration_m_s2": float(self.acceleration_sums[1] / decelerating) if decelerating else 0.0,
+            "mean_acceleration_m_s2": a_pos,
+            "mean_deceleration_m_s2": a_neg,
         }
 
 
@@ -101,7 +103,9 @@ class TripMeter:
         self.truck = truck
         self._columns = [names.index(name) for name in ("time_s", "distance_m", "vehicle_speed_kmh",
                                                         "engine_speed_rpm", "engine_mean_torque_nm")]
+        self._gear_column = names.index("gear")
         self._first: np.ndarray | None = None  # time and distance at the first row
+        self.start: dict = {}  # the first row's vehicle speed and gear: how the run started
         self._last: np.ndarray | None = None  # time, distance and power at the last row so far
         self.work_j = np.zeros(2)  # positive, negative
         self.phases = DrivingPhases()
@@ -114,6 +118,7 @@ class TripMeter:
         power_w = torque_nm * engine_rpm * math.pi / 30.0
         if self._first is None:
             self._first = np.array([time_s[0], distance_m[0]])
+            self.start = {"vehicle_speed_kmh": float(speed_kmh[0]), "gear": int(rows[0, self._gear_column])}
         else:
             time_s = np.concatenate([[self._last[0]], time_s])
             power_w = np.concatenate([[self._last[2]], power_w])
@@ -223,10 +228,25 @@ VSUM_COLUMNS = (
 )
 
 
+def vsum_appends(path: str | Path) -> bool:
+    """True when `path` is a .vsum file with a trip summary's columns (a row goes below them), False when
+    there is no such file yet; a file with other columns is refused (checked before a run, so it is not
+    run for nothing)."""
+    target = Path(path)
+    if not target.is_file() or target.stat().st_size == 0:
+        return False
+    with target.open(encoding="utf-8", newline="") as existing:
+        if next(csv.reader(existing), None) != [name for name, _ in VSUM_COLUMNS]:
+            raise UserInputError(f"--vsum: {target} exists with other columns than a trip summary's; "
+                                 "give a new file or one this bench wrote")
+    return True
+
+
 def write_vsum(path: str | Path, summary: dict, job: str, input_file: str, cycle: str, status: str) -> None:
     """The trip summary as one .vsum row (VECTO's column names and units; FC-Map is the fuel map's
-    consumption, no WHTC or auxiliary correction); appended to the file when it already has these
-    columns, so runs can be put beside each other and beside VECTO's own."""
+    consumption, no WHTC or auxiliary correction); appended to a file that already has these columns,
+    so runs can be put beside each other and beside VECTO's own; a file with other columns is refused,
+    not overwritten."""
     target = Path(path)
     header = [name for name, _ in VSUM_COLUMNS]
     given = {"Job [-]": job, "Input File [-]": input_file, "Cycle [-]": cycle, "Status": status}
@@ -240,10 +260,7 @@ def write_vsum(path: str | Path, summary: dict, job: str, input_file: str, cycle
             row.append("")
             continue
         row.append(f"{value * 100.0 if name.endswith('[%]') else value:.6g}")
-    append = False
-    if target.is_file():
-        with target.open(encoding="utf-8") as existing:
-            append = next(csv.reader(existing), None) == header
+    append = vsum_appends(target)
     with target.open("a" if append else "w", encoding="utf-8", newline="") as out:
         writer = csv.writer(out)
         if not append:

@@ -82,7 +82,7 @@ def _drive(truck: Truck, cycle_path: Path) -> dict:
     t, v, gear, x = c["time_s"], c["vehicle_speed_kmh"], c["gear"], c["distance_m"]
     neutral, driver_neutral = neutral_shares(t, v, gear, truck.gearbox.shift_time_s)
     ended = bool(x[-1] >= profile.cycle.end - 1.0)
-    backward_m = float(max(-(x - np.maximum.accumulate(x)).max(), 0.0))
+    backward_m = float((np.maximum.accumulate(x) - x).max())  # the most it fell back behind its furthest
     return {
         "cycle": cycle_path.stem, "success": r.success, "message": r.message, "ended": ended,
         "time_s": float(t[-1]), "distance_m": float(x[-1]), "wall_time_s": wall,
