@@ -3,8 +3,12 @@
 `read_job` reads the job. Engineering mode takes every value from the files. Declaration mode
 (`SavedInDeclMode`) takes the trailer/body mass, the payload, the axle load shares, the trailer
 axles, the wheel inertias and the acceleration limits from VECTO's declaration tables for the
-vehicle's class and the chosen mission (default: the job's first), as VECTO does; the tables are
-looked up in `declaration_tables/` beside the job's folder, then in `server.paths.vecto_dir()`.
+vehicle's class and the chosen mission (default: the job's first) and loading (empty, reference or
+full: none, the table's reference payload, or what the gross vehicle mass rating leaves after curb and
+body), as VECTO does; the tables are looked up in `declaration_tables/` beside the job's folder, then
+in `server.paths.vecto_dir()`. `mission_for_run` picks the mission a cycle is named after.
+The gearbox's shift rules (torque reserve, start-off torque reserve, speed and acceleration, the least
+time between shifts, gear skipping, early upshift) go into `Gearbox` for the driver's strategy.
 
 `truck_from_vecto` maps the job onto `server.sim.trucks.params.Truck`. What VECTO does not describe
 (cylinders, bore, stroke, conrod, compression ratio, oscillating mass, combustion shape, clutch,
