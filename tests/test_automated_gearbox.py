@@ -14,7 +14,7 @@ def truck():
     return load_truck("v8_420kw_40t")
 
 
-def test_in_d_the_truck_starts_off_shifts_up_and_stops_in_first_without_stalling(truck):
+def test_in_d_the_truck_starts_off_shifts_up_and_stops_in_its_start_gear_without_stalling(truck):
     loop = ClosedLoop(truck)
     loop.run(1.0)
     loop.set_controls(DriverControls(pedal=0.6), SELECT_DRIVE)
@@ -26,7 +26,9 @@ def test_in_d_the_truck_starts_off_shifts_up_and_stops_in_first_without_stalling
     down = loop.run(15.0)
     assert down.column("vehicle_speed_kmh")[-1] < 0.5
     assert down.column("engine_speed_rpm").min() > 500.0  # the clutch opened before the engine stalled
-    assert loop.driver.transmission.phase == AMT_STANDING and loop.driver.transmission.gear == 1, \
+    # standing again in the gear the start torque reserve gives on the flat (VECTO's start gear rule)
+    start_gear = loop.driver.start_gear(0.0)
+    assert loop.driver.transmission.phase == AMT_STANDING and loop.driver.transmission.gear == start_gear, \
         PHASES[loop.driver.transmission.phase]
 
 

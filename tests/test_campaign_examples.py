@@ -45,7 +45,7 @@ def test_payload_and_grade_on_the_vecto_truck(vecto, dask_scheduler, tmp_path):
     rows = {(r["payload_kg"], r["road_gradient_offset_pct"]): r for r in read_results(tmp_path)}
     payloads, grades = sorted({p for p, _ in rows}), sorted({g for _, g in rows})
     for payload in payloads:
-        assert rows[(payload, 0.0)]["mean_speed_kmh"] == pytest.approx(80.0, abs=1.0)  # held on the level
+        assert rows[(payload, 0.0)]["average_speed_kmh"] == pytest.approx(80.0, abs=1.0)  # held on the level
         fuel = [rows[(payload, g)]["fuel_g_per_km"] for g in grades]
         assert fuel == sorted(fuel) and fuel[-1] > 1.8 * fuel[0]  # uphill costs fuel
     level = [rows[(p, 0.0)]["fuel_g_per_km"] for p in payloads]

@@ -97,7 +97,7 @@ def test_the_results_table_has_a_row_per_run_with_its_verdicts_dtcs_and_trip(sma
     assert valve["dtc_codes"] == "P0202" and valve["outcome"] == "passed"
     assert valve["pass: dtc expected"] and 0 < valve["value: dtc expected"] <= 0.3
     assert valve["pass: min(engine_speed_rpm, fault+0..end s)"]
-    assert valve["limp_home"] is False and valve["duration_s"] == pytest.approx(2.5)
+    assert valve["limp_home"] is False and valve["time_s"] == pytest.approx(2.5)
     assert valve["fuel_g"] > 0 and valve["wall_time_s"] > 0
     coarse = next(r for r in rows if r["case"] == "coarse")
     assert (coarse["step_s"], coarse["compensation"], coarse["seed"]) == (0.001, False, 7)

@@ -80,3 +80,14 @@ def test_sensor_noise_factor_scales_every_sensors_noise(truck):
     tuning.apply_values(loop, {"sensor_noise_factor": 3.0})
     assert np.allclose(loop.analog.params[:, tuning.NOISE_COLUMN], 3.0 * loop.analog_noise_v)
     assert tuning.current_values(loop)["sensor_noise_factor"] == pytest.approx(3.0)
+
+
+def test_smoke_air_fuel_ratio_scales_the_calibrated_curve_and_nothing_else(truck):
+    loop = ClosedLoop(truck)
+    built = loop.pld.params.smoke_air_fuel_ratio.copy()
+    scalars = loop.pld.scalars.copy()
+    tuning.apply_values(loop, {"smoke_min_air_fuel_ratio": 30.0})
+    assert tuning.current_values(loop)["smoke_min_air_fuel_ratio"] == pytest.approx(30.0)
+    np.testing.assert_allclose(loop.pld.params.smoke_air_fuel_ratio, built * 30.0 / built.min())
+    np.testing.assert_array_equal(loop.pld.scalars, scalars)  # the limp-home torque is not the smoke limit
+    assert tuning.current_values(ClosedLoop(truck))["smoke_min_air_fuel_ratio"] == pytest.approx(built.min())

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from server.campaign.trip import TRIP_SIGNALS, trip_figures
 from server.errors import UserInputError
 from server.sim.ecu.faults import DtcRecord
 from server.sim.scenarios.profiles import parse_drive_profile, run_drive_profile
@@ -51,7 +50,7 @@ def execute_run(spec: dict, run_hash: str, plot: tuple[str, ...], record: bool) 
     base = {"hash": run_hash, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         profile = parse_drive_profile(spec["profile"], Path(f"run {run_hash}"))
-        columns = RowColumns((*TRIP_SIGNALS, *OBSERVED_SIGNALS, *plot))
+        columns = RowColumns(tuple(dict.fromkeys(("time_s", "gear", *OBSERVED_SIGNALS, *plot))))
         with tempfile.TemporaryDirectory(prefix="hilbench-run-") as folder:
             out = str(Path(folder) / f"recording{RECORDING_SUFFIX}") if record else None
             run = run_drive_profile(profile, step_s=spec["step_s"], compensate=spec["compensation"],
@@ -74,7 +73,7 @@ def execute_run(spec: dict, run_hash: str, plot: tuple[str, ...], record: bool) 
         "message": "" if result.success else result.message,
         "expectations": expectations,
         "dtcs": [vars(d) for d in result.dtcs],
-        "trip": trip_figures(*(data[name] for name in TRIP_SIGNALS)),
+        "trip": trip_columns(run.trip, data["gear"]),
         "observed": {"limp_home": bool(data["limp_home"].max() > 0.0),
                      "min_engine_speed_rpm": float(data["engine_speed_rpm"].min())},
         "final": result.final_values(),
@@ -85,6 +84,16 @@ def execute_run(spec: dict, run_hash: str, plot: tuple[str, ...], record: bool) 
         "recording": recording,
         "wall_time_s": time.perf_counter() - start,
     }
+
+
+def trip_columns(trip: dict, gear: np.ndarray) -> dict[str, float]:
+    """The run's trip summary (`hilbench run`'s, VECTO's .vsum figures) flat for the results table: each
+    energy account as `energy_<name>_kwh`, figures without a value (per km on a truck that stood) NaN, and
+    the number of gear changes."""
+    flat = {key: value for key, value in trip.items() if not isinstance(value, dict)}
+    flat |= {f"energy_{name}_kwh": value for name, value in trip["energy_kwh"].items()}
+    flat["gear_changes"] = float(np.count_nonzero(np.diff(gear))) if gear.size > 1 else 0.0
+    return {key: math.nan if value is None else float(value) for key, value in flat.items()}
 
 
 def thinned(signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

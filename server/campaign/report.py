@@ -219,7 +219,7 @@ def _plot(kept: dict[str, dict], runs, rows, labels, signal: str, row_axis: str,
 
 
 def _every_run(rows, labels, axes, order) -> str:
-    figures = ("dtc_codes", "limp_home", "min_engine_speed_rpm", "distance_km", "mean_speed_kmh",
+    figures = ("dtc_codes", "limp_home", "min_engine_speed_rpm", "distance_km", "average_speed_kmh",
                "fuel_g_per_km", "gear_changes", "wall_time_s")
     head = "".join(f"<th>{_e(a)}</th>" for a in (*axes, "outcome", *figures, "run"))
     lines = []

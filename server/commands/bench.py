@@ -2,7 +2,8 @@
 (server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; with a name one
 of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `campaign`:
 campaign throughput on Dask, server.campaign.bench; `compile`: what a cold numba cache costs,
-server.commands.bench_compile)."""
+server.commands.bench_compile; `vecto`: VECTO's truck and cycles against issue 16's targets,
+server.commands.bench_vecto)."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="a benchmark beside Table 1: service (the live service under load), campaign "
                              "(a 40-run campaign on one Dask worker and on two), compile (every kernel from "
                              "an empty cache in a fresh process, loaded again from it, and the first run "
-                             "cold and warm)")
+                             "cold and warm), vecto (VECTO's truck and cycles against their targets)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -91,7 +92,13 @@ def _progress(args: argparse.Namespace):
     return None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
 
 
-NAMED = {"service": run_service, "campaign": run_campaign, "compile": run_compile}
+def run_vecto(args: argparse.Namespace) -> int:
+    from server.commands import bench_vecto
+
+    return bench_vecto.run(args)
+
+
+NAMED = {"service": run_service, "campaign": run_campaign, "compile": run_compile, "vecto": run_vecto}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,13 +1,13 @@
 """The automated gearbox and clutch of a truck driven by hand (an AMT, as trucks have).
 
 A person at the cockpit works pedal and brake; the gear selector says `D` (the gearbox chooses the gear
-with the driver model's own shift strategy, `kernels.gear_choice`) or a gear (the person chooses; the
-gearbox still works the clutch). The clutch is automatic in both: pressed while standing in gear and
-during a shift (with the pedal cut, the torque interruption of an AMT), released progressively at a
-start-off as the person presses the pedal with the brake released (the idle governor pulls the truck away
-at a light pedal; the clutch is pressed again when the engine is dragged below idle, so it never stalls),
-and pressed when the truck slows to a stop in gear. The third way
-to drive, the clutch pedal itself, bypasses all of this (`Driver.set_controls` with `automated=None`).
+with the driver model's own shift strategy, `kernels.gear_choice`, and its start gear) or a gear (the
+person chooses; the gearbox still works the clutch). The clutch is automatic in both: pressed while
+standing in gear and during a shift (with the pedal cut, the torque interruption of an AMT), released
+progressively at a start-off as the person presses the pedal with the brake released (the idle governor
+pulls the truck away at a light pedal; the clutch is pressed again when the engine is dragged below idle,
+so it never stalls), and pressed when the truck slows to a stop in gear. The third way to drive, the
+clutch pedal itself, bypasses all of this (`Driver.set_controls` with `automated=None`).
 
 It runs at the driver's task period on the same observation array as the driver model and keeps its
 state in a frozen `TransmissionState`, so a snapshot is a value and a run stays reproducible.
@@ -60,16 +60,18 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
         return state, replace(request, gear=0, clutch_pedal=RELEASED)
     phase, gear, clutch = state.phase, state.gear, state.clutch_pedal
     standing = abs(speed_kmh) < STANDSTILL_KMH
+    grade = obs[dk.B_ROAD_GRADIENT_PCT]
     if phase == AMT_NEUTRAL:
-        gear = wanted if wanted > 0 else (int(p[dk.P_START_GEAR]) if standing else
-                                          dk.gear_for_speed(max(speed_kmh, 0.0), tables))
+        gear = wanted if wanted > 0 else (dk.start_gear(grade, tables) if standing else
+                                          _gear_for_speed(speed_kmh, grade, tables))
         phase, clutch = (AMT_STANDING, PRESSED) if standing else (AMT_CLOSING, PRESSED)
     elif phase in (AMT_ENGAGED, AMT_CLOSING) and wanted > 0 and wanted != gear:
         phase, gear, clutch = AMT_SHIFTING, wanted, PRESSED
         state = replace(state, last_shift_s=time_s)
-    elif phase == AMT_ENGAGED and wanted < 0 and time_s - state.last_shift_s >= p[dk.P_SHIFT_HOLD_S]:
+    elif phase == AMT_ENGAGED and wanted < 0 and time_s - state.last_shift_s >= p[dk.P_MIN_SHIFT_INTERVAL_S]:
         torque = dk.pedal_torque_nm(pedal, engine_rpm, tables)
-        choice = dk.gear_choice(gear, engine_rpm, torque, tables)
+        since_shift_s = time_s - state.last_shift_s
+        choice = dk.gear_choice(gear, obs, obs[dk.B_VEHICLE_ACCELERATION_M_S2], since_shift_s, torque, tables)
         if choice != gear:
             phase, gear, clutch = AMT_SHIFTING, choice, PRESSED
             state = replace(state, last_shift_s=time_s)
@@ -87,7 +89,7 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
         if standing and pedal <= LAUNCH_PEDAL:
             phase, clutch = AMT_STANDING, PRESSED
             if wanted < 0:
-                gear = int(p[dk.P_START_GEAR])
+                gear = dk.start_gear(grade, tables)
         else:
             release_s = p[dk.P_CLUTCH_RELEASE_S] if phase == AMT_LAUNCHING else p[dk.P_SHIFT_CLUTCH_RELEASE_S]
             if engine_rpm < stall_rpm:
@@ -97,10 +99,16 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
             if obs[dk.B_CLUTCH_LOCKED] != 0.0 or clutch == RELEASED:
                 phase, clutch = AMT_ENGAGED, RELEASED
             elif phase == AMT_CLOSING and wanted < 0 and clutch == PRESSED and not standing:
-                best = dk.gear_for_speed(max(speed_kmh, 0.0), tables)  # coasting down with the clutch open
+                best = _gear_for_speed(speed_kmh, grade, tables)  # coasting down with the clutch open
                 if best != gear:
                     phase, gear = AMT_SHIFTING, best
                     state = replace(state, last_shift_s=time_s)
     out_pedal = 0.0 if phase == AMT_SHIFTING else pedal
     state = TransmissionState(phase, gear, clutch, state.last_shift_s)
     return state, replace(request, pedal=out_pedal, gear=gear, clutch_pedal=clutch)
+
+
+def _gear_for_speed(speed_kmh: float, grade_pct: float, tables: dk.DriverTables) -> int:
+    """The gear to engage rolling at a speed: the driver model's, holding the speed on the grade."""
+    speed = max(speed_kmh, 0.0)
+    return dk.gear_for_speed(speed, grade_pct, dk.resistance_n(speed, grade_pct, tables), tables)

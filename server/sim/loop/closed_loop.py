@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -59,6 +59,7 @@ from server.sim.ecu.faults import (
 )
 from server.sim.ecu.fmr import O_ENGINE_BRAKE, O_RETARDER, Fmr, FmrInputs, fmr_params_for_engine
 from server.sim.ecu.pld import Pld, PldSensors, pld_params_for_engine
+from server.sim.identify.smoke_map import smoke_map
 from server.sim.identify.surrogate import LolimotTurbo
 from server.sim.loop import periods as pk
 from server.sim.plant import kernel as md
@@ -90,7 +91,9 @@ def loop_signal_names(cylinders: int) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class ClosedLoopResult(RecordedRun):
-    """A finished run: time first, one named column per signal, the faults and DTCs with their times."""
+    """A finished run: time first, one named column per signal, the faults and DTCs with their times, and
+    what the plant summed over the run (`accounts`: each `Plant.energy_balance_j` entry's change from the
+    run's start to its end, J, and the fuel burnt, `fuel_g`; the trip summary reads them)."""
 
     names: tuple[str, ...]
     data: np.ndarray
@@ -102,6 +105,7 @@ class ClosedLoopResult(RecordedRun):
     success: bool
     message: str
     compile_time_s: float = 0.0
+    accounts: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -154,7 +158,9 @@ class ClosedLoop:
         self.codec = TruckCan(compiled=bus == "inprocess")  # cantools itself on a python-can bus
         self.bus = open_bus(bus, self.step_s, self.codec)
         self.fmr = Fmr(fmr_params_for_engine(truck.engine), self.codec, self.step_s)
-        self.pld = Pld(pld_params_for_engine(truck.engine), self.codec, self.step_s)
+        smoke = smoke_map(truck.engine)  # the smoke limit calibrated against the turbo
+        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke.air_fuel_ratio),
+                       self.codec, self.step_s)
         self.task_steps = self.fmr.task_steps
         if self.pld.task_steps != self.task_steps:
             raise UserInputError("FMR and PLD task periods must be equal")
@@ -585,8 +591,10 @@ class ClosedLoop:
     def advance_periods(self, data: np.ndarray, first_row: int, tasks: int,
                         stop_when_cycle_ends: bool = False) -> tuple[int, str]:
         """Up to `tasks` ECU periods from the present state, one row each into data[first_row:]. Returns the
-        rows recorded and "ok", or the rows up to the first non-finite one and that message; with
-        `stop_when_cycle_ends` it stops after the period in which the driver finished its cycle."""
+        rows recorded and "ok"; or the rows up to the first non-finite one and that message; or, when the
+        driver's physics guard trips (the run left physics), the rows up to that period and the guard's
+        message. With `stop_when_cycle_ends` it stops after the period in which the truck reached its
+        cycle's end."""
         batches = self._compiled_plant and self._compiled_ecu
         rows = first_row
         end = first_row + tasks
@@ -600,16 +608,20 @@ class ClosedLoop:
                 if not np.isfinite(data[rows]).all():
                     return rows + 1 - first_row, "state became non-finite"
             rows += done
-            if stop_when_cycle_ends and self.driver.phase_name == "finished":
+            guard = self.driver.guard_message()
+            if guard is not None:
+                return rows - first_row, guard
+            if stop_when_cycle_ends and self.driver.cycle_ended:
                 break
         return rows - first_row, "ok"
 
     def run(self, duration_s: float, *, stop_when_cycle_ends: bool = False,
             on_rows: Callable[[np.ndarray], None] | None = None, chunk_rows: int = 6000) -> ClosedLoopResult:
         """Run for duration_s (whole ECU periods) from the present state; one row per ECU period, the first
-        at the start. With `stop_when_cycle_ends` it ends once the driver has finished its cycle. With
-        `on_rows` the rows go to it in chunks of up to `chunk_rows` as the run goes, so memory stays flat
-        however long it runs, and the result keeps only the last row."""
+        at the start. With `stop_when_cycle_ends` it ends once the truck has reached its cycle's end. A run
+        the driver's physics guard stops ends at once, failed, with the guard's message. With `on_rows` the
+        rows go to it in chunks of up to `chunk_rows` as the run goes, so memory stays flat however long it
+        runs, and the result keeps only the last row."""
         if not (math.isfinite(duration_s) and 0.0 < duration_s <= 36000.0):
             raise UserInputError(f"duration must be within (0, 36000] s, got {duration_s}")
         tasks = max(1, round(duration_s / (self.task_steps * self.step_s)))
@@ -617,6 +629,7 @@ class ClosedLoop:
         self.first_row(data[0])
         start_step = self.plant.step_count
         compile_s = self.load_kernels()
+        start_accounts = self._accounts()
         wall = time.perf_counter()
         rows, done_tasks, message = 1, 0, "ok"
         while done_tasks < tasks and message == "ok":
@@ -627,7 +640,7 @@ class ClosedLoop:
                                                  stop_when_cycle_ends)
             rows += done
             done_tasks += done
-            if stop_when_cycle_ends and self.driver.phase_name == "finished":
+            if stop_when_cycle_ends and self.driver.cycle_ended:
                 break
         wall = time.perf_counter() - wall
         if on_rows is not None:
@@ -635,6 +648,13 @@ class ClosedLoop:
             data = data[rows - 1 : rows].copy()
             rows = 1
         steps = self.plant.step_count - start_step
+        accounts = {k: v - start_accounts[k] for k, v in self._accounts().items()}
         return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
                                 tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
-                                message, compile_s)
+                                message, compile_s, accounts)
+
+    def _accounts(self) -> dict[str, float]:
+        """The plant's energy accounts and fuel burnt now (`ClosedLoopResult.accounts`)."""
+        accounts = {k: float(v) for k, v in self.plant.energy_balance_j().items()}
+        accounts["fuel_g"] = float(self.plant.x[md.X_FUEL_G])
+        return accounts

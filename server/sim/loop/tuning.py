@@ -23,7 +23,7 @@ from server.sim.loop.closed_loop import ClosedLoop
 from server.sim.plant import vehicle as vh
 
 # the PLD's `Pld.scalars` slots (pld_task_kernel's order)
-PLD_IDLE_RPM, PLD_GOVERNOR_KP, PLD_GOVERNOR_KI, PLD_MIN_AIR_FUEL_RATIO = 0, 1, 2, 7
+PLD_IDLE_RPM, PLD_GOVERNOR_KP, PLD_GOVERNOR_KI = 0, 1, 2
 NOISE_COLUMN = 4  # AnalogSensors.params: noise standard deviation in volts
 
 
@@ -61,6 +61,17 @@ def _set_payload(loop: ClosedLoop, value: float) -> None:
     loop.driver.set_truck(loop.truck)
 
 
+def _smoke_air_fuel_ratio(loop: ClosedLoop) -> float:
+    return float(loop.pld.params.smoke_air_fuel_ratio.min())
+
+
+def _set_smoke_air_fuel_ratio(loop: ClosedLoop, value: float) -> None:
+    """The smoke limit's air/fuel ratio curve over speed (the loop's own copy, which the kernels read)
+    scaled so that its least value is `value`."""
+    curve = loop.pld.params.smoke_air_fuel_ratio
+    curve *= value / curve.min()
+
+
 def _noise_factor(loop: ClosedLoop) -> float:
     built = loop.analog_noise_v
     now = loop.analog.params[:, NOISE_COLUMN]
@@ -78,7 +89,8 @@ CATALOGUE: tuple[TunableParam, ...] = (
                  "PLD idle governor integral gain"),
     TunableParam("speed_limit_kmh", "ecu", "km/h", 30.0, 130.0, "FMR road speed limiter"),
     TunableParam("smoke_min_air_fuel_ratio", "ecu", "", 10.0, 40.0,
-                 "PLD smoke limit: the least air/fuel ratio the quantity may reach"),
+                 "PLD smoke limit: the least air/fuel ratio the quantity may reach (the calibrated "
+                 "curve over speed scaled to it)"),
     TunableParam("cruise_kp_nm_per_kmh", "ecu", "Nm/(km/h)", 0.0, 5000.0,
                  "FMR cruise control proportional gain"),
     TunableParam("cruise_ki_nm_per_kmh_s", "ecu", "Nm/(km/h s)", 0.0, 2000.0,
@@ -99,7 +111,7 @@ _ACCESS: dict[str, tuple[Callable[[ClosedLoop], float], Callable[[ClosedLoop, fl
     "governor_kp_nm_per_rpm": _scalar(lambda loop: loop.pld.scalars, PLD_GOVERNOR_KP),
     "governor_ki_nm_per_rpm_s": _scalar(lambda loop: loop.pld.scalars, PLD_GOVERNOR_KI),
     "speed_limit_kmh": (lambda loop: float(loop.fmr.scalars[fm.FS_SPEED_LIMIT_KMH]), _set_speed_limit),
-    "smoke_min_air_fuel_ratio": _scalar(lambda loop: loop.pld.scalars, PLD_MIN_AIR_FUEL_RATIO),
+    "smoke_min_air_fuel_ratio": (_smoke_air_fuel_ratio, _set_smoke_air_fuel_ratio),
     "cruise_kp_nm_per_kmh": _scalar(lambda loop: loop.fmr.scalars, fm.FS_CRUISE_KP),
     "cruise_ki_nm_per_kmh_s": _scalar(lambda loop: loop.fmr.scalars, fm.FS_CRUISE_KI),
     "payload_kg": (lambda loop: float(loop.truck.vehicle.payload_kg), _set_payload),
