@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -71,12 +71,22 @@ class FixedStepRun:
 
 @dataclass(frozen=True)
 class LoggedSnapshot(Snapshot):
-    """A Plant snapshot plus how long the logs were, so a restore takes back what came after."""
+    """A Plant snapshot plus how long the logs were, so a restore takes back what came after, and the
+    step from which the torque integral counts."""
 
     log_sizes: tuple[int, ...]
+    integral_origin_step: int = 0
 
 
-class _EventLoggingPlant(Plant):
+def logged_snapshot(snap: Snapshot) -> LoggedSnapshot:
+    """A fixed-step plant's snapshot as an EventLoggingPlant's, so a logging plant goes on from another
+    run's state (a compare window): its logs empty, its torque integral 0 at the snapshot's step."""
+    step = int(snap.modes[md.M_STEP])
+    return LoggedSnapshot(snap.x.copy(), snap.modes.copy(), snap.z.copy(), snap.u.copy(), (0, 0, 0, 0, step),
+                          step)
+
+
+class EventLoggingPlant(Plant):
     """A Plant that keeps every firing-TDC event the kernel logs (chunks are split so the log never
     overflows) and accepts steps down to ACCURACY_STEP_MIN_S. Driven through `advance_rows` (the closed
     loop) it also keeps the torque integral at every step and the shift and clutch-lock times."""
@@ -90,8 +100,9 @@ class _EventLoggingPlant(Plant):
         self.step_s = float(step_s)
         self.tdc_times_s: list[tuple[float, float]] = []
         self.transitions: dict[str, list[float]] = {"shift_start": [], "shift_end": [], "lock": []}
-        self._integral = np.zeros(1024)  # torque integral at steps 0, 1, ... of the rows logged so far
-        self._integral_steps = 0
+        self._integral = np.zeros(1024)  # torque integral at steps origin, origin + 1, ... logged so far
+        self._origin = 0
+        self._integral_steps = 0  # the step the integral reaches
         self._columns = (self.signal_names.index("engine_torque_nm"), self.signal_names.index("gear"),
                          self.signal_names.index("clutch_locked"))
         self._max_chunk = max(1, int(CRANK_EVENT_CAPACITY / 2 / MAX_TDC_PER_S / self.step_s))
@@ -99,7 +110,7 @@ class _EventLoggingPlant(Plant):
     def snapshot(self) -> LoggedSnapshot:
         base = super().snapshot()
         sizes = (len(self.tdc_times_s), *(len(v) for v in self.transitions.values()), self._integral_steps)
-        return LoggedSnapshot(base.x, base.modes, base.z, base.u, sizes)
+        return LoggedSnapshot(base.x, base.modes, base.z, base.u, sizes, self._origin)
 
     def restore(self, snap: Snapshot) -> None:
         if not isinstance(snap, LoggedSnapshot):
@@ -108,6 +119,9 @@ class _EventLoggingPlant(Plant):
         del self.tdc_times_s[snap.log_sizes[0]:]
         for times, size in zip(self.transitions.values(), snap.log_sizes[1:4], strict=True):
             del times[size:]
+        if snap.integral_origin_step != self._origin:
+            self._origin = snap.integral_origin_step
+            self._integral[0] = 0.0
         self._integral_steps = snap.log_sizes[4]
 
     def advance_rows(self, n_steps: int, out: np.ndarray) -> int:
@@ -117,15 +131,17 @@ class _EventLoggingPlant(Plant):
         locked_before = 1.0 if self.modes[md.M_CLUTCH] == 0 else 0.0
         steps = self.advance(n_steps, out).steps
         torque_col, gear_col, locked_col = self._columns
-        if start + steps >= self._integral.size:
-            self._integral = np.concatenate([self._integral, np.zeros(max(self._integral.size, steps))])
         if start != self._integral_steps:
             raise RuntimeError(f"the torque integral ends at step {self._integral_steps}, the plant is at "
                                f"step {start}: the plant was advanced outside advance_rows")
-        chunk = self._integral[start + 1: start + 1 + steps]
+        first = start - self._origin
+        if first + steps >= self._integral.size:
+            grown = max(self._integral.size, first + steps + 1 - self._integral.size)
+            self._integral = np.concatenate([self._integral, np.zeros(grown)])
+        chunk = self._integral[first + 1: first + 1 + steps]
         np.cumsum(out[:steps, torque_col], out=chunk)
         chunk *= self.step_s
-        chunk += self._integral[start]
+        chunk += self._integral[first]
         self._integral_steps = start + steps
         gear = out[:steps, gear_col]
         locked = out[:steps, locked_col]
@@ -139,8 +155,23 @@ class _EventLoggingPlant(Plant):
 
     def torque_integral(self) -> tuple[np.ndarray, np.ndarray]:
         """(times, torque integral) at every step logged through advance_rows."""
-        n = self._integral_steps
-        return np.arange(n + 1) * self.step_s, self._integral[:n + 1].copy()
+        n = self._integral_steps - self._origin
+        return np.arange(self._origin, self._integral_steps + 1) * self.step_s, self._integral[:n + 1].copy()
+
+    def torque_integral_at(self, times_s: np.ndarray) -> np.ndarray:
+        """The torque integral at these times (within the steps logged), linear between steps as
+        `cycle_mean_torques_nm` reads it."""
+        last = self._integral_steps - self._origin
+        position = np.asarray(times_s, dtype=np.float64) / self.step_s - self._origin
+        if position.size and (position.min() < -1e-6 or position.max() > last + 1e-6):
+            raise UserInputError(f"torque integral asked at steps {position.min() + self._origin:g}.."
+                                 f"{position.max() + self._origin:g}, logged "
+                                 f"{self._origin}..{self._integral_steps}")
+        position = np.clip(position, 0.0, last)
+        below = np.minimum(np.floor(position).astype(np.int64), last)
+        above = np.minimum(below + 1, last)
+        share = position - below
+        return self._integral[below] * (1.0 - share) + self._integral[above] * share
 
     def logged_events(self) -> EventTimes:
         """The event times logged through advance_rows."""
@@ -168,12 +199,12 @@ class _EventLoggingPlant(Plant):
 def fixed_step_plant(truck: Truck, step_s: float, compensate: bool,
                      road: list[tuple[float, float]] | None = None) -> Plant:
     """A fixed-step plant for comparisons: logs its firing TDCs, steps from ACCURACY_STEP_MIN_S up."""
-    return _EventLoggingPlant(truck, step_s, compensate, list(road or []))
+    return EventLoggingPlant(truck, step_s, compensate, list(road or []))
 
 
 def run_fixed_step(plant: Plant, schedule: list[ScheduleEntry], duration_s: float) -> FixedStepRun:
     """`run_schedule` at every step on a plant from `fixed_step_plant`, with its event times."""
-    if not isinstance(plant, _EventLoggingPlant):
+    if not isinstance(plant, EventLoggingPlant):
         raise UserInputError("run_fixed_step needs a plant from fixed_step_plant (it logs the firing TDCs)")
     result = run_schedule(plant, schedule, duration_s, 1)
     integral = np.concatenate([[0.0], np.cumsum(result.column("engine_torque_nm")[1:]) * result.step_s])
@@ -186,7 +217,7 @@ def run_fixed_step_loop(profile: DriveProfile, step_s: float, compensate: bool, 
     """A closed-loop run of a drive profile on a logging fixed-step plant, with its event times and the
     torque integral at every step."""
     loop = profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
-                                     plant_factory=_EventLoggingPlant)
+                                     plant_factory=EventLoggingPlant)
     result = loop.run(duration_s)
     integral_time_s, integral = loop.plant.torque_integral()
     return FixedStepRun(result, loop.plant.logged_events(), integral, integral_time_s)
@@ -276,9 +307,7 @@ def errors_against_reference(reference: ReferenceResult, fixed: FixedStepRun) ->
     errors = {name: rms_max(run.column(name)[rows] - ref.column(name)) for name in GRID_SIGNALS}
     errors["crank_angle_deg"] = rms_max(phase_error_deg(run.column("crank_angle_deg")[rows],
                                                         ref.column("crank_angle_deg")))
-    starts = reference.cycle_start_s
-    ref_means = np.diff(reference.cycle_torque_integral_nm_s) / np.diff(starts)
-    run_means = cycle_mean_torques_nm(starts, fixed.integral_time_s, fixed.torque_integral_nm_s)
+    _, ref_means, run_means = cycle_mean_torques(reference, fixed)
     errors["engine_torque_nm"] = rms_max(run_means - ref_means)
     events = reference.events
     errors["firing_tdc_s"] = firing_tdc_errors(events.firing_tdc, fixed.events.firing_tdc)
@@ -288,10 +317,68 @@ def errors_against_reference(reference: ReferenceResult, fixed: FixedStepRun) ->
     return errors
 
 
-def compare_profile(profile: OpenLoopProfile, truck: Truck, step_s: float, duration_s: float,
-                    rtol: float = DEFAULT_RTOL) -> dict:
-    """The reference, the compensated and the uncompensated run of one open-loop profile at one step,
-    with every error against the reference, wall times, real-time factors and speed gains (JSON-ready).
+def trimmed_reference(reference: ReferenceResult, start_s: float) -> ReferenceResult:
+    """The reference from start_s on: its rows, its events and the cycles that start there or later."""
+    run = reference.run
+    keep = run.column("time_s") >= start_s - 0.5 * run.step_s
+    events = reference.events
+    cycles = reference.cycle_start_s >= start_s
+    return replace(reference, run=replace(run, data=run.data[keep]), events=_events_from(events, start_s),
+                   cycle_start_s=reference.cycle_start_s[cycles],
+                   cycle_torque_integral_nm_s=reference.cycle_torque_integral_nm_s[cycles])
+
+
+def trimmed_fixed(fixed: FixedStepRun, start_s: float) -> FixedStepRun:
+    """A fixed-step run from start_s on (its torque integral stays whole: it is read at cycle starts)."""
+    run = fixed.run
+    keep = run.column("time_s") >= start_s - 0.5 * run.step_s
+    return replace(fixed, run=replace(run, data=run.data[keep]), events=_events_from(fixed.events, start_s))
+
+
+def _events_from(events: EventTimes, start_s: float) -> EventTimes:
+    return EventTimes(events.firing_tdc[events.firing_tdc[:, 0] >= start_s],
+                      *(times[times >= start_s] for times in (events.shift_start_s, events.shift_end_s,
+                                                              events.clutch_lock_s)))
+
+
+def window_errors(reference: ReferenceResult, fixed: FixedStepRun, start_s: float) -> dict[str, dict]:
+    """`errors_against_reference` over the part of both runs from start_s on (a compare window whose
+    runs start a little earlier, at a snapshot)."""
+    return errors_against_reference(trimmed_reference(reference, start_s), trimmed_fixed(fixed, start_s))
+
+
+def cycle_mean_torques(reference: ReferenceResult, fixed: FixedStepRun
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cycle-mean torque of both runs over each of the reference's 720 deg cycles, as `hilbench
+    compare` measures it: (the cycles' end times, the reference's means, the run's means)."""
+    starts = reference.cycle_start_s
+    if starts.size < 2:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    ref_means = np.diff(reference.cycle_torque_integral_nm_s) / np.diff(starts)
+    run_means = cycle_mean_torques_nm(starts, fixed.integral_time_s, fixed.torque_integral_nm_s)
+    return starts[1:], ref_means, run_means
+
+
+@dataclass(frozen=True)
+class ComparedRuns:
+    """The three runs of a comparison: the reference, the compensated and the uncompensated fixed step."""
+
+    profile: str
+    truck: str
+    step_s: float
+    compile_s: float
+    reference: ReferenceResult
+    compensated: FixedStepRun
+    uncompensated: FixedStepRun
+
+    def summary(self) -> dict:
+        return comparison_summary(self.profile, self.truck, self.step_s, self.compile_s, self.reference,
+                                  self.compensated, self.uncompensated)
+
+
+def open_loop_runs(profile: OpenLoopProfile, truck: Truck, step_s: float, duration_s: float,
+                   rtol: float = DEFAULT_RTOL) -> ComparedRuns:
+    """The reference, the compensated and the uncompensated run of one open-loop profile at one step.
     Numba's compilation (or cache load) happens in a short warm-up first and is reported apart."""
     road = list(profile.road)
     schedule = list(profile.schedule)
@@ -316,20 +403,33 @@ def compare_profile(profile: OpenLoopProfile, truck: Truck, step_s: float, durat
 
     reference = run_reference(reference_plant(), schedule, duration_s, 1, rtol)
     fixed = [run_fixed_step(fixed_plant(compensate), schedule, duration_s) for compensate in (True, False)]
-    return comparison_summary(str(profile.path), truck.name, step_s, compile_s, reference, *fixed)
+    return ComparedRuns(str(profile.path), truck.name, step_s, compile_s, reference, *fixed)
 
 
-def compare_drive_profile(profile: DriveProfile, step_s: float, duration_s: float,
-                          rtol: float = CLOSED_LOOP_RTOL, truck: str | None = None) -> dict:
-    """The same comparison for a closed-loop drive profile: the loop around the reference's plant, then
-    around the compensated and the uncompensated fixed-step plant. Each loop compiles (or loads) its
-    kernels in a warm-up task before its timed run; their sum is compile_s."""
+def compare_profile(profile: OpenLoopProfile, truck: Truck, step_s: float, duration_s: float,
+                    rtol: float = DEFAULT_RTOL) -> dict:
+    """`open_loop_runs` with every error against the reference, wall times, real-time factors and speed
+    gains (JSON-ready)."""
+    return open_loop_runs(profile, truck, step_s, duration_s, rtol).summary()
+
+
+def closed_loop_runs(profile: DriveProfile, step_s: float, duration_s: float, rtol: float = CLOSED_LOOP_RTOL,
+                     truck: str | None = None) -> ComparedRuns:
+    """The same runs of a closed-loop drive profile: the loop around the reference's plant, then around
+    the compensated and the uncompensated fixed-step plant. Each loop compiles (or loads) its kernels in a
+    warm-up task before its timed run; their sum is compile_s."""
     reference = run_closed_reference(profile, truck=truck, step_s=step_s, duration_s=duration_s, rtol=rtol)
     fixed = [run_fixed_step_loop(profile, step_s, compensate, duration_s, truck)
              for compensate in (True, False)]
     compile_s = reference.run.compile_time_s + sum(f.run.compile_time_s for f in fixed)
     truck_name = load_truck(truck or profile.truck or DEFAULT_TRUCK).name
-    return comparison_summary(str(profile.path), truck_name, step_s, compile_s, reference, *fixed)
+    return ComparedRuns(str(profile.path), truck_name, step_s, compile_s, reference, *fixed)
+
+
+def compare_drive_profile(profile: DriveProfile, step_s: float, duration_s: float,
+                          rtol: float = CLOSED_LOOP_RTOL, truck: str | None = None) -> dict:
+    """`closed_loop_runs` as the JSON-ready comparison."""
+    return closed_loop_runs(profile, step_s, duration_s, rtol, truck).summary()
 
 
 def comparison_summary(profile: str, truck: str, step_s: float, compile_s: float, reference: ReferenceResult,

@@ -137,6 +137,17 @@ def record_rows(ys, first_step, decimation, modes, z, u, t, step_s, held, cylind
         md.record_row(x, modes, z, u, t, step_s, torque, cylinder_torque, aux, out[out_row + k])
 
 
+def shift_end_s(modes: np.ndarray, z: np.ndarray, step_s: float) -> float:
+    """When the shift in progress ends (inf when none is): the kernel's end, at alpha of step
+    M_SHIFT_END_STEP + 1 (the step from n dt to (n + 1) dt); on the grid the same product as the grid
+    instant, so an ECU task there sees the gear engaged."""
+    if modes[md.M_SHIFT_TARGET] < 0:
+        return math.inf
+    end_step = modes[md.M_SHIFT_END_STEP]
+    alpha = z[md.Z_SHIFT_END_ALPHA]
+    return (end_step + 1) * step_s if alpha == 1.0 else (end_step + alpha) * step_s
+
+
 def stroke_boundaries_rad(cylinder_offset_rad: np.ndarray) -> np.ndarray:
     """Every crank angle at which some cylinder changes stroke, over three cycles around [0, 4 pi), so a
     boundary below and one above any angle in [0, 4 pi) are found by search."""
@@ -253,14 +264,8 @@ class ReferenceIntegrator:
         md.start_gear_change(y, p.modes, p.z, int(p.u[md.U_GEAR]), p.step_s, self.t)
         if gear_before > 0 and p.modes[md.M_GEAR] == 0:
             self.log.shift_start_s.append(self.now_s)
-        if p.modes[md.M_SHIFT_TARGET] < 0:
-            self.shift_end_s = math.inf
-        elif p.modes[md.M_SHIFT_TARGET] != target_before:
-            # the kernel's end: at alpha of step M_SHIFT_END_STEP + 1 (the step from n dt to (n + 1) dt);
-            # on the grid the same product as the grid instant, so an ECU task there sees the gear engaged
-            end_step = p.modes[md.M_SHIFT_END_STEP]
-            alpha = p.z[md.Z_SHIFT_END_ALPHA]
-            self.shift_end_s = (end_step + 1) * p.step_s if alpha == 1.0 else (end_step + alpha) * p.step_s
+        if p.modes[md.M_SHIFT_TARGET] < 0 or p.modes[md.M_SHIFT_TARGET] != target_before:
+            self.shift_end_s = shift_end_s(p.modes, p.z, p.step_s)
         self.refresh_aux()
         if md.check_mode_holds(y, p.modes, self.aux):
             self.refresh_aux()

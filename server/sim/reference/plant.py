@@ -36,6 +36,7 @@ from server.sim.reference.integrator import (
     ReferenceResult,
     check_rtol,
     reference_result,
+    shift_end_s,
 )
 from server.sim.scenarios import profiles
 from server.sim.trucks.params import Truck
@@ -130,6 +131,16 @@ class ReferencePlant(Plant):
             out[out_row + rows: out_row + expected] = math.nan
         self.modes[md.M_STEP] = start + steps
         return steps, rows
+
+
+def reference_snapshot(snap: Snapshot, step_s: float) -> ReferenceSnapshot:
+    """A fixed-step plant's snapshot as a ReferencePlant's, so the reference goes on from a fixed-step
+    run's state (a compare window): the integrator starts there afresh (torque integral 0, no events
+    logged, no solver calls yet) and a shift in progress ends when the kernel's would have."""
+    if isinstance(snap, ReferenceSnapshot):
+        raise UserInputError("reference_snapshot takes a fixed-step plant's snapshot, got a reference one")
+    return ReferenceSnapshot(snap.x.copy(), snap.modes.copy(), snap.z.copy(), snap.u.copy(), 0.0,
+                             shift_end_s(snap.modes, snap.z, step_s), (0, 0, 0, 0, 0), (0, 0))
 
 
 def reference_plant_factory(rtol: float = CLOSED_LOOP_RTOL) -> partial:
