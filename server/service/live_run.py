@@ -98,7 +98,8 @@ class LiveRun:
         self.started_step = self.loop.plant.step_count
         for sink in sinks:
             sink.start_run(run_id, self.names, {"source": setup.source, "truck": setup.truck,
-                                                "parent_run": parent_run})
+                                                "parent_run": parent_run, "spec": spec,
+                                                "commands": str(folder / COMMANDS_FILE)})
 
     # --- rows -------------------------------------------------------------------------------------------
     def begin(self, first_row: np.ndarray | None = None) -> None:

@@ -73,41 +73,53 @@ def _advance_to(run: LiveRun, step: int) -> None:
             return
 
 
-def replay_run(registry: RunRegistry, run_id: str, out: str | None = None) -> ReplayResult:
-    """Rerun `run_id` from its log and compare it with its recording (see the module docstring)."""
+def rerun_chain(registry: RunRegistry, run_id: str, folder: Path, stop_step: int | None = None
+                ) -> tuple[LiveRun, int]:
+    """Rerun `run_id` from its log (after the runs it branched from, up to their snapshots) in `folder`, to
+    `stop_step` (its commands before that step applied) or, by default, to where the run ended. Returns
+    the run, still open at that step, and the number of commands applied."""
     chain = _chain(registry, run_id)
     target = chain[-1]
+    setup = build_run(target.spec)
+    hub = FrameHub()
+    previous = None
+    commands = 0
+    for i, row in enumerate(chain):
+        run = LiveRun(row.id, row.spec, setup, folder / str(i), hub, (), row.parent_run, row.parent_snapshot)
+        if previous is not None:
+            run.person, run.faults = previous.person, previous.faults
+            run.fault_count = previous.fault_count
+            run.tracker, run._dtcs_seen = previous.tracker, previous._dtcs_seen
+            run._faults_seen = len(setup.loop.fault_events)
+        run.begin(None if previous is None else previous.last_row)
+        stop_at = chain[i + 1].parent_snapshot if i + 1 < len(chain) else None
+        for entry in read_log(registry, row.id):
+            if stop_at is None and stop_step is not None and entry["step"] >= stop_step:
+                break
+            _advance_to(run, entry["step"])
+            if entry["command"] == "snapshot" and entry["body"].get("id") == stop_at:
+                break
+            if entry["command"] in LiveRun.TRACE_COMMANDS:
+                run.apply(entry["command"], entry["body"])
+                commands += 1
+        if stop_at is not None:
+            run.log.close()
+            run.spool.close()
+            previous = run
+    if stop_step is None:
+        stop_step = round(target.summary.get("time_s", 0.0) / setup.loop.step_s)
+    _advance_to(run, stop_step)
+    return run, commands
+
+
+def replay_run(registry: RunRegistry, run_id: str, out: str | None = None) -> ReplayResult:
+    """Rerun `run_id` from its log and compare it with its recording (see the module docstring)."""
+    target = _chain(registry, run_id)[-1]
     if target.recording is None or not Path(target.recording).is_file():
         raise UserInputError(f"run {run_id} has no finished recording to compare with "
                              f"(status {target.status})")
-    setup = build_run(target.spec)
     with tempfile.TemporaryDirectory(prefix="hilbench-replay-") as tmp:
-        hub = FrameHub()
-        previous = None
-        commands = 0
-        for i, row in enumerate(chain):
-            run = LiveRun(row.id, row.spec, setup, Path(tmp) / str(i), hub, (), row.parent_run,
-                          row.parent_snapshot)
-            if previous is not None:
-                run.person, run.faults = previous.person, previous.faults
-                run.fault_count = previous.fault_count
-                run.tracker, run._dtcs_seen = previous.tracker, previous._dtcs_seen
-                run._faults_seen = len(setup.loop.fault_events)
-            run.begin(None if previous is None else previous.last_row)
-            stop_at = chain[i + 1].parent_snapshot if i + 1 < len(chain) else None
-            for entry in read_log(registry, row.id):
-                _advance_to(run, entry["step"])
-                if entry["command"] == "snapshot" and entry["body"].get("id") == stop_at:
-                    break
-                if entry["command"] in LiveRun.TRACE_COMMANDS:
-                    run.apply(entry["command"], entry["body"])
-                    commands += 1
-            if stop_at is not None:
-                run.log.close()
-                run.spool.close()
-                previous = run
-        end_step = round(target.summary.get("time_s", 0.0) / setup.loop.step_s)
-        _advance_to(run, end_step)
+        run, commands = rerun_chain(registry, run_id, Path(tmp))
         replayed = read_recording(run.finish())
         result = _compare(target, read_recording(target.recording), replayed, commands)
         if out is not None:

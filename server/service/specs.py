@@ -7,6 +7,7 @@ field and what exists. The same spec builds the same loop, for the live session 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import yaml
 from server.errors import UserInputError
 from server.paths import PROFILES_DIR, vecto_dir
 from server.sim.loop.closed_loop import ClosedLoop
+from server.sim.plant.stepper import Plant
 from server.sim.scenarios import profiles
 from server.sim.scenarios.profiles import DriveProfile
 from server.sim.trucks.presets import DEFAULT_TRUCK, PRESETS, load_truck
@@ -87,8 +89,9 @@ def truck_argument(name: str | None) -> str | None:
                    f"under the VECTO folder: {', '.join(vecto_jobs()) or 'none found'}")
 
 
-def build_run(spec: dict) -> RunSetup:
-    """The loop of a start request's fields (profile, truck, cycle, step_us, compensation, seed), reset."""
+def build_run(spec: dict, plant_factory: Callable[..., Plant] = Plant) -> RunSetup:
+    """The loop of a start request's fields (profile, truck, cycle, step_us, compensation, seed), reset;
+    plant_factory as ClosedLoop's (the variable-step reference's plant reruns a run as its reference)."""
     step_s = spec["step_us"] * 1e-6
     compensate = spec["compensation"]
     truck = truck_argument(spec.get("truck"))
@@ -96,15 +99,17 @@ def build_run(spec: dict) -> RunSetup:
         if spec.get("cycle") is not None:
             raise UserInputError("start takes a profile or a cycle, not both")
         profile = profiles.load_drive_profile(str(profile_path(spec["profile"])))
-        loop = profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate)
+        loop = profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
+                                   plant_factory=plant_factory)
         duration = profile.duration_s or profiles.cycle_duration_bound_s(profile.cycle)
         return RunSetup(loop, f"profile:{spec['profile']}", loop.truck.name, profile, duration)
     if spec.get("cycle") is not None:
         cycle_file = _inside_vecto("cycle", spec["cycle"], (".vdri", ".csv"))
         profile = profiles.cycle_profile(str(cycle_file))
-        loop = profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate)
+        loop = profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
+                                   plant_factory=plant_factory)
         return RunSetup(loop, f"cycle:{spec['cycle']}", loop.truck.name, profile,
                         profiles.cycle_duration_bound_s(profile.cycle))
     loop = ClosedLoop(load_truck(truck or DEFAULT_TRUCK), step_s=step_s, compensate=compensate,
-                      seed=spec["seed"])
+                      seed=spec["seed"], plant_factory=plant_factory)
     return RunSetup(loop, "manual", loop.truck.name, None, None)
