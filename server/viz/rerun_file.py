@@ -25,6 +25,23 @@ def seconds_to_ns(time_s: np.ndarray) -> np.ndarray:
     return np.rint(np.asarray(time_s, dtype=np.float64) * 1e9).astype(np.int64)
 
 
+def rrd_output(path: str | os.PathLike[str], option: str = "--rrd") -> Path:
+    """An .rrd file to write, in a directory that exists."""
+    target = Path(path)
+    if target.suffix.lower() != ".rrd":
+        raise UserInputError(f"{option} must name an .rrd file, got {str(path)!r}")
+    if not target.parent.is_dir():
+        raise UserInputError(f"{option}: directory {target.parent} does not exist")
+    return target
+
+
+def send_series(recording: rr.RecordingStream, entity: str, time_ns: np.ndarray, values: np.ndarray,
+                timeline: str = "time") -> None:
+    """One entity's samples in one `send_columns` call, on an integer-nanosecond timeline."""
+    index = rr.TimeColumn(timeline, duration=time_ns.astype("timedelta64[ns]"))
+    recording.send_columns(entity, indexes=[index], columns=rr.Scalars.columns(scalars=values))
+
+
 def _check_time_ns(time_ns: np.ndarray, entity: str) -> np.ndarray:
     times = np.asarray(time_ns)
     if times.ndim != 1 or not np.issubdtype(times.dtype, np.integer):
@@ -106,11 +123,7 @@ def write_rrd(
     recording.save(target, default_blueprint=blueprint)
     for entity, (times, samples) in traces.items():
         recording.log(entity, rr.SeriesLines(names=entity.rsplit("/", 1)[-1]), static=True)
-        recording.send_columns(
-            entity,
-            indexes=[rr.TimeColumn(timeline, duration=times.astype("timedelta64[ns]"))],
-            columns=rr.Scalars.columns(scalars=samples),
-        )
+        send_series(recording, entity, times, samples, timeline)
     recording.flush()
     recording.disconnect()
     return target

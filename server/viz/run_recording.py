@@ -1,0 +1,140 @@
+"""One run's Rerun recording: its signals, its events, its reference's traces and errors, its figures.
+
+The recording id is the run id and the application id `hilbench`, so everything logged for a run (by
+the live stream, its reference, a compare window later, a recording opened again) lands in the same
+recording of a viewer. The blueprint goes with it at connect (or save) time; series are named and
+coloured once, static. All samples sit on the `time` timeline in integer nanoseconds, sent in columns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from server.service.frames import Event
+from server.service.window import WindowChunk
+from server.viz import blueprint as bp
+from server.viz.rerun_file import seconds_to_ns, send_series
+
+APPLICATION_ID = "hilbench"
+TIMELINE = "time"
+WARNING_EVENTS = ("fault_on", "dtc_set", "lease")
+
+
+@dataclass(frozen=True)
+class RerunTarget:
+    """Where recordings go: a Rerun gRPC server (a viewer's, or the one beside the service), or one .rrd
+    file per recording in a folder."""
+
+    grpc_url: str | None = None
+    save_dir: Path | None = None
+
+    def describe(self) -> str:
+        return f"{self.save_dir}/RUN_ID.rrd" if self.save_dir is not None else str(self.grpc_url)
+
+
+def cylinders_of(names: Sequence[str]) -> int:
+    return sum(1 for name in names if name.startswith("cyl") and name.endswith("_pulse_width_ms"))
+
+
+class RunRecording:
+    """See the module docstring; `names` are the run's columns (time first)."""
+
+    def __init__(self, run_id: str, names: Sequence[str], target: RerunTarget, file_name: str | None = None
+                 ) -> None:
+        self.run_id = run_id
+        self.names = tuple(names)
+        self.cylinders = cylinders_of(self.names)
+        self.compared = [n for n in bp.compared_signals(self.cylinders) if n in self.names]
+        self.recording = rr.RecordingStream(APPLICATION_ID, recording_id=run_id)
+        blueprint = bp.bench_blueprint(self.cylinders)
+        if target.save_dir is not None:
+            self.path: Path | None = target.save_dir / (file_name or f"{run_id}.rrd")
+            self.recording.save(self.path, default_blueprint=blueprint)
+        else:
+            self.path = None
+            self.recording.connect_grpc(target.grpc_url, default_blueprint=blueprint)
+        self._styled: set[str] = set()
+
+    def _style(self, run: str) -> None:
+        """Name and colour a run's series once, before its first samples."""
+        if run not in self._styled:
+            self._styled.add(run)
+            signals = self.names[1:] if run in bp.TRACE_RUNS else self.compared
+            bp.style_series(self.recording, (run,), [*signals, bp.CYCLE_MEAN_TORQUE], self.cylinders)
+
+    def send(self, run: str, signal: str, time_ns: np.ndarray, values: np.ndarray) -> None:
+        """One signal's samples of a run (sim, reference, error, ...) in one column batch."""
+        self._style(run)
+        send_series(self.recording, bp.entity(run, signal), time_ns, values)
+
+    # --- the run ---------------------------------------------------------------------------------------
+    def rows(self, rows: np.ndarray, run: str = bp.SIM) -> None:
+        """Rows (time first, the run's columns) as one column batch per signal under /<run>/."""
+        if rows.shape[0] == 0:
+            return
+        times = seconds_to_ns(rows[:, 0])
+        for column, name in enumerate(self.names[1:], start=1):
+            self.send(run, name, times, np.ascontiguousarray(rows[:, column]))
+
+    def event(self, event: Event) -> None:
+        text = f"{event.kind} {event.name}: {event.detail}" if event.detail else f"{event.kind} {event.name}"
+        level = "WARN" if event.kind in WARNING_EVENTS else "INFO"
+        self.text_at(event.time_s, bp.EVENTS, rr.TextLog(text, level=level))
+
+    def text_at(self, time_s: float, path: str, archetype) -> None:
+        """Log one archetype at a simulated instant of the time timeline."""
+        time_ns = int(seconds_to_ns(np.array([time_s]))[0])
+        self.recording.set_time(TIMELINE, duration=np.timedelta64(time_ns, "ns"))
+        self.recording.log(path, archetype)
+
+    # --- a window's twin and reference -----------------------------------------------------------------
+    def window_chunk(self, chunk: WindowChunk, compare: bool) -> None:
+        """A reference process's chunk: the reference's rows, the errors of the twin (the run itself)
+        against it on the same instants, the cycle-mean torques of the cycles completed."""
+        reference, error, sim = ((bp.COMPARE_REFERENCE, bp.COMPARE_ERROR, bp.COMPARE_SIM) if compare else
+                                 (bp.REFERENCE, bp.ERROR, bp.SIM))
+        self.rows(chunk.reference, reference)
+        if chunk.reference.shape[0]:
+            times = seconds_to_ns(chunk.reference[:, 0])
+            for name in self.compared:
+                if name in chunk.names:
+                    column = chunk.names.index(name)
+                    self.send(error, name, times, chunk.twin[:, column] - chunk.reference[:, column])
+        if chunk.cycle_end_s.size:
+            times = seconds_to_ns(chunk.cycle_end_s)
+            torque = bp.CYCLE_MEAN_TORQUE
+            self.send(reference, torque, times, chunk.cycle_mean_reference_nm)
+            self.send(sim, torque, times, chunk.cycle_mean_twin_nm)
+            self.send(error, torque, times, chunk.cycle_mean_twin_nm - chunk.cycle_mean_reference_nm)
+
+    def status(self, time_s: float, text: str, path: str = bp.REFERENCE_STATUS) -> None:
+        self.text_at(time_s, path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
+
+    def figures(self, figures: dict, compare: bool) -> None:
+        """A window's figures as a markdown table, at the window's end."""
+        path = bp.COMPARE_FIGURES if compare else bp.REFERENCE_FIGURES
+        self.status(figures["end_s"], figures_markdown(figures), path)
+
+    def close(self) -> None:
+        self.recording.flush()
+        self.recording.disconnect()
+
+
+def figures_markdown(figures: dict) -> str:
+    """`hilbench compare`'s figures of a window as a markdown table (RMS and max error per signal)."""
+    lines = [f"**{figures['run_id']}**, {figures['start_s']:.2f} s to {figures['end_s']:.2f} s "
+             f"(from {figures['from_s']:.2f} s), reference {figures['method']} rtol {figures['rtol']:g}, "
+             f"{'compensated' if figures['compensation'] else 'uncompensated'} fixed step",
+             "", "| error against the reference | rms | max | events |", "|---|---|---|---|"]
+    for name, error in figures["errors"].items():
+        events = f"{error['count']} / {error['reference_count']}" if "reference_count" in error else ""
+        lines.append(f"| {name} | {error['rms']:.3e} | {error['max']:.3e} | {events} |")
+    rtf = figures["real_time_factor"]
+    lines += ["", f"reference {rtf['reference']:.3g}x real time, fixed step {rtf['fixed_step']:.3g}x; "
+              f"{figures['message']}"]
+    return "\n".join(lines)

@@ -1,0 +1,117 @@
+"""The live Rerun stream, saved with `--rerun save:DIR` and read back with the rerun package: the run under
+/sim and its live reference under /reference on the same timeline, the same instants, the errors between
+them, the events as text and the blueprint; a fault switched by a command reaches the reference too."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from server.service.session import Session
+from server.viz import blueprint as bp
+from server.viz.run_recording import RerunTarget
+from server.viz.stream import RerunStream
+
+pytestmark = pytest.mark.slow
+
+
+def scalar_series(path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """entity -> (time_ns, values) of every temporal scalar series of an .rrd, in time order."""
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        temporal = not chunk.is_static and "time" in chunk.timeline_names
+        if not temporal or "Scalars:scalars" not in batch.schema.names:
+            continue
+        times = batch.column("time").cast(pa.int64()).to_numpy()
+        values = np.array([row[0] for row in batch.column("Scalars:scalars").to_pylist()])
+        parts.setdefault(chunk.entity_path, []).append((times, values))
+    series = {}
+    for entity, pieces in parts.items():
+        times = np.concatenate([t for t, _ in pieces])
+        values = np.concatenate([v for _, v in pieces])
+        order = np.argsort(times, kind="stable")
+        series[entity] = (times[order], values[order])
+    return series
+
+
+def text_logs(path, entity: str) -> list[str]:
+    texts = []
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == entity and "TextLog:text" in batch.schema.names:
+            texts += [row[0] for row in batch.column("TextLog:text").to_pylist()]
+    return texts
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory):
+    """A profile run stepped to 1.2 s with an injector switched off by a command at 0.6 s, stopped, and
+    its recording closed once the live reference has caught up."""
+    folder = tmp_path_factory.mktemp("rerun-save")
+    stream = RerunStream(RerunTarget(save_dir=folder))
+    session = Session(folder / "data", sinks=(stream,))
+    session.start()
+    try:
+        deadline = time.monotonic() + 600
+        while session.status == "compiling":
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        run_id = session.call("start", {"profile": "idle_injector_cutoff", "mode": "paused"})["run_id"]
+        session.call("step", {"tasks": 60})
+        session.call("fault_add", {"target": "cyl3", "kind": "injector_off"})
+        session.call("step", {"tasks": 60})
+        session.call("stop", {})
+        assert stream.wait_idle(180), "the live reference did not finish within 3 min"
+    finally:
+        session.shutdown()
+        stream.close()
+    return folder / f"{run_id}.rrd"
+
+
+def test_the_saved_run_holds_sim_and_reference_of_the_same_signals_on_the_same_instants(saved_run):
+    series = scalar_series(saved_run)
+    sim = {e.removeprefix("/sim/") for e in series if e.startswith("/sim/")} - {bp.CYCLE_MEAN_TORQUE}
+    reference = {e.removeprefix("/reference/") for e in series if e.startswith("/reference/")}
+    assert {"engine_speed_rpm", "vehicle_speed_kmh", "torque_demand_nm", "charge_air_pressure_bar",
+            "injection_quantity_mg", "pulse_width_ms", "gear", "pedal"} <= sim
+    assert reference - {bp.CYCLE_MEAN_TORQUE} == sim
+    for name in ("engine_speed_rpm", "cyl3_pulse_width_ms", "crank_angle_deg"):
+        sim_t, _ = series[f"/sim/{name}"]
+        ref_t, _ = series[f"/reference/{name}"]
+        assert sim_t.dtype == np.int64 and sim_t[-1] == 1_200_000_000  # integer ns, 10 ms rows to 1.2 s
+        np.testing.assert_array_equal(np.intersect1d(sim_t, ref_t), ref_t)  # each reference instant a sim one
+        assert ref_t.size == sim_t.size  # the reference caught up with the whole run
+    cycle_t, cycle_mean = series[f"/reference/{bp.CYCLE_MEAN_TORQUE}"]
+    assert cycle_t.size >= 3 and np.all(np.abs(cycle_mean) < 300.0)  # idle: small mean torques
+
+
+def test_the_errors_are_sim_minus_reference_and_the_reference_switched_the_fault_too(saved_run):
+    series = scalar_series(saved_run)
+    t, error = series["/error/engine_speed_rpm"]
+    _, sim = series["/sim/engine_speed_rpm"]
+    _, reference = series["/reference/engine_speed_rpm"]
+    np.testing.assert_allclose(error, sim - reference, rtol=0, atol=1e-9)
+    assert np.max(np.abs(error)) < 0.05  # the compensated 500 us step: milli-rpm, not the ~10 rpm dip
+    _, widths = series["/reference/cyl3_pulse_width_ms"]
+    before = (t > 300_000_000) & (t < 600_000_000)  # injecting (the first PLD events come after the start)
+    assert np.all(widths[before] > 0.0) and np.all(widths[t > 650_000_000] == 0.0)
+
+
+def test_events_are_text_and_the_blueprint_goes_with_the_recording(saved_run):
+    assert any(text.startswith("fault_on cyl3") for text in text_logs(saved_run, bp.EVENTS))
+    assert any(text.startswith("command fault_add") for text in text_logs(saved_run, bp.EVENTS))
+    reader = RrdReader(saved_run)
+    (recording,) = reader.recordings()
+    assert recording.application_id == "hilbench" and recording.recording_id == saved_run.stem
+    names = []
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            names += [row[0] for row in batch.column("ViewBlueprint:display_name").to_pylist()]
+    for title, _ in bp.view_groups(8):
+        assert title in names and f"{title}: error against the reference" in names
