@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from server.errors import UserInputError
+from server.viz.config import DEFAULT_MEMORY_LIMIT, LOOPBACK, VizConfig, check_memory_limit
 
 LOOPBACK_NAMES = {"localhost"}
 
@@ -23,12 +24,17 @@ def is_loopback(host: str) -> bool:
 
 @dataclass(frozen=True)
 class ServiceConfig:
-    """`hilbench serve`'s settings (a token is needed to bind beyond loopback)."""
+    """`hilbench serve`'s settings (a token is needed to bind beyond loopback). The viewers (Rerun, viser)
+    listen on loopback unless the service is bound wider with a token and `viz_public` says so."""
 
     data_dir: Path
     host: str = "127.0.0.1"
     port: int = 8000
     token: str | None = None
+    rerun: str = "off"  # serve, spawn, save:DIR or off (`hilbench serve` defaults to serve)
+    viser: bool = False
+    viz_public: bool = False
+    rerun_memory_limit: str = DEFAULT_MEMORY_LIMIT
 
     def __post_init__(self) -> None:
         if self.token is not None and len(self.token) < 16:
@@ -36,3 +42,11 @@ class ServiceConfig:
         if not is_loopback(self.host) and self.token is None:
             raise UserInputError(f"--host {self.host} is beyond loopback: give --token (or HILBENCH_TOKEN), "
                                  "which every request will then need")
+        if self.viz_public and is_loopback(self.host):
+            raise UserInputError("--viz-public needs the service bound beyond loopback with a token (--host "
+                                 "ADDRESS --token SECRET); on loopback the viewers are on loopback anyway")
+
+    def viz(self) -> VizConfig:
+        """The viewers' settings (checked: the Rerun mode, a save folder that exists)."""
+        return VizConfig(rerun=self.rerun, viser=self.viser, bind=self.host if self.viz_public else LOOPBACK,
+                         rerun_memory_limit=check_memory_limit(self.rerun_memory_limit))

@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import __version__
-from server.api import catalog, faults, health, runs, sim, state, tuning, ws
+from server.api import catalog, compare, faults, health, runs, sim, state, tuning, ws
 from server.api.config import ServiceConfig
 from server.api.security import AccessGuard
 from server.errors import UserInputError
@@ -20,27 +20,37 @@ from server.service.lease import LeaseHeld
 from server.service.models import ErrorView
 from server.service.session import Session
 from server.service.specs import NotFound
+from server.viz.viewers import Viewers, start_viewers
 
 ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status, text in (
     (401, "a token is needed"), (404, "no such profile, truck, cycle, run, fault or snapshot"),
     (409, "the command does not fit the state, or another client holds the control lease"),
     (413, "body over 1 MB"), (422, "a value out of range, of the wrong type, or unknown"))}
-ROUTERS = (health.router, state.router, sim.router, faults.router, tuning.router, catalog.router, runs.router)
+ROUTERS = (health.router, state.router, sim.router, faults.router, tuning.router, catalog.router, runs.router,
+           compare.router)
 
 
-def create_app(config: ServiceConfig | None = None, session: Session | None = None) -> FastAPI:
+def create_app(config: ServiceConfig | None = None, session: Session | None = None,
+               viewers: Viewers | None = None) -> FastAPI:
     """The bench app: `/api/...` routes, `/ws`, and the cockpit from web/ at `/`. The session (one per
-    app, started and stopped with it) owns the simulation."""
+    app, started and stopped with it) owns the simulation; the viewers beside it (the Rerun stream, its
+    sink, and the viser scene) start with it as the config says, unless they come already started."""
     config = config or ServiceConfig(data_dir=data_dir())
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        app.state.session = session or Session(config.data_dir)
-        app.state.session.start()
+        beside = viewers or start_viewers(config.viz(), config.data_dir / "viewers")
+        live = session or Session(config.data_dir, sinks=beside.sinks)
+        live.sinks = (*live.sinks, *(sink for sink in beside.sinks if sink not in live.sinks))
+        if beside.session is None:
+            beside.attach(live)
+        app.state.session, app.state.viewers = live, beside
+        live.start()
         try:
             yield
         finally:
-            app.state.session.shutdown()
+            live.shutdown()
+            beside.close()
 
     app = FastAPI(title="hilbench", version=__version__, lifespan=lifespan,
                   description="The live bench: run control, driver's controls, faults, tuning, snapshots, "

@@ -15,6 +15,7 @@ from server.service.models import CommandRecord, RunView
 from server.service.registry import RUN_ID, RunRow
 from server.sim.scenarios.recorder import RecordingStream
 from server.sim.scenarios.recording import read_recording
+from server.viz.recorded import recording_rrd
 
 router = APIRouter(tags=["runs"])
 RunId = Annotated[str, Path(pattern=RUN_ID.pattern, description="a run id, as GET /api/runs lists them")]
@@ -41,9 +42,10 @@ def run(run_id: RunId, session: SessionDep):
     return _view(_row(session, run_id))
 
 
-@router.get("/runs/{run_id}/recording", summary="The run's recording as MDF4 or CSV",
+@router.get("/runs/{run_id}/recording", summary="The run's recording as MDF4, CSV or Rerun .rrd",
             response_class=FileResponse, responses={200: {"content": {"application/octet-stream": {}}}})
-def recording(run_id: RunId, session: SessionDep, format: Literal["mf4", "csv"] = Query("mf4")):  # noqa: A002
+def recording(run_id: RunId, session: SessionDep,
+              format: Literal["mf4", "csv", "rrd"] = Query("mf4")):  # noqa: A002
     row = _row(session, run_id)
     if row.recording is None:
         raise HTTPException(409, f"run {run_id} has no recording yet (status {row.status}); "
@@ -51,6 +53,9 @@ def recording(run_id: RunId, session: SessionDep, format: Literal["mf4", "csv"] 
     mf4 = session.registry.run_dir(run_id) / "recording.mf4"
     if format == "mf4":
         return FileResponse(mf4, media_type="application/octet-stream", filename=f"{run_id}.mf4")
+    if format == "rrd":
+        return FileResponse(recording_rrd(run_id, mf4), media_type="application/octet-stream",
+                            filename=f"{run_id}.rrd")
     csv = mf4.with_suffix(".csv")
     if not csv.exists():
         source = read_recording(mf4)
