@@ -1,0 +1,138 @@
+"""`hilbench rerun RUN_ID|RECORDING [--reference]`: a recorded run in Rerun's viewer, with the bench's
+blueprint; with --reference its variable-step reference and the errors against it, computed here."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from server.errors import UserInputError
+
+VIEWER_MEMORY_LIMIT = "25%"  # of the machine's memory, for the native viewer
+
+
+def register(verbs: argparse._SubParsersAction) -> None:
+    parser = verbs.add_parser("rerun", help="open a recorded run (and its reference) in the Rerun viewer")
+    parser.add_argument("source", metavar="RUN_ID|RECORDING",
+                        help="a run id of the registry, or a recording (.mf4, .csv; an .rrd opens as it is)")
+    parser.add_argument("--reference", action="store_true",
+                        help="with a run id: run its variable-step reference from its start with its stamped "
+                             "commands, and show it and the errors beside the run (slower than real time)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--rrd", metavar="PATH", help="write an .rrd file instead of opening a viewer")
+    where.add_argument("--web", action="store_true",
+                       help="serve Rerun's web viewer on loopback and print its address (Ctrl-C ends it) "
+                            "instead of the native viewer")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.paths import data_dir
+    from server.service.registry import RUN_ID, RunRegistry
+    from server.sim.scenarios.recording import read_recording
+    from server.viz.config import DEFAULT_MEMORY_LIMIT
+    from server.viz.recorded import log_recording, recording_names
+    from server.viz.rerun_file import rrd_output
+    from server.viz.rerun_server import start_native_viewer, start_web_server
+    from server.viz.run_recording import RerunTarget, RunRecording
+
+    registry = RunRegistry(data_dir())
+    is_run = RUN_ID.match(args.source) is not None
+    if args.reference and not is_run:
+        raise UserInputError("--reference needs a run id (a recording has no spec or commands to rerun)")
+    path = _recording_path(registry, args.source) if is_run else Path(args.source)
+    if not path.is_file():
+        raise UserInputError(f"recording {path}: no such file")
+    if path.suffix.lower() == ".rrd":
+        if args.rrd is not None:
+            raise UserInputError("the source is an .rrd already; open it without --rrd")
+        return _open_rrd(path, args.web)
+    recording = read_recording(path)
+    run_id = args.source if is_run else path.stem
+    viewer = None
+    with tempfile.TemporaryDirectory(prefix="hilbench-rerun-") as tmp:
+        if args.rrd is not None:
+            target = RerunTarget(save_dir=rrd_output(args.rrd).parent)
+        else:
+            viewer = (start_web_server("127.0.0.1", DEFAULT_MEMORY_LIMIT, Path(tmp)) if args.web else
+                      _native_viewer(start_native_viewer, Path(tmp)))
+            target = RerunTarget(grpc_url=viewer.grpc_url)
+        out_name = Path(args.rrd).name if args.rrd is not None else None
+        shown = RunRecording(run_id, recording_names(recording), target, out_name)
+        log_recording(shown, recording)
+        if args.reference:
+            _log_reference(registry, run_id, shown, Path(tmp))
+        shown.close()
+        if args.rrd is not None:
+            print(f"hilbench rerun: wrote {args.rrd}", file=sys.stderr)
+        elif args.web:
+            print(f"hilbench rerun: Rerun web viewer at {viewer.viewer_url} (Ctrl-C ends it)",
+                  file=sys.stderr)
+            _wait_for_interrupt(viewer)
+    return 0
+
+
+def _recording_path(registry, run_id: str) -> Path:
+    row = registry.get(run_id)
+    if row is None:
+        raise UserInputError(f"no run {run_id!r} in the registry at {registry.path}")
+    if row.recording is None:
+        raise UserInputError(f"run {run_id} has no recording yet (status {row.status})")
+    return Path(row.recording)
+
+
+def _native_viewer(start, folder: Path):
+    try:
+        return start(VIEWER_MEMORY_LIMIT, folder)
+    except UserInputError as exc:
+        raise UserInputError(f"the native viewer did not start (it needs a display): {exc}; "
+                             "use --web or --rrd PATH") from None
+
+
+def _log_reference(registry, run_id: str, shown, folder: Path) -> None:
+    """The run's reference from its start (or, for a branch, from the snapshot it started at)."""
+    from server.service.window import WindowComparison, plan_recorded_window, resolve_start
+    from server.sim.reference.plant import CLOSED_LOOP_RTOL
+    from server.viz.recorded import log_window
+    from server.viz.run_recording import figures_markdown
+
+    row = registry.get(run_id)
+    end_s = float(row.summary.get("time_s", 0.0))
+    plan = plan_recorded_window(registry, run_id, end_s - row.duration_s, end_s, max_s=None)
+    window = WindowComparison(resolve_start(plan.start, folder / "log"), folder / "window", CLOSED_LOOP_RTOL,
+                              plan.report_from_s)
+    try:
+        figures = log_window(shown, window, plan.end_step, plan.commands, compare=False,
+                             progress=lambda t: print(f"... reference at {t:.1f} s of {end_s:.1f} s",
+                                                      file=sys.stderr, flush=True))
+    finally:
+        window.close()
+    print(figures_markdown(figures))
+
+
+def _open_rrd(path: Path, web: bool) -> int:
+    from server.viz.rerun_server import rerun_program
+
+    arguments = ["--serve-web", "--bind", "127.0.0.1"] if web else []
+    process = subprocess.Popen([str(rerun_program()), *arguments, str(path)])
+    if web:
+        print("hilbench rerun: serving the web viewer on loopback (Ctrl-C ends it)", file=sys.stderr)
+        try:
+            return process.wait()
+        except KeyboardInterrupt:
+            process.terminate()
+            return 130
+    return 0
+
+
+def _wait_for_interrupt(viewer) -> None:
+    try:
+        signal.pause()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.stop()
