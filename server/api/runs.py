@@ -43,7 +43,8 @@ def run(run_id: RunId, session: SessionDep):
 
 
 @router.get("/runs/{run_id}/recording", summary="The run's recording as MDF4, CSV or Rerun .rrd",
-            response_class=FileResponse, responses={200: {"content": {"application/octet-stream": {}}}})
+            response_class=FileResponse,
+            responses={200: {"content": {"application/octet-stream": {}, "text/csv": {}}}})
 def recording(run_id: RunId, session: SessionDep,
               format: Literal["mf4", "csv", "rrd"] = Query("mf4")):  # noqa: A002
     row = _row(session, run_id)
