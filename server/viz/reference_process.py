@@ -20,11 +20,13 @@ from __future__ import annotations
 import multiprocessing
 import os
 import queue
+import signal
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from server.service.window import CommandLog, WindowComparison, WindowStart, resolve_start
+from server.viz.rerun_server import die_with_parent
 
 CHUNK_S = 0.1
 NICENESS = 10  # below the session's process: the reference yields the core whenever the session wants it
@@ -47,6 +49,7 @@ class WindowJob:
 def run_job(job: WindowJob, inbox, outbox) -> None:
     """The process's body: the window moved on in chunks, each sent to `outbox` (see the docstring)."""
     os.nice(NICENESS)  # raising the niceness needs no privilege
+    die_with_parent(signal.SIGKILL)
     try:
         with tempfile.TemporaryDirectory(prefix="hilbench-reference-") as tmp:
             start = resolve_start(job.start, Path(tmp) / "log")

@@ -8,7 +8,9 @@ of log data for viewers that connect late (it drops the oldest beyond that); a v
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
 import socket
 import subprocess
 import time
@@ -24,6 +26,14 @@ from server.viz.config import check_memory_limit
 START_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 5.0
 WILDCARDS = ("0.0.0.0", "::")
+PR_SET_PDEATHSIG = 1
+_LIBC = ctypes.CDLL(None, use_errno=True)  # looked up here: in a forked child only the call runs
+
+
+def die_with_parent(signum: int = signal.SIGTERM) -> None:
+    """Have the kernel send this process `signum` when its parent ends (Linux), so a viewer or a
+    reference process never outlives a service that was killed."""
+    _LIBC.prctl(PR_SET_PDEATHSIG, signum)
 
 
 def rerun_program() -> Path:
@@ -69,7 +79,7 @@ def _launch(arguments: list[str], log_path: Path, wait_for: list[tuple[str, int]
     log = log_path.open("w", encoding="utf-8")
     env = {**os.environ, "RERUN_APP_ONLY": "true"}  # a tool of the bench: no first-run analytics prompt
     process = subprocess.Popen([str(rerun_program()), *arguments], stdout=log, stderr=subprocess.STDOUT,
-                               stdin=subprocess.DEVNULL, env=env)
+                               stdin=subprocess.DEVNULL, env=env, preexec_fn=die_with_parent)
     log.close()
     deadline = time.monotonic() + START_TIMEOUT_S
     while not all(_accepts(host, port) for host, port in wait_for):
