@@ -35,6 +35,7 @@ class ServiceConfig:
     viser: bool = False
     viz_public: bool = False
     rerun_memory_limit: str = DEFAULT_MEMORY_LIMIT
+    live_reference: bool = True
 
     def __post_init__(self) -> None:
         if self.token is not None and len(self.token) < 16:
@@ -49,4 +50,5 @@ class ServiceConfig:
     def viz(self) -> VizConfig:
         """The viewers' settings (checked: the Rerun mode, a save folder that exists)."""
         return VizConfig(rerun=self.rerun, viser=self.viser, bind=self.host if self.viz_public else LOOPBACK,
-                         rerun_memory_limit=check_memory_limit(self.rerun_memory_limit))
+                         rerun_memory_limit=check_memory_limit(self.rerun_memory_limit),
+                         live_reference=self.live_reference)

@@ -53,11 +53,11 @@ def rss_mb(pid: int) -> float:
 
 
 @contextmanager
-def served(data_dir: Path, env: dict | None = None):
-    """A `hilbench serve` process on a free loopback port; yields (url, process, spawned_at)."""
+def served(data_dir: Path, env: dict | None = None, args: tuple[str, ...] = ()):
+    """A `hilbench serve [args]` process on a free loopback port; yields (url, process, spawned_at)."""
     port = _free_port()
     spawned = time.monotonic()
-    process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port)],
+    process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port), *args],
                                env={**os.environ, "HILBENCH_DATA_DIR": str(data_dir), **(env or {})},
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"

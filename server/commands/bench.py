@@ -1,6 +1,7 @@
 """`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
 (server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; with a name one
-of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service)."""
+of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `viz`: the
+viewers beside it, server.benchmarks.viz)."""
 
 from __future__ import annotations
 
@@ -35,7 +36,8 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
                                             "fixed step with and without compensation; or a named benchmark")
     parser.add_argument("name", nargs="?", choices=sorted(NAMED),
-                        help="a benchmark beside Table 1: service (the live service under load)")
+                        help="a benchmark beside Table 1: service (the live service under load), viz (the "
+                             "Rerun stream's cost, viewer latency, the viser scene's rate, Rerun's memory)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -45,7 +47,8 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="steps of the sweep in us, comma-separated, each dividing the 10 ms ECU "
                              "period (default 50,100,250,500,1000)")
     parser.add_argument("--realtime-s", type=float_in(5.0, 3600.0), default=60.0,
-                        help="service: seconds of real time under the full client load (default 60)")
+                        help="service: seconds of real time under the full client load; viz: of the run "
+                             "whose timing and viewer latency it measures (default 60)")
     parser.add_argument("--soak-s", type=float_in(10.0, 36000.0), default=600.0,
                         help="service: seconds of real time of the memory soak (default 600)")
     parser.add_argument("--cold", action="store_true",
@@ -62,7 +65,16 @@ def run_service(args: argparse.Namespace) -> int:
     return 0
 
 
-NAMED = {"service": run_service}
+def run_viz(args: argparse.Namespace) -> int:
+    from server.benchmarks.viz import run_viz_bench
+
+    summary = run_viz_bench(args.realtime_s)
+    json.dump(summary, sys.stdout, indent=2 if args.json else None)
+    sys.stdout.write("\n")
+    return 0
+
+
+NAMED = {"service": run_service, "viz": run_viz}
 
 
 def run(args: argparse.Namespace) -> int:

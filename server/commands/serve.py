@@ -25,6 +25,9 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--rerun-memory-limit", default=DEFAULT_MEMORY_LIMIT, metavar="SIZE",
                         help=f"most log data Rerun's server keeps for viewers that connect late, oldest "
                              f"dropped first (default {DEFAULT_MEMORY_LIMIT})")
+    parser.add_argument("--no-live-reference", action="store_true",
+                        help="no live variable-step reference beside profile and cycle runs (compare windows "
+                             "still run)")
     parser.add_argument("--no-viser", action="store_true", help="no viser 3D scene")
     parser.add_argument("--viz-public", action="store_true",
                         help="with --host beyond loopback and --token: Rerun and viser listen on that host "
@@ -44,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
 
     config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port, token=args.token,
                            rerun=args.rerun, viser=not args.no_viser, viz_public=args.viz_public,
-                           rerun_memory_limit=args.rerun_memory_limit)
+                           rerun_memory_limit=args.rerun_memory_limit,
+                           live_reference=not args.no_live_reference)
     viewers = start_viewers(config.viz(), config.data_dir / "viewers")
     try:
         session = Session(config.data_dir, sinks=viewers.sinks)

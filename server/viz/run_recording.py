@@ -80,6 +80,7 @@ class RunRecording:
         times = seconds_to_ns(rows[:, 0])
         for column, name in enumerate(self.names[1:], start=1):
             self.send(run, name, times, np.ascontiguousarray(rows[:, column]))
+        self.recording.flush(timeout_sec=0.0)
 
     def event(self, event: Event) -> None:
         text = f"{event.kind} {event.name}: {event.detail}" if event.detail else f"{event.kind} {event.name}"

@@ -1,0 +1,217 @@
+"""`hilbench bench viz`: what the viewers beside the service cost it and how fast they follow it.
+
+- stream cost: the fast-mode real-time factor of `hilbench serve` with `--rerun off`, with the Rerun
+  stream at full rate (every 10 ms row) and with the stream and the live reference, one `serve` process per
+  run, the three alternated in rounds (the factor as a client streaming at 200 Hz sees it, as `bench
+  service` measures it);
+- real time with the stream, the live reference and the scene: overruns and lateness of a profile run at
+  rate 1, and the viewer latency: from the first WebSocket frame that shows a row's instant (the session
+  publishes it right after the stream's sink got the row) to that row's arrival from Rerun's gRPC server,
+  read the way the web viewer reads it (`grpc_probe`), with the default batching;
+- the viser scene's update rate while a run goes at rate 1 (a session and the scene in this process, a
+  WebSocket client of viser connected);
+- the Rerun server's resident memory while runs far beyond its memory limit stream into it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from server.benchmarks.service import FAST_PROFILE, _service_fast_run, _wait_state, rss_mb, served
+from server.viz.grpc_probe import ProxyReader
+
+COST_ROUNDS = 3
+REALTIME_ROUNDS = 2
+CONFIGS = {
+    "off": ("--rerun", "off", "--no-viser"),
+    "stream": ("--rerun", "serve", "--no-viser", "--no-live-reference"),
+    "stream_and_reference": ("--rerun", "serve", "--no-viser"),
+}
+MEMORY_LIMIT = "64MiB"
+MEMORY_RUNS = 12  # 100 s each at 100 rows a second: some five times the limit in log data
+
+
+def children(pid: int) -> list[int]:
+    """The processes a process started (from /proc)."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        found += [int(child) for child in text]
+    return found
+
+
+def rerun_pid(serve_pid: int) -> int:
+    for child in children(serve_pid):
+        if Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")[0].endswith(b"/rerun"):
+            return child
+    raise RuntimeError("hilbench serve has no rerun program beside it")
+
+
+def measure_stream_cost() -> dict:
+    """Fast mode with and without the stream (see the module docstring)."""
+    factors: dict[str, list[float]] = {name: [] for name in CONFIGS}
+    for _ in range(COST_ROUNDS):
+        for name, args in CONFIGS.items():
+            with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, _, _), \
+                    httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+                _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
+                _service_fast_run(url, client)  # loads what the first run loads
+                factors[name].append(_service_fast_run(url, client))
+    median = {name: statistics.median(values) for name, values in factors.items()}
+    return {"profile": FAST_PROFILE, "rounds": COST_ROUNDS, "real_time_factor": factors,
+            "median": median, "stream_over_off": median["stream"] / median["off"],
+            "stream_and_reference_over_off": median["stream_and_reference"] / median["off"],
+            "target_stream_over_off_at_least": 0.9}
+
+
+def _frames(url: str, seconds: float, out: list, started: threading.Event) -> None:
+    """(wall time, simulated time, run id) of every frame a 200 Hz WebSocket client gets."""
+    from websockets.sync.client import connect
+
+    with connect(url.replace("http", "ws", 1) + "/ws?client_id=latency") as ws:
+        ws.send(json.dumps({"rate_hz": 200}))
+        started.set()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            message = json.loads(ws.recv())
+            if message.get("type") == "frame":
+                out.append((time.monotonic(), message["t"], message["run_id"]))
+
+
+def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engine_speed_rpm") -> np.ndarray:
+    """Per row of `entity`: its chunk's arrival from the gRPC server minus the first frame at or after the
+    row's instant."""
+    shown = [(wall, t) for wall, t, rid in frames if rid == run_id]
+    walls = np.array([w for w, _ in shown])
+    times_ns = np.rint(np.array([t for _, t in shown]) * 1e9)
+    out = []
+    for chunk in chunks:
+        if chunk.entity_path != entity or chunk.recording_id != run_id:
+            continue
+        for t in chunk.times_ns():
+            k = np.searchsorted(times_ns, t)
+            if 0 < k < times_ns.size:  # rows before the client's first frame or after its last say nothing
+                out.append(1e3 * (chunk.received_s - walls[k]))
+    return np.array(out)
+
+
+def _realtime_run(seconds: float, args: tuple[str, ...], watch: bool) -> dict:
+    """One `hilbench serve [args]` with a profile run at rate 1 for `seconds`: its timing and, when
+    `watch`, the viewer latency and the rerun program's memory."""
+    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, process, _), \
+            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+        _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
+        reader = ProxyReader(client.get("/api/state").json()["viewers"]["rerun_grpc"]) if watch else None
+        frames: list = []
+        started = threading.Event()
+        watcher = threading.Thread(target=_frames, args=(url, seconds + 1.0, frames, started), daemon=True)
+        watcher.start()
+        started.wait(30)
+        run = client.post("/api/sim/start", json={"profile": FAST_PROFILE, "mode": "realtime"}).json()
+        time.sleep(seconds)
+        timing = client.get("/api/state").json()["timing"]
+        out = {key: timing[key] for key in ("overruns", "stalls", "lateness_ms", "real_time_factor")}
+        if watch:
+            out["rerun_server_rss_mb"] = rss_mb(rerun_pid(process.pid))
+        watcher.join(30)
+        client.post("/api/sim/stop")
+    if watch:
+        reader.stop()
+        latencies = latency_ms(frames, reader.chunks, run["run_id"])
+        out["viewer_latency_ms"] = {"rows": int(latencies.size), "p50": float(np.percentile(latencies, 50)),
+                                    "p95": float(np.percentile(latencies, 95)), "max": float(latencies.max())}
+    return out
+
+
+def measure_realtime(seconds: float) -> dict:
+    """A profile run at rate 1 without the viewers and with all of them (the stream, the live reference,
+    the scene), the two alternated in rounds."""
+    rounds = {"off": [], "viewers": []}
+    for _ in range(REALTIME_ROUNDS):
+        rounds["off"].append(_realtime_run(seconds, CONFIGS["off"], watch=False))
+        rounds["viewers"].append(_realtime_run(seconds, (), watch=True))
+    return {"seconds": seconds, "profile": FAST_PROFILE, "rounds": rounds,
+            "targets": {"overruns_added": 0, "viewer_latency_ms_below": 200.0}}
+
+
+def _viser_client(port: int, stop: threading.Event) -> None:
+    """A viser viewer's WebSocket, receiving (and dropping) what the scene sends."""
+    import viser
+    from websockets.sync.client import connect
+
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"]) as viewer:
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                viewer.recv(timeout=0.1)
+
+
+def measure_scene_rate(seconds: float) -> dict:
+    """The viser scene's draws per second while a hand-driven run goes at rate 1, a viser client connected."""
+    from server.service.session import Session
+    from server.viz.scene import SCENE_HZ, SceneServer
+    from server.viz.viewers import session_injectors_off, session_scenery
+
+    with tempfile.TemporaryDirectory() as tmp:
+        session = Session(Path(tmp))
+        session.start()
+        scene = SceneServer(session.hub, session_scenery(session), session_injectors_off(session))
+        stop = threading.Event()
+        viewer = threading.Thread(target=_viser_client, args=(scene.port, stop), daemon=True)
+        try:
+            while session.status == "compiling":
+                time.sleep(0.2)
+            viewer.start()
+            session.call("start", {"mode": "realtime"})
+            session.call("controls", {"pedal": 0.4, "gear": "D"})
+            rates = []
+            for _ in range(int(seconds)):
+                time.sleep(1.0)
+                rates.append(scene.rate_hz(1.0))
+            overruns = session.pacer.overruns
+        finally:
+            stop.set()
+            viewer.join(5)
+            scene.stop()
+            session.shutdown()
+    return {"seconds": seconds, "rate_hz": {"min": min(rates), "median": statistics.median(rates),
+                                            "max": max(rates)},
+            "asked_hz": SCENE_HZ, "session_overruns": overruns, "target_rate_hz_at_least": 25.0}
+
+
+def measure_rerun_memory() -> dict:
+    """The rerun program's memory while MEMORY_RUNS runs stream into it, its limit MEMORY_LIMIT."""
+    args = ("--rerun", "serve", "--no-viser", "--no-live-reference", "--rerun-memory-limit", MEMORY_LIMIT)
+    samples = []
+    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, process, _), \
+            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+        _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
+        rerun = rerun_pid(process.pid)
+        samples.append(rss_mb(rerun))
+        for _ in range(MEMORY_RUNS):
+            client.post("/api/sim/start", json={"profile": FAST_PROFILE, "mode": "fast"})
+            _wait_state(client, lambda s: s["status"] == "idle", 600, 0.2)
+            time.sleep(1.0)  # the stream's last batch
+            samples.append(rss_mb(rerun))
+    late = samples[len(samples) // 2:]
+    return {"memory_limit": MEMORY_LIMIT, "runs": MEMORY_RUNS, "simulated_s": 100.0 * MEMORY_RUNS,
+            "rerun_rss_mb": [round(mb, 1) for mb in samples], "max_mb": max(samples),
+            "growth_over_the_last_half_mb": max(late) - min(late)}
+
+
+def run_viz_bench(realtime_s: float = 60.0, scene_s: float = 10.0) -> dict:
+    """Every figure of the viewers' targets."""
+    return {
+        "stream_cost": measure_stream_cost(),
+        "realtime": measure_realtime(realtime_s),
+        "scene": measure_scene_rate(scene_s),
+        "rerun_memory": measure_rerun_memory(),
+    }
