@@ -26,6 +26,15 @@ def data_dir(tmp_path_factory) -> Path:
     return path
 
 
+def ready(session, timeout_s: float = 600.0):
+    """Wait until a started Session has compiled (or loaded) its kernels; returns it."""
+    deadline = time.monotonic() + timeout_s
+    while session.status == "compiling":
+        assert time.monotonic() < deadline, f"kernels did not compile within {timeout_s:g} s"
+        time.sleep(0.1)
+    return session
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

@@ -6,7 +6,6 @@ both."""
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ from server.sim.reference.plant import CLOSED_LOOP_RTOL, run_closed_reference
 from server.sim.scenarios import profiles
 from server.sim.scenarios.recording import read_recording
 from server.viz import blueprint as bp
+from tests.conftest import ready
 from tests.test_rerun_stream import scalar_series
 
 pytestmark = pytest.mark.slow
@@ -31,10 +31,7 @@ def recorded(data_dir):
     session = Session(data_dir)
     session.start()
     try:
-        deadline = time.monotonic() + 600
-        while session.status == "compiling":
-            assert time.monotonic() < deadline
-            time.sleep(0.1)
+        ready(session)
         manual = session.call("start", {"mode": "paused"})["run_id"]
         session.call("step", {"tasks": 100})
         session.call("controls", {"pedal": 0.35})

@@ -4,8 +4,6 @@ them, the events as text and the blueprint; a fault switched by a command reache
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pyarrow as pa
 import pytest
@@ -15,6 +13,7 @@ from server.service.session import Session
 from server.viz import blueprint as bp
 from server.viz.run_recording import RerunTarget
 from server.viz.stream import RerunStream
+from tests.conftest import ready
 
 pytestmark = pytest.mark.slow
 
@@ -57,10 +56,7 @@ def saved_run(tmp_path_factory):
     session = Session(folder / "data", sinks=(stream,))
     session.start()
     try:
-        deadline = time.monotonic() + 600
-        while session.status == "compiling":
-            assert time.monotonic() < deadline
-            time.sleep(0.1)
+        ready(session)
         run_id = session.call("start", {"profile": "idle_injector_cutoff", "mode": "paused"})["run_id"]
         session.call("step", {"tasks": 60})
         session.call("fault_add", {"target": "cyl3", "kind": "injector_off"})

@@ -1,21 +1,20 @@
 """A real browser opens the viewers the service runs beside it, from the addresses the cockpit gets in
-`/api/state`: Rerun's web viewer (a WebGL canvas, the software rasterizer of Debian's mesa) connected to
-the live stream, and the viser scene (its page connects to the scene's server)."""
+`/api/state`: Rerun's web viewer (a WebGL canvas, on chromium's software rasterizer) connected to the live
+stream, and the viser scene (its page connects to the scene's server)."""
 
 from __future__ import annotations
 
-import shutil
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
 from server.api.config import ServiceConfig
 from server.api.main import create_app
-from tests.conftest import CHROMIUM_PATH, free_port
+from tests.conftest import free_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
+DRAWN = "[...document.querySelectorAll('canvas')].some(c => c.width > 300)"  # a sized WebGL canvas
 
 
 @pytest.fixture(scope="module")
@@ -39,58 +38,33 @@ def service(tmp_path_factory):
     thread.join(timeout=30)
 
 
-@pytest.fixture(scope="module")
-def gl_browser():
-    """Debian's chromium, headless, with WebGL on the software rasterizer (Rerun's viewer needs it)."""
-    if not Path(CHROMIUM_PATH).exists() and shutil.which("chromium") is None:
-        pytest.skip("Debian's chromium is not installed (apt-get install -y chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as playwright:
-        launched = playwright.chromium.launch(
-            executable_path=CHROMIUM_PATH, headless=True,
-            args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                  "--ignore-gpu-blocklist", "--disable-background-networking", "--no-first-run"])
-        yield launched
-        launched.close()
-
-
 def viewer_urls(page, base: str) -> dict:
     """What the cockpit page reads: /api/state's viewers, fetched from the page itself."""
     page.goto(base + "/")
     return page.evaluate("fetch('/api/state').then(r => r.json()).then(s => s.viewers)")
 
 
-def test_the_rerun_web_viewer_loads_from_the_cockpits_address(service, gl_browser):
+def test_the_rerun_web_viewer_loads_from_the_cockpits_address(service, page):
     base, _ = service
-    page = gl_browser.new_page(viewport={"width": 1200, "height": 800})
-    try:
-        urls = viewer_urls(page, base)
-        assert urls["rerun"].startswith("http://127.0.0.1:") and "url=rerun%2Bhttp" in urls["rerun"]
-        errors = []
-        page.on("pageerror", errors.append)
-        page.goto(urls["rerun"])
-        page.wait_for_function("[...document.querySelectorAll('canvas')].some(c => c.width > 300)",
-                               timeout=60_000)
-        assert "Rerun" in page.title()
-        assert not errors, errors
-    finally:
-        page.close()
+    page.set_viewport_size({"width": 1200, "height": 800})
+    urls = viewer_urls(page, base)
+    assert urls["rerun"].startswith("http://127.0.0.1:") and "url=rerun%2Bhttp" in urls["rerun"]
+    errors = []
+    page.on("pageerror", errors.append)
+    page.goto(urls["rerun"])
+    page.wait_for_function(DRAWN, timeout=60_000)
+    assert "Rerun" in page.title()
+    assert not errors, errors
 
 
-def test_the_viser_scene_loads_and_connects(service, gl_browser):
+def test_the_viser_scene_loads_and_connects(service, page):
     base, app = service
-    page = gl_browser.new_page(viewport={"width": 900, "height": 600})
-    try:
-        urls = viewer_urls(page, base)
-        scene = app.state.viewers.scene
-        before = len(scene.server.get_clients())
-        page.goto(urls["viser"])
-        deadline = time.monotonic() + 60
-        while len(scene.server.get_clients()) <= before:
-            assert time.monotonic() < deadline, "the viser page did not connect to the scene's server"
-            time.sleep(0.1)
-        page.wait_for_function("[...document.querySelectorAll('canvas')].some(c => c.width > 300)",
-                               timeout=60_000)
-    finally:
-        page.close()
+    urls = viewer_urls(page, base)
+    scene = app.state.viewers.scene
+    before = len(scene.server.get_clients())
+    page.goto(urls["viser"])
+    deadline = time.monotonic() + 60
+    while len(scene.server.get_clients()) <= before:
+        assert time.monotonic() < deadline, "the viser page did not connect to the scene's server"
+        time.sleep(0.1)
+    page.wait_for_function(DRAWN, timeout=60_000)

@@ -5,7 +5,6 @@ last is lit, a cylinder whose injector is switched off is grey, the truck pitche
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ import pytest
 from server.service.session import Session
 from server.viz.scene import COLORS, RoadHeights, Scenery, SceneServer
 from server.viz.viewers import session_injectors_off, session_scenery
+from tests.conftest import ready
 
 
 def handle_angle_deg(wxyz, axis: int) -> float:
@@ -26,10 +26,7 @@ def scene(tmp_path_factory):
     session.start()
     server = SceneServer(session.hub, session_scenery(session), session_injectors_off(session))
     try:
-        deadline = time.monotonic() + 600
-        while session.status == "compiling":
-            assert time.monotonic() < deadline
-            time.sleep(0.1)
+        ready(session)
         yield session, server
     finally:
         server.stop()

@@ -1,13 +1,16 @@
 """`hilbench bench viz`: what the viewers beside the service cost it and how fast they follow it.
 
 - stream cost: the fast-mode real-time factor of `hilbench serve` with `--rerun off`, with the Rerun
-  stream at full rate (every 10 ms row) and with the stream and the live reference, one `serve` process per
-  run, the three alternated in rounds (the factor as a client streaming at 200 Hz sees it, as `bench
-  service` measures it);
+  stream at full rate (every 10 ms row) and with the stream and the live reference, over 1500 s of VECTO's
+  Urban Delivery mission (long enough that a run's start, its recording's connection and its reference
+  process's start weigh little), one `serve` process per run, the three alternated in rounds (the factor as
+  a client streaming at 200 Hz sees it, as `bench service` measures it), and the CPU seconds per simulated
+  second of the serve process and its rerun program, which a shared machine's load moves much less;
 - real time with the stream, the live reference and the scene: overruns and lateness of a profile run at
   rate 1, and the viewer latency: from the first WebSocket frame that shows a row's instant (the session
   publishes it right after the stream's sink got the row) to that row's arrival from Rerun's gRPC server,
-  read the way the web viewer reads it (`grpc_probe`), with the default batching;
+  read the way the web viewer reads it (`grpc_probe`), with the default batching (also from the run's
+  first second on: a run's recording connects to the server when it starts, and its first rows wait);
 - the viser scene's update rate while a run goes at rate 1 (a session and the scene in this process, a
   WebSocket client of viser connected);
 - the Rerun server's resident memory while runs far beyond its memory limit stream into it.
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import statistics
 import tempfile
 import threading
@@ -26,10 +30,13 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from server.benchmarks.service import FAST_PROFILE, _service_fast_run, _wait_state, rss_mb, served
+from server.benchmarks.service import FAST_PROFILE, _wait_state, rss_mb, served
+from server.paths import vecto_dir
 from server.viz.grpc_probe import ProxyReader
 
-COST_ROUNDS = 3
+COST_ROUNDS = 5
+COST_RUN = {"cycle": "cycles_mission/UrbanDelivery.vdri"}  # the default truck along VECTO's urban mission
+COST_SPAN_S = 1500.0
 REALTIME_ROUNDS = 2
 CONFIGS = {
     "off": ("--rerun", "off", "--no-viser"),
@@ -56,21 +63,68 @@ def rerun_pid(serve_pid: int) -> int:
     raise RuntimeError("hilbench serve has no rerun program beside it")
 
 
+def cpu_s(pids: list[int]) -> float:
+    """User and system CPU seconds the processes have used so far (from /proc)."""
+    total = 0.0
+    for pid in pids:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
+def _fast_factor(url: str, client: httpx.Client, start: dict, until_s: float, pids: list[int]
+                 ) -> tuple[float, float]:
+    """A fast-mode run over its first until_s of simulated time, as a client streaming at 200 Hz sees it:
+    its real-time factor (simulated over wall time between its first frame of the run and the first at
+    until_s or later) and the CPU seconds per simulated second the processes `pids` used meanwhile (the
+    serve process and its rerun program; a reference process in the idle class uses idle cores only and
+    is not counted). The run is stopped there."""
+    from websockets.sync.client import connect
+
+    with connect(url.replace("http", "ws", 1) + "/ws?client_id=viewer") as ws:
+        ws.send(json.dumps({"rate_hz": 200}))
+        run_id = client.post("/api/sim/start", json={**start, "mode": "fast"}).json()["run_id"]
+        first = None
+        while True:
+            message = json.loads(ws.recv())
+            if message.get("type") != "frame" or message["run_id"] != run_id:
+                continue
+            now = (time.monotonic(), message["t"], cpu_s(pids))
+            first = first or now
+            if now[1] >= until_s or message["status"] == "idle":
+                client.post("/api/sim/stop")
+                simulated = now[1] - first[1]
+                return simulated / (now[0] - first[0]), (now[2] - first[2]) / simulated
+
+
 def measure_stream_cost() -> dict:
-    """Fast mode with and without the stream (see the module docstring)."""
+    """Fast mode with and without the stream over COST_SPAN_S of VECTO's Urban Delivery cycle (see the
+    module docstring)."""
+    run, span_s = COST_RUN, COST_SPAN_S
+    if not (vecto_dir() / COST_RUN["cycle"]).is_file():
+        run, span_s = {"profile": FAST_PROFILE}, 100.0  # no VECTO data here: the full-power run, 100 s
     factors: dict[str, list[float]] = {name: [] for name in CONFIGS}
+    cpu: dict[str, list[float]] = {name: [] for name in CONFIGS}
+    loads = []
     for _ in range(COST_ROUNDS):
         for name, args in CONFIGS.items():
-            with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, _, _), \
+            with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, process, _), \
                     httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
                 _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
-                _service_fast_run(url, client)  # loads what the first run loads
-                factors[name].append(_service_fast_run(url, client))
+                pids = [process.pid] + ([rerun_pid(process.pid)] if "serve" in args else [])
+                _fast_factor(url, client, run, 20.0, pids)  # loads what the first run loads
+                factor, cpu_per_s = _fast_factor(url, client, run, span_s, pids)
+                factors[name].append(factor)
+                cpu[name].append(cpu_per_s)
+                loads.append(os.getloadavg()[0])
     median = {name: statistics.median(values) for name, values in factors.items()}
-    return {"profile": FAST_PROFILE, "rounds": COST_ROUNDS, "real_time_factor": factors,
+    cpu_median = {name: statistics.median(values) for name, values in cpu.items()}
+    return {"run": run, "simulated_s": span_s, "rounds": COST_ROUNDS, "real_time_factor": factors,
             "median": median, "stream_over_off": median["stream"] / median["off"],
             "stream_and_reference_over_off": median["stream_and_reference"] / median["off"],
-            "target_stream_over_off_at_least": 0.9}
+            "cpu_s_per_simulated_s": cpu, "cpu_median": cpu_median,
+            "stream_cpu_over_off": cpu_median["stream"] / cpu_median["off"],
+            "machine_load_average": loads, "target_stream_over_off_at_least": 0.9}
 
 
 def _frames(url: str, seconds: float, out: list, started: threading.Event) -> None:
@@ -87,9 +141,10 @@ def _frames(url: str, seconds: float, out: list, started: threading.Event) -> No
                 out.append((time.monotonic(), message["t"], message["run_id"]))
 
 
-def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engine_speed_rpm") -> np.ndarray:
-    """Per row of `entity`: its chunk's arrival from the gRPC server minus the first frame at or after the
-    row's instant."""
+def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engine_speed_rpm",
+               from_s: float = 0.0) -> np.ndarray:
+    """Per row of `entity` from simulated time from_s on: its chunk's arrival from the gRPC server minus
+    the first frame at or after the row's instant."""
     shown = [(wall, t) for wall, t, rid in frames if rid == run_id]
     walls = np.array([w for w, _ in shown])
     times_ns = np.rint(np.array([t for _, t in shown]) * 1e9)
@@ -99,6 +154,8 @@ def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engi
             continue
         for t in chunk.times_ns():
             k = np.searchsorted(times_ns, t)
+            if t < from_s * 1e9:
+                continue
             if 0 < k < times_ns.size:  # rows before the client's first frame or after its last say nothing
                 out.append(1e3 * (chunk.received_s - walls[k]))
     return np.array(out)
@@ -126,9 +183,10 @@ def _realtime_run(seconds: float, args: tuple[str, ...], watch: bool) -> dict:
         client.post("/api/sim/stop")
     if watch:
         reader.stop()
-        latencies = latency_ms(frames, reader.chunks, run["run_id"])
-        out["viewer_latency_ms"] = {"rows": int(latencies.size), "p50": float(np.percentile(latencies, 50)),
-                                    "p95": float(np.percentile(latencies, 95)), "max": float(latencies.max())}
+        for key, from_s in (("viewer_latency_ms", 0.0), ("viewer_latency_ms_after_first_second", 1.0)):
+            latencies = latency_ms(frames, reader.chunks, run["run_id"], from_s=from_s)
+            out[key] = {"rows": int(latencies.size), "p50": float(np.percentile(latencies, 50)),
+                        "p95": float(np.percentile(latencies, 95)), "max": float(latencies.max())}
     return out
 
 
@@ -208,8 +266,10 @@ def measure_rerun_memory() -> dict:
 
 
 def run_viz_bench(realtime_s: float = 60.0, scene_s: float = 10.0) -> dict:
-    """Every figure of the viewers' targets."""
+    """Every figure of the viewers' targets (the machine's load average beside: on a shared machine the
+    real-time factors move with it; the CPU seconds per simulated second much less)."""
     return {
+        "cores": os.cpu_count(),
         "stream_cost": measure_stream_cost(),
         "realtime": measure_realtime(realtime_s),
         "scene": measure_scene_rate(scene_s),

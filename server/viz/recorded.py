@@ -62,15 +62,14 @@ def log_comparison(target: RunRecording, runs: ComparedRuns) -> None:
                               (runs.uncompensated, bp.UNCOMPENSATED, bp.UNCOMPENSATED_ERROR)):
         target.rows(fixed.run.data, run)
         rows = compare.aligned_rows(ref_run.column("time_s"), fixed.run.column("time_s"), fixed.run.step_s)
-        for name in target.compared:
-            if name in ref_run.names:
-                target.send(error, name, times, fixed.run.column(name)[rows] - ref_run.column(name))
+        target.send(error, times, {name: fixed.run.column(name)[rows] - ref_run.column(name)
+                                   for name in target.compared if name in ref_run.names})
         end_s, ref_means, run_means = compare.cycle_mean_torques(reference, fixed)
         cycle_ns = seconds_to_ns(end_s)
-        target.send(run, bp.CYCLE_MEAN_TORQUE, cycle_ns, run_means)
-        target.send(error, bp.CYCLE_MEAN_TORQUE, cycle_ns, run_means - ref_means)
+        target.send(run, cycle_ns, {bp.CYCLE_MEAN_TORQUE: run_means})
+        target.send(error, cycle_ns, {bp.CYCLE_MEAN_TORQUE: run_means - ref_means})
     end_s, ref_means, _ = compare.cycle_mean_torques(reference, runs.compensated)
-    target.send(bp.REFERENCE, bp.CYCLE_MEAN_TORQUE, seconds_to_ns(end_s), ref_means)
+    target.send(bp.REFERENCE, seconds_to_ns(end_s), {bp.CYCLE_MEAN_TORQUE: ref_means})
 
 
 def log_window(target: RunRecording, window: WindowComparison, end_step: int, commands: Sequence[dict],

@@ -1,8 +1,9 @@
 """A window comparison (`service.window`) in a process of its own, so the variable-step reference, which
 runs slower than real time, never takes the session's interpreter or its core.
 
-The process starts with `spawn` (a fresh interpreter: no copy of the session's threads or locks) at a
-lower scheduling priority, builds the window's twin and reference, and sends what each step of the way
+The process starts with `spawn` (a fresh interpreter: no copy of the session's threads or locks) in
+Linux's idle scheduling class (set by the parent at once, so its imports run in it too: it gets a core only
+when nothing else wants one), builds the window's twin and reference, and sends what each step of the way
 made to its parent over a queue: `("chunk", WindowChunk)` about every CHUNK_S of simulated time, then
 `("figures", dict)` at the end, or `("failed", message)`.
 
@@ -29,7 +30,6 @@ from server.service.window import CommandLog, WindowComparison, WindowStart, res
 from server.viz.rerun_server import die_with_parent
 
 CHUNK_S = 0.1
-NICENESS = 10  # below the session's process: the reference yields the core whenever the session wants it
 IDLE_WAIT_S = 0.5
 
 
@@ -48,8 +48,10 @@ class WindowJob:
 
 def run_job(job: WindowJob, inbox, outbox) -> None:
     """The process's body: the window moved on in chunks, each sent to `outbox` (see the docstring)."""
-    os.nice(NICENESS)  # raising the niceness needs no privilege
     die_with_parent(signal.SIGKILL)
+    parent = multiprocessing.parent_process()
+    if parent is not None and not parent.is_alive():
+        return  # the service ended before this process asked to end with it
     try:
         with tempfile.TemporaryDirectory(prefix="hilbench-reference-") as tmp:
             start = resolve_start(job.start, Path(tmp) / "log")
@@ -111,6 +113,10 @@ class ReferenceProcess:
         self.process = context.Process(target=run_job, args=(job, self.inbox, self.outbox), daemon=True,
                                        name="hilbench-reference")
         self.process.start()
+        # the idle scheduling class now, before its interpreter imports the bench (the costly part of a
+        # start): it runs only on a core nothing else wants, so it never slows the session; the threads it
+        # starts later inherit it
+        os.sched_setscheduler(self.process.pid, os.SCHED_IDLE, os.sched_param(0))
         self.done = False
 
     def horizon(self, step: int) -> None:

@@ -12,8 +12,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import Chunk
 
 from server.errors import UserInputError
 
@@ -35,11 +37,25 @@ def rrd_output(path: str | os.PathLike[str], option: str = "--rrd") -> Path:
     return target
 
 
-def send_series(recording: rr.RecordingStream, entity: str, time_ns: np.ndarray, values: np.ndarray,
-                timeline: str = "time") -> None:
-    """One entity's samples in one `send_columns` call, on an integer-nanosecond timeline."""
-    index = rr.TimeColumn(timeline, duration=time_ns.astype("timedelta64[ns]"))
-    recording.send_columns(entity, indexes=[index], columns=rr.Scalars.columns(scalars=values))
+SCALAR_FIELD = {"rerun:kind": "data", "rerun:archetype": "rerun.archetypes.Scalars",
+                "rerun:component": "Scalars:scalars", "rerun:component_type": "rerun.components.Scalar"}
+
+
+def send_scalars(recording: rr.RecordingStream, time_ns: np.ndarray, series: Mapping[str, np.ndarray],
+                 timeline: str = "time") -> None:
+    """Several entities' scalar samples on the same instants (integer ns) in one Arrow batch: the same
+    chunks as one `send_columns` call per entity gives, at a tenth of its Python work (the stream sends
+    every signal of a run ten times a second)."""
+    times = pa.array(np.asarray(time_ns, dtype=np.int64), type=pa.duration("ns"))
+    offsets = pa.array(np.arange(len(times) + 1, dtype=np.int32))
+    fields = [pa.field(timeline, times.type, metadata={"rerun:kind": "index", "rerun:index_name": timeline})]
+    arrays = [times]
+    for entity, values in series.items():
+        fields.append(pa.field(f"{entity}:Scalars:scalars", pa.list_(pa.float64()),
+                               metadata={**SCALAR_FIELD, "rerun:entity_path": entity}))
+        arrays.append(pa.ListArray.from_arrays(offsets, pa.array(np.asarray(values, dtype=np.float64))))
+    batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
+    rr.send_chunks(Chunk.from_record_batch(batch), recording=recording)
 
 
 def _check_time_ns(time_ns: np.ndarray, entity: str) -> np.ndarray:
@@ -123,7 +139,7 @@ def write_rrd(
     recording.save(target, default_blueprint=blueprint)
     for entity, (times, samples) in traces.items():
         recording.log(entity, rr.SeriesLines(names=entity.rsplit("/", 1)[-1]), static=True)
-        send_series(recording, entity, times, samples, timeline)
+        send_scalars(recording, times, {entity: samples}, timeline)
     recording.flush()
     recording.disconnect()
     return target

@@ -18,7 +18,7 @@ import rerun as rr
 from server.service.frames import Event
 from server.service.window import WindowChunk
 from server.viz import blueprint as bp
-from server.viz.rerun_file import seconds_to_ns, send_series
+from server.viz.rerun_file import seconds_to_ns, send_scalars
 
 APPLICATION_ID = "hilbench"
 TIMELINE = "time"
@@ -67,19 +67,17 @@ class RunRecording:
             signals = self.names[1:] if run in bp.TRACE_RUNS else self.compared
             bp.style_series(self.recording, (run,), [*signals, bp.CYCLE_MEAN_TORQUE], self.cylinders)
 
-    def send(self, run: str, signal: str, time_ns: np.ndarray, values: np.ndarray) -> None:
-        """One signal's samples of a run (sim, reference, error, ...) in one column batch."""
-        self._style(run)
-        send_series(self.recording, bp.entity(run, signal), time_ns, values)
+    def send(self, run: str, time_ns: np.ndarray, signals: dict[str, np.ndarray]) -> None:
+        """Signals of a run (sim, reference, error, ...) on the same instants, in one batch."""
+        if time_ns.size:
+            self._style(run)
+            send_scalars(self.recording, time_ns, {bp.entity(run, name): v for name, v in signals.items()})
 
     # --- the run ---------------------------------------------------------------------------------------
     def rows(self, rows: np.ndarray, run: str = bp.SIM) -> None:
         """Rows (time first, the run's columns) as one column batch per signal under /<run>/."""
-        if rows.shape[0] == 0:
-            return
-        times = seconds_to_ns(rows[:, 0])
-        for column, name in enumerate(self.names[1:], start=1):
-            self.send(run, name, times, np.ascontiguousarray(rows[:, column]))
+        signals = {name: rows[:, k] for k, name in enumerate(self.names[1:], start=1)}
+        self.send(run, seconds_to_ns(rows[:, 0]), signals)
         self.recording.flush(timeout_sec=0.0)
 
     def event(self, event: Event) -> None:
@@ -100,18 +98,13 @@ class RunRecording:
         reference, error, sim = ((bp.COMPARE_REFERENCE, bp.COMPARE_ERROR, bp.COMPARE_SIM) if compare else
                                  (bp.REFERENCE, bp.ERROR, bp.SIM))
         self.rows(chunk.reference, reference)
-        if chunk.reference.shape[0]:
-            times = seconds_to_ns(chunk.reference[:, 0])
-            for name in self.compared:
-                if name in chunk.names:
-                    column = chunk.names.index(name)
-                    self.send(error, name, times, chunk.twin[:, column] - chunk.reference[:, column])
-        if chunk.cycle_end_s.size:
-            times = seconds_to_ns(chunk.cycle_end_s)
-            torque = bp.CYCLE_MEAN_TORQUE
-            self.send(reference, torque, times, chunk.cycle_mean_reference_nm)
-            self.send(sim, torque, times, chunk.cycle_mean_twin_nm)
-            self.send(error, torque, times, chunk.cycle_mean_twin_nm - chunk.cycle_mean_reference_nm)
+        columns = {name: chunk.names.index(name) for name in self.compared if name in chunk.names}
+        self.send(error, seconds_to_ns(chunk.reference[:, 0]),
+                  {name: chunk.twin[:, k] - chunk.reference[:, k] for name, k in columns.items()})
+        times, torque = seconds_to_ns(chunk.cycle_end_s), bp.CYCLE_MEAN_TORQUE
+        self.send(reference, times, {torque: chunk.cycle_mean_reference_nm})
+        self.send(sim, times, {torque: chunk.cycle_mean_twin_nm})
+        self.send(error, times, {torque: chunk.cycle_mean_twin_nm - chunk.cycle_mean_reference_nm})
 
     def status(self, time_s: float, text: str, path: str = bp.REFERENCE_STATUS) -> None:
         self.text_at(time_s, path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))

@@ -109,27 +109,38 @@ class RerunStream:
 
     # --- the stream thread --------------------------------------------------------------------------------
     def _serve(self) -> None:
+        """Every batch_s: take everything queued meanwhile, then send the batch. Waking once a batch (not
+        once a burst) keeps the thread off the interpreter while the session thread needs it."""
         next_batch = time.monotonic() + self.batch_s
         while True:
-            try:
-                item = self._queue.get(timeout=max(next_batch - time.monotonic(), 0.0))
-            except queue.Empty:
-                item = None
-            if item is not None and item[0] == "close":
+            time.sleep(max(next_batch - time.monotonic(), 0.0))
+            next_batch += self.batch_s
+            if next_batch < time.monotonic():  # a long stall: count from now
+                next_batch = time.monotonic() + self.batch_s
+            closing = False
+            while not closing:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                closing = item[0] == "close"
+                self._guarded(self._take, item, item[0])
+            self._guarded(self._batch, None, "batch")
+            if closing:
                 break
-            try:
-                if item is not None:
-                    self._take(item)
-                if time.monotonic() >= next_batch:
-                    self._batch()
-                    next_batch = time.monotonic() + self.batch_s
-            except Exception:  # a viewer gone or a bad message must not end the stream of later runs
-                log.exception("rerun stream: %s failed", item[0] if item else "batch")
         for run_id in list(self._runs):
             self._close(run_id, "the service stopped")
 
+    def _guarded(self, step, item, what: str) -> None:
+        try:
+            step() if item is None else step(item)
+        except Exception:  # a viewer gone or a bad message must not end the stream of later runs
+            log.exception("rerun stream: %s failed", what)
+
     def _take(self, item: tuple) -> None:
         kind = item[0]
+        if kind == "close":
+            return
         if kind == "ping":
             item[1].put(not any(r.ended or r.compare for r in self._runs.values()))
             return
