@@ -3,9 +3,9 @@
 - stream cost: the fast-mode real-time factor of `hilbench serve` with `--rerun off`, with the Rerun
   stream at full rate (every 10 ms row) and with the stream and the live reference, over 1500 s of VECTO's
   Urban Delivery mission (long enough that a run's start, its recording's connection and its reference
-  process's start weigh little), one `serve` process per run, the three alternated in rounds (the factor as
-  a client streaming at 200 Hz sees it, as `bench service` measures it), and the CPU seconds per simulated
-  second of the serve process and its rerun program, which a shared machine's load moves much less;
+  process's start weigh little), one `serve` process per run, the three alternated in rounds (the factor
+  from /api/state polled at 50 Hz), and the CPU seconds per simulated second of the serve process and its
+  rerun program, which a shared machine's load moves much less;
 - real time with the stream, the live reference and the scene: overruns and lateness of a profile run at
   rate 1, and the viewer latency: from the first WebSocket frame that shows a row's instant (the session
   publishes it right after the stream's sink got the row) to that row's arrival from Rerun's gRPC server,
@@ -37,6 +37,7 @@ from server.viz.grpc_probe import ProxyReader
 COST_ROUNDS = 5
 COST_RUN = {"cycle": "cycles_mission/UrbanDelivery.vdri"}  # the default truck along VECTO's urban mission
 COST_SPAN_S = 1500.0
+POLL_S = 0.02
 REALTIME_ROUNDS = 2
 CONFIGS = {
     "off": ("--rerun", "off", "--no-viser"),
@@ -72,29 +73,26 @@ def cpu_s(pids: list[int]) -> float:
     return total
 
 
-def _fast_factor(url: str, client: httpx.Client, start: dict, until_s: float, pids: list[int]
-                 ) -> tuple[float, float]:
-    """A fast-mode run over its first until_s of simulated time, as a client streaming at 200 Hz sees it:
-    its real-time factor (simulated over wall time between its first frame of the run and the first at
-    until_s or later) and the CPU seconds per simulated second the processes `pids` used meanwhile (the
-    serve process and its rerun program; a reference process in the idle class uses idle cores only and
-    is not counted). The run is stopped there."""
-    from websockets.sync.client import connect
-
-    with connect(url.replace("http", "ws", 1) + "/ws?client_id=viewer") as ws:
-        ws.send(json.dumps({"rate_hz": 200}))
-        run_id = client.post("/api/sim/start", json={**start, "mode": "fast"}).json()["run_id"]
-        first = None
-        while True:
-            message = json.loads(ws.recv())
-            if message.get("type") != "frame" or message["run_id"] != run_id:
-                continue
-            now = (time.monotonic(), message["t"], cpu_s(pids))
-            first = first or now
-            if now[1] >= until_s or message["status"] == "idle":
-                client.post("/api/sim/stop")
-                simulated = now[1] - first[1]
-                return simulated / (now[0] - first[0]), (now[2] - first[2]) / simulated
+def _fast_factor(client: httpx.Client, start: dict, until_s: float, pids: list[int]) -> tuple[float, float]:
+    """A fast-mode run over its first until_s of simulated time: its real-time factor (simulated over wall
+    time between the first state that shows the run going and the first at until_s or later, polled at
+    POLL_S) and the CPU seconds per simulated second the processes `pids` used meanwhile (the serve process
+    and its rerun program; a reference process in the idle class uses idle cores only and is not counted).
+    The run is stopped there. (A WebSocket client at 200 Hz would read frames queued in its socket while
+    a run goes this fast, and see the run late.)"""
+    run_id = client.post("/api/sim/start", json={**start, "mode": "fast"}).json()["run_id"]
+    first = None
+    while True:
+        state = client.get("/api/state").json()
+        now = (time.monotonic(), state["time_s"], cpu_s(pids))
+        going = state["run_id"] == run_id and state["time_s"] > 0.0
+        if going and first is None:
+            first = now
+        if first is not None and (not going or state["time_s"] >= until_s):
+            client.post("/api/sim/stop")
+            simulated = now[1] - first[1]
+            return simulated / (now[0] - first[0]), (now[2] - first[2]) / simulated
+        time.sleep(POLL_S)
 
 
 def measure_stream_cost() -> dict:
@@ -112,8 +110,8 @@ def measure_stream_cost() -> dict:
                     httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
                 _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
                 pids = [process.pid] + ([rerun_pid(process.pid)] if "serve" in args else [])
-                _fast_factor(url, client, run, 20.0, pids)  # loads what the first run loads
-                factor, cpu_per_s = _fast_factor(url, client, run, span_s, pids)
+                _fast_factor(client, run, 20.0, pids)  # loads what the first run loads
+                factor, cpu_per_s = _fast_factor(client, run, span_s, pids)
                 factors[name].append(factor)
                 cpu[name].append(cpu_per_s)
                 loads.append(os.getloadavg()[0])

@@ -17,7 +17,9 @@ thread; a paused run sends nothing new.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -301,7 +303,8 @@ class SceneServer:
         self.hub = hub
         self._scenery = scenery
         self._injectors_off = injectors_off
-        self.server = viser.ViserServer(host=host, port=port, label="hilbench", verbose=False)
+        with contextlib.redirect_stdout(sys.stderr):  # viser's banner: stdout is for a command's output
+            self.server = viser.ViserServer(host=host, port=port, label="hilbench", verbose=False)
         self.server.scene.set_up_direction("+z")
         self.server.initial_camera.position = (-28.0, -22.0, 14.0)
         self.server.initial_camera.look_at = (-2.0, 0.0, 3.0)
@@ -357,4 +360,5 @@ class SceneServer:
     def stop(self) -> None:
         self._stopping.set()
         self._thread.join(5.0)
-        self.server.stop()
+        with contextlib.redirect_stdout(sys.stderr):
+            self.server.stop()

@@ -209,13 +209,13 @@ class RerunStream:
             self._flush(run)
             if run.reference is not None:
                 self._reference_messages(run, run.reference, compare=False)
+                if run.reference.done:  # caught up, or failed: its figures or why are logged
+                    run.reference.stop()
+                    run.reference = None
             if run.compare is not None:
                 self._reference_messages(run, run.compare, compare=True)
-            reference_done = run.reference is None or run.reference.done
-            if run.ended and reference_done and run.compare is None:
+            if run.ended and run.reference is None and run.compare is None:
                 self._close(run_id, "")
-            elif run.ended and reference_done and run.reference is not None:
-                run.reference = None
 
     def _reference_messages(self, run: StreamedRun, process: ReferenceProcess, compare: bool) -> None:
         for kind, value in process.messages():
