@@ -1,9 +1,9 @@
 """`hilbench bench [NAME]`: without a name the first source's Table 1 on this bench
 (server.sim.reference.bench), as JSON or a table with the source's own figures beside ours; with a name one
-of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `campaign`:
-campaign throughput on Dask, server.campaign.bench; `compile`: what a cold numba cache costs,
-server.commands.bench_compile; `vecto`: VECTO's truck and cycles against issue 16's targets,
-server.commands.bench_vecto)."""
+of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `viz`: the
+viewers beside it, server.benchmarks.viz; `campaign`: campaign throughput on Dask, server.campaign.bench;
+`compile`: what a cold numba cache costs, server.commands.bench_compile; `vecto`: VECTO's truck and cycles
+against issue 16's targets, server.commands.bench_vecto)."""
 
 from __future__ import annotations
 
@@ -39,10 +39,11 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser("bench", help="the first source's Table 1 on this bench: reference against "
                                             "fixed step with and without compensation; or a named benchmark")
     parser.add_argument("name", nargs="?", choices=sorted(NAMED),
-                        help="a benchmark beside Table 1: service (the live service under load), campaign "
-                             "(a 40-run campaign on one Dask worker and on two), compile (every kernel from "
-                             "an empty cache in a fresh process, loaded again from it, and the first run "
-                             "cold and warm), vecto (VECTO's truck and cycles against their targets)")
+                        help="a benchmark beside Table 1: service (the live service under load), viz (the "
+                             "Rerun stream's cost, viewer latency, the viser scene's rate, Rerun's memory), "
+                             "campaign (a 40-run campaign on one Dask worker and on two), compile (every "
+                             "kernel from an empty cache in a fresh process, loaded again from it, and the "
+                             "first run cold and warm), vecto (VECTO's truck and cycles against targets)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -52,7 +53,8 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="steps of the sweep in us, comma-separated, each dividing the 10 ms ECU "
                              "period (default 50,100,250,500,1000)")
     parser.add_argument("--realtime-s", type=float_in(5.0, 3600.0), default=60.0,
-                        help="service: seconds of real time under the full client load (default 60)")
+                        help="service: seconds of real time under the full client load; viz: of the run "
+                             "whose timing and viewer latency it measures (default 60)")
     parser.add_argument("--soak-s", type=float_in(10.0, 36000.0), default=600.0,
                         help="service: seconds of real time of the memory soak (default 600)")
     parser.add_argument("--cold", action="store_true",
@@ -98,7 +100,17 @@ def run_vecto(args: argparse.Namespace) -> int:
     return bench_vecto.run(args)
 
 
-NAMED = {"service": run_service, "campaign": run_campaign, "compile": run_compile, "vecto": run_vecto}
+def run_viz(args: argparse.Namespace) -> int:
+    from server.benchmarks.viz import run_viz_bench
+
+    summary = run_viz_bench(args.realtime_s)
+    json.dump(summary, sys.stdout, indent=2 if args.json else None)
+    sys.stdout.write("\n")
+    return 0
+
+
+NAMED = {"service": run_service, "viz": run_viz, "campaign": run_campaign, "compile": run_compile,
+         "vecto": run_vecto}
 
 
 def run(args: argparse.Namespace) -> int:
