@@ -52,7 +52,7 @@ def test_the_branch_and_its_parent_replay_bit_for_bit(driven):
     for row in (branch, parent):
         result = replay_run(registry, row.id)
         assert result.identical, result.first_difference
-        assert result.signals == 45 and result.rows == read_recording(row.recording).time_s.size
+        assert result.signals == 46 and result.rows == read_recording(row.recording).time_s.size
     assert replay_run(registry, branch.id).commands == 5  # the parent's 3 to the snapshot, the branch's 2
 
 
