@@ -315,3 +315,44 @@ class CommandRecord(View):
     client: str
     command: str
     body: dict
+
+
+# --- campaigns ----------------------------------------------------------------------------------------
+
+
+class CampaignRequest(Command):
+    """A test campaign to run beside the live session: a file of campaigns/ by name, or its YAML."""
+
+    name: Annotated[str, Field(pattern=NAME_PATTERN, description=(
+        "a campaign in campaigns/ (without .yaml)"))] | None = None
+    yaml: Annotated[str, Field(max_length=200_000, description=(
+        "a campaign document (server/campaign/spec.py); its messages name `yaml` and the key"))] | None = None
+    workers: int = Field(1, ge=1, description="Dask worker processes, at most the CPU count (1 leaves the "
+                                              "live session a core on two)")
+    record: bool = Field(False, description="keep each run's recording (then in the run registry too)")
+
+
+class CampaignProgressView(View):
+    phase: str = Field(description="starting, running, writing, done or stopped")
+    done: int = Field(description="runs finished")
+    failed: int = Field(description="of them failed or in error")
+    total: int
+    elapsed_s: float
+    eta_s: float | None = Field(description="time left, None until a run has finished")
+    last: dict | None = Field(description="the last run finished: hash, run, outcome, message")
+
+
+class CampaignView(View):
+    id: str
+    name: str
+    source: str = Field(description="file:NAME or yaml")
+    out_dir: str = Field(description="results.parquet, report.html and runs/<hash>/")
+    workers: int
+    record: bool
+    total: int = Field(description="runs in the campaign")
+    created_at: str
+    status: Literal["starting", "running", "finished", "failed", "stopped", "interrupted"]
+    progress: CampaignProgressView | None
+    summary: dict | None = Field(description="when it ended: outcomes, report, failures first")
+    error: str | None = Field(description="why it failed")
+    runs: list[str] = Field(description="its runs in the registry (GET /api/runs/{id}), as they finished")
