@@ -12,11 +12,12 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server import __version__
-from server.api import catalog, compare, faults, health, runs, sim, state, tuning, ws
+from server.api import campaigns, catalog, compare, faults, health, runs, sim, state, tuning, ws
 from server.api.config import ServiceConfig
 from server.api.security import AccessGuard
 from server.errors import UserInputError
 from server.paths import WEB_DIR, data_dir
+from server.service.campaigns import CampaignJobs
 from server.service.errors import Conflict
 from server.service.lease import LeaseHeld
 from server.service.models import ErrorView
@@ -30,7 +31,7 @@ ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status,
     (409, "the command does not fit the state, or another client holds the control lease"),
     (413, "body over 1 MB"), (422, "a value out of range, of the wrong type, or unknown"))}
 ROUTERS = (health.router, state.router, sim.router, faults.router, tuning.router, catalog.router, runs.router,
-           compare.router)
+           compare.router, campaigns.router)
 
 
 def create_app(config: ServiceConfig | None = None, session: Session | None = None,
@@ -48,10 +49,12 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
         if beside.session is None:
             beside.attach(live)
         app.state.session, app.state.viewers = live, beside
+        app.state.campaigns = CampaignJobs(live.registry.data_dir / "campaigns", live.registry, live.hub)
         live.start()
         try:
             yield
         finally:
+            app.state.campaigns.shutdown()
             live.shutdown()
             beside.close()
 
