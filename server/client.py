@@ -20,6 +20,8 @@ from pathlib import Path
 import httpx
 
 from server.service.models import (
+    CampaignRequest,
+    CampaignView,
     CanMessageView,
     CommandRecord,
     ControlsUpdate,
@@ -189,6 +191,41 @@ class BenchClient:
         target = Path(path)
         target.write_bytes(response.content)
         return target
+
+    # --- campaigns -------------------------------------------------------------------------------------
+    def start_campaign(self, name: str | None = None, yaml: str | None = None, workers: int = 1,
+                       record: bool = False) -> CampaignView:
+        """A campaign of campaigns/ by `name`, or a `yaml` document, on `workers` Dask processes."""
+        body = CampaignRequest(name=name, yaml=yaml, workers=workers, record=record).model_dump()
+        return CampaignView(**self._call("POST", "/campaigns", body))
+
+    def campaigns(self) -> list[CampaignView]:
+        return [CampaignView(**c) for c in self._call("GET", "/campaigns")]
+
+    def campaign(self, campaign_id: str) -> CampaignView:
+        return CampaignView(**self._call("GET", f"/campaigns/{campaign_id}"))
+
+    def stop_campaign(self, campaign_id: str) -> CampaignView:
+        return CampaignView(**self._call("POST", f"/campaigns/{campaign_id}/stop"))
+
+    def campaign_report(self, campaign_id: str) -> str:
+        """The campaign's report.html as text."""
+        response = self._http.get(f"/api/campaigns/{campaign_id}/report")
+        if response.status_code >= 400:
+            raise BenchError(response.status_code, response.json().get("detail", response.text))
+        return response.text
+
+    def wait_for_campaign(self, campaign_id: str, timeout: float = 600.0,
+                          poll_s: float = 0.5) -> CampaignView:
+        """Poll the campaign until it has ended (finished, failed or stopped); TimeoutError otherwise."""
+        deadline = time.monotonic() + timeout
+        while True:
+            job = self.campaign(campaign_id)
+            if job.status not in ("starting", "running"):
+                return job
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"campaign {campaign_id} still {job.status} after {timeout:g} s")
+            time.sleep(poll_s)
 
     # --- waiting and streaming -------------------------------------------------------------------------
     def wait_until(self, condition: Callable[[State], bool], timeout: float = 60.0,
