@@ -1,9 +1,9 @@
 """One live run inside the session: its loop, recording, command log, faults and the events it makes.
 
 Everything here runs in the session thread. Each burst's rows go to the crash-safe spool (decimated to
-the recording rate), to the expectation tracker and to the row sinks; the run's events (faults switched,
-DTCs set and cleared, shifts, commands, parameter changes, snapshots, expectation verdicts) go to the
-recording, the frame hub and the sinks alike.
+the recording rate), to the expectation tracker, to the trip meter (every row) and to the row sinks; the
+run's events (faults switched, DTCs set and cleared, shifts, commands, parameter changes, snapshots,
+expectation verdicts) go to the recording, the frame hub and the sinks alike.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from server.sim.scenarios.profiles import ExpectationTracker
 from server.sim.scenarios.recorder import RowSpool
 from server.sim.scenarios.recording import RecordedEvent, unit_for_signal
 from server.sim.scenarios.signals import signal_description
+from server.sim.scenarios.trip import TripMeter
 
 MAX_BURST_TASKS = 1000
 CRUISE_BUTTONS = {"set": fmr.BUTTON_SET, "resume": fmr.BUTTON_RESUME, "plus": fmr.BUTTON_PLUS,
@@ -83,6 +84,8 @@ class LiveRun:
         profile = setup.profile
         self.tracker = (ExpectationTracker(profile.expectations, self.names, str(profile.path))
                         if profile is not None else None)
+        self.trip = TripMeter(self.names, self.loop.truck)
+        self._start_accounts: dict[str, float] = {}
         self.spool = RowSpool(folder / "spool", self.names,
                               comments={n: signal_description(n) for n in self.names[1:]})
         self.log = (folder / COMMANDS_FILE).open("a", encoding="utf-8")
@@ -111,6 +114,8 @@ class LiveRun:
         else:
             self._buffer[0] = first_row
         self._last_gear = int(self._buffer[0, self.column["gear"]])
+        # the plant's energy integrals where the run starts, as ClosedLoop.run takes them for `hilbench run`
+        self._start_accounts = self.loop._accounts()
         self._take_rows(self._buffer[:1])
 
     def advance(self, tasks: int) -> tuple[int, str]:
@@ -131,6 +136,7 @@ class LiveRun:
         self._shift_events(rows)
         self._fault_events()
         self._dtc_events()
+        self.trip.update(rows)
         if self.tracker is not None:
             for index in self.tracker.update(rows):
                 result = self.tracker.verdicts[index]
@@ -250,15 +256,19 @@ class LiveRun:
 
     # --- the end ----------------------------------------------------------------------------------------
     def summary(self) -> dict:
-        """The figures the registry keeps for this run."""
+        """The figures the registry keeps for this run: the last values, faults, DTCs, each expectation's
+        result and the trip summary of `hilbench run --json` (over this run's span: a branch's from its
+        snapshot)."""
         row = self.last_row
         results = self.expectation_results()
+        accounts = {k: v - self._start_accounts[k] for k, v in self.loop._accounts().items()}
         return {
             "time_s": float(row[0]), "steps": self.loop.plant.step_count - self.started_step,
             "final": {name: float(row[self.column[name]]) for name in SUMMARY_SIGNALS},
             "faults": self.fault_count, "dtcs": len(self.loop.diagnostics.records),
-            "expectations": [_json_safe(r) for r in results],
+            "expectations": [json_safe(r) for r in results],
             "passed": all(r["passed"] for r in results) if results else None,
+            "trip": json_safe(self.trip.summary(accounts)),
         }
 
     def expectation_results(self) -> list[dict]:
@@ -301,13 +311,14 @@ def person_to_driver(person: PersonControls, cruise: str | None, loop: ClosedLoo
     return controls, selector
 
 
-def _json_safe(value):
+def json_safe(value):
+    """Non-finite floats as None, in dicts and lists too: JSON has no NaN."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
