@@ -91,7 +91,11 @@ def truck_argument(name: str | None) -> str | None:
 
 def build_run(spec: dict, plant_factory: Callable[..., Plant] = Plant) -> RunSetup:
     """The loop of a start request's fields (profile, truck, cycle, step_us, compensation, seed), reset;
-    plant_factory as ClosedLoop's (the variable-step reference's plant reruns a run as its reference)."""
+    plant_factory as ClosedLoop's (the variable-step reference's plant reruns a run as its reference).
+    A campaign's run in the registry is refused: it is a driver profile of its own, not a start request."""
+    if "campaign" in spec:
+        raise UserInputError(f"a run of campaign {spec['campaign']} is not a live set-up (no replay, compare "
+                             f"or restart from the service); make it again with {spec['command']}")
     step_s = spec["step_us"] * 1e-6
     compensate = spec["compensation"]
     truck = truck_argument(spec.get("truck"))
