@@ -5,6 +5,9 @@ time; a stopped campaign keeps the runs it made."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -42,6 +45,7 @@ matrix:
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("campaigns")
     with TestClient(create_app(ServiceConfig(data_dir=folder), session=Session(folder))) as client:
+        client.data_dir = folder
         deadline = time.monotonic() + 600
         while client.get("/api/state").json()["status"] == "compiling":
             assert time.monotonic() < deadline, "kernels did not compile within 10 min"
@@ -122,13 +126,21 @@ def test_a_campaign_runs_beside_the_session_into_the_registry_with_its_report(ap
         assert summary["trip"]["energy_kwh"]["engine_positive"] == row["energy_engine_positive_kwh"]
         assert run["spec"]["command"].startswith("hilbench run ") and run["spec"]["step_s"] == 0.0005
         fault = run["spec"]["run"].split("fault=")[1]
-        codes = {"cyl3 injector_off @0.5 s": ["P0203"], "cyl5 injector_off @0.5 s": ["P0205"], "none": []}[fault]
+        codes = {"cyl3 injector_off @0.5 s": ["P0203"], "cyl5 injector_off @0.5 s": ["P0205"],
+                 "none": []}[fault]
         assert [d["code"] for d in summary["dtc_records"]] == codes and summary["dtcs"] == len(codes)
         mf4 = api.get(f"/api/runs/{run_id}/recording")
         csv = api.get(f"/api/runs/{run_id}/recording?format=csv")
         assert mf4.status_code == 200 and mf4.content[:3] == b"MDF"
         assert csv.status_code == 200 and csv.text.startswith("time_s,")
         assert read_recording(run["recording"]).time_s[-1] == pytest.approx(1.5)
+    refused = api.post("/api/compare", json={"run_id": done["runs"][0]})
+    assert refused.status_code == 422 and "make it again with hilbench run " in refused.json()["detail"]
+    env = {**os.environ, "HILBENCH_DATA_DIR": str(api.data_dir)}
+    replayed = subprocess.run([sys.executable, "-m", "server", "replay", done["runs"][0]],
+                              capture_output=True, text=True, env=env, timeout=120)
+    assert replayed.returncode == 2 and replayed.stderr.count("\n") == 1
+    assert f"a run of campaign {job['id']} is not a live set-up" in replayed.stderr
 
 
 @pytest.mark.slow
