@@ -45,6 +45,7 @@ def test_cruise_control_gradient_runs_from_the_driver_panel_with_every_expectati
     row = page.locator("#runs tbody tr[data-status=finished]").first
     row.wait_for()
     assert "profile:cruise_control_gradient" in row.text_content() and "✓ all 7 passed" in row.text_content()
+    assert " g/km, " in row.locator(".trip").text_content()  # the trip summary's fuel over its 3 km
     screenshot(page, tmp_path, "cruise-finished")
     assert not page.errors
 

@@ -20,6 +20,14 @@ function expectationsText(summary) {
   return passed === results.length ? `✓ all ${passed} passed` : `✗ ${results.length - passed} of ${results.length} failed`;
 }
 
+/** The trip summary's fuel (hilbench run's): per km and per 100 km over the trip's distance, or in g. */
+function tripText(trip) {
+  if (!trip) return "";
+  if (trip.fuel_g_per_km == null) return `fuel ${fixed(trip.fuel_g, 1)} g over ${fixed(trip.distance_km, 2)} km`;
+  return `fuel ${fixed(trip.fuel_g_per_km, 0)} g/km, ${fixed(trip.fuel_l_per_100km, 1)} l/100 km over ` +
+    `${fixed(trip.distance_km, 2)} km`;
+}
+
 /** A finished run's recording, played back at a chosen speed from a chosen position. */
 export class Replay {
   constructor() {
@@ -135,16 +143,22 @@ export class Runs {
       replay.addEventListener("click", () => act(() => this.replay.open(r)));
       actions.append(replay, " ");
     }
-    const again = el("button", { type: "button", "aria-label": `run ${r.id}'s set-up again` }, "Run again");
-    again.addEventListener("click", () => act(() => api("POST", "/sim/start", r.spec)));
-    actions.append(again);
+    const campaign = r.source.startsWith("campaign:");
+    if (!campaign) {  // a campaign's run is a driver profile of its own: `hilbench run` remakes it
+      const again = el("button", { type: "button", "aria-label": `run ${r.id}'s set-up again` }, "Run again");
+      again.addEventListener("click", () => act(() => api("POST", "/sim/start", r.spec)));
+      actions.append(again);
+    }
     const final = r.summary?.final;
+    const trip = tripText(r.summary?.trip);
     return el("tr", { dataset: { run: r.id, status: r.status } },
       el("td", {}, r.id, el("div", { className: "hint" }, `${r.source} · ${r.truck}`),
-        r.parent_run ? el("div", { className: "hint" }, `branch of ${r.parent_run}`) : null),
+        r.parent_run ? el("div", { className: "hint" }, `branch of ${r.parent_run}`) : null,
+        campaign ? el("div", { className: "hint" }, r.spec.run) : null),
       el("td", { className: "status" }, r.status, el("div", { className: "hint" }, `${fixed(r.duration_s, 1)} s`)),
       el("td", {}, expectationsText(r.summary), final ? el("div", { className: "hint" },
-        `${fixed(final.vehicle_speed_kmh, 1)} km/h, ${fixed(final.distance_m / 1000, 2)} km`) : null),
+        `${fixed(final.vehicle_speed_kmh, 1)} km/h, ${fixed(final.distance_m / 1000, 2)} km`) : null,
+        trip ? el("div", { className: "hint trip" }, trip) : null),
       actions);
   }
 }
