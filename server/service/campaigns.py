@@ -154,8 +154,8 @@ class CampaignJobs:
                                       name=f"hilbench-campaign-{campaign_id}", daemon=True)
             self._jobs[job.id] = job
             self._running = (job, thread, stop)
+            self._event(job, f"started: {len(runs)} runs on {workers} workers")  # before the thread's own
             thread.start()
-        self._event(job, f"started: {len(runs)} runs on {workers} workers")
         return job
 
     def list(self) -> list[CampaignJob]:
