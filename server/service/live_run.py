@@ -115,7 +115,7 @@ class LiveRun:
             self._buffer[0] = first_row
         self._last_gear = int(self._buffer[0, self.column["gear"]])
         # the plant's energy integrals where the run starts, as ClosedLoop.run takes them for `hilbench run`
-        self._start_accounts = self.loop._accounts()
+        self._start_accounts = self.loop.energy_accounts()
         self._take_rows(self._buffer[:1])
 
     def advance(self, tasks: int) -> tuple[int, str]:
@@ -261,7 +261,7 @@ class LiveRun:
         snapshot)."""
         row = self.last_row
         results = self.expectation_results()
-        accounts = {k: v - self._start_accounts[k] for k, v in self.loop._accounts().items()}
+        accounts = {k: v - self._start_accounts[k] for k, v in self.loop.energy_accounts().items()}
         return {
             "time_s": float(row[0]), "steps": self.loop.plant.step_count - self.started_step,
             "final": {name: float(row[self.column[name]]) for name in SUMMARY_SIGNALS},

@@ -629,7 +629,7 @@ class ClosedLoop:
         self.first_row(data[0])
         start_step = self.plant.step_count
         compile_s = self.load_kernels()
-        start_accounts = self._accounts()
+        start_accounts = self.energy_accounts()
         wall = time.perf_counter()
         rows, done_tasks, message = 1, 0, "ok"
         while done_tasks < tasks and message == "ok":
@@ -648,12 +648,12 @@ class ClosedLoop:
             data = data[rows - 1 : rows].copy()
             rows = 1
         steps = self.plant.step_count - start_step
-        accounts = {k: v - start_accounts[k] for k, v in self._accounts().items()}
+        accounts = {k: v - start_accounts[k] for k, v in self.energy_accounts().items()}
         return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
                                 tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
                                 message, compile_s, accounts)
 
-    def _accounts(self) -> dict[str, float]:
+    def energy_accounts(self) -> dict[str, float]:
         """The plant's energy accounts and fuel burnt now (`ClosedLoopResult.accounts`)."""
         accounts = {k: float(v) for k, v in self.plant.energy_balance_j().items()}
         accounts["fuel_g"] = float(self.plant.x[md.X_FUEL_G])
