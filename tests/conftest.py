@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -45,6 +46,21 @@ def ready(session, timeout_s: float = 600.0):
         assert time.monotonic() < deadline, f"kernels did not compile within {timeout_s:g} s"
         time.sleep(0.1)
     return session
+
+
+@contextmanager
+def service_client(folder: Path, **session_options) -> Iterator:
+    """A FastAPI TestClient of the service on its own data folder, once its kernels are loaded."""
+    from fastapi.testclient import TestClient
+
+    from server.api.config import ServiceConfig
+    from server.api.main import create_app
+    from server.service.session import Session
+
+    session = Session(folder, **session_options)
+    with TestClient(create_app(ServiceConfig(data_dir=folder), session=session)) as client:
+        ready(session)
+        yield client
 
 
 def free_port() -> int:

@@ -3,14 +3,8 @@ state (the levers it shows) and a finished run's events (the markers of a replay
 
 from __future__ import annotations
 
-import time
-
 import pytest
-from fastapi.testclient import TestClient
-
-from server.api.config import ServiceConfig
-from server.api.main import create_app
-from server.service.session import Session
+from conftest import service_client
 
 A = {"X-Client-Id": "cockpit-a"}
 
@@ -18,11 +12,7 @@ A = {"X-Client-Id": "cockpit-a"}
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cockpit-api")
-    with TestClient(create_app(ServiceConfig(data_dir=folder), session=Session(folder))) as client:
-        deadline = time.monotonic() + 600
-        while client.get("/api/state").json()["status"] == "compiling":
-            assert time.monotonic() < deadline, "kernels did not compile within 10 min"
-            time.sleep(0.2)
+    with service_client(folder) as client:
         yield client
 
 

@@ -7,11 +7,8 @@ import time
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
+from conftest import service_client
 
-from server.api.config import ServiceConfig
-from server.api.main import create_app
-from server.service.session import Session
 from server.sim.scenarios.recording import read_recording
 
 A = {"X-Client-Id": "alice"}
@@ -21,12 +18,7 @@ B = {"X-Client-Id": "bob"}
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("service")
-    session = Session(folder, lease_s=1.5)
-    with TestClient(create_app(ServiceConfig(data_dir=folder), session=session)) as client:
-        deadline = time.monotonic() + 600
-        while client.get("/api/state").json()["status"] == "compiling":
-            assert time.monotonic() < deadline, "kernels did not compile within 10 min"
-            time.sleep(0.2)
+    with service_client(folder, lease_s=1.5) as client:
         yield client
 
 

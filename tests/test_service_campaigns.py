@@ -12,12 +12,9 @@ import time
 from pathlib import Path
 
 import pytest
-from fastapi.testclient import TestClient
+from conftest import service_client
 
-from server.api.config import ServiceConfig
-from server.api.main import create_app
 from server.campaign.results import read_results
-from server.service.session import Session
 from server.sim.scenarios.recording import read_recording
 
 # three idle runs of 1.5 s: no fault, cylinder 3's injector off, cylinder 5's
@@ -44,12 +41,8 @@ matrix:
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("campaigns")
-    with TestClient(create_app(ServiceConfig(data_dir=folder), session=Session(folder))) as client:
+    with service_client(folder) as client:
         client.data_dir = folder
-        deadline = time.monotonic() + 600
-        while client.get("/api/state").json()["status"] == "compiling":
-            assert time.monotonic() < deadline, "kernels did not compile within 10 min"
-            time.sleep(0.2)
         yield client
 
 

@@ -10,11 +10,7 @@ import sys
 import time
 
 import pytest
-from fastapi.testclient import TestClient
-
-from server.api.config import ServiceConfig
-from server.api.main import create_app
-from server.service.session import Session
+from conftest import service_client
 
 A = {"X-Client-Id": "alice"}
 
@@ -22,11 +18,7 @@ A = {"X-Client-Id": "alice"}
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("trip")
-    with TestClient(create_app(ServiceConfig(data_dir=folder), session=Session(folder))) as client:
-        deadline = time.monotonic() + 600
-        while client.get("/api/state").json()["status"] == "compiling":
-            assert time.monotonic() < deadline, "kernels did not compile within 10 min"
-            time.sleep(0.2)
+    with service_client(folder) as client:
         yield client
 
 

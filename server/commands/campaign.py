@@ -11,8 +11,8 @@ import sys
 from pathlib import Path
 
 from server.commands.args import int_in
-from server.commands.run_closed import json_safe
 from server.errors import UserInputError
+from server.json_values import json_safe
 
 SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?[\w.\-\[\]:]+:\d+$")
 

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 from server.commands.kernels import compile_kernels, loop_workloads
 from server.errors import UserInputError
+from server.json_values import json_safe
 from server.sim.trucks.vecto import LOADINGS
 
 MISSIONS = ("LongHaul", "RegionalDelivery", "UrbanDelivery")  # VECTO's truck missions with a cycle
@@ -122,12 +122,3 @@ def truck_for_run(truck: str | None, profile, mission: str | None, loading: str 
                     "total_mass_kg": vehicle.total_mass_kg}
 
 
-def json_safe(value):
-    """JSON has no infinities: unbounded limits and missing values become null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    return value

@@ -28,10 +28,11 @@ from server.campaign.runner import CampaignProgress, CampaignResult, run_campaig
 from server.campaign.runs import RunSpec, describe_labels, expand_runs
 from server.campaign.spec import CampaignSpec, load_campaign, parse_campaign
 from server.errors import UserInputError
+from server.json_values import json_safe
 from server.paths import CAMPAIGNS_DIR
 from server.service.errors import Conflict
 from server.service.frames import FrameHub
-from server.service.live_run import SUMMARY_SIGNALS, json_safe
+from server.service.live_run import SUMMARY_SIGNALS
 from server.service.registry import RunRegistry, new_run_id
 from server.service.specs import NotFound
 

@@ -9,13 +9,13 @@ expectation verdicts) go to the recording, the frame hub and the sinks alike.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from server.errors import UserInputError
+from server.json_values import json_safe
 from server.service.errors import Conflict
 from server.service.frames import FrameHub, RowSink
 from server.service.specs import NotFound, RunSetup
@@ -309,17 +309,6 @@ def person_to_driver(person: PersonControls, cruise: str | None, loop: ClosedLoo
                               cruise_buttons=CRUISE_BUTTONS[cruise] if cruise else 0,
                               engine_brake_stage=person.engine_brake_stage, retarder=person.retarder)
     return controls, selector
-
-
-def json_safe(value):
-    """Non-finite floats as None, in dicts and lists too: JSON has no NaN."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    return value
 
 
 def signal_units(names: tuple[str, ...]) -> dict[str, str]:

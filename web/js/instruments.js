@@ -86,7 +86,7 @@ export class Instruments {
     this.tacho.set(v.engine_speed_rpm);
     this.speedo.set(v.vehicle_speed_kmh);
     this.out.boost.textContent = fixed(v.charge_air_pressure_bar, 2);
-    this.out.torque.textContent = fixed(v.engine_torque_nm);
+    this.out.torque.textContent = fixed(v.engine_mean_torque_nm);  // the cycle mean: the crank torque pulses with every stroke
     this.out["torque-demand"].textContent = fixed(v.torque_demand_nm);
     this.out["fuel-rate"].textContent = fixed(v.fuel_rate_gph == null ? null : v.fuel_rate_gph / 1000, 1);
     this.out["gear-indicator"].textContent = gearText(state?.selector, v.gear);

@@ -5,7 +5,7 @@ import { SERIES_COLOURS, MARKER_STYLES } from "./palette.js";
 
 const STORE_KEY = "hilbench.traces";
 const DEFAULT_CHARTS = [
-  ["engine_speed_rpm"], ["vehicle_speed_kmh"], ["engine_torque_nm", "torque_demand_nm"],
+  ["engine_speed_rpm"], ["vehicle_speed_kmh"], ["engine_mean_torque_nm", "torque_demand_nm"],
   ["charge_air_pressure_bar"], ["pulse_width_ms"],
 ];
 const STACKED = matchMedia("(max-width: 1199px)"); // cockpit.css: the panels stacked, the page scrolls
