@@ -8,6 +8,9 @@ from this process over loopback with real WebSocket and REST clients:
 - memory of the server over `soak_s` of real time with clients connecting and leaving;
 - peak memory of `hilbench run` of VECTO's Long Haul mission (5650 s simulated) against a 100 s run;
 - from `hilbench serve` to the first simulated second, with a warm kernel cache (and cold, with `cold`).
+
+The service is measured on its own, `hilbench serve --rerun off --no-viser`: what the viewers beside it
+cost (the Rerun stream, the live reference, the viser scene) is `hilbench bench viz`'s to measure.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ FAST_PROFILE = "full_power_acceleration_40t"
 FAST_PAIRS = 3
 LONG_HAUL = ("truck_40t_declaration/40t_Long_Haul_Truck.vecto", "cycles_mission/LongHaul.vdri")
 SOAK_SAMPLE_S = 10.0
+VIEWERS_OFF = ("--rerun", "off", "--no-viser")
 
 
 def _free_port() -> int:
@@ -53,7 +57,7 @@ def rss_mb(pid: int) -> float:
 
 
 @contextmanager
-def served(data_dir: Path, env: dict | None = None, args: tuple[str, ...] = ()):
+def served(data_dir: Path, env: dict | None = None, args: tuple[str, ...] = VIEWERS_OFF):
     """A `hilbench serve [args]` process on a free loopback port; yields (url, process, spawned_at)."""
     port = _free_port()
     spawned = time.monotonic()

@@ -18,7 +18,8 @@ import numpy as np
 
 STALL_S = 0.5  # behind the wall clock by more than this: re-synchronise (counted as a stall)
 MAX_BURST_TASKS_REALTIME = 10  # at most 100 ms simulated per burst in real time (commands wait no longer)
-FAST_BURST_TASKS = 50  # 500 ms simulated per burst in fast mode (a few ms of wall time)
+FAST_BURST_TASKS = 200  # 2 s simulated per burst in fast mode, ~5 ms of wall time: the compiled call's fixed
+# cost (~0.4 ms to pass its hundred-odd arguments) weighs under a tenth of it (at 50 tasks it cost a quarter)
 LATENESS_WINDOW = 20_000  # bursts the lateness percentiles are taken over
 RATE_WINDOW_S = 5.0  # the achieved real-time factor is measured over this much wall time
 

@@ -13,9 +13,11 @@ for them rather than failing; `status` says `compiling` meanwhile, with progress
 from __future__ import annotations
 
 import copy
+import gc
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 import traceback
@@ -44,14 +46,16 @@ from server.service.specs import NotFound, build_run
 from server.sim import warmup
 from server.sim.ecu import fmr
 from server.sim.loop import tuning
-from server.sim.loop.closed_loop import ClosedLoopSnapshot, loop_signal_names
+from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopSnapshot, loop_signal_names
 from server.sim.scenarios.recorder import finish_spool
+from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 log = logging.getLogger("hilbench.session")
 
 AUTO_SNAPSHOT_S = 5.0  # a snapshot into the ring every this much simulated time (compare windows)
 AUTO_SNAPSHOTS = 64
 USER_SNAPSHOTS = 200
+GIL_SWITCH_S = 0.0005
 PUBLISH_EVERY_S = 0.004  # frames at most this often in wall time (the fastest client asks 200 Hz)
 IDLE_POLL_S = 0.2
 DEFAULT_CYLINDERS = 8  # the preset truck's
@@ -168,6 +172,11 @@ class Session:
     def _main(self) -> None:
         try:
             self._compile()
+            gc.collect()
+            gc.freeze()  # what start-up made lives on; the full collections skip it (pauses of tens of ms)
+            # a thread waiting for the GIL asks for it after this long: the session, back from each compiled
+            # call, waits at most this for the event loop's frames and requests (Python's default is 5 ms)
+            sys.setswitchinterval(GIL_SWITCH_S)
             self.status = "idle"
             self._publish(force=True)
             while not self._stopping.is_set():
@@ -563,5 +572,8 @@ def can_view(run: LiveRun) -> list[dict]:
 
 
 def default_warm_up(progress: Callable[[int, int, str], None]) -> None:
-    """Compile (or load) every kernel the bench runs (`server.sim.warmup`), each reported as it is ready."""
+    """Compile (or load) every kernel the bench runs (`server.sim.warmup`), each reported as it is ready;
+    then build one loop of the default truck, so that what a loop's construction imports and caches once
+    per process (scipy's interpolators, the smoke-limit calibration) is not paid by a running session."""
     warmup.warm_up(progress)
+    ClosedLoop(load_truck(DEFAULT_TRUCK))
