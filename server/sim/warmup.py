@@ -25,6 +25,9 @@ what the cache holds instead of compiling it.
 from __future__ import annotations
 
 import fcntl
+import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -195,12 +198,37 @@ def warm_up(progress: Progress | None = None, workloads: Sequence[str] | None = 
         with _top_level_compiles(on_compiled):
             for workload in KERNELS if workloads is None else workloads:
                 if any(name not in ready for name in KERNELS[workload]):
+                    if not any(name in ready for name in KERNELS[workload]):
+                        _compile_split(workload)
                     warmup_workloads.WORKLOADS[workload]()
                     for name in KERNELS[workload]:  # compiled for another kernel before Python called it
                         if name not in ready and _dispatcher(name).overloads:
                             done(name, compiled=True)
         return WarmUpReport(time.perf_counter() - started, tuple(ready.values()), str(cache_dir()),
                             tuple(dict.fromkeys(extra)))
+
+
+def _compile_split(workload: str) -> None:
+    """On a cold cache and two cores or more, a workload's split (`warmup_workloads.SPLITS`): its first part
+    compiled into the cache by a child process while this one compiles the second. A child that fails
+    costs nothing but time: the workload then compiles what the cache lacks."""
+    split = warmup_workloads.SPLITS.get(workload)
+    if split is None or (os.cpu_count() or 1) < 2:
+        return
+    child_part, own_part = split
+    package_root = str(Path(__file__).resolve().parents[2])
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir()),
+           "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
+    code = f"from {child_part.__module__} import {child_part.__name__} as part; part()"
+    child = subprocess.Popen([sys.executable, "-c", code], env=env, stdin=subprocess.DEVNULL,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        own_part()
+        child.wait()
+    except BaseException:
+        child.kill()
+        child.wait()
+        raise
 
 
 def _dispatcher(name: str):

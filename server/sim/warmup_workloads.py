@@ -14,6 +14,7 @@ from server.sim.ecu.faults import ScheduledFault
 from server.sim.events import blocks
 from server.sim.identify.surrogate import LolimotTurbo
 from server.sim.identify.turbo import identify_turbo, physical_training_data, physical_validation_data
+from server.sim.loop import periods
 from server.sim.loop.closed_loop import ClosedLoop
 from server.sim.plant.stepper import Plant, ScheduleEntry, run_schedule
 from server.sim.plant.turbo import TurboParams
@@ -52,6 +53,20 @@ def _closed_loop() -> None:
     that task runs from Python too)."""
     loop = ClosedLoop(_truck(), _cycle(), faults=(ScheduledFault("cyl4", "injector_off", 0.045),))
     loop.run(RUN_S)
+
+
+def closed_loop_ecu_task() -> None:
+    """The compiled ECU task alone, called as the closed loop calls it: with a cold cache another process
+    compiles it into the cache while the warm-up compiles the plant's period (`closed_loop_plant_period`),
+    and the compiled periods that call both then load them (`SPLITS`)."""
+    loop = ClosedLoop(_truck(), _cycle())
+    loop._ecu_task(loop.task_steps)  # the loop's own call, with its own argument tuple
+
+
+def closed_loop_plant_period() -> None:
+    """The compiled plant period alone, called as the closed loop calls it (see `closed_loop_ecu_task`)."""
+    loop = ClosedLoop(_truck(), _cycle())
+    periods.plant_until(loop.task_steps, loop.task_steps, False, *loop._plant_args)
 
 
 def _python_can_loop() -> None:
@@ -103,4 +118,11 @@ WORKLOADS: dict[str, Callable[[], None]] = {
     "closed loop with the LOLIMOT turbo": _lolimot_loop,
     "reference": _reference,
     "event blocks": _event_blocks,
+}
+
+# workload -> (a part a second process compiles, a part this process compiles meanwhile): the two biggest
+# kernels under the compiled periods, about a fifth of the closed loop's compile time each, so that on two
+# cores a cold first run waits for one of them, not both
+SPLITS: dict[str, tuple[Callable[[], None], Callable[[], None]]] = {
+    "closed loop": (closed_loop_ecu_task, closed_loop_plant_period),
 }
