@@ -204,3 +204,23 @@ def test_hilbench_warmup_reports_every_kernel(capsys):
     assert main(["warmup"]) == 0
     assert re.fullmatch(rf"{warmup.kernel_count()} kernels ready in \d+\.\d s: 0 compiled, "
                         rf"{warmup.kernel_count()} loaded from the cache .+\n", capsys.readouterr().out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("part", "kernel"), [("closed_loop_ecu_task", "ecu.task.ecu_task"),
+                                               ("closed_loop_plant_period", "loop.periods.plant_until")])
+def test_each_split_part_compiles_its_kernel_for_the_types_the_compiled_periods_call_it_with(part, kernel,
+                                                                                            tmp_path):
+    """A cold warm-up compiles the parts of `SPLITS` side by side; the closed loop then loads what they
+    compiled only if each part gives its kernel the very types the compiled periods give it."""
+    code = f"""
+import sys
+from server.sim import warmup, warmup_workloads
+warmup_workloads.{part}()
+print(warmup._cached_signatures(warmup._dispatcher(sys.argv[1])))
+"""
+    done = _python(code, kernel, cache=tmp_path)
+    assert done.returncode == 0, done.stderr
+    in_the_tests_cache = warmup._cached_signatures(warmup._dispatcher(kernel))
+    assert done.stdout.strip() == str(in_the_tests_cache)
+
