@@ -55,7 +55,7 @@ def test_the_workloads_and_their_kernels():
     assert warmup.kernel_count(["open loop", "closed loop"]) < (
         len(warmup.KERNELS["open loop"]) + len(warmup.KERNELS["closed loop"]))  # shared kernels count once
     with pytest.raises(UserInputError, match="unknown warm-up workload 'nope'; workloads are open loop, "
-                                             "closed loop, closed loop on python-can"):
+                                             "closed loop, hand driving, closed loop on python-can"):
         warmup.cache_is_warm(["event blocks", "nope"])
 
 

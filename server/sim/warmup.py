@@ -61,6 +61,17 @@ KERNELS: dict[str, tuple[str, ...]] = {
         "plant.kernel.held_terms", "plant.kernel.plant_derivatives", "plant.kernel.record_row",
         "plant.turbo.fuel_flow", "plant.turbo.turbo_derivatives", "plant.turbo.turbo_step_rk4",
     ),
+    "hand driving": (
+        "driver.kernels.gear_choice", "driver.kernels.gear_for_speed", "driver.kernels.pedal_torque_nm",
+        "driver.kernels.resistance_n", "driver.kernels.start_gear", "ecu.pld.inverse_torque_map",
+        "ecu.pld.smoke_limit_quantity_mg", "ecu.task.ecu_task", "identify.smoke_map.build_up_time_s",
+        "loop.periods.apply_driver_controls", "loop.periods.driver_due", "loop.periods.ecu_row",
+        "loop.periods.low_load_task", "loop.periods.observe_driver", "loop.periods.plant_until",
+        "loop.periods.run_periods", "plant.engine.indicated_torque_from_quantity_nm",
+        "plant.kernel.crank_torque_nm", "plant.kernel.held_terms", "plant.kernel.plant_derivatives",
+        "plant.kernel.record_row", "plant.turbo.fuel_flow", "plant.turbo.turbo_derivatives",
+        "plant.turbo.turbo_step_rk4",
+    ),
     "closed loop on python-can": (
         "driver.kernels.driver_update", "ecu.can_bus.queue_pop_due", "ecu.can_bus.queue_push",
         "ecu.faults.diagnose", "ecu.fmr.fmr_frame_values", "ecu.fmr.fmr_task_kernel",

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from server.sim.driver.automated import SELECT_DRIVE, SELECT_GEAR
+from server.sim.driver.controls import DriverControls
 from server.sim.driver.cycles import SpeedCycle, cycle_from_table
 from server.sim.ecu.faults import ScheduledFault
 from server.sim.events import blocks
@@ -69,6 +71,19 @@ def closed_loop_plant_period() -> None:
     periods.plant_until(loop.task_steps, loop.task_steps, False, *loop._plant_args)
 
 
+def _hand_driving() -> None:
+    """The service's hand-driven run: the automated gearbox (D) working from Python on the person's pedal:
+    a start-off and an upshift, neutral while rolling and D again, a chosen gear, braking to a stop."""
+    loop = ClosedLoop(_truck())
+    for controls, selector, seconds in (
+            (DriverControls(pedal=0.6), SELECT_DRIVE, 6.0), (DriverControls(), SELECT_GEAR, 1.0),
+            (DriverControls(pedal=0.3), SELECT_DRIVE, 2.0),
+            (DriverControls(pedal=0.3, gear=3), SELECT_GEAR, 1.0),
+            (DriverControls(brake=0.6), SELECT_DRIVE, 6.0)):
+        loop.set_controls(controls, selector)
+        loop.run(seconds)
+
+
 def _python_can_loop() -> None:
     """A closed loop on python-can's virtual bus: the ECU unit by unit through its classes."""
     loop = ClosedLoop(_truck(), _cycle(), bus=f"virtual:hilbench-warm-up-{id(object())}")
@@ -113,6 +128,7 @@ def _event_blocks() -> None:
 WORKLOADS: dict[str, Callable[[], None]] = {
     "open loop": _open_loop,
     "closed loop": _closed_loop,
+    "hand driving": _hand_driving,
     "closed loop on python-can": _python_can_loop,
     "turbo identification": _identified_turbo,
     "closed loop with the LOLIMOT turbo": _lolimot_loop,
