@@ -1,7 +1,9 @@
-"""Test campaigns run from the service: one job thread at a time drives `server.campaign.runner.run_campaign`
-on a LocalCluster of worker processes (so the live session's thread and its pacing keep their core), posts
-its progress as `campaign` events on the session's hub, and enters each run into the run registry as it
-finishes (source `campaign:<id>`, its figures, its recording when recorded).
+"""Test campaigns run from the service: one at a time, `server.campaign.runner.run_campaign` in a process of
+its own (its Dask client, scheduler and LocalCluster workers with it), niced, so that neither their CPU nor
+their Python work (the client keeps each result) competes with the live session's thread and its pacing. A
+job thread of the service reads the process's progress, posts it as `campaign` events on the session's hub
+and enters each run into the run registry as it finishes (source `campaign:<id>`, its figures, its
+recording when recorded).
 
 A job's folder `HILBENCH_DATA_DIR/campaigns/<id>/` is the campaign's output folder (results.parquet,
 report.html, runs/<hash>/) with `job.json` beside, rewritten at every change, so the jobs of earlier service
@@ -12,7 +14,9 @@ from __future__ import annotations
 
 import json
 import logging
+import multiprocessing
 import os
+import queue
 import re
 import shutil
 import threading
@@ -30,6 +34,7 @@ from server.campaign.spec import CampaignSpec, load_campaign, parse_campaign
 from server.errors import UserInputError
 from server.json_values import json_safe
 from server.paths import CAMPAIGNS_DIR
+from server.processes import die_with_parent
 from server.service.errors import Conflict
 from server.service.frames import FrameHub
 from server.service.live_run import SUMMARY_SIGNALS
@@ -46,6 +51,9 @@ ACTIVE = ("starting", "running")
 EVENT_KIND = "campaign"
 # the campaign's phases as the job's status (its `done` and `stopped` phases end the job)
 PHASE_STATUS = {"starting": "starting", "running": "running", "writing": "running"}
+CAMPAIGN_NICE = 10  # the campaign's processes yield the cores to the session's thread when both want them
+POLL_S = 0.5
+_SPAWN = multiprocessing.get_context("spawn")  # a fresh interpreter: no copy of the service's threads
 
 
 def campaign_names() -> list[str]:
@@ -118,7 +126,7 @@ class CampaignJobs:
         self.hub = hub
         self._lock = threading.Lock()
         self._jobs: dict[str, CampaignJob] = {}
-        self._running: tuple[CampaignJob, threading.Thread, threading.Event] | None = None
+        self._running: tuple[CampaignJob, threading.Thread, object] | None = None  # the job, its thread, stop
         folder.mkdir(parents=True, exist_ok=True)
         for path in sorted(folder.glob(f"*/{JOB_FILE}")):
             try:
@@ -150,7 +158,7 @@ class CampaignJobs:
                               workers, record, len(runs),
                               datetime.now(UTC).isoformat(timespec="milliseconds"))
             job.save()
-            stop = threading.Event()
+            stop = _SPAWN.Event()
             thread = threading.Thread(target=self._run, args=(job, spec, runs, stop),
                                       name=f"hilbench-campaign-{campaign_id}", daemon=True)
             self._jobs[job.id] = job
@@ -199,33 +207,50 @@ class CampaignJobs:
             running[1].join(timeout_s)
 
     # --- the job thread ---------------------------------------------------------------------------------
-    def _run(self, job: CampaignJob, spec: CampaignSpec, runs: dict[str, RunSpec],
-             stop: threading.Event) -> None:
-        def progress(p: CampaignProgress) -> None:
-            if p.last is not None:
-                self._register(job, runs[p.last["hash"]])
-            job.progress = {"phase": p.phase, "done": p.done, "failed": p.failed, "total": p.total,
-                            "elapsed_s": p.elapsed_s, "eta_s": p.eta_s, "last": p.last}
-            job.status = PHASE_STATUS.get(p.phase, job.status)
-            job.save()
-            self._event(job, f"{p.done}/{p.total} done, {p.failed} failed ({p.phase})")
-
+    def _run(self, job: CampaignJob, spec: CampaignSpec, runs: dict[str, RunSpec], stop) -> None:
+        messages = _SPAWN.Queue()
+        process = _SPAWN.Process(target=campaign_process, name=f"hilbench-campaign-{job.id}",
+                                 args=(spec, job.out_dir, job.workers, job.record, messages, stop))
+        end: tuple[str, dict | None, str | None] = ("failed", None, "the campaign did not start")
         try:
-            result = run_campaign(spec, job.out_dir, scheduler=None, workers=job.workers, progress=progress,
-                                  record=job.record, stop=stop)
+            process.start()
+            while True:
+                try:
+                    kind, value = messages.get(timeout=POLL_S)
+                except queue.Empty:
+                    if not process.is_alive():
+                        raise RuntimeError(f"the campaign process ended without a result "
+                                           f"(exit code {process.exitcode})") from None
+                    continue
+                if kind == "progress":
+                    self._progress(job, runs, value)
+                    continue
+                end = (("failed", None, value) if kind == "error" else
+                       ("stopped" if value["stopped"] else "finished", value, None))
+                break
         except Exception as exc:  # the job's end, told to its clients, never the service's
             log.error("campaign %s failed\n%s", job.id, traceback.format_exc())
-            job.status = "failed"
-            job.error = str(exc) if isinstance(exc, UserInputError) else f"{type(exc).__name__}: {exc}"
-            self._event(job, f"failed: {job.error}")
-        else:
-            job.summary = campaign_summary(result)
-            job.status = "stopped" if result.stopped else "finished"
-            self._event(job, f"{job.status}: " + ", ".join(f"{n} {o}" for o, n in result.outcomes.items()))
+            end = ("failed", None, f"{type(exc).__name__}: {exc}")
         finally:
-            job.save()
-            with self._lock:
+            with self._lock:  # its end and the next campaign's chance at once
+                job.status, job.summary, job.error = end[0], end[1] or job.summary, end[2]
                 self._running = None
+            job.save()
+            if job.error is not None:
+                self._event(job, f"failed: {job.error}")
+            else:
+                counts = ", ".join(f"{n} {o}" for o, n in job.summary["outcomes"].items())
+                self._event(job, f"{job.status}: {counts}")
+            process.join()
+
+    def _progress(self, job: CampaignJob, runs: dict[str, RunSpec], p: CampaignProgress) -> None:
+        if p.last is not None:
+            self._register(job, runs[p.last["hash"]])
+        job.progress = {"phase": p.phase, "done": p.done, "failed": p.failed, "total": p.total,
+                        "elapsed_s": p.elapsed_s, "eta_s": p.eta_s, "last": p.last}
+        job.status = PHASE_STATUS.get(p.phase, job.status)
+        job.save()
+        self._event(job, f"{p.done}/{p.total} done, {p.failed} failed ({p.phase})")
 
     def _register(self, job: CampaignJob, run: RunSpec) -> None:
         """The finished run as a registry row, with its figures and (when recorded) its recording."""
@@ -251,6 +276,23 @@ class CampaignJobs:
         """A `campaign` event on the hub (no run's: run_id empty, time_s the job's wall seconds so far)."""
         elapsed = job.progress.get("elapsed_s", 0.0) if job.progress else 0.0
         self.hub.add_event("", float(elapsed), EVENT_KIND, job.id, detail)
+
+
+def campaign_process(spec: CampaignSpec, out_dir: Path, workers: int, record: bool, messages, stop) -> None:
+    """A campaign in this (spawned) process: ("progress", CampaignProgress) as it goes, then ("done", its
+    summary) or ("error", why) on `messages`; `stop` set ends it after the runs in flight."""
+    die_with_parent()
+    os.nice(CAMPAIGN_NICE)  # the Dask workers this process starts inherit it
+    try:
+        result = run_campaign(spec, out_dir, scheduler=None, workers=workers,
+                              progress=lambda p: messages.put(("progress", p)), record=record, stop=stop)
+    except UserInputError as exc:
+        messages.put(("error", str(exc)))
+    except Exception as exc:
+        log.error("campaign in %s failed\n%s", out_dir, traceback.format_exc())
+        messages.put(("error", f"{type(exc).__name__}: {exc}"))
+    else:
+        messages.put(("done", campaign_summary(result)))
 
 
 def registry_status(result: dict) -> str:

@@ -26,8 +26,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from server.processes import die_with_parent
 from server.service.window import CommandLog, WindowComparison, WindowStart, resolve_start
-from server.viz.rerun_server import die_with_parent
 
 CHUNK_S = 0.1
 IDLE_WAIT_S = 0.5

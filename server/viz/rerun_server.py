@@ -8,9 +8,7 @@ of log data for viewers that connect late (it drops the oldest beyond that); a v
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
 import socket
 import subprocess
 import time
@@ -21,19 +19,12 @@ from urllib.parse import quote
 import rerun_cli
 
 from server.errors import UserInputError
+from server.processes import die_with_parent
 from server.viz.config import check_memory_limit
 
 START_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 5.0
 WILDCARDS = ("0.0.0.0", "::")
-PR_SET_PDEATHSIG = 1
-_LIBC = ctypes.CDLL(None, use_errno=True)  # looked up here: in a forked child only the call runs
-
-
-def die_with_parent(signum: int = signal.SIGTERM) -> None:
-    """Have the kernel send this process `signum` when its parent ends (Linux), so a viewer or a
-    reference process never outlives a service that was killed."""
-    _LIBC.prctl(PR_SET_PDEATHSIG, signum)
 
 
 def rerun_program() -> Path:
