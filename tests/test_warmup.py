@@ -15,7 +15,7 @@ from server.cli import main
 from server.errors import UserInputError
 from server.paths import vecto_dir
 from server.sim import warmup
-from server.sim.warmup_workloads import WORKLOADS
+from server.sim.warmup_workloads import SPLITS, WORKLOADS
 
 PROGRESS_LINE = re.compile(r"^(\rcompiling kernels \d+/(\d+), first run only *)+ \(\d+ s\)\n$")
 
@@ -47,6 +47,8 @@ print(json.dumps({"warm": warmup.cache_is_warm(workloads), "compiled": report.co
 
 def test_the_workloads_and_their_kernels():
     assert list(warmup.KERNELS) == list(WORKLOADS)
+    assert set(warmup.SPLIT_KERNELS) == set(SPLITS)
+    assert all(set(names) <= set(warmup.KERNELS[w]) for w, names in warmup.SPLIT_KERNELS.items())
     names = warmup.kernel_names()
     assert len(names) == len(set(names)) == warmup.kernel_count()
     assert warmup.kernel_names(["event blocks"]) == ("events.blocks.grid_reset_kernel",
@@ -128,7 +130,7 @@ def test_each_workload_calls_from_python_exactly_the_kernels_it_lists():
     code = """
 import gc, json, sys
 from numba.core.registry import CPUDispatcher
-from server.sim.warmup_workloads import WORKLOADS
+from server.sim.warmup_workloads import SPLITS, WORKLOADS
 WORKLOADS[sys.argv[1]]()
 print(json.dumps(sorted(f"{d.py_func.__module__.removeprefix('server.sim.')}.{d.py_func.__name__}"
                         for d in gc.get_objects() if isinstance(d, CPUDispatcher) and d.overloads)))

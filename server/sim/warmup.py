@@ -116,6 +116,9 @@ KERNELS: dict[str, tuple[str, ...]] = {
     ),
 }
 
+# workload -> the kernels its split compiles (`warmup_workloads.SPLITS`): split while none of them is ready
+SPLIT_KERNELS: dict[str, tuple[str, ...]] = {"closed loop": ("ecu.task.ecu_task", "loop.periods.plant_until")}
+
 LOCK_NAME = "hilbench-warm-up.lock"
 _thread_lock = threading.Lock()
 
@@ -209,7 +212,8 @@ def warm_up(progress: Progress | None = None, workloads: Sequence[str] | None = 
         with _top_level_compiles(on_compiled):
             for workload in KERNELS if workloads is None else workloads:
                 if any(name not in ready for name in KERNELS[workload]):
-                    if not any(name in ready for name in KERNELS[workload]):
+                    split = SPLIT_KERNELS.get(workload, ())
+                    if split and not any(name in ready for name in split):
                         _compile_split(workload)
                     warmup_workloads.WORKLOADS[workload]()
                     for name in KERNELS[workload]:  # compiled for another kernel before Python called it
