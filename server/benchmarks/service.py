@@ -29,6 +29,7 @@ from pathlib import Path
 import httpx
 
 from server.paths import vecto_dir
+from server.processes import memory_mb
 
 CLIENTS = 20
 CLIENT_RATE_HZ = 50.0
@@ -49,11 +50,8 @@ def _free_port() -> int:
 
 
 def rss_mb(pid: int) -> float:
-    """Resident memory of a process now, MB (from /proc)."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    return float("nan")
+    """Resident memory of a process now, MB."""
+    return memory_mb("VmRSS", pid)
 
 
 @contextmanager
@@ -223,20 +221,17 @@ def measure_soak(soak_s: float) -> dict:
 
 
 def _peak_rss_mb(command: list[str]) -> tuple[float, float]:
-    """(peak RSS of a child process in MB, its wall seconds): its VmHWM read every 20 ms until it exits.
-    Not wait4's ru_maxrss, which Linux carries over the exec from this (forking) process's memory."""
+    """(peak RSS of a child process in MB, its wall seconds): its VmHWM read every 20 ms until it exits."""
     start = time.monotonic()
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    status = Path(f"/proc/{process.pid}/status")
-    peak_kb = 0
+    peak_mb = 0.0
     while process.poll() is None:
         try:
-            lines = status.read_text().splitlines()
+            peak_mb = max(peak_mb, memory_mb("VmHWM", process.pid))  # NaN (a zombie) leaves it as it was
         except OSError:  # it exited between poll and read
             break
-        peak_kb = max([peak_kb, *(int(line.split()[1]) for line in lines if line.startswith("VmHWM:"))])
         time.sleep(0.02)
-    return peak_kb / 1024.0, time.monotonic() - start
+    return peak_mb, time.monotonic() - start
 
 
 def measure_long_run_memory() -> dict | None:

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from server.errors import UserInputError
 from server.paths import PROJECT_ROOT
+from server.processes import memory_mb
 from server.sim.scenarios.profiles import resolve_profile_path
 
 SCENARIO = "full_power_acceleration_40t"
@@ -87,12 +88,8 @@ def source_table_1() -> list[list[str]] | None:
 
 
 def _peak_memory_mb() -> float:
-    """This process's peak resident set (VmHWM). Not getrusage's ru_maxrss: Linux carries that over an
-    exec from the forking parent's memory, so a child spawned by a 2 GB test process would report 2 GB."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024.0  # kB
-    raise RuntimeError("/proc/self/status has no VmHWM")
+    """This process's peak resident set (VmHWM), its own even in a child a big process spawned."""
+    return memory_mb("VmHWM")
 
 
 def _warm_up(profile_name: str, step_s: float) -> None:
