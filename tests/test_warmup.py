@@ -15,7 +15,7 @@ from server.cli import main
 from server.errors import UserInputError
 from server.paths import vecto_dir
 from server.sim import warmup
-from server.sim.warmup_workloads import SPLITS, WORKLOADS
+from server.sim.warmup_workloads import WORKLOADS
 
 PROGRESS_LINE = re.compile(r"^(\rcompiling kernels \d+/(\d+), first run only *)+ \(\d+ s\)\n$")
 
@@ -47,8 +47,8 @@ print(json.dumps({"warm": warmup.cache_is_warm(workloads), "compiled": report.co
 
 def test_the_workloads_and_their_kernels():
     assert list(warmup.KERNELS) == list(WORKLOADS)
-    assert set(warmup.SPLIT_KERNELS) == set(SPLITS)
-    assert all(set(names) <= set(warmup.KERNELS[w]) for w, names in warmup.SPLIT_KERNELS.items())
+    for workload, split in warmup.SPLITS.items():
+        assert {kernel for _, kernel in split} <= set(warmup.KERNELS[workload])
     names = warmup.kernel_names()
     assert len(names) == len(set(names)) == warmup.kernel_count()
     assert warmup.kernel_names(["event blocks"]) == ("events.blocks.grid_reset_kernel",
@@ -130,7 +130,7 @@ def test_each_workload_calls_from_python_exactly_the_kernels_it_lists():
     code = """
 import gc, json, sys
 from numba.core.registry import CPUDispatcher
-from server.sim.warmup_workloads import SPLITS, WORKLOADS
+from server.sim.warmup_workloads import WORKLOADS
 WORKLOADS[sys.argv[1]]()
 print(json.dumps(sorted(f"{d.py_func.__module__.removeprefix('server.sim.')}.{d.py_func.__name__}"
                         for d in gc.get_objects() if isinstance(d, CPUDispatcher) and d.overloads)))
@@ -209,8 +209,8 @@ def test_hilbench_warmup_reports_every_kernel(capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("part", "kernel"), [("closed_loop_ecu_task", "ecu.task.ecu_task"),
-                                               ("closed_loop_plant_period", "loop.periods.plant_until")])
+@pytest.mark.parametrize(("part", "kernel"), [part for split in warmup.SPLITS.values() for part in split],
+                         ids=lambda value: value if isinstance(value, str) else value.__name__)
 def test_each_split_part_compiles_its_kernel_for_the_types_the_compiled_periods_call_it_with(part, kernel,
                                                                                             tmp_path):
     """A cold warm-up compiles the parts of `SPLITS` side by side; the closed loop then loads what they
@@ -218,7 +218,7 @@ def test_each_split_part_compiles_its_kernel_for_the_types_the_compiled_periods_
     code = f"""
 import sys
 from server.sim import warmup, warmup_workloads
-warmup_workloads.{part}()
+warmup_workloads.{part.__name__}()
 print(warmup._cached_signatures(warmup._dispatcher(sys.argv[1])))
 """
     done = _python(code, kernel, cache=tmp_path)

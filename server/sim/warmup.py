@@ -116,8 +116,14 @@ KERNELS: dict[str, tuple[str, ...]] = {
     ),
 }
 
-# workload -> the kernels its split compiles (`warmup_workloads.SPLITS`): split while none of them is ready
-SPLIT_KERNELS: dict[str, tuple[str, ...]] = {"closed loop": ("ecu.task.ecu_task", "loop.periods.plant_until")}
+# workload -> its split on a cold cache: (a part, the kernel it compiles) for a second process, then the same
+# for this one, meanwhile; the two biggest kernels under the compiled periods, about a fifth of the closed
+# loop's compile time each, so that on two cores a cold run waits for one of them, not both
+Part = tuple[Callable[[], None], str]
+SPLITS: dict[str, tuple[Part, Part]] = {
+    "closed loop": ((warmup_workloads.closed_loop_ecu_task, "ecu.task.ecu_task"),
+                    (warmup_workloads.closed_loop_plant_period, "loop.periods.plant_until")),
+}
 
 LOCK_NAME = "hilbench-warm-up.lock"
 _thread_lock = threading.Lock()
@@ -212,9 +218,9 @@ def warm_up(progress: Progress | None = None, workloads: Sequence[str] | None = 
         with _top_level_compiles(on_compiled):
             for workload in KERNELS if workloads is None else workloads:
                 if any(name not in ready for name in KERNELS[workload]):
-                    split = SPLIT_KERNELS.get(workload, ())
-                    if split and not any(name in ready for name in split):
-                        _compile_split(workload)
+                    split = SPLITS.get(workload)
+                    if split is not None and not any(kernel in ready for _, kernel in split):
+                        _compile_split(split)
                     warmup_workloads.WORKLOADS[workload]()
                     for name in KERNELS[workload]:  # compiled for another kernel before Python called it
                         if name not in ready and _dispatcher(name).overloads:
@@ -223,14 +229,13 @@ def warm_up(progress: Progress | None = None, workloads: Sequence[str] | None = 
                             tuple(dict.fromkeys(extra)))
 
 
-def _compile_split(workload: str) -> None:
-    """On a cold cache and two cores or more, a workload's split (`warmup_workloads.SPLITS`): its first part
-    compiled into the cache by a child process while this one compiles the second. A child that fails
-    costs nothing but time: the workload then compiles what the cache lacks."""
-    split = warmup_workloads.SPLITS.get(workload)
-    if split is None or (os.cpu_count() or 1) < 2:
+def _compile_split(split: tuple[Part, Part]) -> None:
+    """On two cores or more, a workload's split (`SPLITS`): its first part compiled into the cache by a child
+    process while this one compiles the second. A child that fails costs nothing but time: the workload then
+    compiles what the cache lacks."""
+    if (os.cpu_count() or 1) < 2:
         return
-    child_part, own_part = split
+    (child_part, _), (own_part, _) = split
     package_root = str(Path(__file__).resolve().parents[2])
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir()),
            "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}

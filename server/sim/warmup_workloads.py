@@ -60,7 +60,7 @@ def _closed_loop() -> None:
 def closed_loop_ecu_task() -> None:
     """The compiled ECU task alone, called as the closed loop calls it: with a cold cache another process
     compiles it into the cache while the warm-up compiles the plant's period (`closed_loop_plant_period`),
-    and the compiled periods that call both then load them (`SPLITS`)."""
+    and the compiled periods that call both then load them (`warmup.SPLITS`)."""
     loop = ClosedLoop(_truck(), _cycle())
     loop._ecu_task(loop.task_steps)  # the loop's own call, with its own argument tuple
 
@@ -134,11 +134,4 @@ WORKLOADS: dict[str, Callable[[], None]] = {
     "closed loop with the LOLIMOT turbo": _lolimot_loop,
     "reference": _reference,
     "event blocks": _event_blocks,
-}
-
-# workload -> (a part a second process compiles, a part this process compiles meanwhile): the two biggest
-# kernels under the compiled periods, about a fifth of the closed loop's compile time each, so that on two
-# cores a cold first run waits for one of them, not both
-SPLITS: dict[str, tuple[Callable[[], None], Callable[[], None]]] = {
-    "closed loop": (closed_loop_ecu_task, closed_loop_plant_period),
 }
