@@ -233,7 +233,7 @@ class CampaignJobs:
             end = ("failed", None, f"{type(exc).__name__}: {exc}")
         finally:
             with self._lock:  # its end and the next campaign's chance at once
-                job.status, job.summary, job.error = end[0], end[1] or job.summary, end[2]
+                job.status, job.summary, job.error = end
                 self._running = None
             job.save()
             if job.error is not None:

@@ -261,7 +261,7 @@ class LiveRun:
         snapshot)."""
         row = self.last_row
         results = self.expectation_results()
-        accounts = {k: v - self._start_accounts[k] for k, v in self.loop.energy_accounts().items()}
+        accounts = self.loop.energy_accounts(since=self._start_accounts)
         return {
             "time_s": float(row[0]), "steps": self.loop.plant.step_count - self.started_step,
             "final": {name: float(row[self.column[name]]) for name in SUMMARY_SIGNALS},

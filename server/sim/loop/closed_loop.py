@@ -648,13 +648,14 @@ class ClosedLoop:
             data = data[rows - 1 : rows].copy()
             rows = 1
         steps = self.plant.step_count - start_step
-        accounts = {k: v - start_accounts[k] for k, v in self.energy_accounts().items()}
+        accounts = self.energy_accounts(since=start_accounts)
         return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
                                 tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
                                 message, compile_s, accounts)
 
-    def energy_accounts(self) -> dict[str, float]:
-        """The plant's energy accounts and fuel burnt now (`ClosedLoopResult.accounts`)."""
+    def energy_accounts(self, since: dict[str, float] | None = None) -> dict[str, float]:
+        """The plant's energy accounts and fuel burnt now, or their change since the accounts `since`
+        (`ClosedLoopResult.accounts`)."""
         accounts = {k: float(v) for k, v in self.plant.energy_balance_j().items()}
         accounts["fuel_g"] = float(self.plant.x[md.X_FUEL_G])
-        return accounts
+        return accounts if since is None else {k: v - since[k] for k, v in accounts.items()}
