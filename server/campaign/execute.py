@@ -73,7 +73,7 @@ def execute_run(spec: dict, run_hash: str, plot: tuple[str, ...], record: bool) 
         "message": "" if result.success else result.message,
         "expectations": expectations,
         "dtcs": [vars(d) for d in result.dtcs],
-        "trip": trip_columns(run.trip, data["gear"]),
+        "trip": {**run.trip, "gear_changes": gear_changes(data["gear"])},
         "observed": {"limp_home": bool(data["limp_home"].max() > 0.0),
                      "min_engine_speed_rpm": float(data["engine_speed_rpm"].min())},
         "final": result.final_values(),
@@ -86,14 +86,9 @@ def execute_run(spec: dict, run_hash: str, plot: tuple[str, ...], record: bool) 
     }
 
 
-def trip_columns(trip: dict, gear: np.ndarray) -> dict[str, float]:
-    """The run's trip summary (`hilbench run`'s, VECTO's .vsum figures) flat for the results table: each
-    energy account as `energy_<name>_kwh`, figures without a value (per km on a truck that stood) NaN, and
-    the number of gear changes."""
-    flat = {key: value for key, value in trip.items() if not isinstance(value, dict)}
-    flat |= {f"energy_{name}_kwh": value for name, value in trip["energy_kwh"].items()}
-    flat["gear_changes"] = float(np.count_nonzero(np.diff(gear))) if gear.size > 1 else 0.0
-    return {key: math.nan if value is None else float(value) for key, value in flat.items()}
+def gear_changes(gear: np.ndarray) -> int:
+    """How often the engaged gear changed over the run (neutral counts as a gear)."""
+    return int(np.count_nonzero(np.diff(gear))) if gear.size > 1 else 0
 
 
 def thinned(signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -65,8 +65,7 @@ def _row(out_dir: Path, run: RunSpec, result: dict | None, param_names: list[str
     row["dtcs"] = [{key: d[key] for key in ("code", "source", "check", "set_time_s", "clear_time_s")}
                    for d in dtcs]
     row["dtc_codes"] = " ".join(dict.fromkeys(d["code"] for d in dtcs))
-    for key, value in result.get("trip", {}).items():
-        row[key] = value
+    row.update(trip_columns(result.get("trip", {})))
     final = result.get("final", {})
     for key in ("engine_speed_rpm", "vehicle_speed_kmh", "gear"):
         row[f"final_{key}"] = final.get(key)
@@ -157,3 +156,11 @@ def _nan_as_text(value):
     if isinstance(value, list):
         return [_nan_as_text(v) for v in value]
     return value
+
+
+def trip_columns(trip: dict) -> dict[str, float]:
+    """A run's trip summary (`hilbench run`'s, VECTO's .vsum figures) as columns: each energy account as
+    `energy_<name>_kwh`, figures without a value (per km on a truck that stood) NaN."""
+    flat = {key: value for key, value in trip.items() if not isinstance(value, dict)}
+    flat |= {f"energy_{name}_kwh": value for name, value in trip.get("energy_kwh", {}).items()}
+    return {key: math.nan if value is None else float(value) for key, value in flat.items()}

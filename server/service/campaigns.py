@@ -307,9 +307,6 @@ def run_summary(result: dict) -> dict:
     """A campaign run's figures as the registry keeps a live run's (`LiveRun.summary`): final values,
     DTCs, expectations, the verdict and the trip summary of `hilbench run --json`, with the outcome."""
     final = result.get("final", {})
-    trip = {k: v for k, v in result.get("trip", {}).items() if not k.startswith("energy_")}
-    energy = {k[len("energy_"):-len("_kwh")]: v for k, v in result.get("trip", {}).items()
-              if k.startswith("energy_") and k.endswith("_kwh")}
     expectations = result.get("expectations", [])
     return json_safe({
         "outcome": result["outcome"], "message": result.get("message", ""),
@@ -318,7 +315,7 @@ def run_summary(result: dict) -> dict:
         "dtcs": len(result.get("dtcs", [])), "dtc_records": result.get("dtcs", []),
         "expectations": expectations,
         "passed": result["outcome"] == "passed",
-        "trip": {**trip, "energy_kwh": energy} if trip else None,
+        "trip": result.get("trip"),
         "observed": result.get("observed", {}), "wall_time_s": result.get("wall_time_s"),
     })
 
