@@ -21,6 +21,7 @@ import httpx
 
 from server.service.models import (
     CampaignRequest,
+    CampaignResumeRequest,
     CampaignView,
     CanMessageView,
     CommandRecord,
@@ -207,6 +208,13 @@ class BenchClient:
 
     def stop_campaign(self, campaign_id: str) -> CampaignView:
         return CampaignView(**self._call("POST", f"/campaigns/{campaign_id}/stop"))
+
+    def resume_campaign(self, campaign_id: str, workers: int | None = None,
+                        record: bool | None = None) -> CampaignView:
+        """Make the runs an interrupted, stopped or failed campaign lacks (workers, record: its own by
+        default)."""
+        body = CampaignResumeRequest(workers=workers, record=record).model_dump()
+        return CampaignView(**self._call("POST", f"/campaigns/{campaign_id}/resume", body))
 
     def campaign_report(self, campaign_id: str) -> str:
         """The campaign's report.html as text."""

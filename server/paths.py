@@ -6,12 +6,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from server.errors import UserInputError
+from server.errors import NotFound, UserInputError
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 WEB_DIR = PROJECT_ROOT / "web"
 PROFILES_DIR = PROJECT_ROOT / "driver_profiles"
 CAMPAIGNS_DIR = PROJECT_ROOT / "campaigns"
+FILE_MAX_BYTES = 16 * 2**20  # a file a request names (a VECTO job, a cycle, a turbo model)
 
 
 def data_dir() -> Path:
@@ -41,3 +42,26 @@ def find_yaml(name_or_path: str, folder: Path, kind: str) -> Path:
             return candidate
     available = ", ".join(sorted(p.stem for p in folder.glob("*.yaml"))) or "none"
     raise UserInputError(f"{kind} {name_or_path!r} not found (as a path or in {folder.name}/: {available})")
+
+
+def confined_file(field: str, name: str, folder: Path, suffixes: tuple[str, ...], what: str,
+                  hint: str = "") -> Path:
+    """`name` as a file inside `folder` (links followed) ending in one of `suffixes` (the first added to a
+    name without one of them), of at most FILE_MAX_BYTES, checked before anything reads it: where a request
+    names a file. Else NotFound naming `field` and the folder (`what`, then `hint`), worded alike whether or
+    not a file is at that path, so a request learns nothing of what lies outside."""
+    base = folder.resolve()
+    try:
+        path = (base / name).resolve()
+        if path.suffix.lower() not in suffixes:
+            path = path.with_name(path.name + suffixes[0])
+        inside = path.is_relative_to(base) and path.is_file()
+    except (OSError, ValueError):  # a name too long, a NUL byte
+        inside = False
+    if not inside:
+        raise NotFound(f"{field} {name!r} is not a {' or '.join(suffixes)} file under {what} {base}{hint}")
+    size = path.stat().st_size
+    if size > FILE_MAX_BYTES:
+        raise UserInputError(f"{field} {name!r}: {size} bytes; a file a request names may have at most "
+                             f"{FILE_MAX_BYTES}")
+    return path

@@ -1,15 +1,15 @@
-"""Test campaigns beside the live session: start one (a file's name or its YAML), follow it, stop it, read
-its report; its runs land in the run registry and its progress goes over /ws as `campaign` events."""
+"""Test campaigns beside the live session: start one (a file's name or its YAML), follow it, stop it, resume
+it, read its report; its runs land in the run registry and its progress goes over /ws as `campaign` events."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Request
+from fastapi import APIRouter, Body, Depends, Path, Request
 from fastapi.responses import FileResponse
 
 from server.service.campaigns import CAMPAIGN_ID, CampaignJob, CampaignJobs
-from server.service.models import CampaignRequest, CampaignView
+from server.service.models import CampaignRequest, CampaignResumeRequest, CampaignView
 
 router = APIRouter(tags=["campaigns"])
 CampaignId = Annotated[str, Path(pattern=CAMPAIGN_ID.pattern,
@@ -49,6 +49,16 @@ def campaign(campaign_id: CampaignId, jobs: JobsDep):
              summary="End the campaign after the runs in flight (the runs made so far are kept)")
 def stop(campaign_id: CampaignId, jobs: JobsDep):
     return _view(jobs.stop(campaign_id))
+
+
+@router.post("/campaigns/{campaign_id}/resume", response_model=CampaignView, status_code=202,
+             summary="Make the runs an interrupted, stopped or failed campaign lacks (the others are kept)")
+def resume(campaign_id: CampaignId, jobs: JobsDep,
+           body: Annotated[CampaignResumeRequest | None, Body()] = None):
+    """Runs again, in the campaign's folder, only the runs it has no result for (as `hilbench campaign`
+    with the same output folder); 409 while a campaign runs or when this one finished."""
+    body = body or CampaignResumeRequest()
+    return _view(jobs.resume(campaign_id, body.workers, body.record))
 
 
 @router.get("/campaigns/{campaign_id}/report", response_class=FileResponse,

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from server.errors import UserInputError
+from server.service.can_access import DEFAULT_CAN_INTERFACES, check_can_interfaces
 from server.viz.config import DEFAULT_MEMORY_LIMIT, LOOPBACK, VizConfig, check_memory_limit
 
 LOOPBACK_NAMES = {"localhost"}
@@ -25,7 +26,8 @@ def is_loopback(host: str) -> bool:
 @dataclass(frozen=True)
 class ServiceConfig:
     """`hilbench serve`'s settings (a token is needed to bind beyond loopback). The viewers (Rerun, viser)
-    listen on loopback unless the service is bound wider with a token and `viz_public` says so."""
+    listen on loopback unless the service is bound wider with a token and `viz_public` says so. A request
+    may open only the CAN interfaces of `can_interfaces` (besides `inprocess`)."""
 
     data_dir: Path
     host: str = "127.0.0.1"
@@ -36,8 +38,10 @@ class ServiceConfig:
     viz_public: bool = False
     rerun_memory_limit: str = DEFAULT_MEMORY_LIMIT
     live_reference: bool = True
+    can_interfaces: tuple[str, ...] = DEFAULT_CAN_INTERFACES
 
     def __post_init__(self) -> None:
+        check_can_interfaces(self.can_interfaces)
         if self.token is not None and len(self.token) < 16:
             raise UserInputError("--token must be at least 16 characters (or set HILBENCH_TOKEN)")
         if not is_loopback(self.host) and self.token is None:

@@ -15,7 +15,7 @@ from server import __version__
 from server.api import campaigns, catalog, compare, faults, health, runs, sim, state, tuning, ws
 from server.api.config import ServiceConfig
 from server.api.security import AccessGuard
-from server.errors import UserInputError
+from server.errors import UserInputError, bounded
 from server.paths import WEB_DIR, data_dir
 from server.service.campaigns import CampaignJobs
 from server.service.errors import Conflict
@@ -49,7 +49,8 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
         if beside.session is None:
             beside.attach(live)
         app.state.session, app.state.viewers = live, beside
-        app.state.campaigns = CampaignJobs(live.registry.data_dir / "campaigns", live.registry, live.hub)
+        app.state.campaigns = CampaignJobs(live.registry.data_dir / "campaigns", live.registry, live.hub,
+                                           config.can_interfaces)
         live.start()
         try:
             yield
@@ -82,7 +83,7 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
 def _error_handlers(app: FastAPI) -> None:
     def reply(status: int):
         async def handler(request: Request, exc: Exception) -> JSONResponse:
-            return JSONResponse({"detail": str(exc)}, status_code=status)
+            return JSONResponse({"detail": bounded(str(exc))}, status_code=status)
         return handler
 
     app.add_exception_handler(NotFound, reply(404))
@@ -105,7 +106,7 @@ def _error_handlers(app: FastAPI) -> None:
         where = ".".join(str(p) for p in first["loc"] if p != "body") or "body"
         shown = "input" in first and not isinstance(first["input"], dict)
         given = f" (got {first['input']!r})" if shown else ""
-        return JSONResponse({"detail": f"{where}: {first['msg']}{given}", "errors": _plain(errors)},
+        return JSONResponse({"detail": bounded(f"{where}: {first['msg']}{given}"), "errors": _plain(errors)},
                             status_code=422)
 
 

@@ -132,14 +132,12 @@ def run_campaign(spec: CampaignSpec, out_dir: Path, scheduler: str | None = None
                 tally.end_runs()
     finally:
         tally.report("writing")
-        rows = result_rows(out_dir, runs, {**results, **transient})
-        results_path = write_results(out_dir, rows)
-        signals_path = write_signals(out_dir, runs, spec.plot)
         facts = {"runs made now": tally.ran, "runs already there": tally.skipped,
                  "on": "nothing (every run was already there)" if cluster is None else
                  f"{cluster.workers} Dask workers at {cluster.scheduler}",
                  "wall time, s": f"{time.perf_counter() - started:.1f}"}
-        report_path = write_report(out_dir, spec, runs, rows, facts)
+        rows, results_path, signals_path, report_path = write_outputs(out_dir, spec, runs,
+                                                                      {**results, **transient}, facts)
     outcomes: dict[str, int] = {}
     for row in rows:
         outcomes[row["outcome"]] = outcomes.get(row["outcome"], 0) + 1
@@ -153,6 +151,15 @@ def run_campaign(spec: CampaignSpec, out_dir: Path, scheduler: str | None = None
     return CampaignResult(spec.name, out_dir, results_path, signals_path, report_path, outcomes, len(runs),
                           tally.ran, tally.skipped, stopped, time.perf_counter() - started, tally.run_phase_s,
                           tally.run_time_s, tally.client_cpu_s, cluster, failures)
+
+
+def write_outputs(out_dir: Path, spec: CampaignSpec, runs: list[RunSpec], results: dict[str, dict],
+                  facts: dict) -> tuple[list[dict], Path, Path, Path]:
+    """results.parquet, signals.parquet and report.html of the runs as `results` has them (by hash; a run
+    without one is `not run`), `facts` in the report's header; returns the rows and the three paths."""
+    rows = result_rows(out_dir, runs, results)
+    return (rows, write_results(out_dir, rows), write_signals(out_dir, runs, spec.plot),
+            write_report(out_dir, spec, runs, rows, facts))
 
 
 class _Tally:

@@ -213,7 +213,7 @@ class _Sources:
             folder = path.resolve().parent
             doc = {k: v for k, v in doc.items() if k not in ("name", "description")}
             self._profiles[path] = json.dumps(absolute_paths(
-                doc, lambda text: str(Path(text) if Path(text).is_absolute() else folder / text)))
+                doc, lambda _, text: str(Path(text) if Path(text).is_absolute() else folder / text)))
         return json.loads(self._profiles[path])
 
     def truck(self, name_or_path: str) -> Truck:

@@ -31,17 +31,23 @@ fault's `expect` names the checks that should confirm it (server.campaign.reacti
 one its kind trips by design; offsets and noise must say) and `within_s` overrides the time they have.
 `truck:` and `cycle:` take `vecto:PATH` for a file under HILBENCH_VECTO_DIR. Every error names the file,
 the key and what is allowed.
+
+A campaign file that `hilbench campaign` runs (the operator's own) reads paths relative to itself. A campaign
+the service runs (`Confined`: posted, named or resumed) reads only what a start request may: profiles by name
+in driver_profiles/, trucks (`vecto:PATH` or PATH.vecto) and cycles (`vecto:PATH` or PATH) under the VECTO
+folder, LOLIMOT turbo models (`lolimot:NAME.npz`) in the service's models folder.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from server.campaign.reactions import REACTION_CHECKS, expected_reaction
-from server.errors import UserInputError
-from server.paths import CAMPAIGNS_DIR, find_yaml, vecto_dir
+from server.errors import NotFound, UserInputError
+from server.paths import CAMPAIGNS_DIR, PROFILES_DIR, confined_file, find_yaml, vecto_dir
 from server.sim.ecu.faults import FAULT_KIND_NAMES, INJECTOR_OFF
 from server.sim.ecu.sensors import DEFAULT_ANALOG_SENSORS
 from server.sim.loop import tuning
@@ -63,6 +69,8 @@ STEP_RANGE_S = (50e-6, 2e-3)  # as `hilbench run --step`
 SEED_MAX = 2**31 - 2
 DEFAULT_PLOT = ("engine_speed_rpm", "vehicle_speed_kmh")
 VECTO_PREFIX = "vecto:"
+LOLIMOT_PREFIX = "lolimot:"
+CYCLE_SUFFIXES = (".vdri", ".csv")
 PLACEHOLDER_EXPECTATION = {"signal": "time_s", "window_s": [0, 0], "min": 0}  # stands in for dtc, limp_home
 NOMINAL_IDLE_RPM = 560.0  # only to check a family's `expect` as it is read; runs use their truck's idle
 
@@ -113,6 +121,31 @@ class CampaignExpectation:
 
 
 @dataclass(frozen=True)
+class Confined:
+    """Where a campaign the service runs may read files (see the module's docstring); `models` holds the
+    LOLIMOT turbo models."""
+
+    models: Path
+
+    def file(self, field: str, text: str) -> Path:
+        """A truck, cycle or turbo model (`field`) inside its folder, or NotFound."""
+        if field == "turbo":
+            return confined_file(field, text, self.models, (".npz",), "the models folder")
+        suffixes = (".vecto",) if field == "truck" else CYCLE_SUFFIXES
+        return confined_file(field, text.removeprefix(VECTO_PREFIX), vecto_dir(), suffixes,
+                             "the VECTO folder")
+
+    @staticmethod
+    def profile(name: str) -> Path:
+        """A closed-loop driver profile by name (with or without .yaml) in driver_profiles/, or NotFound."""
+        try:
+            return confined_file("profile", name, PROFILES_DIR, (".yaml",), "the profiles folder")
+        except NotFound as exc:
+            names = sorted(p.stem for p in PROFILES_DIR.glob("*.yaml") if profiles.is_closed_loop(str(p)))
+            raise NotFound(f"{exc}; profiles are {', '.join(names)}") from None
+
+
+@dataclass(frozen=True)
 class CampaignSpec:
     """A parsed campaign file; `runs.expand_runs` turns it into runs."""
 
@@ -133,16 +166,16 @@ def resolve_campaign_path(name_or_path: str) -> Path:
     return find_yaml(name_or_path, CAMPAIGNS_DIR, "campaign")
 
 
-def load_campaign(name_or_path: str) -> CampaignSpec:
+def load_campaign(name_or_path: str, confined: Confined | None = None) -> CampaignSpec:
     """Read and check a campaign file."""
     path = resolve_campaign_path(name_or_path)
-    return parse_campaign(profiles.read_yaml(path), path)
+    return parse_campaign(profiles.read_yaml(path), path, confined)
 
 
-def parse_campaign(doc: object, path: Path) -> CampaignSpec:
-    """Check a campaign document; relative paths in it are relative to `path`'s folder, and every message
-    names `path` and the key."""
-    reader = _Reader(path)
+def parse_campaign(doc: object, path: Path, confined: Confined | None = None) -> CampaignSpec:
+    """Check a campaign document; its paths are relative to `path`'s folder, or kept to their folders when
+    `confined`; every message names `path` and the key."""
+    reader = _Reader(path, confined)
     doc = reader.mapping("", doc, CAMPAIGN_KEYS)
     name = doc.get("name", path.stem)
     description = doc.get("description", "")
@@ -176,9 +209,10 @@ def parse_campaign(doc: object, path: Path) -> CampaignSpec:
 class _Reader:
     """The checks of one campaign file, each error naming the file and the key."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, confined: Confined | None) -> None:
         self.path = path
         self.folder = path.resolve().parent
+        self.confined = confined
 
     def error(self, key: str, message: str) -> UserInputError:
         return UserInputError(f"{self.path}: {key}: {message}" if key else f"{self.path}: {message}")
@@ -204,24 +238,32 @@ class _Reader:
             raise self.error(key, f"expected a number within [{lo:g}, {hi:g}], got {value!r}")
         return float(value)
 
-    def path_value(self, text: str) -> str:
-        """A truck, cycle or turbo model path as an absolute path (`vecto:` under HILBENCH_VECTO_DIR)."""
+    def path_value(self, key: str, field: str, text: str) -> str:
+        """A truck, cycle or turbo model (`field`) path as an absolute path: kept to its folder when
+        confined, else relative to this file (`vecto:` under HILBENCH_VECTO_DIR)."""
+        if self.confined is not None:
+            try:
+                return str(self.confined.file(field, text))
+            except UserInputError as exc:
+                raise self.error(key, str(exc)) from None
         if text.startswith(VECTO_PREFIX):
             return str(vecto_dir() / text[len(VECTO_PREFIX):])
         path = Path(text)
         return str(path if path.is_absolute() else (self.folder / path).resolve())
 
-    def overrides(self, value: dict) -> dict:
-        """Driver-profile keys with their paths made absolute."""
-        return absolute_paths(value, self.path_value)
+    def overrides(self, value: dict, key_of) -> dict:
+        """Driver-profile keys with their paths made absolute (`key_of(field)` names each in messages)."""
+        return absolute_paths(value, lambda field, text: self.path_value(key_of(field), field, text))
 
     def profile_ref(self, key: str, value: object) -> Path | None:
         if value is None:
             return None
         if not isinstance(value, str):
             raise self.error(key, f"expected a driver profile name or path, got {value!r}")
-        beside = self.folder / value
         try:
+            if self.confined is not None:
+                return self.confined.profile(value)
+            beside = self.folder / value
             return beside if beside.is_file() else profiles.resolve_profile_path(value).resolve()
         except UserInputError as exc:
             raise self.error(key, str(exc)) from None
@@ -234,7 +276,7 @@ class _Reader:
             raise self.error(f"{key}.faults", f"expected a list of faults, got {listed!r}")
         faults = tuple(f for i, one in enumerate(listed) for f in self.family(f"{key}.faults[{i}]", one))
         return Variation(labels, self.profile_ref(f"{key}.profile", item["profile"]) if "profile" in item
-                         else False, self.overrides(overrides), faults,
+                         else False, self.overrides(overrides, lambda field: f"{key}.{field}"), faults,
                          self.step(f"{key}.step_s", item["step_s"]) if "step_s" in item else None,
                          self.flag(f"{key}.compensation", item["compensation"]) if "compensation" in item
                          else None)
@@ -263,8 +305,10 @@ class _Reader:
                 if not isinstance(truck, str):
                     raise self.error(f"matrix.trucks[{i}]", f"expected a preset name or a .vecto path, "
                                                              f"got {truck!r}")
-            axes.append(("truck", tuple(Variation((("truck", t),), overrides=self.overrides({"truck": t}))
-                                        for t in trucks)))
+            axes.append(("truck", tuple(
+                Variation((("truck", t),), overrides=self.overrides({"truck": t},
+                                                                    lambda _, i=i: f"matrix.trucks[{i}]"))
+                for i, t in enumerate(trucks))))
         if "params" in matrix:
             params = self.mapping("matrix.params", matrix["params"], set(tuning.BY_NAME))
             if not params:
@@ -455,16 +499,16 @@ def combine(first: Variation, then: Variation) -> Variation:
                      then.compensation if then.compensation is not None else first.compensation)
 
 
-def absolute_paths(doc: dict, resolve) -> dict:
+def absolute_paths(doc: dict, resolve: Callable[[str, str], str]) -> dict:
     """A driver-profile document with its truck (.vecto), cycle (file) and turbo (lolimot:PATH) paths
-    passed through `resolve`."""
+    passed through `resolve(field, path)`."""
     out = dict(doc)
     truck = out.get("truck")
     if isinstance(truck, str) and (truck.lower().endswith(".vecto") or truck.startswith(VECTO_PREFIX)):
-        out["truck"] = resolve(truck)
+        out["truck"] = resolve("truck", truck)
     if isinstance(out.get("cycle"), str):
-        out["cycle"] = resolve(out["cycle"])
+        out["cycle"] = resolve("cycle", out["cycle"])
     turbo = out.get("turbo")
-    if isinstance(turbo, str) and turbo.startswith("lolimot:"):
-        out["turbo"] = "lolimot:" + resolve(turbo[len("lolimot:"):])
+    if isinstance(turbo, str) and turbo.startswith(LOLIMOT_PREFIX):
+        out["turbo"] = LOLIMOT_PREFIX + resolve("turbo", turbo[len(LOLIMOT_PREFIX):])
     return out

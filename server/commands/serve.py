@@ -33,6 +33,10 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="with --host beyond loopback and --token: Rerun and viser listen on that host "
                              "too (they have no authentication of their own; by default they stay on "
                              "127.0.0.1)")
+    parser.add_argument("--can-interfaces", metavar="LIST",
+                        help="the CAN interfaces a request (a campaign's `bus:`) may open, comma-separated "
+                             "from virtual and socketcan, or none (default virtual: python-can's in-process "
+                             "bus, nothing of the host's; the bench's own `inprocess` bus is always allowed)")
     parser.set_defaults(func=run)
 
 
@@ -42,13 +46,16 @@ def run(args: argparse.Namespace) -> int:
     from server.api.config import ServiceConfig
     from server.api.main import create_app
     from server.paths import data_dir
+    from server.service.can_access import DEFAULT_CAN_INTERFACES, parse_can_interfaces
     from server.service.session import Session
     from server.viz.viewers import start_viewers
 
     config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port, token=args.token,
                            rerun=args.rerun, viser=not args.no_viser, viz_public=args.viz_public,
                            rerun_memory_limit=args.rerun_memory_limit,
-                           live_reference=not args.no_live_reference)
+                           live_reference=not args.no_live_reference,
+                           can_interfaces=DEFAULT_CAN_INTERFACES if args.can_interfaces is None
+                           else parse_can_interfaces(args.can_interfaces))
     viewers = start_viewers(config.viz(), config.data_dir / "viewers")
     try:
         session = Session(config.data_dir, sinks=viewers.sinks)

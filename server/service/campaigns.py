@@ -6,8 +6,14 @@ and enters each run into the run registry as it finishes (source `campaign:<id>`
 recording when recorded).
 
 A job's folder `HILBENCH_DATA_DIR/campaigns/<id>/` is the campaign's output folder (results.parquet,
-report.html, runs/<hash>/) with `job.json` beside, rewritten at every change, so the jobs of earlier service
-lives are still listed (one left `starting` or `running` by a killed server shows as `interrupted`).
+report.html, runs/<hash>/) with `job.json` and `campaign.yaml` beside, rewritten at every change, so the jobs
+of earlier service lives are still listed. One left `starting` or `running` by a killed server is
+`interrupted`: at the next start each result in its folder gets its registry row (a kill can come between
+the two) and its report is written for the runs made; `resume` makes the rest, as `hilbench campaign` does
+with the same output folder.
+
+A campaign the service runs reads only the files a start request may (`server.campaign.spec.Confined`) and
+opens only the CAN interfaces the operator allows (`server.service.can_access`).
 """
 
 from __future__ import annotations
@@ -21,25 +27,31 @@ import re
 import shutil
 import threading
 import traceback
-from dataclasses import dataclass, field
+from collections.abc import Collection
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
-import yaml
-
 from server.campaign import store
-from server.campaign.runner import CampaignProgress, CampaignResult, run_campaign
+from server.campaign.runner import (
+    CAMPAIGN_COPY,
+    CampaignProgress,
+    CampaignResult,
+    run_campaign,
+    write_outputs,
+)
 from server.campaign.runs import RunSpec, describe_labels, expand_runs
-from server.campaign.spec import CampaignSpec, load_campaign, parse_campaign
-from server.errors import UserInputError
+from server.campaign.spec import CampaignSpec, Confined, load_campaign, parse_campaign
+from server.errors import NotFound, UserInputError, bounded
 from server.json_values import json_safe
 from server.paths import CAMPAIGNS_DIR
 from server.processes import die_with_parent
+from server.service.can_access import DEFAULT_CAN_INTERFACES, IN_PROCESS, check_can_bus
 from server.service.errors import Conflict
 from server.service.frames import FrameHub
 from server.service.live_run import SUMMARY_SIGNALS
-from server.service.registry import RunRegistry, new_run_id
-from server.service.specs import NotFound
+from server.service.registry import RunRegistry, RunRow, new_run_id
+from server.sim.scenarios.profiles import parse_yaml, read_yaml
 
 log = logging.getLogger("hilbench.campaigns")
 
@@ -48,6 +60,10 @@ JOB_FILE = "job.json"
 REPORT_FILE = "report.html"
 POSTED_YAML = Path("yaml")  # what messages about a posted document name: the request's field
 ACTIVE = ("starting", "running")
+RESUMABLE = ("interrupted", "stopped", "failed")
+UNFINISHED_ROWS = ("running", "interrupted")  # a registry row added, its result not yet written in
+MODELS_DIR = "models"  # in the data folder: the LOLIMOT turbo models a campaign of the service may name
+INTERRUPTED = "the service stopped while it ran"
 EVENT_KIND = "campaign"
 # the campaign's phases as the job's status (its `done` and `stopped` phases end the job)
 PHASE_STATUS = {"starting": "starting", "running": "running", "writing": "running"}
@@ -60,24 +76,17 @@ def campaign_names() -> list[str]:
     return sorted(p.stem for p in CAMPAIGNS_DIR.glob("*.yaml"))
 
 
-def read_campaign(name: str | None, text: str | None) -> tuple[CampaignSpec, str]:
+def read_campaign(name: str | None, text: str | None, confined: Confined) -> tuple[CampaignSpec, str]:
     """The campaign of a request: a file of campaigns/ by name, or a posted YAML document (its messages
-    name `yaml` and the key; relative paths in it are relative to the server's working folder, so such a
-    document names profiles and presets, `vecto:` files or absolute paths). Returns it and its YAML."""
+    name `yaml` and the key); either reads only the files `confined` allows. Returns it and its YAML."""
     if (name is None) == (text is None):
         raise UserInputError("give a campaign's name (a file of campaigns/) or its yaml, not both or neither")
     if name is not None:
         path = CAMPAIGNS_DIR / f"{name}.yaml"
         if not path.is_file():
             raise NotFound(f"name: no campaign {name!r}; campaigns are {', '.join(campaign_names())}")
-        return load_campaign(str(path)), path.read_text(encoding="utf-8")
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        where = getattr(exc, "problem_mark", None)
-        line = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
-        raise UserInputError(f"yaml: not a YAML document{line}: {getattr(exc, 'problem', exc)}") from None
-    return parse_campaign(doc, POSTED_YAML), text
+        return load_campaign(str(path), confined), path.read_text(encoding="utf-8")
+    return parse_campaign(parse_yaml(text, str(POSTED_YAML)), POSTED_YAML, confined), text
 
 
 @dataclass
@@ -118,14 +127,19 @@ class CampaignJob:
 
 
 class CampaignJobs:
-    """The service's campaigns: at most one running; every call is thread-safe."""
+    """The service's campaigns: at most one running; every call is thread-safe. `can_interfaces` are the
+    CAN interfaces the operator lets a campaign's runs open (`inprocess` always)."""
 
-    def __init__(self, folder: Path, registry: RunRegistry, hub: FrameHub) -> None:
+    def __init__(self, folder: Path, registry: RunRegistry, hub: FrameHub,
+                 can_interfaces: Collection[str] = DEFAULT_CAN_INTERFACES) -> None:
         self.folder = folder
         self.registry = registry
         self.hub = hub
+        self.can_interfaces = tuple(can_interfaces)
+        self.confined = Confined(models=registry.data_dir / MODELS_DIR)
         self._lock = threading.Lock()
         self._jobs: dict[str, CampaignJob] = {}
+        self._run_ids: dict[str, dict[str, str]] = {}  # a job's registry rows by run hash
         self._running: tuple[CampaignJob, threading.Thread, object] | None = None  # the job, its thread, stop
         folder.mkdir(parents=True, exist_ok=True)
         for path in sorted(folder.glob(f"*/{JOB_FILE}")):
@@ -135,36 +149,47 @@ class CampaignJobs:
                 log.warning("campaign job %s not readable; left out", path)
                 continue
             if job.status in ACTIVE:
-                job.status, job.error = "interrupted", "the service stopped while it ran"
-                job.save()
+                job.status = "interrupted"
+            if job.status == "interrupted":
+                self._recover(job)
             self._jobs[job.id] = job
 
     def submit(self, name: str | None, text: str | None, workers: int, record: bool) -> CampaignJob:
         """Check the campaign and start it in a job thread; Conflict while another one runs."""
-        cores = os.cpu_count() or 1
-        if not 1 <= workers <= cores:
-            raise UserInputError(f"workers must be within [1, {cores}] (the CPU count), got {workers}")
-        spec, document = read_campaign(name, text)
-        runs = {run.hash: run for run in expand_runs(spec)}  # every run checked before any is made
+        _check_workers(workers)
+        spec, document = read_campaign(name, text, self.confined)
+        runs = self._checked_runs(spec)  # every run checked before any is made
         with self._lock:
-            if self._running is not None:
-                raise Conflict(f"campaign {self._running[0].id} is running; one campaign at a time "
-                               f"(POST /api/campaigns/{self._running[0].id}/stop to end it)")
+            self._refuse_while_running()
             campaign_id = "c" + new_run_id()[1:]
             out_dir = self.folder / campaign_id
             out_dir.mkdir(parents=True)
-            (out_dir / "campaign.yaml").write_text(document, encoding="utf-8")
+            (out_dir / CAMPAIGN_COPY).write_text(document, encoding="utf-8")
             job = CampaignJob(campaign_id, spec.name, f"file:{name}" if name is not None else "yaml", out_dir,
                               workers, record, len(runs),
                               datetime.now(UTC).isoformat(timespec="milliseconds"))
-            job.save()
-            stop = _SPAWN.Event()
-            thread = threading.Thread(target=self._run, args=(job, spec, runs, stop),
-                                      name=f"hilbench-campaign-{campaign_id}", daemon=True)
             self._jobs[job.id] = job
-            self._running = (job, thread, stop)
-            self._event(job, f"started: {len(runs)} runs on {workers} workers")  # before the thread's own
-            thread.start()
+            self._run_ids[job.id] = {}
+            self._start(job, spec, runs, f"started: {len(runs)} runs on {workers} workers")
+        return job
+
+    def resume(self, campaign_id: str, workers: int | None = None, record: bool | None = None) -> CampaignJob:
+        """Make the runs an interrupted, stopped or failed campaign lacks, in its folder, on `workers`
+        (default its own) and with `record` (likewise); the runs there are kept. Conflict while a campaign
+        runs or when this one finished."""
+        job = self.get(campaign_id)
+        workers = job.workers if workers is None else _check_workers(workers)
+        record = job.record if record is None else record
+        self._refuse_resume(job)
+        spec = self._spec_of(job)
+        runs = self._checked_runs(spec)
+        with self._lock:
+            self._refuse_resume(job)
+            self._rows(job)
+            job.workers, job.record, job.total = workers, record, len(runs)
+            job.status, job.progress, job.summary, job.error = "starting", None, None, None
+            self._start(job, spec, runs, f"resumed: {len(runs)} runs on {workers} workers, "
+                                         f"{len(job.runs)} of them made before")
         return job
 
     def list(self) -> list[CampaignJob]:
@@ -206,6 +231,75 @@ class CampaignJobs:
             running[2].set()
             running[1].join(timeout_s)
 
+    # --- checks, starts and recovery ---------------------------------------------------------------------
+    def _checked_runs(self, spec: CampaignSpec) -> dict[str, RunSpec]:
+        """Every run of the campaign by hash, checked, each on a CAN bus the operator allows."""
+        runs = {run.hash: run for run in expand_runs(spec)}
+        for run in runs.values():
+            check_can_bus(f"{spec.path}: run {describe_labels(run.labels)}: bus",
+                          str(run.profile.get("bus", IN_PROCESS)), self.can_interfaces)
+        return runs
+
+    def _refuse_while_running(self) -> None:
+        if self._running is not None:
+            raise Conflict(f"campaign {self._running[0].id} is running; one campaign at a time "
+                           f"(POST /api/campaigns/{self._running[0].id}/stop to end it)")
+
+    def _refuse_resume(self, job: CampaignJob) -> None:
+        self._refuse_while_running()
+        if job.status not in RESUMABLE:
+            raise Conflict(f"campaign {job.id} is {job.status}: only an interrupted, stopped or failed "
+                           "campaign can be resumed")
+
+    def _start(self, job: CampaignJob, spec: CampaignSpec, runs: dict[str, RunSpec], detail: str) -> None:
+        """Start the job's thread (with the lock held): one campaign at a time."""
+        job.save()
+        stop = _SPAWN.Event()
+        thread = threading.Thread(target=self._run, args=(job, spec, runs, stop),
+                                  name=f"hilbench-campaign-{job.id}", daemon=True)
+        self._running = (job, thread, stop)
+        self._event(job, detail)  # before the thread's own
+        thread.start()
+
+    def _spec_of(self, job: CampaignJob) -> CampaignSpec:
+        """The campaign as the job started it (its campaign.yaml), reading what a request may."""
+        path = job.out_dir / CAMPAIGN_COPY
+        return replace(parse_campaign(read_yaml(path), path, self.confined), name=job.name)
+
+    def _rows(self, job: CampaignJob) -> dict[str, RunRow]:
+        """The job's registry rows by run hash, oldest first; its `runs` made to list them."""
+        rows = {row.spec.get("hash"): row for row in reversed(self.registry.list())
+                if row.source == f"campaign:{job.id}"}
+        self._run_ids[job.id] = {run_hash: row.id for run_hash, row in rows.items()}
+        job.runs = [row.id for row in rows.values()]
+        return rows
+
+    def _recover(self, job: CampaignJob) -> None:
+        """An interrupted campaign made whole as far as its folder goes: each result there with its
+        registry row, its report written for the runs made. One that cannot be read again stays as it is
+        and says why (the service starts all the same)."""
+        try:
+            rows = self._rows(job)
+            results = store.load_results(job.out_dir)
+            unregistered = [h for h in results if h not in rows or rows[h].status in UNFINISHED_ROWS]
+            made = len(results)
+            if unregistered or not (job.out_dir / REPORT_FILE).is_file():
+                spec = self._spec_of(job)
+                runs = {run.hash: run for run in expand_runs(spec)}
+                for run_hash in unregistered:
+                    if run_hash in runs:
+                        self._register(job, runs[run_hash])
+                made = len(set(results) & set(runs))
+                write_outputs(job.out_dir, spec, list(runs.values()), results,
+                              {"runs made": made, "interrupted": f"{INTERRUPTED}; POST /api/campaigns/"
+                                                                 f"{job.id}/resume makes the rest"})
+            job.error = (f"{INTERRUPTED} ({made} of {job.total} runs made); POST /api/campaigns/"
+                         f"{job.id}/resume makes the rest")
+        except Exception as exc:  # one campaign's folder, never the service's start
+            log.warning("campaign %s not recovered\n%s", job.id, traceback.format_exc())
+            job.error = bounded(f"{INTERRUPTED}; not recovered: {type(exc).__name__}: {exc}")
+        job.save()
+
     # --- the job thread ---------------------------------------------------------------------------------
     def _run(self, job: CampaignJob, spec: CampaignSpec, runs: dict[str, RunSpec], stop) -> None:
         messages = _SPAWN.Queue()
@@ -234,6 +328,7 @@ class CampaignJobs:
         finally:
             with self._lock:  # its end and the next campaign's chance at once
                 job.status, job.summary, job.error = end
+                job.error = None if job.error is None else bounded(job.error)
                 self._running = None
             job.save()
             if job.error is not None:
@@ -253,15 +348,20 @@ class CampaignJobs:
         self._event(job, f"{p.done}/{p.total} done, {p.failed} failed ({p.phase})")
 
     def _register(self, job: CampaignJob, run: RunSpec) -> None:
-        """The finished run as a registry row, with its figures and (when recorded) its recording."""
+        """The finished run as a registry row (its own, or the one it had when made again), with its
+        figures and (when recorded) its recording."""
         folder = store.run_dir(job.out_dir, run.hash)
         result_file = folder / store.RESULT_FILE
         result = (json.loads(result_file.read_text(encoding="utf-8")) if result_file.is_file()
                   else {"outcome": "error", "message": "the cluster lost the run (made again on a rerun)"})
-        run_id = new_run_id(salt=run.hash)
-        spec = {"campaign": job.id, "hash": run.hash, "run": describe_labels(run.labels),
-                "command": run.command(folder / store.PROFILE_FILE), **run.spec()}
-        self.registry.add(run_id, f"campaign:{job.id}", str(run.labels["truck"]), spec)
+        ids = self._run_ids.setdefault(job.id, {})
+        run_id = ids.get(run.hash)
+        if run_id is None:
+            run_id = ids[run.hash] = new_run_id(salt=run.hash)
+            spec = {"campaign": job.id, "hash": run.hash, "run": describe_labels(run.labels),
+                    "command": run.command(folder / store.PROFILE_FILE), **run.spec()}
+            self.registry.add(run_id, f"campaign:{job.id}", str(run.labels["truck"]), spec)
+            job.runs.append(run_id)
         recording = None
         if result.get("recording"):
             target = self.registry.run_dir(run_id)
@@ -270,12 +370,18 @@ class CampaignJobs:
         self.registry.update(run_id, status=registry_status(result),
                              duration_s=float(result.get("simulated_time_s") or 0.0),
                              summary=run_summary(result), recording=recording)
-        job.runs.append(run_id)
 
     def _event(self, job: CampaignJob, detail: str) -> None:
         """A `campaign` event on the hub (no run's: run_id empty, time_s the job's wall seconds so far)."""
         elapsed = job.progress.get("elapsed_s", 0.0) if job.progress else 0.0
         self.hub.add_event("", float(elapsed), EVENT_KIND, job.id, detail)
+
+
+def _check_workers(workers: int) -> int:
+    cores = os.cpu_count() or 1
+    if not 1 <= workers <= cores:
+        raise UserInputError(f"workers must be within [1, {cores}] (the CPU count), got {workers}")
+    return workers
 
 
 def campaign_process(spec: CampaignSpec, out_dir: Path, workers: int, record: bool, messages, stop) -> None:

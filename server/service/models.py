@@ -332,6 +332,14 @@ class CampaignRequest(Command):
     record: bool = Field(False, description="keep each run's recording (then in the run registry too)")
 
 
+class CampaignResumeRequest(Command):
+    """What a resumed campaign runs on; each field defaults to the campaign's own."""
+
+    workers: int | None = Field(None, ge=1, description="Dask worker processes, at most the CPU count")
+    record: bool | None = Field(None, description="keep each run's recording (runs made without one are made "
+                                                  "again)")
+
+
 class CampaignProgressView(View):
     phase: str = Field(description="starting, running, writing, done or stopped")
     done: int = Field(description="runs finished")

@@ -11,19 +11,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
-from server.errors import UserInputError
-from server.paths import PROFILES_DIR, vecto_dir
+from server.errors import NotFound, UserInputError
+from server.paths import PROFILES_DIR, confined_file, vecto_dir
 from server.sim.loop.closed_loop import ClosedLoop
 from server.sim.plant.stepper import Plant
 from server.sim.scenarios import profiles
 from server.sim.scenarios.profiles import DriveProfile
 from server.sim.trucks.presets import DEFAULT_TRUCK, PRESETS, load_truck
-
-
-class NotFound(UserInputError):
-    """A named thing that does not exist (HTTP 404)."""
 
 
 @dataclass(frozen=True)
@@ -51,7 +45,7 @@ def profile_path(name: str) -> Path:
 
 def profile_summary(name: str) -> dict:
     """Name, description, truck, duration and cycle of a profile, from its YAML."""
-    doc = yaml.safe_load(profile_path(name).read_text(encoding="utf-8")) or {}
+    doc = profiles.read_yaml(profile_path(name)) or {}
     cycle = doc.get("cycle")
     return {"name": name, "description": " ".join(str(doc.get("description", "")).split()),
             "truck": doc.get("truck"), "duration_s": doc.get("duration_s"),
@@ -59,12 +53,8 @@ def profile_summary(name: str) -> dict:
 
 
 def _inside_vecto(field: str, relative: str, suffixes: tuple[str, ...]) -> Path:
-    base = vecto_dir().resolve()
-    path = (base / relative).resolve()
-    if not path.is_relative_to(base) or path.suffix.lower() not in suffixes or not path.is_file():
-        raise NotFound(f"{field} {relative!r} is not a {' or '.join(suffixes)} file under the VECTO folder "
-                       f"{base} (see GET /api/trucks and /api/cycles)")
-    return path
+    return confined_file(field, relative, vecto_dir(), suffixes, "the VECTO folder",
+                         " (see GET /api/trucks and /api/cycles)")
 
 
 def vecto_jobs() -> list[str]:

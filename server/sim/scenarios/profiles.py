@@ -39,6 +39,7 @@ Every error names the file, the key and what was expected.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,6 +73,8 @@ FAULT_KEYS = {"target", "kind", "start_s", "end_s", "value"}
 CHECKS = ("all", "mean", "min", "max", "range", "ratio", "increases")
 EXPECTATION_KEYS = {"signal", "check", "window_s", "over_window_s", "min", "max", "note"}
 DURATION_MAX_S = 36000.0
+YAML_MAX_BYTES = 2**20  # a profile or a campaign: more is no hand-written file
+YAML_DEPTH_MAX = 64
 # every recording carries these (then cylN_torque_nm and cylN_pulse_width_ms, then `record:` extras)
 RECORDED_SIGNALS = (
     "time_s", "engine_speed_rpm", "engine_speed_measured_rpm", "engine_torque_nm", "engine_mean_torque_nm",
@@ -148,16 +151,56 @@ class DriveProfile:
     params: tuple[tuple[str, float], ...] = ()
 
 
-def read_yaml(path: Path) -> object:
-    """The YAML document of a profile, or a UserInputError with the line."""
+class _PlainYamlLoader(yaml.SafeLoader):
+    """Safe YAML without aliases and nested at most YAML_DEPTH_MAX deep: a few hundred bytes of nested
+    aliases stand for gigabytes once walked (a "billion laughs"), so `*name` is refused where it stands."""
+
+    def __init__(self, stream) -> None:
+        super().__init__(stream)
+        self.depth = 0
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, f"alias *{event.anchor} is not allowed (write the "
+                                                          "value out)", event.start_mark)
+        if self.depth >= YAML_DEPTH_MAX:
+            raise yaml.composer.ComposerError(None, None, f"nested deeper than {YAML_DEPTH_MAX} levels",
+                                              self.peek_event().start_mark)
+        self.depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+
+def parse_yaml(text: str, where: str) -> object:
+    """A YAML document (profile, campaign) without aliases, or a UserInputError naming `where` and the
+    line."""
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        return yaml.load(text, Loader=_PlainYamlLoader)  # a SafeLoader: plain data only
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        line = f" line {mark.line + 1}" if mark is not None else ""
-        raise UserInputError(f"{path}:{line} is not valid YAML ({getattr(exc, 'problem', exc)})") from None
+        line = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise UserInputError(f"{where}: not a YAML document{line}: {getattr(exc, 'problem', exc)}") from None
+
+
+def read_yaml(path: Path) -> object:
+    """The YAML document of a file as `parse_yaml`, refused unread when it has more than YAML_MAX_BYTES."""
+    try:
+        with path.open("rb") as file:
+            size = os.fstat(file.fileno()).st_size
+            data = file.read(YAML_MAX_BYTES + 1) if size <= YAML_MAX_BYTES else b""
     except OSError as exc:
         raise UserInputError(f"{path}: cannot read ({exc.strerror})") from None
+    if size > YAML_MAX_BYTES or len(data) > YAML_MAX_BYTES:
+        told = size if size > YAML_MAX_BYTES else f"more than {YAML_MAX_BYTES}"
+        raise UserInputError(f"{path}: {told} bytes; a YAML document may have at most {YAML_MAX_BYTES}")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserInputError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    return parse_yaml(text, str(path))
 
 
 def is_closed_loop(name_or_path: str) -> bool:
