@@ -15,14 +15,13 @@ from server import __version__
 from server.api import campaigns, catalog, compare, faults, health, runs, sim, state, tuning, ws
 from server.api.config import ServiceConfig
 from server.api.security import AccessGuard
-from server.errors import UserInputError, bounded
+from server.errors import NotFound, UserInputError, bounded
 from server.paths import WEB_DIR, data_dir
 from server.service.campaigns import CampaignJobs
 from server.service.errors import Conflict
 from server.service.lease import LeaseHeld
 from server.service.models import ErrorView
 from server.service.session import Session
-from server.service.specs import NotFound
 from server.viz.viewers import Viewers, start_viewers
 
 SWAGGER = "/vendor/swagger-ui-dist"
