@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -22,6 +23,7 @@ from conftest import free_port, service_client
 from server.api.config import ServiceConfig
 from server.campaign.results import read_results
 from server.campaign.store import RESULT_FILE
+from server.client import BenchClient, BenchError
 from server.errors import UserInputError
 from server.paths import vecto_dir
 from server.service.can_access import check_can_bus
@@ -197,42 +199,46 @@ report: {plot: [engine_speed_rpm]}
 """
 
 
-def wait_ended(api, campaign_id: str, timeout_s: float = 300.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        job = api.get(f"/api/campaigns/{campaign_id}").json()
-        if job["status"] not in ("starting", "running"):
-            return job
-        assert time.monotonic() < deadline, f"campaign still {job['status']}: {job['progress']}"
-        time.sleep(0.2)
-
-
-@pytest.mark.slow
-def test_a_campaign_of_a_sigkilled_server_is_reconciled_reported_and_resumed(tmp_path):
+@contextmanager
+def serve(data_dir: Path):
+    """`python -m server serve` on `data_dir` in its own process, once it answers; yields (url, process)."""
     port = free_port()
-    env = {**os.environ, "HILBENCH_DATA_DIR": str(tmp_path)}
-    server = subprocess.Popen([sys.executable, "-m", "server", "serve", "--rerun", "off", "--no-viser",
-                               "--port", str(port)], env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+    process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--rerun", "off", "--no-viser",
+                                "--port", str(port)], env={**os.environ, "HILBENCH_DATA_DIR": str(data_dir)},
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
     try:
-        url = f"http://127.0.0.1:{port}"
         deadline = time.monotonic() + 120
         while True:
-            assert server.poll() is None and time.monotonic() < deadline, "the server did not start"
+            assert process.poll() is None and time.monotonic() < deadline, "the server did not start"
             try:
                 if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
                     break
             except httpx.TransportError:
                 time.sleep(0.2)
+        yield url, process
+    finally:
+        if process.poll() is None:
+            process.terminate()
+            process.wait(60)
+
+
+def campaign_rows(bench: BenchClient, campaign_id: str) -> list:
+    return [r for r in bench.runs() if r.source == f"campaign:{campaign_id}"]
+
+
+@pytest.mark.slow
+def test_a_campaign_of_a_sigkilled_server_is_reconciled_reported_and_resumed(tmp_path):
+    with serve(tmp_path) as (url, server):
         posted = httpx.post(f"{url}/api/campaigns", json={"yaml": KILLED}, timeout=30)
         assert posted.status_code == 202, posted.text
         campaign_id = posted.json()["id"]
         out = tmp_path / "campaigns" / campaign_id
+        deadline = time.monotonic() + 300
         while len(list(out.glob(f"runs/*/{RESULT_FILE}"))) < 2:
-            assert server.poll() is None and time.monotonic() < deadline + 180, "no two runs made in time"
+            assert server.poll() is None and time.monotonic() < deadline, "no two runs made in time"
             time.sleep(0.02)
         children = psutil.Process(server.pid).children(recursive=True)
-    finally:
         server.send_signal(signal.SIGKILL)
         server.wait(timeout=30)
     gone, alive = psutil.wait_procs(children, timeout=30)
@@ -240,28 +246,28 @@ def test_a_campaign_of_a_sigkilled_server_is_reconciled_reported_and_resumed(tmp
     made = {p.parent.name for p in out.glob(f"runs/*/{RESULT_FILE}")}
     assert 2 <= len(made) < 8
 
-    with service_client(tmp_path) as api:
-        job = api.get(f"/api/campaigns/{campaign_id}").json()
-        assert job["status"] == "interrupted"
-        rows = [r for r in api.get("/api/runs").json() if r["source"] == f"campaign:{campaign_id}"]
-        assert sorted(r["spec"]["hash"] for r in rows) == sorted(made)  # every result has its row, once
-        assert sorted(job["runs"]) == sorted(r["id"] for r in rows)
-        assert {r["status"] for r in rows} == {"finished"}
-        report = api.get(f"/api/campaigns/{campaign_id}/report")
-        assert report.status_code == 200 and "killed" in report.text
+    with serve(tmp_path) as (url, _), BenchClient(url) as bench:
+        job = bench.campaign(campaign_id)
+        assert job.status == "interrupted" and f"{len(made)} of 8 runs made" in job.error
+        rows = campaign_rows(bench, campaign_id)
+        assert sorted(r.spec["hash"] for r in rows) == sorted(made)  # every result has its row, once
+        assert sorted(job.runs) == sorted(r.id for r in rows) and {r.status for r in rows} == {"finished"}
+        assert "killed" in bench.campaign_report(campaign_id)
         table = read_results(out)
         assert sum(r["outcome"] == "not run" for r in table) == 8 - len(made)
 
-        assert api.post("/api/campaigns/c20260101-000000-abcdef/resume").status_code == 404
-        resumed = api.post(f"/api/campaigns/{campaign_id}/resume", json={})
-        assert resumed.status_code == 202, resumed.text
-        assert resumed.json()["status"] == "starting" and resumed.json()["total"] == 8
-        again = api.post(f"/api/campaigns/{campaign_id}/resume", json={})
-        assert again.status_code == 409 and "is running" in again.json()["detail"]
-        done = wait_ended(api, campaign_id)
-        assert done["status"] == "finished", done
-        assert done["summary"]["outcomes"] == {"passed": 8}
-        rows = [r for r in api.get("/api/runs").json() if r["source"] == f"campaign:{campaign_id}"]
-        assert len(rows) == len({r["spec"]["hash"] for r in rows}) == 8 and len(done["runs"]) == 8
-        assert json.loads((out / "job.json").read_text())["status"] == "finished"
-        assert api.post(f"/api/campaigns/{campaign_id}/resume", json={}).status_code == 409  # nothing left
+        with pytest.raises(BenchError, match="404: no campaign 'c20260101-000000-abcdef'"):
+            bench.resume_campaign("c20260101-000000-abcdef")
+        resumed = bench.resume_campaign(campaign_id)
+        assert resumed.status == "starting" and resumed.total == 8 and resumed.workers == 1
+        with pytest.raises(BenchError, match=f"409: campaign {campaign_id} is running"):
+            bench.resume_campaign(campaign_id)
+        done = bench.wait_for_campaign(campaign_id, timeout=300)
+        assert done.status == "finished" and done.summary["outcomes"] == {"passed": 8}, done
+        assert done.summary["ran"] == 8 - len(made)  # only what was missing
+        rows = campaign_rows(bench, campaign_id)
+        assert len(rows) == len({r.spec["hash"] for r in rows}) == 8 and sorted(done.runs) == sorted(
+            r.id for r in rows)
+        with pytest.raises(BenchError, match=f"409: campaign {campaign_id} is finished"):
+            bench.resume_campaign(campaign_id)
+    assert json.loads((out / "job.json").read_text())["status"] == "finished"
