@@ -137,7 +137,8 @@ class Confined:
 
     @staticmethod
     def profile(name: str) -> Path:
-        """A closed-loop driver profile by name (with or without .yaml) in driver_profiles/, or NotFound."""
+        """A driver profile by name (with or without .yaml) in driver_profiles/, or NotFound listing the
+        closed-loop ones."""
         try:
             return confined_file("profile", name, PROFILES_DIR, (".yaml",), "the profiles folder")
         except NotFound as exc:
@@ -251,7 +252,7 @@ class _Reader:
         path = Path(text)
         return str(path if path.is_absolute() else (self.folder / path).resolve())
 
-    def overrides(self, value: dict, key_of) -> dict:
+    def overrides(self, value: dict, key_of: Callable[[str], str]) -> dict:
         """Driver-profile keys with their paths made absolute (`key_of(field)` names each in messages)."""
         return absolute_paths(value, lambda field, text: self.path_value(key_of(field), field, text))
 
