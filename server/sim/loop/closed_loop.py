@@ -45,6 +45,7 @@ from server.sim.driver.cycles import SpeedCycle
 from server.sim.driver.model import Driver, DriverParams, controls_array, controls_from_array
 from server.sim.ecu import sensors as sn
 from server.sim.ecu import task as ek
+from server.sim.ecu.boundary import EcuSpec
 from server.sim.ecu.can_bus import InProcessBus, TruckCan, open_bus
 from server.sim.ecu.faults import (
     Diagnostics,
@@ -145,6 +146,7 @@ class ClosedLoop:
         seed: int = 1,
         road: list[tuple[float, float]] | None = None,
         plant_factory: Callable[..., Plant] = Plant,
+        ecu: EcuSpec | None = None,
     ) -> None:
         self.truck = truck
         self.compensate = bool(compensate)
@@ -164,6 +166,8 @@ class ClosedLoop:
         self.task_steps = self.fmr.task_steps
         if self.pld.task_steps != self.task_steps:
             raise UserInputError("FMR and PLD task periods must be equal")
+        self.ecu = (ecu or EcuSpec()).resolved()
+        self.remote, self.fmr_process, self._pld_bus = None, None, self.bus
         self.driver = Driver(driver_params or DriverParams(), truck, cycle)
         self.driver_steps = max(1, round(self.driver.params.period_s / self.step_s))
         self.crank_edges = sn.table_edges(*sn.tooth_wheel_table())
@@ -226,7 +230,9 @@ class ClosedLoop:
         self._compiled_plant = type(self.plant).advance_rows is Plant.advance_rows
         self._events = np.zeros((CRANK_EVENT_CAPACITY, 3))  # the plant kernel's scratch for the compiled path
         self._work = md.work_array(self.cylinders)
-        self._compiled_ecu = isinstance(self.bus, InProcessBus)
+        if self.ecu.kind != "builtin":
+            self._open_remote_fmr(bus)
+        self._compiled_ecu = isinstance(self.bus, InProcessBus) and self.remote is None
         self._crank_angle_column = self._column["crank_angle_deg"]
         self._engine_speed_column = self._column["engine_speed_rpm"]
         self._quantity_column = self._column["injection_quantity_mg"]
@@ -239,8 +245,37 @@ class ClosedLoop:
         self._bind_kernel_arguments()
         # the whole loop as built (ECU, bus queue, meter, driver, relays, diagnostics, sensor noise,
         # valves), which `reset` puts back before it resets the plant; a python-can bus keeps its own frames
-        self._as_built = self.snapshot() if isinstance(self.bus, InProcessBus) else None
+        self._as_built = self._snapshot() if isinstance(self.bus, InProcessBus) else None
         self.reset()
+
+    def _open_remote_fmr(self, bus: str) -> None:
+        """The FMR elsewhere: its process started (`process`), the bus to it opened, the PLD's frames to
+        both buses; an FMR process that cannot start or a bus that does not open ends it all again."""
+        from server.sim.ecu.fmr_process import FmrProcess
+        from server.sim.ecu.remote_fmr import RemoteFmr, TeeBus
+
+        if bus != "inprocess":
+            raise UserInputError(f"--ecu {self.ecu.kind} talks to the FMR over its own bus; the profile's "
+                                 f"bus must be inprocess, got {bus!r}")
+        if self.ecu.kind == "process":
+            self.fmr_process = FmrProcess(self.ecu, self.fmr.params, self.step_s)
+        try:
+            self.remote = RemoteFmr(self.ecu, self.fmr, self.step_s)
+        except BaseException:
+            self.close()
+            raise
+        self._pld_bus = TeeBus(self.bus, self.remote)
+        names = self.analog.names
+        self._fmr_analog = [names.index(name) for name in ("pedal", "pedal_redundant", "vehicle_speed_kmh")]
+
+    def close(self) -> None:
+        """Close the bus to a remote FMR and end the FMR process this loop started (nothing for builtin)."""
+        if self.remote is not None:
+            self.remote.close()
+            self.remote = None
+        if self.fmr_process is not None:
+            self.fmr_process.close()
+            self.fmr_process = None
 
     def _bind_kernel_arguments(self) -> None:
         """The argument tuples of the two compiled calls per period (views of the state arrays, so they
@@ -267,6 +302,9 @@ class ClosedLoop:
               gear: int = 0) -> None:
         """Time 0: every part as built (with the in-process bus), then the plant as `Plant.reset`, the
         turbo and the ECU's governor settled at that state; a run after a reset repeats the first."""
+        if self.remote is not None and self.remote.counts.tasks:
+            raise UserInputError(f"reset needs the builtin FMR (an FMR on --ecu {self.ecu.kind} keeps its "
+                                 f"own state): start a new run")
         if self._as_built is not None:
             self.restore(self._as_built)
         self.plant.reset(engine_speed_rpm=engine_speed_rpm, vehicle_speed_kmh=vehicle_speed_kmh, gear=gear)
@@ -300,6 +338,12 @@ class ClosedLoop:
         """The whole closed loop as one value (plant, ECU, bus queue, meter, driver, faults, RNG, turbo)."""
         if not isinstance(self.bus, InProcessBus):
             raise UserInputError("snapshot needs the in-process CAN bus (a real bus keeps its own frames)")
+        if self.remote is not None:
+            raise UserInputError(f"snapshot needs the builtin FMR (an FMR on --ecu {self.ecu.kind} keeps its "
+                                 f"own state)")
+        return self._snapshot()
+
+    def _snapshot(self) -> ClosedLoopSnapshot:
         return ClosedLoopSnapshot(
             plant=self.plant.snapshot(),
             fmr=self.fmr.snapshot(),
@@ -461,7 +505,7 @@ class ClosedLoop:
         ek.raise_task_error(self._task_error, self.codec, self._ecu_args[-2], inputs, self.fmr.params)
 
     def _ecu_units(self, step: int, low_load: bool) -> None:
-        """The ECU task unit by unit (a python-can bus): what `task.ecu_task` does in one call."""
+        """The ECU task unit by unit (python-can, a remote FMR): what `task.ecu_task` does in one call."""
         fmr, pld = self.fmr, self.pld
         frames = self.bus.receive(step)
         fmr.mailbox.take(frames)
@@ -471,15 +515,22 @@ class ClosedLoop:
         used = self.diagnostics.update(step, self.step_s, self.analog.voltage_v, self.analog.code, values,
                                        reference, self.commanded, self.current_seen)
         limp_home = self.diagnostics.limp_home
-        fmr.task(self._fmr_inputs(used, limp_home))
-        fmr.set_diagnostics(0, 0, limp_home)
-        fmr.transmit(step, self.bus)
+        if self.remote is None:
+            fmr.task(self._fmr_inputs(used, limp_home))
+            fmr.set_diagnostics(0, 0, limp_home)
+            fmr.transmit(step, self.bus)
+        else:
+            c = self.controls
+            self.remote.exchange(step, self.analog.code[self._fmr_analog],
+                                 c.brake > fmr.params.brake_pedal_threshold,
+                                 c.clutch_pedal > fmr.params.brake_pedal_threshold, c.cruise_buttons,
+                                 c.engine_brake_stage, c.retarder, self.bus)
         pld.task(step, PldSensors(self.meter_f[sn.F_SEGMENT_SPEED_RPM], used[0], used[1], used[2], used[3]),
                  limp_home)
         active = self.diagnostics.active
         pld.set_diagnostics(len(active), dtc_number(active[-1].code) if active else 0, limp_home,
                             self.diagnostics.injector_fault_mask)
-        pld.transmit(step, self.bus)
+        pld.transmit(step, self._pld_bus)
 
     def _driver_task(self) -> None:
         """The driver's task from Python (as `periods.run_periods` runs it in the compiled periods)."""
@@ -580,7 +631,7 @@ class ClosedLoop:
         """Compile (or load from the cache) every kernel a run calls, from a throw-away period that leaves
         the loop as it was; returns the seconds it took."""
         start = time.perf_counter()
-        if isinstance(self.bus, InProcessBus):
+        if isinstance(self.bus, InProcessBus) and self.remote is None:
             snap = self.snapshot()
             self.advance_task()
             if self._compiled_plant and self._compiled_ecu:

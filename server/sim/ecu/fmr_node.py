@@ -1,0 +1,220 @@
+"""The bench's FMR as a virtual ECU on a python-can bus (`hilbench ecu fmr`): the other side of the
+boundary, with nothing but CAN frames in and out.
+
+Every 10 ms task it reads the latest bench I/O frames (hil_io.dbc), converts its analog inputs as its ADC
+does, diagnoses them (its own DTCs and limp-home: pedal tracks and vehicle speed), runs the FMR task on them
+and on the PLD's latest engine frame (truck.dbc), sends its due engine CAN frames and its measurement
+frames, the status frame last. In lockstep a task runs at each HIL_Time frame, on the step it names, so the
+run is the builtin one bit for bit (the PLD's frames are delivered by the DBC latency from the step they
+were sent in); free-running it runs on its own 10 ms clock and takes frames as they come.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from server.errors import UserInputError
+from server.sim.ecu import can_bus as cb
+from server.sim.ecu import faults as ft
+from server.sim.ecu import fmr as fm
+from server.sim.ecu import sensors as sn
+from server.sim.ecu.hil_io import (
+    ANALOG_SIGNALS,
+    FMR_ANALOG_SENSORS,
+    MEASUREMENTS,
+    STATUS,
+    HilIo,
+    adc_voltage_v,
+)
+
+PEDAL, PEDAL_REDUNDANT, VEHICLE_SPEED = range(3)
+MEASURED_SLOTS = {"torque_demand_nm": fm.O_TORQUE_DEMAND_NM, "engine_brake_request": fm.O_ENGINE_BRAKE,
+                  "retarder_request": fm.O_RETARDER, "cruise_set_kmh": fm.O_CRUISE_SET_KMH,
+                  "speed_limit_kmh": fm.O_SPEED_LIMIT_KMH}
+
+
+@dataclass
+class NodeCounts:
+    """What the node saw: tasks run, frames in, frames of unknown ids ignored."""
+
+    tasks: int = 0
+    frames_in: int = 0
+    ignored: int = 0
+    last_step: int = -1
+
+
+class PythonCanSender:
+    """A `CanBus` for `Fmr.transmit`: each frame straight onto the python-can bus."""
+
+    def __init__(self, bus, message_type) -> None:
+        self._bus = bus
+        self._message = message_type
+
+    def send(self, step: int, frame_id: int, data: bytes) -> None:
+        self._bus.send(self._message(arbitration_id=frame_id, data=data, is_extended_id=False))
+
+
+class FmrNode:
+    """The vehicle unit with its own ADC, diagnosis and CAN mailboxes, driven by frames."""
+
+    def __init__(self, params: fm.FmrParams, bus, lockstep: bool) -> None:
+        import can
+
+        self.params = params
+        self.bus = bus
+        self.lockstep = lockstep
+        self.codec = cb.TruckCan()
+        self.hil = HilIo()
+        self._message = can.Message
+        self.sender = PythonCanSender(bus, can.Message)
+        specs = {spec.name: spec for spec in sn.DEFAULT_ANALOG_SENSORS}
+        self.specs = tuple(specs[name] for name in FMR_ANALOG_SENSORS)
+        self.diagnostics = ft.Diagnostics(FMR_ANALOG_SENSORS, 0, params.task_s)
+        self.cross_checks = ft.EcuCrossChecks(FMR_ANALOG_SENSORS)
+        self.code = np.zeros(len(self.specs), dtype=np.int64)
+        self.voltage_v = np.zeros(len(self.specs))
+        self.value = np.zeros(len(self.specs))
+        self.switches = {"brake_switch": 0, "clutch_switch": 0, "cruise_buttons": 0, "engine_brake_lever": 0,
+                         "retarder_lever": 0}
+        self.buttons = 0  # pressed since the last task (or'ed over the frames in between)
+        self.step_us = 0
+        self.fmr: fm.Fmr | None = None
+        self.queue: cb._DeliveryQueue | None = None
+        self.time_step = 0  # the bench step of the latest time frame (lockstep: the task to run)
+        self.counts = NodeCounts()
+        self._time_id = self.hil.ids["HIL_Time"]
+        self._analog_id = self.hil.ids["HIL_AnalogInputs"]
+        self._switches_id = self.hil.ids["HIL_DriverSwitches"]
+
+    def build(self, step_us: int) -> None:
+        """The FMR for a bench base step of `step_us` microseconds (its timing is in whole base steps)."""
+        step_s = step_us * 1e-6
+        self.fmr = fm.Fmr(self.params, self.codec, step_s)
+        self.queue = cb._DeliveryQueue(self.codec.latency_steps_by_id(step_s))
+        self.step_us = step_us
+
+    def take(self, message) -> bool:
+        """File one received frame; True when it is a time frame (lockstep: run the task it names)."""
+        frame_id = message.arbitration_id
+        self.counts.frames_in += 1
+        if frame_id == self._time_id:
+            _, values = self.hil.decode(frame_id, message.data, scaling=False)
+            if int(values["step_us"]) != self.step_us:
+                self.build(int(values["step_us"]))
+            self.time_step = int(values["step"])
+            return True
+        if frame_id == self._analog_id:
+            _, raw = self.hil.decode(frame_id, message.data, scaling=False)
+            for k, name in enumerate(ANALOG_SIGNALS):
+                self.code[k] = int(raw[name])
+        elif frame_id == self._switches_id:
+            _, raw = self.hil.decode(frame_id, message.data, scaling=False)
+            self.switches = {name: int(value) for name, value in raw.items()}
+            self.buttons |= self.switches["cruise_buttons"]
+        elif self.queue is not None and frame_id in self.fmr.mailbox.accepted_ids:
+            # a PLD frame: sent in the bench step of the latest time frame (lockstep) or now (free-running)
+            sent = self.time_step
+            deliver = sent + self.queue.latency(frame_id) if self.lockstep else sent
+            self.queue.push(sent, deliver, frame_id, bytes(message.data))
+        else:
+            self.counts.ignored += 1
+        return False
+
+    def _read_inputs(self) -> np.ndarray:
+        """ADC codes to volts and physical values, then the diagnosis: the values to use."""
+        for k, spec in enumerate(self.specs):
+            gain = (spec.v_high - spec.v_low) / (spec.high - spec.low)
+            self.voltage_v[k] = adc_voltage_v(int(self.code[k]))
+            self.value[k] = spec.low + (self.voltage_v[k] - spec.v_low) / gain
+        reference = self.cross_checks.references(self.value, 1.0, False)
+        none = np.zeros(0, dtype=np.int64)
+        return self.diagnostics.update(self.time_step, self.step_us * 1e-6, self.voltage_v, self.code,
+                                       self.value, reference, none, none)
+
+    def task(self, step: int) -> None:
+        """One FMR task at bench step `step`: inputs, diagnosis, the FMR, its frames (status last)."""
+        fmr = self.fmr
+        fmr.mailbox.take(self.queue.pop_until(step))
+        used = self._read_inputs()
+        limp_home = self.diagnostics.limp_home
+        state = fmr.mailbox.values.get("PLD_EngineState", {})
+        stage = min(self.switches["engine_brake_lever"], self.params.engine_brake_stages)
+        inputs = fm.FmrInputs(
+            pedal=float(used[PEDAL]), brake=1.0 if self.switches["brake_switch"] else 0.0,
+            vehicle_speed_kmh=float(used[VEHICLE_SPEED]), engine_speed_rpm=state.get("engine_speed_rpm", 0.0),
+            engine_torque_nm=state.get("engine_torque_nm", 0.0), cruise_buttons=self.buttons,
+            engine_brake_stage=stage, limp_home=limp_home)
+        self.buttons = 0
+        fmr.task(inputs)
+        active = self.diagnostics.active
+        fmr.set_diagnostics(len(active), ft.dtc_number(active[-1].code) if active else 0, limp_home)
+        fmr.transmit(step, self.sender)
+        out = fmr.out
+        for name, signal in MEASUREMENTS.items():
+            self._send(name, {signal: float(out[MEASURED_SLOTS[signal]])}, scaling=True)
+        self._send(STATUS, {"step": step, "cruise_state": int(out[fm.O_CRUISE_STATE]),
+                            "speed_limited": int(out[fm.O_SPEED_LIMITED]),
+                            "limp_home": int(out[fm.O_LIMP_HOME]),
+                            "active_dtc_count": min(len(active), 255)}, scaling=False)
+        self.counts.tasks += 1
+        self.counts.last_step = step
+
+    def _send(self, name: str, values: dict, scaling: bool) -> None:
+        data = self.hil.encode(name, values, scaling=scaling)
+        self.bus.send(self._message(arbitration_id=self.hil.ids[name], data=data, is_extended_id=False))
+
+    def warm_up(self) -> None:
+        """Load every kernel a task calls (on throw-away state), so the first task answers in time."""
+        fmr = fm.Fmr(self.params, self.codec, self.step_us * 1e-6)
+        fmr.task(fm.FmrInputs(pedal=0.0, brake=0.0, vehicle_speed_kmh=0.0, engine_speed_rpm=0.0))
+        diagnostics = ft.Diagnostics(FMR_ANALOG_SENSORS, 0, self.params.task_s)
+        none = np.zeros(0, dtype=np.int64)
+        zeros = np.zeros(len(self.specs))
+        diagnostics.update(0, 1e-3, zeros, self.code.copy(), zeros, zeros + np.nan, none, none)
+
+    def run(self, stop_after_s: float | None = None) -> NodeCounts:
+        """Serve the bus until `stop_after_s` wall seconds have passed (None: until stopped)."""
+        start = time.monotonic()
+        next_task = None
+        task_s = self.params.task_s
+        while stop_after_s is None or time.monotonic() - start < stop_after_s:
+            timeout = 0.1 if self.lockstep or next_task is None else max(next_task - time.monotonic(), 0.0)
+            message = self.bus.recv(timeout=timeout)
+            now = time.monotonic()
+            if message is not None and self.take(message):
+                if self.lockstep:
+                    self.task(self.time_step)
+                elif next_task is None:
+                    next_task = now
+            if not self.lockstep and next_task is not None and now >= next_task and self.fmr is not None:
+                self.time_step = max(self.time_step, self.counts.last_step + self.fmr.task_steps)
+                step = (self.time_step // self.fmr.task_steps) * self.fmr.task_steps
+                self.task(step)
+                next_task += task_s
+                if now - next_task > 1.0:  # stalled: re-sync instead of racing
+                    next_task = now + task_s
+        return self.counts
+
+
+def load_calibration(path: str) -> fm.FmrParams:
+    """FmrParams from the .npz file `save_calibration` wrote."""
+    try:
+        with np.load(path) as data:
+            values = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as exc:
+        raise UserInputError(f"--calibration {path}: cannot read it ({exc})") from None
+    fields = {name: (values[name] if values[name].ndim else values[name].item()) for name in values}
+    try:
+        return fm.FmrParams(**fields)
+    except TypeError as exc:
+        raise UserInputError(f"--calibration {path}: not an FMR calibration ({exc})") from None
+
+
+def save_calibration(params: fm.FmrParams, path: str) -> None:
+    """The FMR's calibration as a .npz file (what `hilbench ecu fmr --calibration` loads)."""
+    import dataclasses
+
+    np.savez(path, **{f.name: np.asarray(getattr(params, f.name)) for f in dataclasses.fields(params)})

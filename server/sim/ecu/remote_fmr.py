@@ -1,0 +1,207 @@
+"""The bench's side of the ECU boundary when the FMR is elsewhere (`process` or `external`).
+
+At each 10 ms ECU task the bench sends its I/O frames (hil_io.dbc: the FMR's analog inputs as ADC codes
+after the fault relays, the driver's switches and levers) and the time frame; the PLD's frames go out as
+the PLD sends them. In lockstep it then waits for the FMR's frames of that task (its due engine CAN frames,
+its measurements, its status frame last) and puts the engine frames on the bench's own bus as sent in that
+step, so the PLD receives them by the DBC latency exactly as from the builtin FMR; a frame missing or late
+is an error naming it and the instant. Free-running it takes whatever has arrived and counts what is
+missing. Either way the FMR's measured values become the bench's image of the FMR (`Fmr.out`), which the
+plant, the driver and the recording read.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from server.errors import UserInputError
+from server.sim.ecu import fmr as fm
+from server.sim.ecu.boundary import EcuSpec, open_can_bus
+from server.sim.ecu.can_bus import CanBus
+from server.sim.ecu.fmr_node import MEASURED_SLOTS
+from server.sim.ecu.hil_io import ANALOG_SIGNALS, MEASUREMENTS, STATUS, HilIo
+
+LOCKSTEP_TIMEOUT_S = 2.0  # an FMR task's answer later than this (wall clock) is an error in lockstep
+START_TIMEOUT_S = 10.0  # the first answer may take this long (an FMR that is still loading)
+
+
+@dataclass
+class LinkCounts:
+    """The link's figures for a run: frames each way, frames missing (lost or late), ignored frames."""
+
+    tasks: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    frames_missing: int = 0
+    frames_ignored: int = 0
+    wait_s: float = 0.0  # wall time spent waiting for the FMR's answers (lockstep)
+    answer_latency_s: list[float] = field(default_factory=list)  # time frame sent -> status received
+
+    def summary(self) -> dict:
+        latency_ms = np.array(self.answer_latency_s) * 1e3
+        pct = {f"p{q}": float(np.percentile(latency_ms, q)) if latency_ms.size else None for q in (50, 99)}
+        return {"tasks": self.tasks, "frames_sent": self.frames_sent, "frames_received": self.frames_received,
+                "frames_missing": self.frames_missing, "frames_ignored": self.frames_ignored,
+                "wait_s": self.wait_s, "answer_latency_ms": {**pct, "max": float(latency_ms.max())
+                                                             if latency_ms.size else None}}
+
+
+class RemoteFmr:
+    """The FMR over python-can, as the bench sees it: `exchange` at each task, `send` for the PLD's frames."""
+
+    def __init__(self, spec: EcuSpec, image: fm.Fmr, step_s: float) -> None:
+        import can
+
+        if spec.kind == "builtin" or spec.interface is None or spec.channel is None:
+            raise UserInputError("a remote FMR needs --ecu process or external with interface and channel")
+        self.spec = spec
+        self.image = image
+        self.codec = image.codec
+        self.step_s = step_s
+        self.step_us = round(step_s * 1e6)
+        self.lockstep = spec.lockstep
+        self.hil = HilIo()
+        self._message = can.Message
+        self.bus = open_can_bus(spec.interface, spec.channel)
+        self.counts = LinkCounts()
+        self._sends = image.sends.tolist()  # (layout row, period steps, latency steps) per FMR frame
+        self._engine_names = {int(self.codec.frame_ids[row]): self.codec.messages[row].name
+                              for row, _, _ in self._sends}
+        self._measurement_ids = self.hil.measurement_ids
+        self._status_id = self.hil.ids[STATUS]
+        self._answered = False
+        self._last_send_s = 0.0
+
+    def _send(self, frame_id: int, data: bytes) -> None:
+        self.bus.send(self._message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        self.counts.frames_sent += 1
+
+    def send(self, step: int, frame_id: int, data: bytes) -> None:
+        """A PLD frame onto the FMR's bus (`CanBus.send`)."""
+        self._send(frame_id, data)
+
+    def exchange(self, step: int, codes: np.ndarray, brake_switch: bool, clutch_switch: bool, buttons: int,
+                 engine_brake_stage: int, retarder: float, local_bus: CanBus) -> None:
+        """One task's I/O and time frames out, then the FMR's frames of the task in (lockstep) or what has
+        arrived (free-running) onto `local_bus` and into the image."""
+        hil = self.hil
+        self._send(hil.ids["HIL_AnalogInputs"],
+                   hil.encode("HIL_AnalogInputs", dict(zip(ANALOG_SIGNALS, codes.tolist(), strict=True)),
+                              scaling=False))
+        self._send(hil.ids["HIL_DriverSwitches"], hil.encode("HIL_DriverSwitches", {
+            "brake_switch": int(brake_switch), "clutch_switch": int(clutch_switch), "cruise_buttons": buttons,
+            "engine_brake_lever": engine_brake_stage,
+            "retarder_lever": round(min(max(retarder, 0.0), 1.0) / 0.004),
+        }, scaling=False))
+        self._send(hil.ids["HIL_Time"], hil.encode("HIL_Time", {
+            "step": step, "step_us": self.step_us, "lockstep": int(self.lockstep)}, scaling=False))
+        self._last_send_s = time.perf_counter()
+        self.counts.tasks += 1
+        if self.lockstep:
+            self._answer_of(step, local_bus)
+        else:
+            self._drain(step, local_bus)
+
+    def _file(self, message, step: int, local_bus: CanBus, seen: set[int]) -> int | None:
+        """File one received frame; returns the step a status frame names (None for other frames)."""
+        frame_id = message.arbitration_id
+        out = self.image.out
+        if frame_id in self._engine_names:
+            self.counts.frames_received += 1
+            seen.add(frame_id)
+            local_bus.send(step, frame_id, bytes(message.data))
+            name, values = self.codec.decode(frame_id, bytes(message.data))
+            if name == "FMR_EngineRequest":
+                out[fm.O_SPEED_REFERENCE_RPM] = values["engine_speed_reference_rpm"]
+                out[fm.O_TORQUE_REDUCTION] = values["torque_reduction_request"]
+            elif name == "FMR_VehicleState":
+                out[fm.O_VEHICLE_SPEED_KMH] = values["vehicle_speed_kmh"]
+            return None
+        if frame_id in self._measurement_ids:
+            self.counts.frames_received += 1
+            seen.add(frame_id)
+            signal = self._measurement_ids[frame_id]
+            _, values = self.hil.decode(frame_id, message.data)
+            out[MEASURED_SLOTS[signal]] = values[signal]
+            return None
+        if frame_id == self._status_id:
+            self.counts.frames_received += 1
+            _, values = self.hil.decode(frame_id, message.data, scaling=False)
+            out[fm.O_CRUISE_STATE] = values["cruise_state"]
+            out[fm.O_SPEED_LIMITED] = values["speed_limited"]
+            out[fm.O_LIMP_HOME] = values["limp_home"]
+            out[fm.O_VALID] = 1.0
+            return int(values["step"])
+        self.counts.frames_ignored += 1  # our own frames (multicast loops them back) and any other traffic
+        return None
+
+    def _due(self, step: int) -> list[tuple[int, str]]:
+        """(frame id, name) of every frame the FMR owes for the task at `step`."""
+        due = [(int(self.codec.frame_ids[row]), self.codec.messages[row].name)
+               for row, period, _ in self._sends if step % period == 0]
+        return due + [(self.hil.ids[name], name) for name in MEASUREMENTS]
+
+    def _answer_of(self, step: int, local_bus: CanBus) -> None:
+        """Wait for the FMR's frames of the task at `step`, its status frame last; an error naming the
+        frame and the instant when one is missing or the status comes late."""
+        instant = f"the task at t={step * self.step_s:.3f} s (step {step})"
+        limit_s = LOCKSTEP_TIMEOUT_S if self._answered else START_TIMEOUT_S
+        start = time.perf_counter()
+        seen: set[int] = set()
+        while True:
+            remaining = limit_s - (time.perf_counter() - start)
+            message = self.bus.recv(timeout=max(remaining, 0.0)) if remaining > 0 else None
+            if message is None:
+                self.counts.frames_missing += 1
+                where = f"--can-interface {self.spec.interface} --can-channel {self.spec.channel}"
+                if not self._answered:
+                    raise UserInputError(f"--ecu {self.spec.kind}: no FMR answered on {where} within "
+                                         f"{limit_s:g} s (the bus is silent at start)")
+                raise UserInputError(f"lockstep: {STATUS} of {instant} did not come within {limit_s:g} s "
+                                     f"on {where}")
+            answered = self._file(message, step, local_bus, seen)
+            if answered is None:
+                continue
+            if answered != step:
+                raise UserInputError(f"lockstep: {STATUS} of step {answered} came while waiting for "
+                                     f"{instant} (a late frame)")
+            break
+        now = time.perf_counter()
+        self.counts.wait_s += now - start
+        self.counts.answer_latency_s.append(now - self._last_send_s)
+        missing = [name for frame_id, name in self._due(step) if frame_id not in seen]
+        if missing:
+            self.counts.frames_missing += len(missing)
+            raise UserInputError(f"lockstep: frame {missing[0]} of {instant} was lost "
+                                 f"({len(missing)} of the task's frames missing)")
+        self._answered = True
+
+    def _drain(self, step: int, local_bus: CanBus) -> None:
+        """Free-running: take every frame that has arrived by now."""
+        seen: set[int] = set()
+        while (message := self.bus.recv(timeout=0.0)) is not None:
+            self._file(message, step, local_bus, seen)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class TeeBus:
+    """A `CanBus` that sends to the bench's own bus and to the FMR's (the PLD's frames go to both)."""
+
+    def __init__(self, local: CanBus, remote: RemoteFmr) -> None:
+        self.local = local
+        self.remote = remote
+
+    def send(self, step: int, frame_id: int, data: bytes) -> None:
+        self.local.send(step, frame_id, data)
+        self.remote.send(step, frame_id, data)
+
+    def receive(self, step: int):
+        return self.local.receive(step)
+
+    def close(self) -> None:
+        self.local.close()
