@@ -41,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.profile is None or args.cycle is not None or is_closed_loop(args.profile):
         return run_closed_loop(args)
+    if args.ecu != "builtin":
+        raise UserInputError(f"--ecu {args.ecu} needs a closed-loop profile (an open-loop run has no ECU)")
     if args.out is not None and not args.out.lower().endswith((".csv", ".mf4")):
         raise UserInputError(f"--out must name a .csv or .mf4 file, got {args.out!r}")
     profile = profiles.load_profile(args.profile)

@@ -14,6 +14,7 @@ import sys
 from server.commands.kernels import compile_kernels, loop_workloads
 from server.errors import UserInputError
 from server.json_values import json_safe
+from server.sim.ecu.boundary import ECU_KINDS, EcuSpec
 from server.sim.trucks.vecto import LOADINGS
 
 MISSIONS = ("LongHaul", "RegionalDelivery", "UrbanDelivery")  # VECTO's truck missions with a cycle
@@ -30,6 +31,17 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
                              "missions for this vehicle, else the job's first)")
     parser.add_argument("--loading", choices=LOADINGS,
                         help="declaration-mode VECTO job: the mission's loading (default: reference)")
+    parser.add_argument("--ecu", choices=ECU_KINDS, default="builtin",
+                        help="the FMR under test: builtin (compiled, in-process, default), process (the "
+                             "bench's FMR in a process of its own: hilbench ecu fmr) or external (any FMR on "
+                             "--can-interface)")
+    parser.add_argument("--can-interface", help="python-can interface to the FMR (process: default "
+                                                "udp_multicast; external: required)")
+    parser.add_argument("--can-channel", help="its channel (process on udp_multicast: a fresh GROUP:PORT "
+                                              "per run by default)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="a time frame per 10 ms task and the FMR's answer awaited: deterministic, "
+                             "the builtin run bit for bit")
     parser.add_argument("--vsum", metavar="PATH",
                         help="write the trip summary as a VECTO .vsum row to PATH (appended when PATH "
                              "already has the same columns)")
@@ -47,13 +59,14 @@ def run_closed_loop(args: argparse.Namespace) -> int:
         profile = dp.load_drive_profile(args.profile)
     else:
         profile = dp.cycle_profile(args.cycle)
+    ecu = EcuSpec(args.ecu, args.can_interface, args.can_channel, args.lockstep)
     compile_kernels(loop_workloads(profile))
     truck, mission = truck_for_run(args.truck or profile.truck, profile, args.mission, args.loading)
     if args.vsum is not None:
         vsum_appends(args.vsum)  # a file with other columns is refused before the run
     run = dp.run_drive_profile(profile, truck=truck, step_s=args.step,
                                compensate=not args.no_compensation, duration_s=args.duration,
-                               keep_rows=False, out=args.out, from_rest=args.from_rest)
+                               keep_rows=False, out=args.out, from_rest=args.from_rest, ecu=ecu)
     result = run.result
     final = result.final_values()
     trip = run.trip
@@ -76,6 +89,7 @@ def run_closed_loop(args: argparse.Namespace) -> int:
             "expectations": [json_safe(e) for e in run.expectations],
             "faults": [vars(e) for e in result.fault_events],
             "dtcs": [vars(d) for d in result.dtcs],
+            "ecu": result.ecu,
         }
         json.dump(json_safe(summary), sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -94,7 +94,8 @@ def loop_signal_names(cylinders: int) -> tuple[str, ...]:
 class ClosedLoopResult(RecordedRun):
     """A finished run: time first, one named column per signal, the faults and DTCs with their times, and
     what the plant summed over the run (`accounts`: each `Plant.energy_balance_j` entry's change from the
-    run's start to its end, J, and the fuel burnt, `fuel_g`; the trip summary reads them)."""
+    run's start to its end, J, and the fuel burnt, `fuel_g`; the trip summary reads them) and which FMR it
+    had (`ecu`: `ClosedLoop.ecu_summary`)."""
 
     names: tuple[str, ...]
     data: np.ndarray
@@ -107,6 +108,7 @@ class ClosedLoopResult(RecordedRun):
     message: str
     compile_time_s: float = 0.0
     accounts: dict[str, float] = field(default_factory=dict)
+    ecu: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -267,6 +269,12 @@ class ClosedLoop:
         self._pld_bus = TeeBus(self.bus, self.remote)
         names = self.analog.names
         self._fmr_analog = [names.index(name) for name in ("pedal", "pedal_redundant", "vehicle_speed_kmh")]
+
+    def ecu_summary(self) -> dict:
+        """Which FMR the loop has and, for one elsewhere, the link's figures so far (frames each way,
+        missing, the wait for answers and their latency)."""
+        link = {} if self.remote is None else {"link": self.remote.counts.summary()}
+        return {**self.ecu.as_dict(), **link}
 
     def close(self) -> None:
         """Close the bus to a remote FMR and end the FMR process this loop started (nothing for builtin)."""
@@ -702,7 +710,7 @@ class ClosedLoop:
         accounts = self.energy_accounts(since=start_accounts)
         return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
                                 tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
-                                message, compile_s, accounts)
+                                message, compile_s, accounts, self.ecu_summary())
 
     def energy_accounts(self, since: dict[str, float] | None = None) -> dict[str, float]:
         """The plant's energy accounts and fuel burnt now, or their change since the accounts `since`

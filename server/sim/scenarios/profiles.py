@@ -50,6 +50,7 @@ from server.errors import UserInputError
 from server.paths import PROFILES_DIR, find_yaml
 from server.sim.driver.cycles import SpeedCycle, cycle_from_table, load_cycle
 from server.sim.driver.model import Driver, DriverParams
+from server.sim.ecu.boundary import EcuSpec
 from server.sim.ecu.faults import ScheduledFault
 from server.sim.identify.surrogate import parse_turbo_setting
 from server.sim.loop import tuning
@@ -557,17 +558,17 @@ def cycle_start(cycle: SpeedCycle | None, driver: Driver) -> dict:
 
 def build_loop(profile: DriveProfile, *, truck: str | Truck | None = None, step_s: float = DEFAULT_STEP_S,
                compensate: bool = True, plant_factory: Callable[..., Plant] = Plant,
-               from_rest: bool = False) -> ClosedLoop:
+               from_rest: bool = False, ecu: EcuSpec | None = None) -> ClosedLoop:
     """The closed loop of a profile (truck overridable: a name, a job path or a Truck), reset to its
     initial state: the profile's `initial:`, else the cycle's start (`cycle_start`, at rest with
     `from_rest`); plant_factory as ClosedLoop's (the fixed-step Plant, or another integration of the
-    same plant)."""
+    same plant); `ecu` which FMR it talks to (builtin by default)."""
     where = str(profile.path)
     truck_model = truck if isinstance(truck, Truck) else load_truck(truck or profile.truck or DEFAULT_TRUCK)
     turbo = parse_turbo_setting(profile.turbo, profile.path.parent)
     loop = ClosedLoop(truck_model, profile.cycle, driver_params=profile.driver, step_s=step_s,
                       compensate=compensate, bus=profile.bus, turbo=turbo, faults=profile.faults,
-                      seed=profile.seed, plant_factory=plant_factory)
+                      seed=profile.seed, plant_factory=plant_factory, ecu=ecu)
     initial = profile.initial or ({} if from_rest else cycle_start(profile.cycle, loop.driver))
     try:
         loop.reset(**initial)
@@ -585,14 +586,16 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
                       step_s: float = DEFAULT_STEP_S, compensate: bool = True,
                       duration_s: float | None = None, plant_factory: Callable[..., Plant] = Plant,
                       keep_rows: bool = True, out: str | None = None, from_rest: bool = False,
-                      on_rows: Callable[[tuple[str, ...], np.ndarray], None] | None = None) -> DriveRun:
+                      on_rows: Callable[[tuple[str, ...], np.ndarray], None] | None = None,
+                      ecu: EcuSpec | None = None) -> DriveRun:
     """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
     and check its expectations and sum up its trip. With `out` the recording is written as the run goes
     (`recorded_columns`, faults and DTCs as events); without `keep_rows` the result keeps only the last
     row, so a run of any length takes the same memory; `from_rest` as `build_loop`. `on_rows(names,
-    rows)` sees every row (all the loop's columns) in chunks, in time order."""
+    rows)` sees every row (all the loop's columns) in chunks, in time order; `ecu` as `build_loop` (an FMR
+    process it starts ends with the run)."""
     loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
-                      plant_factory=plant_factory, from_rest=from_rest)
+                      plant_factory=plant_factory, from_rest=from_rest, ecu=ecu)
     duration = duration_s if duration_s is not None else profile.duration_s
     until_cycle_end = duration is None
     if until_cycle_end:
@@ -621,6 +624,8 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
         if stream is not None:
             stream.abort()
         raise
+    finally:
+        loop.close()
     return DriveRun(profile, loop.truck, result, tracker.results(), meter.summary(result.accounts),
                     meter.start)
 
