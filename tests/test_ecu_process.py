@@ -1,0 +1,104 @@
+"""The FMR in a process of its own on python-can's udp_multicast: lockstep equals builtin bit for bit through
+`hilbench run`, python-can's own logger records the run's frames and they decode with the bench's DBCs, and
+bad ECU options are one line and exit status 2."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from server.sim.ecu.boundary import fresh_channel, udp_group_port
+
+PROFILE = str(Path(__file__).parent / "profiles" / "ecu_shift_cruise_fault.yaml")
+ECU_DIR = Path(__file__).parents[1] / "server" / "sim" / "ecu"
+
+
+def hilbench(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "server", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def one_line_error(result, *needles: str) -> None:
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    for needle in needles:
+        assert needle in lines[0]
+
+
+@pytest.mark.slow
+def test_lockstep_process_run_equals_the_builtin_run_bit_for_bit(tmp_path):
+    """Shifts, cruise control, an injector and a pedal-track fault: the same recording (every value at full
+    precision), the same DTCs and fault events, the same final state."""
+    runs = {}
+    for kind, extra in (("builtin", ()), ("process", ("--lockstep",))):
+        out = tmp_path / f"{kind}.csv"
+        result = hilbench("run", PROFILE, "--ecu", kind, *extra, "--out", str(out), "--json")
+        assert result.returncode == 0, result.stderr
+        runs[kind] = (json.loads(result.stdout), out.read_text(), Path(f"{out}.json").read_text())
+    (builtin, builtin_csv, builtin_events), (process, process_csv, process_events) = runs.values()
+    assert process_csv == builtin_csv
+    assert process_events == builtin_events
+    assert process["dtcs"] == builtin["dtcs"] and process["faults"] == builtin["faults"]
+    assert process["final"] == builtin["final"]
+    assert {d["code"] for d in builtin["dtcs"]} >= {"P0203", "P2127"}  # the run has both faults in it
+    assert builtin["final"]["gear"] != 14.0  # it shifted
+    link = process["ecu"]["link"]
+    assert process["ecu"]["kind"] == "process" and process["ecu"]["lockstep"] is True
+    assert link["tasks"] == 1000 and link["frames_missing"] == 0
+
+
+@pytest.mark.slow
+def test_python_can_logger_records_the_run_and_the_log_decodes_with_the_bench_dbcs(tmp_path):
+    import can
+    import cantools
+
+    channel = fresh_channel("udp_multicast")
+    group, port = udp_group_port(channel)
+    log = tmp_path / "run.asc"
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", group,
+                               "--bus-kwargs", f"port={port}", "-f", str(log)],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(3.0)  # the logger joins the group
+        result = hilbench("run", PROFILE, "--ecu", "process", "--lockstep", "--can-channel", channel,
+                          "--duration", "1", "--json")
+        assert result.returncode == 0, result.stderr
+        time.sleep(0.5)
+    finally:
+        logger.send_signal(signal.SIGINT)
+        logger.wait(timeout=30)
+    databases = [cantools.database.load_file(str(ECU_DIR / name)) for name in ("truck.dbc", "hil_io.dbc")]
+    names: dict[str, int] = {}
+    for message in can.LogReader(str(log)):
+        decoded = [db for db in databases if message.arbitration_id in {m.frame_id for m in db.messages}]
+        assert decoded, f"frame id {message.arbitration_id:#x} is in neither DBC"
+        spec = decoded[0].get_message_by_frame_id(message.arbitration_id)
+        values = spec.decode(bytes(message.data))
+        names[spec.name] = names.get(spec.name, 0) + 1
+        if spec.name == "HIL_AnalogInputs":
+            assert 0.0 <= values["pedal_track1_v"] <= 5.0
+    assert names["HIL_Time"] == 100  # a time frame per 10 ms task
+    assert names["FMR_EngineRequest"] == 100 and names["HIL_FmrStatus"] == 100
+    assert names["PLD_EngineState"] >= 99
+
+
+def test_bad_ecu_options_are_one_line_and_exit_2():
+    one_line_error(hilbench("run", PROFILE, "--ecu", "process", "--can-interface", "carrier-pigeon"),
+                   "--can-interface", "udp_multicast")
+    one_line_error(hilbench("run", PROFILE, "--ecu", "process", "--can-channel", "10.1.2.3:5000"),
+                   "--can-channel", "GROUP[:PORT]")
+    one_line_error(hilbench("run", PROFILE, "--lockstep"), "--lockstep", "builtin")
+    one_line_error(hilbench("run", PROFILE, "--ecu", "external"), "--can-interface")
+    one_line_error(hilbench("run", "open_loop_full_load", "--ecu", "process"), "--ecu process", "closed-loop")
+
+
+@pytest.mark.slow
+def test_an_external_fmr_that_never_answers_is_a_silent_bus_at_start():
+    result = hilbench("run", PROFILE, "--ecu", "external", "--lockstep", "--can-interface", "udp_multicast",
+                      "--can-channel", fresh_channel("udp_multicast"), "--duration", "1")
+    one_line_error(result, "--ecu external", "silent at start")
