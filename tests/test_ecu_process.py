@@ -102,3 +102,70 @@ def test_an_external_fmr_that_never_answers_is_a_silent_bus_at_start():
     result = hilbench("run", PROFILE, "--ecu", "external", "--lockstep", "--can-interface", "udp_multicast",
                       "--can-channel", fresh_channel("udp_multicast"), "--duration", "1")
     one_line_error(result, "--ecu external", "silent at start")
+
+
+def _fmr_child(parent: int) -> int | None:
+    """The pid of the `ecu fmr` process `parent` started, if it runs."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent and " ecu fmr " in command:
+            return int(entry.name)
+    return None
+
+
+@pytest.mark.slow
+def test_killing_the_fmr_process_in_real_time_sets_the_dtc_and_safe_fuelling_and_a_new_one_heals_it(tmp_path):
+    """Free-running on the wall clock: the FMR process killed mid-run, the PLD detects the silence within
+    the DBC timeout (plus one task), sets U1001 and fuels for idle only; an FMR process started by hand on
+    the same channel brings the requests back and heals the DTC; the bench ran on throughout."""
+    import csv
+
+    from server.sim.ecu.boundary import open_can_bus
+
+    channel = fresh_channel("udp_multicast")
+    out = tmp_path / "run.csv"
+    bench = subprocess.Popen([sys.executable, "-m", "server", "run", "cruise_control_gradient", "--ecu",
+                              "process", "--can-channel", channel, "--duration", "35", "--out", str(out),
+                              "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    replacement = None
+    try:
+        listener = open_can_bus("udp_multicast", channel)
+        try:  # the run goes once the bench's time frames are on the bus
+            while (message := listener.recv(timeout=600)) is not None and message.arbitration_id != 0x10:
+                pass
+        finally:
+            listener.shutdown()
+        time.sleep(3.0)
+        child = _fmr_child(bench.pid)
+        assert child is not None
+        subprocess.run(["kill", "-9", str(child)], check=True)
+        replacement = subprocess.Popen([sys.executable, "-m", "server", "ecu", "fmr", "--can-interface",
+                                        "udp_multicast", "--can-channel", channel],
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stdout, stderr = bench.communicate(timeout=600)
+    finally:
+        for process in (bench, replacement):
+            if process is not None and process.poll() is None:
+                process.kill()
+                process.wait()
+    assert bench.returncode in (0, 1), stderr  # expectations may fail: the cruise control was lost a while
+    summary = json.loads(stdout)
+    (silence,) = summary["ecu"]["silences"]
+    assert silence["detected_s"] - silence["last_request_s"] <= silence["timeout_s"] + 0.01 + 1e-9
+    assert silence["resumed_s"] is not None
+    (dtc,) = [d for d in summary["dtcs"] if d["code"] == "U1001"]
+    assert dtc["set_time_s"] == silence["detected_s"] and dtc["clear_time_s"] == silence["resumed_s"]
+    with out.open() as handle:
+        rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+    silent = [r for r in rows if silence["detected_s"] < r["time_s"] < silence["resumed_s"]]
+    after = [r for r in rows if r["time_s"] > silence["resumed_s"] + 0.5]
+    assert silent and after
+    assert max(r["torque_demand_nm"] for r in silent) == 0.0  # no FMR decision holds
+    assert max(r["injection_quantity_mg"] for r in silent) <= 40.0  # idle fuelling at most
+    assert max(abs(r["torque_demand_nm"]) for r in after) > 0.0  # the new FMR's requests are back

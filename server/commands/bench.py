@@ -3,7 +3,7 @@
 of the benchmarks beside it (`service`: the live service under load, server.benchmarks.service; `viz`: the
 viewers beside it, server.benchmarks.viz; `campaign`: campaign throughput on Dask, server.campaign.bench;
 `compile`: what a cold numba cache costs, server.commands.bench_compile; `vecto`: VECTO's truck and cycles
-against issue 16's targets, server.commands.bench_vecto)."""
+against issue 16's targets, server.commands.bench_vecto; `ecu`: the ECU boundary, server.benchmarks.ecu)."""
 
 from __future__ import annotations
 
@@ -43,7 +43,9 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "Rerun stream's cost, viewer latency, the viser scene's rate, Rerun's memory), "
                              "campaign (a 40-run campaign on one Dask worker and on two), compile (every "
                              "kernel from an empty cache in a fresh process, loaded again from it, and the "
-                             "first run cold and warm), vecto (VECTO's truck and cycles against targets)")
+                             "first run cold and warm), vecto (VECTO's truck and cycles against targets), "
+                             "ecu (builtin against --against, process in lockstep, a free-running "
+                             "process FMR over --realtime-s)")
     parser.add_argument("--json", action="store_true", help="print the measurements as JSON")
     parser.add_argument("--duration", type=float_in(0.0, bench.DURATION_MAX_S, lo_open=True),
                         default=bench.DURATION_S,
@@ -57,6 +59,9 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "whose timing and viewer latency it measures (default 60)")
     parser.add_argument("--soak-s", type=float_in(10.0, 36000.0), default=600.0,
                         help="service: seconds of real time of the memory soak (default 600)")
+    parser.add_argument("--against", metavar="DIR",
+                        help="ecu: another checkout (with its own .venv) whose builtin speed to measure "
+                             "beside this one's, e.g. ../main")
     parser.add_argument("--cold", action="store_true",
                         help="service: also time serve-to-first-second with an empty kernel cache")
     parser.set_defaults(func=run)
@@ -109,8 +114,19 @@ def run_viz(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_ecu(args: argparse.Namespace) -> int:
+    from server.benchmarks.ecu import run_ecu_bench
+
+    compile_kernels(["closed loop"])
+    duration = min(args.duration, 60.0)
+    summary = run_ecu_bench(duration, args.realtime_s, args.against)
+    json.dump(summary, sys.stdout, indent=2 if args.json else None)
+    sys.stdout.write("\n")
+    return 0
+
+
 NAMED = {"service": run_service, "viz": run_viz, "campaign": run_campaign, "compile": run_compile,
-         "vecto": run_vecto}
+         "vecto": run_vecto, "ecu": run_ecu}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -35,6 +35,7 @@ from server.errors import UserInputError
 DBC_PATH = Path(__file__).with_name("truck.dbc")
 CYCLE_TIME_ATTRIBUTE = "GenMsgCycleTime"
 LATENCY_ATTRIBUTE = "HilTransportLatencyUs"
+TIMEOUT_ATTRIBUTE = "HilTimeoutMs"
 PYTHON_CAN_INTERFACES = ("virtual", "socketcan")
 
 
@@ -80,7 +81,7 @@ class SignalLayout:
 @dataclass(frozen=True)
 class MessageLayout:
     """One DBC message as the compiled path needs it: id, length, sender, period (ms), transport latency
-    (us) and its signals in DBC order."""
+    (us), its signals in DBC order and the receiver's timeout (ms; 0 where the DBC sets none)."""
 
     name: str
     frame_id: int
@@ -89,6 +90,7 @@ class MessageLayout:
     cycle_time_ms: int
     latency_us: int
     signals: tuple[SignalLayout, ...]
+    timeout_ms: int = 0
 
     @classmethod
     def from_record(cls, record: Mapping) -> MessageLayout:
@@ -123,8 +125,10 @@ def message_layout(message) -> MessageLayout:
         raise UserInputError(f"CAN message {message.name}: needs a {CYCLE_TIME_ATTRIBUTE} attribute (ms)")
     if LATENCY_ATTRIBUTE not in attributes:
         raise UserInputError(f"CAN message {message.name}: needs a {LATENCY_ATTRIBUTE} attribute (us)")
+    timeout = attributes.get(TIMEOUT_ATTRIBUTE)
     return MessageLayout(message.name, message.frame_id, message.length, message.senders[0],
-                         message.cycle_time, attributes[LATENCY_ATTRIBUTE].value, signal_layouts(message))
+                         message.cycle_time, attributes[LATENCY_ATTRIBUTE].value, signal_layouts(message),
+                         int(timeout.value) if timeout is not None else 0)
 
 
 def load_cantools_database(dbc_path: Path):
@@ -273,6 +277,10 @@ class TruckCan:
 
     def frame_id(self, message_name: str) -> int:
         return self._message(message_name).frame_id
+
+    def timeout_s(self, message_name: str) -> float:
+        """The receiver's timeout of a message (the DBC's HilTimeoutMs), s; 0 where the DBC sets none."""
+        return self._message(message_name).timeout_ms / 1000.0
 
     def encode(self, message_name: str, values: Mapping[str, float]) -> bytes:
         """Pack physical values (every signal of the message, within its DBC range) into the frame's bytes."""

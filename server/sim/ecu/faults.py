@@ -537,6 +537,18 @@ class Diagnostics:
                 self._open.pop(key).clear_time_s = time_s
         self._refresh_active()
 
+    def set_link_fault(self, code: str, source: str, check: str, time_s: float, active: bool) -> None:
+        """Set (or heal) a DTC that a task's own logic detects rather than the sensor diagnosis, such as a
+        lost CAN partner; it counts among the active DTCs and goes into the records like the others."""
+        key = ("link", code)
+        if active and key not in self._open:
+            record = DtcRecord(code, source, check, time_s)
+            self.records.append(record)
+            self._open[key] = record
+        elif not active and key in self._open:
+            self._open.pop(key).clear_time_s = time_s
+        self._refresh_active()
+
     def clear(self, time_s: float) -> list[DtcRecord]:
         """Clear every DTC as a diagnostic tester does: confirmations and debounce counters to zero,
         active records closed at time_s (returned). A fault still present is detected again and its DTC

@@ -115,9 +115,10 @@ class FmrNode:
             self.switches = {name: int(value) for name, value in raw.items()}
             self.buttons |= self.switches["cruise_buttons"]
         elif self.queue is not None and frame_id in self.fmr.mailbox.accepted_ids:
-            # a PLD frame: sent in the bench step of the latest time frame (lockstep) or now (free-running)
-            sent = self.time_step
-            deliver = sent + self.queue.latency(frame_id) if self.lockstep else sent
+            # a PLD frame: in lockstep sent in the bench step of the latest time frame and delivered by its
+            # DBC latency; free-running the wire set its latency, so it is due at once
+            sent = self.time_step if self.lockstep else 0
+            deliver = sent + self.queue.latency(frame_id) if self.lockstep else 0
             self.queue.push(sent, deliver, frame_id, bytes(message.data))
         else:
             self.counts.ignored += 1
@@ -135,7 +136,8 @@ class FmrNode:
                                        self.value, reference, none, none)
 
     def task(self, step: int) -> None:
-        """One FMR task at bench step `step`: inputs, diagnosis, the FMR, its frames (status last)."""
+        """One FMR task at step `step` (lockstep: the bench's; free-running: its own count): inputs,
+        diagnosis, the FMR, its frames, the status frame last with the bench step of the inputs it used."""
         fmr = self.fmr
         fmr.mailbox.take(self.queue.pop_until(step))
         used = self._read_inputs()
@@ -155,7 +157,7 @@ class FmrNode:
         out = fmr.out
         for name, signal in MEASUREMENTS.items():
             self._send(name, {signal: float(out[MEASURED_SLOTS[signal]])}, scaling=True)
-        self._send(STATUS, {"step": step, "cruise_state": int(out[fm.O_CRUISE_STATE]),
+        self._send(STATUS, {"step": self.time_step, "cruise_state": int(out[fm.O_CRUISE_STATE]),
                             "speed_limited": int(out[fm.O_SPEED_LIMITED]),
                             "limp_home": int(out[fm.O_LIMP_HOME]),
                             "active_dtc_count": min(len(active), 255)}, scaling=False)
@@ -178,7 +180,8 @@ class FmrNode:
     def run(self, stop_after_s: float | None = None) -> NodeCounts:
         """Serve the bus until `stop_after_s` wall seconds have passed (None: until stopped)."""
         start = time.monotonic()
-        next_task = None
+        next_task = None  # free-running: from the first time frame on, every task_s of the wall clock
+        own_step = 0
         task_s = self.params.task_s
         while stop_after_s is None or time.monotonic() - start < stop_after_s:
             timeout = 0.1 if self.lockstep or next_task is None else max(next_task - time.monotonic(), 0.0)
@@ -189,10 +192,9 @@ class FmrNode:
                     self.task(self.time_step)
                 elif next_task is None:
                     next_task = now
-            if not self.lockstep and next_task is not None and now >= next_task and self.fmr is not None:
-                self.time_step = max(self.time_step, self.counts.last_step + self.fmr.task_steps)
-                step = (self.time_step // self.fmr.task_steps) * self.fmr.task_steps
-                self.task(step)
+            if not self.lockstep and next_task is not None and now >= next_task:
+                own_step += self.fmr.task_steps
+                self.task(own_step)
                 next_task += task_s
                 if now - next_task > 1.0:  # stalled: re-sync instead of racing
                     next_task = now + task_s

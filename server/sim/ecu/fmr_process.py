@@ -65,9 +65,14 @@ class FmrProcess:
             message = self.process.stderr.read().strip().splitlines()
         except subprocess.TimeoutExpired:
             message = []
+        status = self.process.poll()
         self.close()
-        raise UserInputError(message[-1] if message else
-                             f"--ecu process: the FMR process did not start within {START_TIMEOUT_S:g} s")
+        if message:
+            raise UserInputError(message[-1])
+        if status is not None:
+            raise UserInputError(f"--ecu process: the FMR process ended (exit status {status}) before it was "
+                                 f"ready")
+        raise UserInputError(f"--ecu process: the FMR process did not start within {START_TIMEOUT_S:g} s")
 
     def close(self) -> None:
         """End the child (SIGTERM, then SIGKILL after 5 s) and remove its calibration."""

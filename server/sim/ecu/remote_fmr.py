@@ -28,25 +28,35 @@ LOCKSTEP_TIMEOUT_S = 2.0  # an FMR task's answer later than this (wall clock) is
 START_TIMEOUT_S = 10.0  # the first answer may take this long (an FMR that is still loading)
 
 
+def percentiles_ms(seconds: list[float]) -> dict:
+    """p50, p99 and max of wall-clock durations, in ms (None when there are none)."""
+    ms = np.array(seconds) * 1e3
+    if not ms.size:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+
+
 @dataclass
 class LinkCounts:
-    """The link's figures for a run: frames each way, frames missing (lost or late), ignored frames."""
+    """The link's figures for a run: frames each way, frames missing (lost, late, or a gap in the FMR's
+    request counter), bus errors, and wall-clock timing: the latency from a time frame to the status frame
+    of the task that used its inputs, and the period between the FMR's status frames."""
 
     tasks: int = 0
     frames_sent: int = 0
     frames_received: int = 0
     frames_missing: int = 0
     frames_ignored: int = 0
+    bus_errors: int = 0
     wait_s: float = 0.0  # wall time spent waiting for the FMR's answers (lockstep)
-    answer_latency_s: list[float] = field(default_factory=list)  # time frame sent -> status received
+    latency_s: list[float] = field(default_factory=list)
+    period_s: list[float] = field(default_factory=list)
 
     def summary(self) -> dict:
-        latency_ms = np.array(self.answer_latency_s) * 1e3
-        pct = {f"p{q}": float(np.percentile(latency_ms, q)) if latency_ms.size else None for q in (50, 99)}
         return {"tasks": self.tasks, "frames_sent": self.frames_sent, "frames_received": self.frames_received,
                 "frames_missing": self.frames_missing, "frames_ignored": self.frames_ignored,
-                "wait_s": self.wait_s, "answer_latency_ms": {**pct, "max": float(latency_ms.max())
-                                                             if latency_ms.size else None}}
+                "bus_errors": self.bus_errors, "wait_s": self.wait_s,
+                "latency_ms": percentiles_ms(self.latency_s), "period_ms": percentiles_ms(self.period_s)}
 
 
 class RemoteFmr:
@@ -73,11 +83,33 @@ class RemoteFmr:
         self._measurement_ids = self.hil.measurement_ids
         self._status_id = self.hil.ids[STATUS]
         self._answered = False
-        self._last_send_s = 0.0
+        self._sent_at: dict[int, float] = {}  # bench step -> wall time its time frame went out
+        self._last_status_s: float | None = None
+        self._last_counter: int | None = None
+        self._pace_origin: tuple[float, int] | None = None  # free-running: (wall time, step) of the start
+        self._can_error = can.CanError
 
     def _send(self, frame_id: int, data: bytes) -> None:
-        self.bus.send(self._message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        try:
+            self.bus.send(self._message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        except self._can_error as exc:
+            self.counts.bus_errors += 1
+            if self.lockstep:
+                raise UserInputError(f"lockstep: frame {frame_id:#x} could not be sent: {exc}") from None
+            return
         self.counts.frames_sent += 1
+
+    def _pace(self, step: int) -> None:
+        """Free-running: wait until the wall clock reaches this step's instant (re-synced after a stall)."""
+        now = time.perf_counter()
+        if self._pace_origin is None:
+            self._pace_origin = (now, step)
+        origin_s, origin_step = self._pace_origin
+        due = origin_s + (step - origin_step) * self.step_s
+        if due > now:
+            time.sleep(due - now)
+        elif now - due > 1.0:
+            self._pace_origin = (now, step)
 
     def send(self, step: int, frame_id: int, data: bytes) -> None:
         """A PLD frame onto the FMR's bus (`CanBus.send`)."""
@@ -88,6 +120,8 @@ class RemoteFmr:
         """One task's I/O and time frames out, then the FMR's frames of the task in (lockstep) or what has
         arrived (free-running) onto `local_bus` and into the image."""
         hil = self.hil
+        if not self.lockstep:
+            self._pace(step)
         self._send(hil.ids["HIL_AnalogInputs"],
                    hil.encode("HIL_AnalogInputs", dict(zip(ANALOG_SIGNALS, codes.tolist(), strict=True)),
                               scaling=False))
@@ -98,7 +132,8 @@ class RemoteFmr:
         }, scaling=False))
         self._send(hil.ids["HIL_Time"], hil.encode("HIL_Time", {
             "step": step, "step_us": self.step_us, "lockstep": int(self.lockstep)}, scaling=False))
-        self._last_send_s = time.perf_counter()
+        self._sent_at[step] = time.perf_counter()
+        self._sent_at.pop(step - 100 * self.image.task_steps, None)
         self.counts.tasks += 1
         if self.lockstep:
             self._answer_of(step, local_bus)
@@ -117,6 +152,10 @@ class RemoteFmr:
             if name == "FMR_EngineRequest":
                 out[fm.O_SPEED_REFERENCE_RPM] = values["engine_speed_reference_rpm"]
                 out[fm.O_TORQUE_REDUCTION] = values["torque_reduction_request"]
+                counter = int(values["request_counter"])
+                if self._last_counter is not None:
+                    self.counts.frames_missing += (counter - self._last_counter - 1) % 16
+                self._last_counter = counter
             elif name == "FMR_VehicleState":
                 out[fm.O_VEHICLE_SPEED_KMH] = values["vehicle_speed_kmh"]
             return None
@@ -134,6 +173,13 @@ class RemoteFmr:
             out[fm.O_SPEED_LIMITED] = values["speed_limited"]
             out[fm.O_LIMP_HOME] = values["limp_home"]
             out[fm.O_VALID] = 1.0
+            now = time.perf_counter()
+            if self._last_status_s is not None:
+                self.counts.period_s.append(now - self._last_status_s)
+            self._last_status_s = now
+            sent = self._sent_at.get(int(values["step"]))
+            if sent is not None:
+                self.counts.latency_s.append(now - sent)
             return int(values["step"])
         self.counts.frames_ignored += 1  # our own frames (multicast loops them back) and any other traffic
         return None
@@ -169,9 +215,7 @@ class RemoteFmr:
                 raise UserInputError(f"lockstep: {STATUS} of step {answered} came while waiting for "
                                      f"{instant} (a late frame)")
             break
-        now = time.perf_counter()
-        self.counts.wait_s += now - start
-        self.counts.answer_latency_s.append(now - self._last_send_s)
+        self.counts.wait_s += time.perf_counter() - start
         missing = [name for frame_id, name in self._due(step) if frame_id not in seen]
         if missing:
             self.counts.frames_missing += len(missing)
@@ -182,8 +226,23 @@ class RemoteFmr:
     def _drain(self, step: int, local_bus: CanBus) -> None:
         """Free-running: take every frame that has arrived by now."""
         seen: set[int] = set()
-        while (message := self.bus.recv(timeout=0.0)) is not None:
+        while True:
+            try:
+                message = self.bus.recv(timeout=0.0)
+            except self._can_error:
+                self.counts.bus_errors += 1
+                continue
+            if message is None:
+                return
             self._file(message, step, local_bus, seen)
+
+    def silent(self) -> None:
+        """The PLD timed out on the FMR's frames: nothing it asked for holds any longer (no engine brake or
+        retarder request, no valid decision to record) until its next status frame."""
+        out = self.image.out
+        out[fm.O_ENGINE_BRAKE] = out[fm.O_RETARDER] = 0.0
+        out[fm.O_VALID] = 0.0
+        self._last_counter = None
 
     def close(self) -> None:
         self.bus.shutdown()

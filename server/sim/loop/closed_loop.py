@@ -59,7 +59,7 @@ from server.sim.ecu.faults import (
     switch_fault,
 )
 from server.sim.ecu.fmr import O_ENGINE_BRAKE, O_RETARDER, Fmr, FmrInputs, fmr_params_for_engine
-from server.sim.ecu.pld import Pld, PldSensors, pld_params_for_engine
+from server.sim.ecu.pld import P_FMR_TIMEOUT, Pld, PldSensors, pld_params_for_engine
 from server.sim.identify.smoke_map import smoke_map
 from server.sim.identify.surrogate import LolimotTurbo
 from server.sim.loop import periods as pk
@@ -68,6 +68,7 @@ from server.sim.plant.stepper import CRANK_EVENT_CAPACITY, DEFAULT_STEP_S, Plant
 from server.sim.trucks.params import AMBIENT_PRESSURE_BAR, Truck
 
 RPM_PER_RAD_S = 30.0 / math.pi
+FMR_LOST_CODE = "U1001"  # manufacturer-specific (SAE J2012 U1xxx): lost communication with the vehicle unit
 CHARGE_AIR_TEMPERATURE_DEGC = 47.0  # after the charge-air cooler (the turbo model's 320 K)
 FUEL_TEMPERATURE_DEGC = 40.0
 COOLANT_TEMPERATURE_DEGC = 85.0
@@ -163,13 +164,16 @@ class ClosedLoop:
         self.bus = open_bus(bus, self.step_s, self.codec)
         self.fmr = Fmr(fmr_params_for_engine(truck.engine), self.codec, self.step_s)
         smoke = smoke_map(truck.engine)  # the smoke limit calibrated against the turbo
-        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke.air_fuel_ratio),
+        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke.air_fuel_ratio,
+                                             fmr_timeout_s=self.codec.timeout_s("FMR_EngineRequest")),
                        self.codec, self.step_s)
         self.task_steps = self.fmr.task_steps
         if self.pld.task_steps != self.task_steps:
             raise UserInputError("FMR and PLD task periods must be equal")
         self.ecu = (ecu or EcuSpec()).resolved()
         self.remote, self.fmr_process, self._pld_bus = None, None, self.bus
+        self.fmr_silent = False  # the PLD timed out on a remote FMR's frames (U1001 set)
+        self.silences: list[dict] = []  # each: the last request's arrival, its detection, the resumption (s)
         self.driver = Driver(driver_params or DriverParams(), truck, cycle)
         self.driver_steps = max(1, round(self.driver.params.period_s / self.step_s))
         self.crank_edges = sn.table_edges(*sn.tooth_wheel_table())
@@ -272,8 +276,9 @@ class ClosedLoop:
 
     def ecu_summary(self) -> dict:
         """Which FMR the loop has and, for one elsewhere, the link's figures so far (frames each way,
-        missing, the wait for answers and their latency)."""
-        link = {} if self.remote is None else {"link": self.remote.counts.summary()}
+        missing, the wait for answers and their latency) and the FMR's silences the PLD detected."""
+        link = {} if self.remote is None else {"link": self.remote.counts.summary(),
+                                               "silences": [dict(s) for s in self.silences]}
         return {**self.ecu.as_dict(), **link}
 
     def close(self) -> None:
@@ -535,10 +540,31 @@ class ClosedLoop:
                                  c.engine_brake_stage, c.retarder, self.bus)
         pld.task(step, PldSensors(self.meter_f[sn.F_SEGMENT_SPEED_RPM], used[0], used[1], used[2], used[3]),
                  limp_home)
+        if self.remote is not None:
+            self._watch_fmr(step)
         active = self.diagnostics.active
         pld.set_diagnostics(len(active), dtc_number(active[-1].code) if active else 0, limp_home,
                             self.diagnostics.injector_fault_mask)
         pld.transmit(step, self._pld_bus)
+
+    def _watch_fmr(self, step: int) -> None:
+        """The PLD's reaction to a remote FMR going silent: once it had heard it, a request older than the
+        DBC timeout sets U1001 (the PLD already fuels for idle only, with no demand); the next request heals
+        it."""
+        pld = self.pld
+        silent = bool(pld.state_i[P_FMR_TIMEOUT]) and pld.mailbox.arrived[pld.request_message] >= 0
+        if silent != self.fmr_silent:
+            self.fmr_silent = silent
+            now_s = step * self.step_s
+            self.diagnostics.set_link_fault(FMR_LOST_CODE, "fmr", "timeout", now_s, silent)
+            if silent:
+                last_s = int(pld.mailbox.arrived[pld.request_message]) * self.step_s
+                self.silences.append({"last_request_s": last_s, "detected_s": now_s, "resumed_s": None,
+                                      "timeout_s": pld.params.fmr_timeout_s})
+            else:
+                self.silences[-1]["resumed_s"] = now_s
+        if silent:
+            self.remote.silent()
 
     def _driver_task(self) -> None:
         """The driver's task from Python (as `periods.run_periods` runs it in the compiled periods)."""

@@ -1,0 +1,104 @@
+"""`hilbench bench ecu`: what the ECU boundary costs.
+
+- builtin: the real-time factor of `hilbench run PROFILE --duration D` here and, with `--against DIR`, in
+  another checkout beside it (its own .venv), alternated in rounds;
+- process in lockstep over udp_multicast: its real-time factor and where the time of a 10 ms task goes
+  (the builtin task, the bench's unit-by-unit task on a python-can virtual bus, the wait for the FMR
+  process's answer: its frames both ways and its task);
+- real time with a free-running FMR process: the latency from a time frame to the status frame of the FMR
+  task that used its inputs (p50/p99), the FMR's status period, frames missing and bus errors.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+from server.sim.ecu.boundary import EcuSpec
+from server.sim.loop.closed_loop import ClosedLoop
+from server.sim.scenarios import profiles
+from server.sim.trucks.presets import load_truck
+
+PROFILE = "cruise_control_gradient"
+ROUNDS = 3
+
+
+def _run_factor(command: list[str]) -> float:
+    """The real-time factor a `hilbench run ... --json` reports."""
+    result = subprocess.run(command, capture_output=True, text=True, timeout=3600)
+    if result.returncode not in (0, 1):
+        raise RuntimeError(f"{' '.join(command)}: {result.stderr.strip()}")
+    return float(json.loads(result.stdout)["real_time_factor"])
+
+
+def builtin_side_by_side(duration_s: float, against: str | None) -> dict:
+    """The builtin real-time factor here and in `against`, alternated over ROUNDS rounds."""
+    here = [sys.executable, "-m", "server", "run", PROFILE, "--duration", str(duration_s), "--json"]
+    there = None if against is None else [str(Path(against) / ".venv" / "bin" / "hilbench"), *here[3:]]
+    factors: dict[str, list[float]] = {"here": [], "against": []}
+    for _ in range(ROUNDS):
+        factors["here"].append(_run_factor(here))
+        if there is not None:
+            factors["against"].append(_run_factor(there))
+    best = {k: max(v) if v else None for k, v in factors.items()}
+    ratio = best["here"] / best["against"] if best["against"] else None
+    return {"profile": PROFILE, "simulated_s": duration_s, "rounds": factors, "best_here": best["here"],
+            "best_against": best["against"], "against": against, "here_over_against": ratio}
+
+
+def _loop_run(duration_s: float, **options) -> tuple[dict, float, int]:
+    """(ecu summary, wall s, ECU tasks) of PROFILE run for `duration_s` with ClosedLoop options."""
+    profile = profiles.load_drive_profile(PROFILE)
+    loop = profiles.build_loop(profile, **options)
+    try:
+        result = loop.run(duration_s)
+    finally:
+        loop.close()
+    return result.ecu, result.wall_time_s, result.data.shape[0] - 1
+
+
+def lockstep_breakdown(duration_s: float) -> dict:
+    """Real-time factor of a lockstep process run and where a task's time goes, against the builtin task
+    and the bench's unit-by-unit task (a python-can virtual bus, no FMR elsewhere)."""
+    _, builtin_s, tasks = _loop_run(duration_s)
+    profile = profiles.load_drive_profile(PROFILE)
+    unit_loop = ClosedLoop(load_truck(profile.truck), profile.cycle, driver_params=profile.driver,
+                           bus=f"virtual:hilbench-bench-{uuid.uuid4().hex}", seed=profile.seed)
+    try:
+        unit_loop.reset(**profile.initial)
+        unit_s = unit_loop.run(duration_s).wall_time_s
+    finally:
+        unit_loop.bus.close()
+    ecu, process_s, _ = _loop_run(duration_s, ecu=EcuSpec("process", lockstep=True))
+    link = ecu["link"]
+    per_task = {
+        "builtin_ms": builtin_s / tasks * 1e3,
+        "unit_by_unit_ms": unit_s / tasks * 1e3,
+        "process_lockstep_ms": process_s / tasks * 1e3,
+        "waiting_for_the_fmr_ms": link["wait_s"] / tasks * 1e3,
+        "bench_side_rest_ms": (process_s - link["wait_s"]) / tasks * 1e3,
+    }
+    return {"simulated_s": duration_s, "tasks": tasks, "realtime_factor": duration_s / process_s,
+            "target_realtime_factor": 20.0, "per_task": per_task, "link": link}
+
+
+def free_running(duration_s: float) -> dict:
+    """A real-time run with a free-running FMR process: the link's timing, frames missing, bus errors."""
+    start = time.perf_counter()
+    ecu, wall_s, tasks = _loop_run(duration_s, ecu=EcuSpec("process", lockstep=False))
+    setup_s = time.perf_counter() - start - wall_s
+    return {"simulated_s": duration_s, "wall_s": wall_s, "tasks": tasks, "setup_s": setup_s,
+            "link": ecu["link"], "target_p99_ms": 2.0, "target_missing": 0}
+
+
+def run_ecu_bench(duration_s: float, realtime_s: float, against: str | None) -> dict:
+    """The three parts, as JSON."""
+    return {
+        "builtin": builtin_side_by_side(duration_s, against),
+        "process_lockstep": lockstep_breakdown(duration_s),
+        "process_free_running": free_running(realtime_s),
+    }
