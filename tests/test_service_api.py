@@ -45,7 +45,7 @@ def test_the_state_lists_every_signal_with_lamps_and_timing(api):
     assert {"engine_speed_rpm", "vehicle_speed_kmh", "charge_air_pressure_bar", "pulse_width_ms"} <= set(
         state["values"])
     assert 500 < state["values"]["engine_speed_rpm"] < 700
-    assert set(state["lamps"]) == {"dtc", "limp_home", "smoke_limit", "speed_limit", "cruise"}
+    assert set(state["lamps"]) == {"dtc", "limp_home", "smoke_limit", "speed_limit", "cruise", "ecu_silent"}
     assert state["selector"] == "N" and state["lease"]["holder"] == "alice"
     assert set(state["timing"]["lateness_ms"]) == {"p50", "p95", "p99", "max"}
 

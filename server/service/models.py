@@ -24,6 +24,18 @@ class Command(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
+class EcuRequest(Command):
+    """Which FMR a run talks to, as `hilbench run --ecu`: builtin, the bench's FMR in a process of its own,
+    or an external one; a request may open only the interfaces allowed here (udp_multicast, virtual)."""
+
+    kind: Literal["builtin", "process", "external"] = "builtin"
+    interface: Literal["udp_multicast", "virtual"] | None = Field(None, description=(
+        "python-can interface to the FMR (process: default udp_multicast)"))
+    channel: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:\-]{0,99}$", description=(
+        "its channel (udp_multicast: GROUP[:PORT]; default: one of the run's own)"))] | None = None
+    lockstep: bool = Field(False, description="a time frame per task, the FMR's answer awaited")
+
+
 class StartRequest(Command):
     """Start a run: a driver profile, a truck with a VECTO cycle, or (neither) the truck at idle by hand."""
 
@@ -39,6 +51,7 @@ class StartRequest(Command):
     compensation: bool = Field(True, description="events located inside the step (false: on the grid)")
     seed: int = Field(1, ge=1, le=2**31 - 2, description="sensor noise seed")
     record_hz: int = Field(100, description=f"recording rate, one of {', '.join(map(str, RECORD_HZ))} Hz")
+    ecu: EcuRequest = Field(default_factory=EcuRequest, description="the FMR under test")
 
     @field_validator("record_hz")
     @classmethod
@@ -128,6 +141,7 @@ class Lamps(View):
     smoke_limit: bool
     speed_limit: bool
     cruise: bool
+    ecu_silent: bool = Field(False, description="the PLD lost the FMR's frames (U1001; an FMR elsewhere)")
 
 
 class LeaseView(View):
@@ -189,6 +203,7 @@ class State(View):
         description="the person's controls (their last setting; a driver model drives until one takes over)")
     values: dict[str, float]
     lamps: Lamps
+    ecu: EcuRequest | None = Field(None, description="the run's FMR (kind, interface, channel, lockstep)")
     driver: str
     cycle: CycleProgress | None
     expectations: list[ExpectationView]

@@ -247,7 +247,7 @@ class Session:
             tasks = min(tasks, remaining)
         done, message = run.advance(tasks)
         self.pacer.burst_done(loop.time_s)
-        if loop.time_s >= self._next_auto_snapshot_s:
+        if loop.time_s >= self._next_auto_snapshot_s and loop.remote is None:  # an FMR elsewhere: none
             self.ring.append(self._snapshot("", auto=True))
             self._next_auto_snapshot_s = loop.time_s + AUTO_SNAPSHOT_S
         if message != "ok":
@@ -323,6 +323,7 @@ class Session:
 
     def _end_run(self, status: str) -> None:
         run, self.run = self.run, None
+        run.loop.close()  # the FMR process of the run, if it had one
         try:
             recording = str(run.finish())
         except UserInputError as exc:
@@ -545,7 +546,9 @@ def frame_state(session: Session, run: LiveRun) -> dict:
         "lamps": {"dtc": bool(loop.diagnostics.active), "limp_home": loop.diagnostics.limp_home,
                   "smoke_limit": bool(run.last_row[run.column["smoke_limited"]]),
                   "speed_limit": bool(out[fmr.O_SPEED_LIMITED]),
-                  "cruise": int(out[fmr.O_CRUISE_STATE]) == fmr.CRUISE_ACTIVE},
+                  "cruise": int(out[fmr.O_CRUISE_STATE]) == fmr.CRUISE_ACTIVE,
+                  "ecu_silent": loop.fmr_silent},
+        "ecu": loop.ecu.as_dict(),
     }
 
 

@@ -15,6 +15,7 @@ import yaml
 
 from server.errors import UserInputError
 from server.paths import PROFILES_DIR, vecto_dir
+from server.sim.ecu.boundary import EcuSpec
 from server.sim.loop.closed_loop import ClosedLoop
 from server.sim.plant.stepper import Plant
 from server.sim.scenarios import profiles
@@ -98,22 +99,24 @@ def build_run(spec: dict, plant_factory: Callable[..., Plant] = Plant) -> RunSet
                              f"or restart from the service); make it again with {spec['command']}")
     step_s = spec["step_us"] * 1e-6
     compensate = spec["compensation"]
+    # the variable-step reference reruns a run with the bench's own FMR (a lockstep run equals it)
+    ecu = EcuSpec(**spec["ecu"]) if spec.get("ecu") and plant_factory is Plant else None
     truck = truck_argument(spec.get("truck"))
     if spec.get("profile") is not None:
         if spec.get("cycle") is not None:
             raise UserInputError("start takes a profile or a cycle, not both")
         profile = profiles.load_drive_profile(str(profile_path(spec["profile"])))
         loop = profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
-                                   plant_factory=plant_factory)
+                                   plant_factory=plant_factory, ecu=ecu)
         duration = profile.duration_s or profiles.cycle_duration_bound_s(profile.cycle)
         return RunSetup(loop, f"profile:{spec['profile']}", loop.truck.name, profile, duration)
     if spec.get("cycle") is not None:
         cycle_file = _inside_vecto("cycle", spec["cycle"], (".vdri", ".csv"))
         profile = profiles.cycle_profile(str(cycle_file))
         loop = profiles.build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
-                                   plant_factory=plant_factory)
+                                   plant_factory=plant_factory, ecu=ecu)
         return RunSetup(loop, f"cycle:{spec['cycle']}", loop.truck.name, profile,
                         profiles.cycle_duration_bound_s(profile.cycle))
     loop = ClosedLoop(load_truck(truck or DEFAULT_TRUCK), step_s=step_s, compensate=compensate,
-                      seed=spec["seed"], plant_factory=plant_factory)
+                      seed=spec["seed"], plant_factory=plant_factory, ecu=ecu)
     return RunSetup(loop, "manual", loop.truck.name, None, None)

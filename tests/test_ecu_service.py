@@ -1,0 +1,40 @@
+"""The service's start request picks the FMR: a lockstep process FMR stepped from the service records what
+the builtin one records, bit for bit; an interface the service does not allow is refused (422)."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import service_client
+
+from server.sim.scenarios.recording import read_recording
+
+A = {"X-Client-Id": "alice"}
+
+
+@pytest.mark.slow
+def test_a_lockstep_process_fmr_in_the_service_records_the_builtin_run(tmp_path):
+    with service_client(tmp_path) as api:
+        recordings = {}
+        for kind, ecu in (("builtin", {}), ("process", {"kind": "process", "lockstep": True})):
+            response = api.post("/api/sim/start", json={"profile": "idle_injector_cutoff", "mode": "paused",
+                                                        "ecu": ecu}, headers=A)
+            assert response.status_code == 200, response.text
+            run_id = response.json()["run_id"]
+            assert api.post("/api/sim/step", json={"tasks": 300}, headers=A).status_code == 200
+            state = api.get("/api/state").json()
+            assert state["ecu"]["kind"] == kind and state["lamps"]["ecu_silent"] is False
+            api.post("/api/sim/stop", headers=A)
+            recordings[kind] = read_recording(api.get(f"/api/runs/{run_id}").json()["recording"])
+        builtin, process = recordings["builtin"], recordings["process"]
+        assert builtin.time_s.tobytes() == process.time_s.tobytes() and builtin.time_s[-1] >= 2.99
+        for name, values in builtin.signals.items():
+            assert values.tobytes() == process.signals[name].tobytes(), name
+        assert [(e.time_s, e.kind) for e in builtin.events] == [(e.time_s, e.kind) for e in process.events]
+
+
+def test_an_interface_the_service_does_not_allow_is_refused(tmp_path):
+    with service_client(tmp_path) as api:
+        response = api.post("/api/sim/start", json={"ecu": {"kind": "external", "interface": "socketcan",
+                                                            "channel": "can0"}}, headers=A)
+        assert response.status_code == 422 and "interface" in response.text
+        assert api.get("/api/state").json()["status"] == "idle"
