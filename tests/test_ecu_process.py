@@ -95,6 +95,9 @@ def test_bad_ecu_options_are_one_line_and_exit_2():
     one_line_error(hilbench("run", PROFILE, "--lockstep"), "--lockstep", "builtin")
     one_line_error(hilbench("run", PROFILE, "--ecu", "external"), "--can-interface")
     one_line_error(hilbench("run", "open_loop_full_load", "--ecu", "process"), "--ecu process", "closed-loop")
+    one_line_error(hilbench("ecu", "fmr", "--can-interface", "nope"), "--can-interface", "udp_multicast")
+    one_line_error(hilbench("ecu", "fmr", "--can-interface", "udp_multicast", "--can-channel", "10.0.0.1"),
+                   "--can-channel", "GROUP[:PORT]")
 
 
 @pytest.mark.slow

@@ -34,7 +34,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 def run_fmr(args: argparse.Namespace) -> int:
     from server.errors import UserInputError
-    from server.sim.ecu.boundary import fresh_channel, open_can_bus
+    from server.sim.ecu.boundary import check_interface, fresh_channel, open_can_bus
     from server.sim.ecu.fmr import fmr_params_for_engine
     from server.sim.ecu.fmr_node import FmrNode, load_calibration
     from server.sim.ecu.fmr_process import READY_LINE
@@ -46,6 +46,7 @@ def run_fmr(args: argparse.Namespace) -> int:
         params = load_calibration(args.calibration)
     else:
         params = fmr_params_for_engine(load_truck(args.truck or DEFAULT_TRUCK).engine)
+    check_interface(args.can_interface)
     channel = args.can_channel or fresh_channel(args.can_interface)
     bus = open_can_bus(args.can_interface, channel)
     try:

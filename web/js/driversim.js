@@ -68,7 +68,10 @@ export class DriverSim {
     const number = (id) => Number(document.getElementById(id).value);
     const spec = { mode: document.getElementById("start-mode").value, rate: number("start-rate"),
       step_us: number("start-step"), seed: number("start-seed"), record_hz: number("start-record"),
-      compensation: document.getElementById("start-compensation").checked };
+      compensation: document.getElementById("start-compensation").checked,
+      ecu: { kind: document.getElementById("start-ecu").value,
+        lockstep: document.getElementById("start-lockstep").checked } };
+    if (spec.ecu.kind === "builtin") spec.ecu.lockstep = false;
     if (this.source === "profile") spec.profile = this.profile.value;
     if (this.source === "cycle") spec.cycle = this.cycle.value;
     if (this.truck.value) spec.truck = this.truck.value;

@@ -66,7 +66,7 @@ class Gauge {
   }
 }
 
-const LAMPS = ["dtc", "limp_home", "smoke_limit", "speed_limit", "cruise"];
+const LAMPS = ["dtc", "limp_home", "smoke_limit", "speed_limit", "cruise", "ecu_silent"];
 
 /** The instruments panel. */
 export class Instruments {
@@ -99,7 +99,7 @@ export class Instruments {
         lamp.dataset.on = on;
         const said = { true: "on", false: "off", null: "not recorded" }[on];
         lamp.setAttribute("aria-label", `${lamp.textContent.slice(1)}: ${said}`);
-        lamp.title = on === "null" ? "not in the recording" : "";
+        lamp.title = on === "null" ? "not in the recording" : (on === "true" && lamp.dataset.message) || "";
       }
     }
   }
