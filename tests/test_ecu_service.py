@@ -38,3 +38,19 @@ def test_an_interface_the_service_does_not_allow_is_refused(tmp_path):
                                                             "channel": "can0"}}, headers=A)
         assert response.status_code == 422 and "interface" in response.text
         assert api.get("/api/state").json()["status"] == "idle"
+
+
+@pytest.mark.slow
+def test_the_operators_default_fmr_applies_to_a_start_request_that_names_none(tmp_path):
+    ecu = {"kind": "process", "interface": None, "channel": None, "lockstep": True}
+    with service_client(tmp_path, ecu=ecu) as api:
+        response = api.post("/api/sim/start", json={"profile": "idle_injector_cutoff", "mode": "paused"},
+                            headers=A)
+        assert response.status_code == 200, response.text
+        api.post("/api/sim/step", json={"tasks": 20}, headers=A)
+        state = api.get("/api/state").json()
+        assert state["ecu"]["kind"] == "process" and state["ecu"]["lockstep"] is True
+        assert state["ecu"]["channel"].startswith("239.255.")
+        api.post("/api/sim/stop", headers=A)
+        response = api.post("/api/sim/start", json={"mode": "paused", "ecu": {"kind": "builtin"}}, headers=A)
+        assert api.get("/api/state").json()["ecu"]["kind"] == "builtin"

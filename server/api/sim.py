@@ -14,7 +14,7 @@ router = APIRouter(tags=["run control"])
 async def start(body: StartRequest, session: SessionDep, client: ClientDep):
     """A profile, a truck with a VECTO cycle, or with neither the truck at idle driven by hand. Waits for
     the kernels while they compile."""
-    return await command(session, "start", body.model_dump(), client)
+    return await command(session, "start", body.model_dump(exclude_unset=True), client)
 
 
 @router.post("/sim/pause", response_model=Stamped)

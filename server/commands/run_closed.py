@@ -31,6 +31,14 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
                              "missions for this vehicle, else the job's first)")
     parser.add_argument("--loading", choices=LOADINGS,
                         help="declaration-mode VECTO job: the mission's loading (default: reference)")
+    add_ecu_arguments(parser)
+    parser.add_argument("--vsum", metavar="PATH",
+                        help="write the trip summary as a VECTO .vsum row to PATH (appended when PATH "
+                             "already has the same columns)")
+
+
+def add_ecu_arguments(parser: argparse.ArgumentParser) -> None:
+    """--ecu, --can-interface, --can-channel and --lockstep (hilbench run; hilbench serve's defaults)."""
     parser.add_argument("--ecu", choices=ECU_KINDS, default="builtin",
                         help="the FMR under test: builtin (compiled, in-process, default), process (the "
                              "bench's FMR in a process of its own: hilbench ecu fmr) or external (any FMR on "
@@ -42,9 +50,6 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep", action="store_true",
                         help="a time frame per 10 ms task and the FMR's answer awaited: deterministic, "
                              "the builtin run bit for bit")
-    parser.add_argument("--vsum", metavar="PATH",
-                        help="write the trip summary as a VECTO .vsum row to PATH (appended when PATH "
-                             "already has the same columns)")
 
 
 def run_closed_loop(args: argparse.Namespace) -> int:

@@ -7,6 +7,7 @@ import os
 import sys
 
 from server.commands.args import int_in
+from server.commands.run_closed import add_ecu_arguments
 from server.viz.config import DEFAULT_MEMORY_LIMIT
 
 
@@ -29,6 +30,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="no live variable-step reference beside profile and cycle runs (compare windows "
                              "still run)")
     parser.add_argument("--no-viser", action="store_true", help="no viser 3D scene")
+    add_ecu_arguments(parser)  # the FMR of a start request that names none
     parser.add_argument("--viz-public", action="store_true",
                         help="with --host beyond loopback and --token: Rerun and viser listen on that host "
                              "too (they have no authentication of their own; by default they stay on "
@@ -43,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from server.api.main import create_app
     from server.paths import data_dir
     from server.service.session import Session
+    from server.sim.ecu.boundary import EcuSpec
     from server.viz.viewers import start_viewers
 
     config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port, token=args.token,
@@ -51,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
                            live_reference=not args.no_live_reference)
     viewers = start_viewers(config.viz(), config.data_dir / "viewers")
     try:
-        session = Session(config.data_dir, sinks=viewers.sinks)
+        ecu = EcuSpec(args.ecu, args.can_interface, args.can_channel, args.lockstep).as_dict()
+        session = Session(config.data_dir, sinks=viewers.sinks, ecu=ecu)
         viewers.attach(session)
         print(f"hilbench: cockpit at http://{args.host}:{args.port}/ , API docs at /docs, "
               f"data in {config.data_dir}", file=sys.stderr)

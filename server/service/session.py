@@ -97,8 +97,9 @@ class Session:
 
     def __init__(self, data_dir: Path, sinks: tuple[RowSink, ...] = (),
                  warm_up: Callable[[Callable[[int, int, str], None]], object] | None = None,
-                 lease_s: float = LEASE_S) -> None:
+                 lease_s: float = LEASE_S, ecu: dict | None = None) -> None:
         self.registry = RunRegistry(data_dir)
+        self.default_ecu = ecu  # the FMR of a start request that names none (hilbench serve --ecu ...)
         self.hub = FrameHub()
         self.lease = ControlLease(lease_s)
         self.sinks = sinks
@@ -299,7 +300,8 @@ class Session:
                 "step": run.loop.plant.step_count if run else 0, "result": result or {}}
 
     def _cmd_start(self, body: dict, client: str) -> dict:
-        spec = StartRequest.model_validate(body).model_dump()
+        defaults = {"ecu": self.default_ecu} if self.default_ecu else {}
+        spec = StartRequest.model_validate({**defaults, **body}).model_dump()
         setup = build_run(spec)  # a bad spec fails here and leaves the present run as it is
         if self.run is not None:
             self._end_run("finished")
