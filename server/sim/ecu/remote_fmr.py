@@ -149,15 +149,25 @@ class RemoteFmr:
             seen.add(frame_id)
             local_bus.send(step, frame_id, bytes(message.data))
             name, values = self.codec.decode(frame_id, bytes(message.data))
+            # the engine CAN's values first (all an FMR without measurement frames gives); the measurement
+            # frames of the same task come after them and put in the FMR's full precision
             if name == "FMR_EngineRequest":
+                out[fm.O_TORQUE_DEMAND_NM] = values["torque_demand_nm"]
+                out[fm.O_ENGINE_BRAKE] = values["engine_brake_request"]
+                out[fm.O_RETARDER] = values["retarder_request"]
                 out[fm.O_SPEED_REFERENCE_RPM] = values["engine_speed_reference_rpm"]
                 out[fm.O_TORQUE_REDUCTION] = values["torque_reduction_request"]
+                out[fm.O_VALID] = 1.0
                 counter = int(values["request_counter"])
                 if self._last_counter is not None:
                     self.counts.frames_missing += (counter - self._last_counter - 1) % 16
                 self._last_counter = counter
             elif name == "FMR_VehicleState":
                 out[fm.O_VEHICLE_SPEED_KMH] = values["vehicle_speed_kmh"]
+                out[fm.O_SPEED_LIMIT_KMH] = values["speed_limit_kmh"]
+                out[fm.O_CRUISE_SET_KMH] = values["cruise_set_kmh"]
+                out[fm.O_CRUISE_STATE] = values["cruise_state"]
+                out[fm.O_LIMP_HOME] = values["limp_home"]
             return None
         if frame_id in self._measurement_ids:
             self.counts.frames_received += 1
