@@ -169,7 +169,8 @@ def test_the_yaml_reader_refuses_a_file_over_its_bound_before_reading_it(tmp_pat
 def test_a_campaign_opens_no_can_interface_the_operator_did_not_allow(api, document):
     detail = refused(api, document)
     assert detail.startswith("yaml: run ") and ": bus: 'socketcan:" in detail, detail
-    assert "CAN interface socketcan is not allowed here; allowed: inprocess, virtual " in detail, detail
+    allowed = "allowed: inprocess, virtual, udp_multicast "
+    assert f"CAN interface socketcan is not allowed here; {allowed}" in detail, detail
     assert "hilbench serve --can-interfaces" in detail
 
 
@@ -180,9 +181,9 @@ def test_the_allowed_can_interfaces_are_the_servers_option():
     with pytest.raises(UserInputError, match="bus: 'virtual:hil': CAN interface virtual is not allowed here; "
                                              "allowed: inprocess "):
         check_can_bus("bus", "virtual:hil", ())
-    assert ServiceConfig(data_dir=Path(".")).can_interfaces == ("virtual",)
+    assert ServiceConfig(data_dir=Path(".")).can_interfaces == ("virtual", "udp_multicast")
     with pytest.raises(UserInputError, match="--can-interfaces: unknown interface 'can0'; interfaces are "
-                                             "socketcan, virtual"):
+                                             ".*socketcan.*udp_multicast.*virtual"):
         ServiceConfig(data_dir=Path("."), can_interfaces=("virtual", "can0"))
     result = subprocess.run([sys.executable, "-m", "server", "serve", "--can-interfaces", "virtual,bogus"],
                             capture_output=True, text=True, timeout=60)

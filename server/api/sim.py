@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from server.api.deps import ClientDep, SessionDep, command
+from server.service.can_access import check_ecu_request
 from server.service.models import ControlsUpdate, ModeRequest, Stamped, StartRequest, StepRequest
 
 router = APIRouter(tags=["run control"])
 
 
 @router.post("/sim/start", response_model=Stamped, summary="Start a run (finishing the present one)")
-async def start(body: StartRequest, session: SessionDep, client: ClientDep):
+async def start(body: StartRequest, session: SessionDep, client: ClientDep, request: Request):
     """A profile, a truck with a VECTO cycle, or with neither the truck at idle driven by hand. Waits for
     the kernels while they compile."""
-    return await command(session, "start", body.model_dump(), client)
+    check_ecu_request(body.model_dump(exclude_unset=True).get("ecu"), request.app.state.config.can_interfaces)
+    return await command(session, "start", body.model_dump(exclude_unset=True), client)
 
 
 @router.post("/sim/pause", response_model=Stamped)

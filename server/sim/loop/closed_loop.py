@@ -45,6 +45,7 @@ from server.sim.driver.cycles import SpeedCycle
 from server.sim.driver.model import Driver, DriverParams, controls_array, controls_from_array
 from server.sim.ecu import sensors as sn
 from server.sim.ecu import task as ek
+from server.sim.ecu.boundary import EcuSpec
 from server.sim.ecu.can_bus import InProcessBus, TruckCan, open_bus
 from server.sim.ecu.faults import (
     Diagnostics,
@@ -58,7 +59,7 @@ from server.sim.ecu.faults import (
     switch_fault,
 )
 from server.sim.ecu.fmr import O_ENGINE_BRAKE, O_RETARDER, Fmr, FmrInputs, fmr_params_for_engine
-from server.sim.ecu.pld import Pld, PldSensors, pld_params_for_engine
+from server.sim.ecu.pld import P_FMR_TIMEOUT, Pld, PldSensors, pld_params_for_engine
 from server.sim.identify.smoke_map import smoke_map
 from server.sim.identify.surrogate import LolimotTurbo
 from server.sim.loop import periods as pk
@@ -67,6 +68,7 @@ from server.sim.plant.stepper import CRANK_EVENT_CAPACITY, DEFAULT_STEP_S, Plant
 from server.sim.trucks.params import AMBIENT_PRESSURE_BAR, Truck
 
 RPM_PER_RAD_S = 30.0 / math.pi
+FMR_LOST_CODE = "U1001"  # manufacturer-specific (SAE J2012 U1xxx): lost communication with the vehicle unit
 CHARGE_AIR_TEMPERATURE_DEGC = 47.0  # after the charge-air cooler (the turbo model's 320 K)
 FUEL_TEMPERATURE_DEGC = 40.0
 COOLANT_TEMPERATURE_DEGC = 85.0
@@ -93,7 +95,8 @@ def loop_signal_names(cylinders: int) -> tuple[str, ...]:
 class ClosedLoopResult(RecordedRun):
     """A finished run: time first, one named column per signal, the faults and DTCs with their times, and
     what the plant summed over the run (`accounts`: each `Plant.energy_balance_j` entry's change from the
-    run's start to its end, J, and the fuel burnt, `fuel_g`; the trip summary reads them)."""
+    run's start to its end, J, and the fuel burnt, `fuel_g`; the trip summary reads them) and which FMR it
+    had (`ecu`: `ClosedLoop.ecu_summary`)."""
 
     names: tuple[str, ...]
     data: np.ndarray
@@ -106,6 +109,7 @@ class ClosedLoopResult(RecordedRun):
     message: str
     compile_time_s: float = 0.0
     accounts: dict[str, float] = field(default_factory=dict)
+    ecu: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -145,6 +149,7 @@ class ClosedLoop:
         seed: int = 1,
         road: list[tuple[float, float]] | None = None,
         plant_factory: Callable[..., Plant] = Plant,
+        ecu: EcuSpec | None = None,
     ) -> None:
         self.truck = truck
         self.compensate = bool(compensate)
@@ -159,11 +164,16 @@ class ClosedLoop:
         self.bus = open_bus(bus, self.step_s, self.codec)
         self.fmr = Fmr(fmr_params_for_engine(truck.engine), self.codec, self.step_s)
         smoke = smoke_map(truck.engine)  # the smoke limit calibrated against the turbo
-        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke.air_fuel_ratio),
+        self.pld = Pld(pld_params_for_engine(truck.engine, smoke_air_fuel_ratio=smoke.air_fuel_ratio,
+                                             fmr_timeout_s=self.codec.timeout_s("FMR_EngineRequest")),
                        self.codec, self.step_s)
         self.task_steps = self.fmr.task_steps
         if self.pld.task_steps != self.task_steps:
             raise UserInputError("FMR and PLD task periods must be equal")
+        self.ecu = (ecu or EcuSpec()).resolved()
+        self.remote, self.fmr_process, self._pld_bus = None, None, self.bus
+        self.fmr_silent = False  # the PLD timed out on a remote FMR's frames (U1001 set)
+        self.silences: list[dict] = []  # each: the last request's arrival, its detection, the resumption (s)
         self.driver = Driver(driver_params or DriverParams(), truck, cycle)
         self.driver_steps = max(1, round(self.driver.params.period_s / self.step_s))
         self.crank_edges = sn.table_edges(*sn.tooth_wheel_table())
@@ -226,7 +236,9 @@ class ClosedLoop:
         self._compiled_plant = type(self.plant).advance_rows is Plant.advance_rows
         self._events = np.zeros((CRANK_EVENT_CAPACITY, 3))  # the plant kernel's scratch for the compiled path
         self._work = md.work_array(self.cylinders)
-        self._compiled_ecu = isinstance(self.bus, InProcessBus)
+        if self.ecu.kind != "builtin":
+            self._open_remote_fmr(bus)
+        self._compiled_ecu = isinstance(self.bus, InProcessBus) and self.remote is None
         self._crank_angle_column = self._column["crank_angle_deg"]
         self._engine_speed_column = self._column["engine_speed_rpm"]
         self._quantity_column = self._column["injection_quantity_mg"]
@@ -239,8 +251,44 @@ class ClosedLoop:
         self._bind_kernel_arguments()
         # the whole loop as built (ECU, bus queue, meter, driver, relays, diagnostics, sensor noise,
         # valves), which `reset` puts back before it resets the plant; a python-can bus keeps its own frames
-        self._as_built = self.snapshot() if isinstance(self.bus, InProcessBus) else None
+        self._as_built = self._snapshot() if isinstance(self.bus, InProcessBus) else None
         self.reset()
+
+    def _open_remote_fmr(self, bus: str) -> None:
+        """The FMR elsewhere: its process started (`process`), the bus to it opened, the PLD's frames to
+        both buses; an FMR process that cannot start or a bus that does not open ends it all again."""
+        from server.sim.ecu.fmr_process import FmrProcess
+        from server.sim.ecu.remote_fmr import RemoteFmr, TeeBus
+
+        if bus != "inprocess":
+            raise UserInputError(f"--ecu {self.ecu.kind} talks to the FMR over its own bus; the profile's "
+                                 f"bus must be inprocess, got {bus!r}")
+        if self.ecu.kind == "process":
+            self.fmr_process = FmrProcess(self.ecu, self.fmr.params, self.step_s)
+        try:
+            self.remote = RemoteFmr(self.ecu, self.fmr, self.step_s)
+        except BaseException:
+            self.close()
+            raise
+        self._pld_bus = TeeBus(self.bus, self.remote)
+        names = self.analog.names
+        self._fmr_analog = [names.index(name) for name in ("pedal", "pedal_redundant", "vehicle_speed_kmh")]
+
+    def ecu_summary(self) -> dict:
+        """Which FMR the loop has and, for one elsewhere, the link's figures so far (frames each way,
+        missing, the wait for answers and their latency) and the FMR's silences the PLD detected."""
+        link = {} if self.remote is None else {"link": self.remote.counts.summary(),
+                                               "silences": [dict(s) for s in self.silences]}
+        return {**self.ecu.as_dict(), **link}
+
+    def close(self) -> None:
+        """Close the bus to a remote FMR and end the FMR process this loop started (nothing for builtin)."""
+        if self.remote is not None:
+            self.remote.close()
+            self.remote = None
+        if self.fmr_process is not None:
+            self.fmr_process.close()
+            self.fmr_process = None
 
     def _bind_kernel_arguments(self) -> None:
         """The argument tuples of the two compiled calls per period (views of the state arrays, so they
@@ -267,6 +315,9 @@ class ClosedLoop:
               gear: int = 0) -> None:
         """Time 0: every part as built (with the in-process bus), then the plant as `Plant.reset`, the
         turbo and the ECU's governor settled at that state; a run after a reset repeats the first."""
+        if self.remote is not None and self.remote.counts.tasks:
+            raise UserInputError(f"reset needs the builtin FMR (an FMR on --ecu {self.ecu.kind} keeps its "
+                                 f"own state): start a new run")
         if self._as_built is not None:
             self.restore(self._as_built)
         self.plant.reset(engine_speed_rpm=engine_speed_rpm, vehicle_speed_kmh=vehicle_speed_kmh, gear=gear)
@@ -300,6 +351,12 @@ class ClosedLoop:
         """The whole closed loop as one value (plant, ECU, bus queue, meter, driver, faults, RNG, turbo)."""
         if not isinstance(self.bus, InProcessBus):
             raise UserInputError("snapshot needs the in-process CAN bus (a real bus keeps its own frames)")
+        if self.remote is not None:
+            raise UserInputError(f"snapshot needs the builtin FMR (an FMR on --ecu {self.ecu.kind} keeps its "
+                                 f"own state)")
+        return self._snapshot()
+
+    def _snapshot(self) -> ClosedLoopSnapshot:
         return ClosedLoopSnapshot(
             plant=self.plant.snapshot(),
             fmr=self.fmr.snapshot(),
@@ -461,7 +518,7 @@ class ClosedLoop:
         ek.raise_task_error(self._task_error, self.codec, self._ecu_args[-2], inputs, self.fmr.params)
 
     def _ecu_units(self, step: int, low_load: bool) -> None:
-        """The ECU task unit by unit (a python-can bus): what `task.ecu_task` does in one call."""
+        """The ECU task unit by unit (python-can, a remote FMR): what `task.ecu_task` does in one call."""
         fmr, pld = self.fmr, self.pld
         frames = self.bus.receive(step)
         fmr.mailbox.take(frames)
@@ -471,15 +528,43 @@ class ClosedLoop:
         used = self.diagnostics.update(step, self.step_s, self.analog.voltage_v, self.analog.code, values,
                                        reference, self.commanded, self.current_seen)
         limp_home = self.diagnostics.limp_home
-        fmr.task(self._fmr_inputs(used, limp_home))
-        fmr.set_diagnostics(0, 0, limp_home)
-        fmr.transmit(step, self.bus)
+        if self.remote is None:
+            fmr.task(self._fmr_inputs(used, limp_home))
+            fmr.set_diagnostics(0, 0, limp_home)
+            fmr.transmit(step, self.bus)
+        else:
+            c = self.controls
+            self.remote.exchange(step, self.analog.code[self._fmr_analog],
+                                 c.brake > fmr.params.brake_pedal_threshold,
+                                 c.clutch_pedal > fmr.params.brake_pedal_threshold, c.cruise_buttons,
+                                 c.engine_brake_stage, c.retarder, self.bus)
         pld.task(step, PldSensors(self.meter_f[sn.F_SEGMENT_SPEED_RPM], used[0], used[1], used[2], used[3]),
                  limp_home)
+        if self.remote is not None:
+            self._watch_fmr(step)
         active = self.diagnostics.active
         pld.set_diagnostics(len(active), dtc_number(active[-1].code) if active else 0, limp_home,
                             self.diagnostics.injector_fault_mask)
-        pld.transmit(step, self.bus)
+        pld.transmit(step, self._pld_bus)
+
+    def _watch_fmr(self, step: int) -> None:
+        """The PLD's reaction to a remote FMR going silent: once it had heard it, a request older than the
+        DBC timeout sets U1001 (the PLD already fuels for idle only, with no demand); the next request heals
+        it."""
+        pld = self.pld
+        silent = bool(pld.state_i[P_FMR_TIMEOUT]) and pld.mailbox.arrived[pld.request_message] >= 0
+        if silent != self.fmr_silent:
+            self.fmr_silent = silent
+            now_s = step * self.step_s
+            self.diagnostics.set_link_fault(FMR_LOST_CODE, "fmr", "timeout", now_s, silent)
+            if silent:
+                last_s = int(pld.mailbox.arrived[pld.request_message]) * self.step_s
+                self.silences.append({"last_request_s": last_s, "detected_s": now_s, "resumed_s": None,
+                                      "timeout_s": pld.params.fmr_timeout_s})
+            else:
+                self.silences[-1]["resumed_s"] = now_s
+        if silent:
+            self.remote.silent()
 
     def _driver_task(self) -> None:
         """The driver's task from Python (as `periods.run_periods` runs it in the compiled periods)."""
@@ -580,7 +665,7 @@ class ClosedLoop:
         """Compile (or load from the cache) every kernel a run calls, from a throw-away period that leaves
         the loop as it was; returns the seconds it took."""
         start = time.perf_counter()
-        if isinstance(self.bus, InProcessBus):
+        if isinstance(self.bus, InProcessBus) and self.remote is None:
             snap = self.snapshot()
             self.advance_task()
             if self._compiled_plant and self._compiled_ecu:
@@ -651,7 +736,7 @@ class ClosedLoop:
         accounts = self.energy_accounts(since=start_accounts)
         return ClosedLoopResult(self.names, data[:rows], steps, self.step_s, wall,
                                 tuple(self.fault_events), tuple(self.diagnostics.records), message == "ok",
-                                message, compile_s, accounts)
+                                message, compile_s, accounts, self.ecu_summary())
 
     def energy_accounts(self, since: dict[str, float] | None = None) -> dict[str, float]:
         """The plant's energy accounts and fuel burnt now, or their change since the accounts `since`
