@@ -6,14 +6,16 @@
     bench.wait_until(lambda s: s.status == "idle", timeout=60)
     print(bench.runs()[0].summary["passed"])
 
-Every call raises `BenchError` (with the HTTP status and the server's message) when the server refuses.
+Every call raises `BenchError` (with the HTTP status and the server's message) when the server refuses;
+`LeaseLost` when this client held the control lease and it lapsed (the server released the pedal).
+The client gets its id from the server on its first request; while it waits (`wait_until`) or streams
+(`stream`), it renews the lease it holds, so a script keeps control for as long as it runs.
 """
 
 from __future__ import annotations
 
 import json
 import time
-import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -23,6 +25,7 @@ from server.service.models import (
     CampaignRequest,
     CampaignView,
     CanMessageView,
+    ClientView,
     CommandRecord,
     ControlsUpdate,
     DtcList,
@@ -44,27 +47,44 @@ from server.service.models import (
     TruckView,
 )
 
+RENEW_S = 2.0  # how often a waiting or streaming client renews the lease it holds (the lease is 10 s)
+CHANGING = ("POST", "PUT", "PATCH", "DELETE")
+NOT_CONTROL = ("/api/sim/release", "/api/sim/renew", "/api/clients")
+
 
 class BenchError(RuntimeError):
     """The server refused a request: `status` is the HTTP status, the message its reason."""
 
-    def __init__(self, status: int, detail: str) -> None:
+    def __init__(self, status: int, detail: str, reason: str | None = None) -> None:
         super().__init__(f"{status}: {detail}")
         self.status = status
         self.detail = detail
+        self.reason = reason
+
+
+class LeaseLost(BenchError):
+    """This client's control lease lapsed: the server released the pedal and did not do what was asked.
+    The next control call takes control again."""
+
+
+def _error(status: int, detail: str, reason: str | None) -> BenchError:
+    return (LeaseLost if reason == "lease_lapsed" else BenchError)(status, detail, reason)
 
 
 class BenchClient:
-    """One client of a bench service (its own client id, so it can hold the control lease)."""
+    """One client of a bench service: its own id, issued by the server (a secret, sent as X-Client-Id),
+    so it can hold the control lease; others see it as `name`."""
 
-    def __init__(self, url: str = "http://127.0.0.1:8000", token: str | None = None,
-                 client_id: str | None = None, timeout_s: float = 600.0) -> None:
+    def __init__(self, url: str = "http://127.0.0.1:8000", token: str | None = None, label: str = "script",
+                 timeout_s: float = 600.0) -> None:
         self.url = url.rstrip("/")
         self.token = token
-        self.client_id = client_id or f"py-{uuid.uuid4().hex[:8]}"
-        headers = {"X-Client-Id": self.client_id}
-        if token:
-            headers["Authorization"] = f"Bearer {token}"
+        self.label = label
+        self.client_id: str | None = None
+        self.name: str | None = None
+        self._in_control = False
+        self._last_renew = 0.0
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
         self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout_s)
 
     def close(self) -> None:
@@ -76,15 +96,52 @@ class BenchClient:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _call(self, method: str, path: str, body=None, **params):
-        response = self._http.request(method, f"/api{path}", json=body, params=params or None)
+    def register(self) -> ClientView:
+        """A new id from the server (done by the first request, and again after a server restart)."""
+        response = self._http.post("/api/clients", json={"label": self.label})
         if response.status_code >= 400:
-            try:
-                detail = response.json().get("detail", response.text)
-            except ValueError:
-                detail = response.text
-            raise BenchError(response.status_code, str(detail))
-        return response.json()
+            raise self._refusal(response)
+        issued = ClientView(**response.json())
+        self.client_id, self.name = issued.client_id, issued.name
+        self._http.headers["X-Client-Id"] = issued.client_id
+        return issued
+
+    @staticmethod
+    def _refusal(response: httpx.Response) -> BenchError:
+        try:
+            data = response.json()
+            detail, reason = data.get("detail", response.text), data.get("reason")
+        except ValueError:
+            detail, reason = response.text, None
+        return _error(response.status_code, str(detail), reason)
+
+    def _request(self, method: str, path: str, **kwargs) -> httpx.Response:
+        if self.client_id is None:
+            self.register()
+        response = self._http.request(method, path, **kwargs)
+        if response.status_code == 403 and response.json().get("reason") == "unknown_client":
+            self.register()  # the server restarted and forgot the id it issued
+            response = self._http.request(method, path, **kwargs)
+        if response.status_code >= 400:
+            refusal = self._refusal(response)
+            if isinstance(refusal, LeaseLost):
+                self._in_control = False
+            raise refusal
+        if method in CHANGING and path not in NOT_CONTROL:
+            self._in_control, self._last_renew = True, time.monotonic()
+        return response
+
+    def _call(self, method: str, path: str, body=None, **params):
+        return self._request(method, f"/api{path}", json=body, params=params or None).json()
+
+    def renew(self) -> bool:
+        """Keep the control lease this client holds (a sign of life); LeaseLost if it has lapsed."""
+        self._last_renew = time.monotonic()
+        return bool(self._request("POST", "/api/sim/renew").json()["renewed"])
+
+    def _keep_lease(self) -> None:
+        if self._in_control and time.monotonic() - self._last_renew >= RENEW_S:
+            self.renew()
 
     # --- run control -----------------------------------------------------------------------------------
     def health(self) -> Health:
@@ -116,6 +173,7 @@ class BenchClient:
         return Stamped(**self._call("POST", "/sim/mode", ModeRequest(mode=mode, rate=rate).model_dump()))
 
     def release(self) -> bool:
+        self._in_control = False
         return bool(self._call("POST", "/sim/release")["released"])
 
     def controls(self, **fields) -> Stamped:
@@ -185,9 +243,7 @@ class BenchClient:
 
     def download(self, run_id: str, path: str | Path, format: str = "mf4") -> Path:  # noqa: A002
         """The run's recording (mf4 or csv) saved to `path`."""
-        response = self._http.get(f"/api/runs/{run_id}/recording", params={"format": format})
-        if response.status_code >= 400:
-            raise BenchError(response.status_code, response.json().get("detail", response.text))
+        response = self._request("GET", f"/api/runs/{run_id}/recording", params={"format": format})
         target = Path(path)
         target.write_bytes(response.content)
         return target
@@ -210,10 +266,7 @@ class BenchClient:
 
     def campaign_report(self, campaign_id: str) -> str:
         """The campaign's report.html as text."""
-        response = self._http.get(f"/api/campaigns/{campaign_id}/report")
-        if response.status_code >= 400:
-            raise BenchError(response.status_code, response.json().get("detail", response.text))
-        return response.text
+        return self._request("GET", f"/api/campaigns/{campaign_id}/report").text
 
     def wait_for_campaign(self, campaign_id: str, timeout: float = 600.0,
                           poll_s: float = 0.5) -> CampaignView:
@@ -230,9 +283,11 @@ class BenchClient:
     # --- waiting and streaming -------------------------------------------------------------------------
     def wait_until(self, condition: Callable[[State], bool], timeout: float = 60.0,
                    poll_s: float = 0.05) -> State:
-        """Poll /api/state until `condition(state)` holds; TimeoutError (with the last state) otherwise."""
+        """Poll /api/state until `condition(state)` holds, renewing the lease this client holds; TimeoutError
+        (with the last state) otherwise, LeaseLost if the lease lapsed all the same."""
         deadline = time.monotonic() + timeout
         while True:
+            self._keep_lease()
             state = self.state()
             if condition(state):
                 return state
@@ -242,16 +297,29 @@ class BenchClient:
             time.sleep(poll_s)
 
     def stream(self, signals: list[str] | None = None, rate_hz: float = 50.0) -> Iterator[dict]:
-        """Frames from the WebSocket, `{"t", "values", "events", ...}`, until the caller stops iterating."""
+        """Frames from the WebSocket, `{"t", "values", "events", ...}`, until the caller stops iterating. The
+        socket is this client's: while the caller reads frames, it renews the lease this client holds, and
+        raises LeaseLost as soon as the server says that lease lapsed."""
         from websockets.sync.client import connect
 
+        if self.client_id is None:
+            self.register()
         ws_url = self.url.replace("http://", "ws://", 1).replace("https://", "wss://", 1)
         query = f"?client_id={self.client_id}" + (f"&token={self.token}" if self.token else "")
+        lapsed = {"kind": "lease", "name": "expired", "detail": f"holder {self.name}"}
         with connect(f"{ws_url}/ws{query}", open_timeout=30) as socket:
             socket.send(json.dumps({"subscribe": signals or [], "rate_hz": rate_hz}))
             while True:
+                if self._in_control and time.monotonic() - self._last_renew >= RENEW_S:
+                    self._last_renew = time.monotonic()
+                    socket.send(json.dumps({"ping": self._last_renew}))
                 message = json.loads(socket.recv())
                 if message.get("type") == "error":
-                    raise BenchError(int(message.get("status", 422)), message["message"])
+                    raise _error(int(message.get("status", 422)), message["message"], message.get("reason"))
                 if message.get("type") == "frame":
+                    if any({k: e.get(k) for k in lapsed} == lapsed for e in message["events"]):
+                        self._in_control = False
+                        self.renew()  # the server's own refusal (it says so once), or else ours:
+                        raise LeaseLost(409, f"the control lease of client {self.name!r} lapsed at "
+                                             f"{message['t']:g} s and the pedal was released", "lease_lapsed")
                     yield message

@@ -58,9 +58,20 @@ def service_client(folder: Path, **session_options) -> Iterator:
     from server.service.session import Session
 
     session = Session(folder, **session_options)
-    with TestClient(create_app(ServiceConfig(data_dir=folder), session=session)) as client:
+    with TestClient(create_app(ServiceConfig(data_dir=folder), session=session),
+                    base_url="http://127.0.0.1:8000") as client:
         ready(session)
         yield client
+
+
+WS_URL = "ws://127.0.0.1:8000/ws"  # service_client's WebSocket (TestClient names its own host otherwise)
+
+
+def issued(client, label: str = "test") -> dict[str, str]:
+    """Headers of a new client of a TestClient's server: its X-Client-Id (issued by POST /api/clients)."""
+    response = client.post("/api/clients", json={"label": label})
+    assert response.status_code == 201, response.text
+    return {"X-Client-Id": response.json()["client_id"]}
 
 
 def free_port() -> int:

@@ -4,15 +4,16 @@ state (the levers it shows) and a finished run's events (the markers of a replay
 from __future__ import annotations
 
 import pytest
-from conftest import service_client
+from conftest import issued, service_client
 
-A = {"X-Client-Id": "cockpit-a"}
+A: dict[str, str] = {}  # the X-Client-Id of the test's client, issued once the service is up
 
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cockpit-api")
     with service_client(folder) as client:
+        A.update(issued(client, "cockpit"))
         yield client
 
 

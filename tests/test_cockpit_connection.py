@@ -31,7 +31,7 @@ def test_a_second_browser_is_a_read_only_viewer_while_the_first_holds_the_lease(
     viewer.wait_for_selector("#role[data-role=viewer]", timeout=10000)
     assert driver.text_content("#role") == "in control"
     assert viewer.text_content("#role") == "viewer (read-only)"
-    holder = driver.evaluate("window.cockpit.clientId")
+    holder = driver.evaluate("window.cockpit.clientName()")
     assert viewer.text_content("#banner").startswith(f"Viewer: client {holder} holds control.")
     for control in ("#pedal", "#brake", "#gear-buttons [data-gear=N]", "[data-cruise=set]", "#run-stop",
                     "#start-run", "#snapshot-take", "#dtcs-clear", "#fault-add"):
@@ -82,7 +82,7 @@ def test_a_page_that_goes_away_has_its_pedal_released_when_the_lease_lapses(benc
         driver.keyboard.press("ArrowUp")
     watcher = cockpits.open()
     expect(watcher.locator("#pedal-value")).to_have_text("50 %", timeout=10000)
-    holder = driver.evaluate("window.cockpit.clientId")
+    holder = driver.evaluate("window.cockpit.clientName()")
     driver.context.close()  # the browser went away without a word
     deadline = time.monotonic() + 25
     while (lease := httpx.get(bench.url + "/api/state").json()["lease"])["holder"] is not None:

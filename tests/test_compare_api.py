@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from conftest import issued
 from fastapi.testclient import TestClient
 from rerun.chunk import RrdReader
 
@@ -18,7 +19,7 @@ from server.service.window import MAX_WINDOW_S, window_bounds
 from tests.test_rerun_stream import scalar_series
 
 pytestmark = pytest.mark.slow
-A = {"X-Client-Id": "alice"}
+A: dict[str, str] = {}  # alice's X-Client-Id, issued once the service is up
 
 
 @pytest.fixture(scope="module")
@@ -26,11 +27,13 @@ def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("compare-api")
     (folder / "rrd").mkdir()
     config = ServiceConfig(data_dir=folder, rerun=f"save:{folder / 'rrd'}")
-    with TestClient(create_app(config, session=Session(folder))) as client:
+    with TestClient(create_app(config, session=Session(folder)), base_url="http://127.0.0.1:8000") as client:
         deadline = time.monotonic() + 600
         while client.get("/api/state").json()["status"] == "compiling":
             assert time.monotonic() < deadline
             time.sleep(0.2)
+        A.update(issued(client, "alice"))
+        client.headers.update(A)  # a compare window needs the lease too
         client.folder = folder
         yield client
 

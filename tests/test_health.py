@@ -6,7 +6,7 @@ from server.api.main import create_app
 
 
 def test_health_reports_ok_and_version():
-    with TestClient(create_app()) as client:
+    with TestClient(create_app(), base_url="http://127.0.0.1:8000") as client:
         response = client.get("/api/health")
     assert response.status_code == 200
     body = response.json()
@@ -16,7 +16,7 @@ def test_health_reports_ok_and_version():
 
 def test_cockpit_page_is_served(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    with TestClient(create_app()) as client:
+    with TestClient(create_app(), base_url="http://127.0.0.1:8000") as client:
         response = client.get("/")
     assert response.status_code == 200
     assert "hilbench" in response.text
@@ -26,7 +26,7 @@ def test_api_docs_load_everything_from_the_bench_itself():
     """/docs is Swagger UI vendored from its npm package: no script or style from another host."""
     import re
 
-    with TestClient(create_app()) as client:
+    with TestClient(create_app(), base_url="http://127.0.0.1:8000") as client:
         page = client.get("/docs").text
         sources = re.findall(r'(?:src|href)="([^"]+)"', page) + re.findall(r"url: '([^']+)'", page)
         assert sources and all(s.startswith("/") for s in sources), sources

@@ -7,18 +7,20 @@ import time
 
 import numpy as np
 import pytest
-from conftest import service_client
+from conftest import issued, service_client
 
 from server.sim.scenarios.recording import read_recording
 
-A = {"X-Client-Id": "alice"}
-B = {"X-Client-Id": "bob"}
+A: dict[str, str] = {}  # alice's X-Client-Id, issued once the service is up
+B: dict[str, str] = {}  # bob's
 
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("service")
     with service_client(folder, lease_s=1.5) as client:
+        A.update(issued(client, "alice"))
+        B.update(issued(client, "bob"))
         yield client
 
 
@@ -46,7 +48,7 @@ def test_the_state_lists_every_signal_with_lamps_and_timing(api):
         state["values"])
     assert 500 < state["values"]["engine_speed_rpm"] < 700
     assert set(state["lamps"]) == {"dtc", "limp_home", "smoke_limit", "speed_limit", "cruise"}
-    assert state["selector"] == "N" and state["lease"]["holder"] == "alice"
+    assert state["selector"] == "N" and state["lease"]["holder"].startswith("alice-")
     assert set(state["timing"]["lateness_ms"]) == {"p50", "p95", "p99", "max"}
 
 
@@ -186,7 +188,7 @@ def test_step_while_running_is_a_conflict_and_the_run_goes_on(api):
 def test_one_client_holds_the_lease_others_watch_until_it_is_released_or_lapses(api):
     start(api)
     refused = api.put("/api/controls", json={"pedal": 0.5}, headers=B)
-    assert refused.status_code == 409 and "held by client 'alice'" in refused.json()["detail"]
+    assert refused.status_code == 409 and "held by client 'alice-" in refused.json()["detail"]
     assert api.get("/api/state", headers=B).status_code == 200
     assert api.post("/api/sim/release", headers=A).json() == {"released": True}
     assert api.put("/api/controls", json={"pedal": 0.5}, headers=B).status_code == 200
@@ -246,7 +248,7 @@ def test_recordings_download_as_mf4_and_csv_and_runs_can_be_deleted(api, tmp_pat
     (tmp_path / "run.mf4").write_bytes(mf4.content)
     assert read_recording(tmp_path / "run.mf4").time_s.size == 51
     assert api.get("/api/runs/x/recording?format=rrd").status_code == 422
-    assert api.delete(f"/api/runs/{run_id}").status_code == 200
+    assert api.delete(f"/api/runs/{run_id}", headers=A).status_code == 200
     assert api.get(f"/api/runs/{run_id}").status_code == 404
 
 

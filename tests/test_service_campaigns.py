@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import service_client
+from conftest import WS_URL, issued, service_client
 
 from server.campaign.results import read_results
 from server.sim.scenarios.recording import read_recording
@@ -42,6 +42,7 @@ matrix:
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("campaigns")
     with service_client(folder) as client:
+        client.headers.update(issued(client, "campaigner"))  # starting and stopping campaigns needs the lease
         client.data_dir = folder
         yield client
 
@@ -86,7 +87,7 @@ def test_unknown_campaigns_are_404_and_malformed_ids_422(api):
 
 @pytest.mark.slow
 def test_a_campaign_runs_beside_the_session_into_the_registry_with_its_report(api):
-    with api.websocket_connect("/ws?client_id=watcher") as socket:
+    with api.websocket_connect(WS_URL) as socket:
         assert socket.receive_json()["type"] == "hello"
         posted = api.post("/api/campaigns", json={"yaml": SMALL, "record": True})
         assert posted.status_code == 202, posted.text

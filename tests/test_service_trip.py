@@ -10,15 +10,16 @@ import sys
 import time
 
 import pytest
-from conftest import service_client
+from conftest import issued, service_client
 
-A = {"X-Client-Id": "alice"}
+A: dict[str, str] = {}  # the X-Client-Id of the test's client, issued once the service is up
 
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("trip")
     with service_client(folder) as client:
+        A.update(issued(client, "alice"))
         yield client
 
 

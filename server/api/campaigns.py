@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Request
 from fastapi.responses import FileResponse
 
+from server.api.deps import ControlDep
 from server.service.campaigns import CAMPAIGN_ID, CampaignJob, CampaignJobs
 from server.service.models import CampaignRequest, CampaignView
 
@@ -29,7 +30,7 @@ def _view(job: CampaignJob) -> CampaignView:
 
 @router.post("/campaigns", response_model=CampaignView, status_code=202,
              summary="Start a campaign (checked first; one at a time)")
-def start(body: CampaignRequest, jobs: JobsDep):
+def start(body: CampaignRequest, jobs: JobsDep, client: ControlDep):
     """Checks the whole campaign (every run) before any runs, then runs it in the background on `workers`
     Dask worker processes; 409 while another campaign runs."""
     return _view(jobs.submit(body.name, body.yaml, body.workers, body.record))
@@ -47,7 +48,7 @@ def campaign(campaign_id: CampaignId, jobs: JobsDep):
 
 @router.post("/campaigns/{campaign_id}/stop", response_model=CampaignView,
              summary="End the campaign after the runs in flight (the runs made so far are kept)")
-def stop(campaign_id: CampaignId, jobs: JobsDep):
+def stop(campaign_id: CampaignId, jobs: JobsDep, client: ControlDep):
     return _view(jobs.stop(campaign_id))
 
 

@@ -6,7 +6,7 @@ from functools import lru_cache
 
 from fastapi import APIRouter
 
-from server.api.deps import ClientDep, SessionDep, query
+from server.api.deps import SessionDep, query
 from server.service.models import CanMessageView, ProfileView, SignalView, TruckView
 from server.service.specs import profile_names, profile_summary, truck_argument, vecto_cycles, vecto_jobs
 from server.sim.ecu.fmr import fmr_params_for_engine
@@ -51,6 +51,6 @@ def cycles():
 
 
 @router.get("/can", response_model=list[CanMessageView], summary="The CAN bus's messages, decoded")
-async def can(session: SessionDep, client: ClientDep):
+async def can(session: SessionDep):
     """Each DBC message with its latest signals as the receiving unit decoded them, and its rate."""
-    return await query(session, "can", client)
+    return await query(session, "can")

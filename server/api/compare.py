@@ -10,7 +10,7 @@ from typing import Annotated
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.api.deps import SessionDep
+from server.api.deps import ControlDep, SessionDep
 from server.service.errors import Conflict
 from server.service.registry import RUN_ID
 from server.service.window import DEFAULT_WINDOW_S, WindowPlan, plan_live_window, plan_recorded_window
@@ -22,7 +22,9 @@ POLL_S = 0.2
 
 
 class CompareRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """Strict: a number is a JSON number (neither "0.5" nor true)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     run_id: Annotated[str | None, Field(pattern=RUN_ID.pattern, description=(
         "a finished run of the registry; default the session's present run"))] = None
@@ -59,11 +61,12 @@ class CompareResult(BaseModel):
 
 @router.post("/compare", response_model=CompareResult,
              summary=f"A window (default the last {DEFAULT_WINDOW_S:g} s) against the reference")
-async def compare(body: CompareRequest, session: SessionDep, request: Request):
+async def compare(body: CompareRequest, session: SessionDep, request: Request, client: ControlDep):
     """Reruns the window from the run's state at its start (the session's latest snapshot at or before
     start_s, or the run rerun from its log) twice, with the run's stamped commands and faults at their
     instants: at the run's fixed step (the run itself, bit for bit) and with the variable-step reference.
-    Returns `hilbench compare`'s figures over [start_s, end_s]. At most 300 s long; one at a time."""
+    Returns `hilbench compare`'s figures over [start_s, end_s]. At most 300 s long; one at a time; it
+    needs the control lease (it loads the machine the live run shares)."""
     state = request.app.state
     if getattr(state, "compare_running", False):
         raise Conflict("a compare window is running; wait for its figures")

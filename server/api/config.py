@@ -6,6 +6,7 @@ import ipaddress
 from dataclasses import dataclass
 from pathlib import Path
 
+from server.api.security import split_host
 from server.errors import UserInputError
 from server.viz.config import DEFAULT_MEMORY_LIMIT, LOOPBACK, VizConfig, check_memory_limit
 
@@ -31,6 +32,7 @@ class ServiceConfig:
     host: str = "127.0.0.1"
     port: int = 8000
     token: str | None = None
+    allowed_hosts: tuple[str, ...] = ()  # names beside loopback and `host` that requests may give as Host
     rerun: str = "off"  # serve, spawn, save:DIR or off (`hilbench serve` defaults to serve)
     viser: bool = False
     viz_public: bool = False
@@ -39,13 +41,16 @@ class ServiceConfig:
 
     def __post_init__(self) -> None:
         if self.token is not None and len(self.token) < 16:
-            raise UserInputError("--token must be at least 16 characters (or set HILBENCH_TOKEN)")
+            raise UserInputError("the token (--token-file or HILBENCH_TOKEN) must be at least 16 characters")
         if not is_loopback(self.host) and self.token is None:
-            raise UserInputError(f"--host {self.host} is beyond loopback: give --token (or HILBENCH_TOKEN), "
-                                 "which every request will then need")
+            raise UserInputError(f"--host {self.host} is beyond loopback: give a token (--token-file PATH or "
+                                 "HILBENCH_TOKEN), which every request will then need")
         if self.viz_public and is_loopback(self.host):
             raise UserInputError("--viz-public needs the service bound beyond loopback with a token (--host "
-                                 "ADDRESS --token SECRET); on loopback the viewers are on loopback anyway")
+                                 "ADDRESS --token-file PATH); on loopback the viewers are on loopback anyway")
+        for name in self.allowed_hosts:
+            if split_host(name, 0) is None or not split_host(name, 0)[0]:
+                raise UserInputError(f"--allow-host must be NAME or NAME:PORT, got {name!r}")
 
     def viz(self) -> VizConfig:
         """The viewers' settings (checked: the Rerun mode, a save folder that exists)."""

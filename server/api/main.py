@@ -12,14 +12,14 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server import __version__
-from server.api import campaigns, catalog, compare, faults, health, runs, sim, state, tuning, ws
+from server.api import campaigns, catalog, clients, compare, faults, health, runs, sim, state, tuning, ws
 from server.api.config import ServiceConfig
-from server.api.security import AccessGuard
+from server.api.security import AccessGuard, AllowedHosts, UnknownClient
 from server.errors import UserInputError
 from server.paths import WEB_DIR, data_dir
 from server.service.campaigns import CampaignJobs
 from server.service.errors import Conflict
-from server.service.lease import LeaseHeld
+from server.service.lease import LeaseHeld, LeaseLapsed
 from server.service.models import ErrorView
 from server.service.session import Session
 from server.service.specs import NotFound
@@ -27,11 +27,13 @@ from server.viz.viewers import Viewers, start_viewers
 
 SWAGGER = "/vendor/swagger-ui-dist"
 ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status, text in (
-    (401, "a token is needed"), (404, "no such profile, truck, cycle, run, fault or snapshot"),
+    (401, "a token is needed"),
+    (403, "a foreign Host or Origin, or an X-Client-Id this server did not issue"),
+    (404, "no such profile, truck, cycle, run, fault or snapshot"),
     (409, "the command does not fit the state, or another client holds the control lease"),
     (413, "body over 1 MB"), (422, "a value out of range, of the wrong type, or unknown"))}
-ROUTERS = (health.router, state.router, sim.router, faults.router, tuning.router, catalog.router, runs.router,
-           compare.router, campaigns.router)
+ROUTERS = (health.router, clients.router, state.router, sim.router, faults.router, tuning.router,
+           catalog.router, runs.router, compare.router, campaigns.router)
 
 
 def create_app(config: ServiceConfig | None = None, session: Session | None = None,
@@ -75,7 +77,8 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
 
     _error_handlers(app)
     app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="cockpit")
-    app.add_middleware(AccessGuard, token=config.token)
+    app.add_middleware(AccessGuard, token=config.token, hosts=AllowedHosts(config.host, config.allowed_hosts),
+                       port=config.port)
     return app
 
 
@@ -88,7 +91,16 @@ def _error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(NotFound, reply(404))
     app.add_exception_handler(UserInputError, reply(422))
     app.add_exception_handler(Conflict, reply(409))
-    app.add_exception_handler(LeaseHeld, reply(409))
+
+    def refusal(status: int):
+        async def handler(request: Request, exc: LeaseHeld | LeaseLapsed | UnknownClient) -> JSONResponse:
+            """With a `reason` a client can act on (lease_held, lease_lapsed, unknown_client)."""
+            return JSONResponse({"detail": str(exc), "reason": exc.reason}, status_code=status)
+        return handler
+
+    app.add_exception_handler(LeaseHeld, refusal(409))
+    app.add_exception_handler(LeaseLapsed, refusal(409))
+    app.add_exception_handler(UnknownClient, refusal(403))
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -11,7 +11,7 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import FileResponse
 
-from server.api.deps import SessionDep
+from server.api.deps import ControlDep, SessionDep
 from server.service.models import CommandRecord, EventView, RunView
 from server.service.registry import RUN_ID, RunRow
 from server.sim.scenarios.recorder import RecordingStream
@@ -92,7 +92,7 @@ def commands(run_id: RunId, session: SessionDep):
 
 
 @router.delete("/runs/{run_id}", summary="Delete a finished run and its files")
-def delete(run_id: RunId, session: SessionDep) -> dict:
+def delete(run_id: RunId, session: SessionDep, client: ControlDep) -> dict:
     _row(session, run_id)
     live = session.run
     if live is not None and live.id == run_id:

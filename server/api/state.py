@@ -13,8 +13,9 @@ router = APIRouter(tags=["state"])
 NO_LAMPS = {"dtc": False, "limp_home": False, "smoke_limit": False, "speed_limit": False, "cruise": False}
 
 
-def state_view(session: Session) -> State:
-    """The state as the last published frame has it, with the live timing, compile and lease figures."""
+def state_view(session: Session, client: str | None = None) -> State:
+    """The state as the last published frame has it, with the live timing, compile and lease figures (the
+    holder's public name, and whether it is the asking client)."""
     frame = session.hub.frame
     extra = frame.state
     pacer = session.pacer
@@ -36,12 +37,12 @@ def state_view(session: Session) -> State:
                 "target_rate": pacer.rate if extra.get("mode") == "realtime" else None,
                 "lateness_ms": pacer.lateness_ms(), "overruns": pacer.overruns, "stalls": pacer.stalls,
                 "bursts": pacer.bursts, "wall_time_s": pacer.wall_time_s},
-        lease={"holder": holder, "expires_in_s": expires},
+        lease={"holder": holder, "expires_in_s": expires, "yours": holder is not None and holder == client},
         viewers=session.viewers,
     )
 
 
 @router.get("/state", response_model=State, summary="Time, mode, every signal's newest value, lamps, timing")
 def state(session: SessionDep, client: ClientDep) -> State:
-    session.lease.seen(client)
-    return state_view(session)
+    """A read: it does not renew the asking client's lease."""
+    return state_view(session, client)

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path
 
-from server.api.deps import ClientDep, SessionDep, command, query
+from server.api.deps import ControlDep, SessionDep, command, query
 from server.service.models import ParamsPatch, ParamView, SnapshotRequest, SnapshotView, Stamped
 from server.sim.loop.tuning import CATALOGUE
 
@@ -14,29 +14,30 @@ router = APIRouter(tags=["tuning and snapshots"])
 
 
 @router.get("/params", response_model=list[ParamView], summary="What may change while running, and its value")
-async def params(session: SessionDep, client: ClientDep):
-    values = await query(session, "params", client) if session.run is not None else {}
+async def params(session: SessionDep):
+    values = await query(session, "params") if session.run is not None else {}
     return [ParamView(name=p.name, group=p.group, unit=p.unit, min=p.min, max=p.max, value=values.get(p.name),
                       description=p.description) for p in CATALOGUE]
 
 
 @router.patch("/params", response_model=Stamped, summary="Change parameters (all checked before any is set)")
-async def patch_params(body: ParamsPatch, session: SessionDep, client: ClientDep):
+async def patch_params(body: ParamsPatch, session: SessionDep, client: ControlDep):
     return await command(session, "params", body.model_dump(), client)
 
 
 @router.post("/snapshots", response_model=Stamped, summary="Snapshot the whole state now")
-async def snapshot(body: SnapshotRequest, session: SessionDep, client: ClientDep):
-    return await command(session, "snapshot", body.model_dump(), client)
+async def snapshot(session: SessionDep, client: ControlDep, body: SnapshotRequest | None = None):
+    """The body may be left out (no label)."""
+    return await command(session, "snapshot", (body or SnapshotRequest()).model_dump(), client)
 
 
 @router.get("/snapshots", response_model=list[SnapshotView])
-async def snapshots(session: SessionDep, client: ClientDep):
-    return await query(session, "snapshots", client)
+async def snapshots(session: SessionDep):
+    return await query(session, "snapshots")
 
 
 @router.post("/snapshots/{snapshot_id}/restore", response_model=Stamped,
              summary="Restore a snapshot and continue: a new branch of the run")
 async def restore(snapshot_id: Annotated[str, Path(pattern=r"^s[0-9]{1,9}$")], session: SessionDep,
-                  client: ClientDep):
+                  client: ControlDep):
     return await command(session, "restore", {"id": snapshot_id}, client)

@@ -2,25 +2,27 @@
 
 Each connection has a sender that wakes at the client's rate (default 50 Hz, 1 to 200) and sends the
 newest frame with the events since its last send; a slow client simply gets fewer, newer frames, and no
-client can hold the simulation back. Messages from the client: `{"subscribe": [...], "rate_hz": n}`,
-`{"controls": {...}}` (the schema of PUT /api/controls), `{"command": "pause" | "resume" | "stop" |
-"reset" | "release"}` and `{"ping": ...}`; each gets an `ack` or an `error` with the reason.
+client can hold the simulation back. A connection is a client of the server's: `?client_id=` an id from
+POST /api/clients (then it acts as that client, its lease included), or without it a new client whose id
+and name the `hello` gives; an id this server did not issue is closed with 4403. Messages from the client:
+`{"subscribe": [...], "rate_hz": n}`, `{"controls": {...}}` (the schema of PUT /api/controls),
+`{"command": "pause" | "resume" | "stop" | "reset" | "release"}` and `{"ping": ...}` (the holder's ping
+renews its lease: a sign of life); each gets an `ack`, a `pong` or an `error` with the reason. A message
+over 64 kB or nested deeper than 16 is answered with an error before it is parsed.
 """
 
 from __future__ import annotations
 
 import asyncio
-import itertools
 import json
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from server.api.deps import command
-from server.api.security import CLIENT_ID
 from server.errors import UserInputError
 from server.service.errors import Conflict
-from server.service.lease import LeaseHeld
+from server.service.lease import LeaseHeld, LeaseLapsed
 from server.service.models import ControlsUpdate
 from server.service.session import Session
 
@@ -29,7 +31,9 @@ DEFAULT_RATE_HZ = 50.0
 RATE_RANGE_HZ = (1.0, 200.0)
 KEEPALIVE_S = 1.0
 SIMPLE_COMMANDS = ("pause", "resume", "stop", "reset", "dtcs_clear")
-_connections = itertools.count(1)
+MAX_MESSAGE_CHARS = 65_536
+MAX_DEPTH = 16
+UNKNOWN_CLIENT_CLOSE = 4403
 
 
 class Subscription:
@@ -68,28 +72,71 @@ def frame_message(session: Session, subscription: Subscription, events: list) ->
 @router.websocket("/ws")
 async def websocket(socket: WebSocket) -> None:
     session: Session = socket.app.state.session
-    requested = socket.query_params.get("client_id")
-    client = requested if requested and CLIENT_ID.match(requested) else f"ws-{next(_connections)}"
+    secret = socket.query_params.get("client_id")
     await socket.accept()
+    if secret is None:
+        secret, client = session.lease.register("ws")
+    else:
+        client = session.lease.name_of(secret)
+        if client is None:
+            await socket.close(UNKNOWN_CLIENT_CLOSE, "client_id is not an id this server issued (a restarted "
+                                                     "server forgets them): POST /api/clients gives one")
+            return
     subscription = Subscription()
-    await socket.send_json({"type": "hello", "client_id": client, "rate_hz": subscription.rate_hz})
+    await socket.send_json({"type": "hello", "client_id": secret, "name": client,
+                            "rate_hz": subscription.rate_hz})
     sender = asyncio.create_task(_send_frames(socket, session, subscription))
     try:
         while True:
-            text = await socket.receive_text()
-            await socket.send_json(await _handle(text, session, subscription, client))
+            message = await socket.receive()
+            if message["type"] == "websocket.disconnect":
+                break
+            await socket.send_json(await _handle(message.get("text"), session, subscription, client))
     except WebSocketDisconnect:
         pass
     finally:
         sender.cancel()
 
 
-async def _handle(text: str, session: Session, subscription: Subscription, client: str) -> dict:
+def nested_deeper(text: str, limit: int) -> bool:
+    """Whether JSON text nests arrays and objects deeper than `limit` (strings skipped), without parsing it:
+    the parser recurses, and a message 5000 deep would exhaust the stack."""
+    depth, in_string, escaped = 0, False, False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            if depth > limit:
+                return True
+        elif ch in "]}":
+            depth -= 1
+    return False
+
+
+def _parse(text: str | None) -> dict:
+    if text is None:
+        raise UserInputError("a message is JSON text, not binary")
+    if len(text) > MAX_MESSAGE_CHARS:
+        raise UserInputError(f"a message is at most {MAX_MESSAGE_CHARS} characters, got {len(text)}")
+    if nested_deeper(text, MAX_DEPTH):
+        raise UserInputError(f"a message nests at most {MAX_DEPTH} levels of arrays and objects")
+    message = json.loads(text)
+    if not isinstance(message, dict):
+        raise UserInputError("a message must be a JSON object")
+    return message
+
+
+async def _handle(text: str | None, session: Session, subscription: Subscription, client: str) -> dict:
     try:
-        message = json.loads(text)
-        if not isinstance(message, dict):
-            raise UserInputError("a message must be a JSON object")
-        session.lease.seen(client)
+        message = _parse(text)
         if "subscribe" in message or "rate_hz" in message:
             subscription.change(message, session.run.names if session.run else session.signal_names)
             return {"type": "ack", "subscribe": subscription.signals, "rate_hz": subscription.rate_hz}
@@ -105,7 +152,7 @@ async def _handle(text: str, session: Session, subscription: Subscription, clien
                                      f"got {name!r}")
             return {"type": "ack", "result": await command(session, name, {}, client)}
         if "ping" in message:
-            return {"type": "pong", "ping": message["ping"]}
+            return {"type": "pong", "ping": message["ping"], "lease": session.lease.renew(client)}
         raise UserInputError("a message has subscribe/rate_hz, controls, command or ping")
     except json.JSONDecodeError as exc:
         return {"type": "error", "status": 422, "message": f"not JSON: {exc.msg}"}
@@ -113,7 +160,9 @@ async def _handle(text: str, session: Session, subscription: Subscription, clien
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
         return {"type": "error", "status": 422, "message": f"{where}: {first['msg']}"}
-    except (LeaseHeld, Conflict) as exc:
+    except (LeaseHeld, LeaseLapsed) as exc:
+        return {"type": "error", "status": 409, "reason": exc.reason, "message": str(exc)}
+    except Conflict as exc:
         return {"type": "error", "status": 409, "message": str(exc)}
     except UserInputError as exc:
         return {"type": "error", "status": 422, "message": str(exc)}

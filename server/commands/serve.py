@@ -5,19 +5,26 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from server.commands.args import int_in
+from server.errors import UserInputError
 from server.viz.config import DEFAULT_MEMORY_LIMIT
 
 
 def register(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser("serve", help="start the bench service and the browser cockpit")
     parser.add_argument("--host", default="127.0.0.1",
-                        help="address to bind (default 127.0.0.1; any other needs --token)")
+                        help="address to bind (default 127.0.0.1; any other needs a token)")
     parser.add_argument("--port", type=int_in(1, 65535), default=8000, help="port (default 8000)")
-    parser.add_argument("--token", default=os.environ.get("HILBENCH_TOKEN") or None,
-                        help="a secret of 16 characters or more that every request must carry "
-                             "(default $HILBENCH_TOKEN)")
+    parser.add_argument("--token-file", metavar="PATH",
+                        help="a file holding the token, a secret of 16 characters or more that every request "
+                             "must then carry (default: $HILBENCH_TOKEN; there is no --token, which every "
+                             "local user could read in ps)")
+    parser.add_argument("--allow-host", action="append", default=[], metavar="NAME[:PORT]",
+                        help="a name the server answers to beside 127.0.0.1, localhost, [::1] and --host (a "
+                             "request naming another Host is refused, against DNS rebinding); NAME alone "
+                             "on --port, NAME:PORT as a proxy in front shows it; repeatable")
     parser.add_argument("--rerun", default="serve", metavar="serve|spawn|save:DIR|off",
                         help="live traces in Rerun: serve (default) starts Rerun's gRPC server and web "
                              "viewer on free loopback ports, spawn the native viewer, save:DIR writes one "
@@ -30,7 +37,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "still run)")
     parser.add_argument("--no-viser", action="store_true", help="no viser 3D scene")
     parser.add_argument("--viz-public", action="store_true",
-                        help="with --host beyond loopback and --token: Rerun and viser listen on that host "
+                        help="with --host beyond loopback and a token: Rerun and viser listen on that host "
                              "too (they have no authentication of their own; by default they stay on "
                              "127.0.0.1)")
     parser.set_defaults(func=run)
@@ -45,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from server.service.session import Session
     from server.viz.viewers import start_viewers
 
-    config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port, token=args.token,
+    config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port,
+                           token=read_token(args.token_file), allowed_hosts=tuple(args.allow_host),
                            rerun=args.rerun, viser=not args.no_viser, viz_public=args.viz_public,
                            rerun_memory_limit=args.rerun_memory_limit,
                            live_reference=not args.no_live_reference)
@@ -66,3 +74,17 @@ def run(args: argparse.Namespace) -> int:
     finally:
         viewers.close()
     return 0
+
+
+def read_token(path: str | None) -> str | None:
+    """The token from `--token-file` (its first line), else $HILBENCH_TOKEN, else None."""
+    if path is None:
+        return os.environ.get("HILBENCH_TOKEN") or None
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserInputError(f"--token-file {path}: cannot read it ({exc.strerror or exc})") from None
+    token = lines[0].strip() if lines else ""
+    if not token:
+        raise UserInputError(f"--token-file {path}: the file is empty (its first line is the token)")
+    return token

@@ -11,8 +11,11 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from server.sim.loop import tuning
+
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$"
 PATH_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\- /]{0,299}$"
+MAX_WHOLE = 10**15  # an integer beyond this is out of every numeric field's range (and a float's digits)
 RECORD_HZ = (100, 50, 25, 20, 10, 5, 1)  # whole numbers of 10 ms ECU tasks per sample
 Mode = Literal["realtime", "fast", "paused"]
 CruiseButton = Literal["set", "resume", "plus", "minus", "off"]
@@ -83,6 +86,18 @@ class ParamsPatch(Command):
     values: dict[Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,63}$")], float | int] = Field(
         description="parameter name -> new value (all are checked before any is set)")
 
+    @field_validator("values")
+    @classmethod
+    def _within_ranges(cls, values: dict[str, float | int]) -> dict[str, float | int]:
+        """An integer too long for a float is out of every parameter's range (the session checks the rest:
+        names and ranges)."""
+        for name, value in values.items():
+            param = tuning.BY_NAME.get(name)
+            if param is not None and isinstance(value, int) and abs(value) > MAX_WHOLE:
+                raise ValueError(f"{name} must be a number within [{param.min:g}, {param.max:g}] "
+                                 f"{param.unit}, got an integer of {len(str(abs(value)))} digits")
+        return values
+
 
 class SnapshotRequest(Command):
     label: str = Field("", max_length=100, description="free text shown in the list")
@@ -98,6 +113,9 @@ class View(BaseModel):
 class ErrorView(View):
     detail: str = Field(description="what was wrong: the field and what is allowed, or what refused")
     errors: list[dict] | None = Field(None, description="every problem found, for a 422 from validation")
+    reason: str | None = Field(None, description=(
+        "for the lease's refusals: lease_held, lease_lapsed (yours lapsed; the next command takes it again) "
+        "or unknown_client (get an id from POST /api/clients)"))
 
 
 class Health(View):
@@ -131,8 +149,19 @@ class Lamps(View):
 
 
 class LeaseView(View):
-    holder: str | None
-    expires_in_s: float | None
+    holder: str | None = Field(description="the public name of the client in control (never its id)")
+    expires_in_s: float | None = Field(description="seconds until it lapses unless its holder acts again")
+    yours: bool = Field(description="the asking client (its X-Client-Id) holds it")
+
+
+class ClientRequest(Command):
+    label: str = Field("client", pattern=r"^[a-z][a-z0-9]{0,19}$",
+                       description="the first part of the client's public name (cockpit, script...)")
+
+
+class ClientView(View):
+    client_id: str = Field(description="a secret: send it as X-Client-Id (or the WebSocket's ?client_id=)")
+    name: str = Field(description="its public name, as /api/state names the lease's holder")
 
 
 class CycleProgress(View):

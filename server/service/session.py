@@ -30,7 +30,7 @@ from pathlib import Path
 from server.errors import UserInputError
 from server.service.errors import Conflict
 from server.service.frames import Frame, FrameHub, RowSink
-from server.service.lease import ANONYMOUS, LEASE_S, ControlLease
+from server.service.lease import ANONYMOUS, LEASE_S, ControlLease, LeaseHeld, LeaseLapsed
 from server.service.live_run import LiveRun, PersonControls
 from server.service.models import (
     ControlsUpdate,
@@ -136,17 +136,16 @@ class Session:
 
     def submit(self, command: str, body: dict | None = None, client: str = ANONYMOUS,
                control: bool = True) -> Future:
-        """Post a command; control commands take (or need) the lease. The future's result is the command's,
-        or its exception (UserInputError, NotFound, Conflict)."""
+        """Post a command; a control command needs the lease free or the client's own (LeaseHeld otherwise),
+        and takes it once it has succeeded. The future's result is the command's, or its exception
+        (UserInputError, NotFound, Conflict, LeaseHeld)."""
         if control:
-            self.lease.acquire(client)
-        else:
-            self.lease.seen(client)
+            self.lease.check(client)
         future: Future = Future()
         if self._stopping.is_set() or self.error:
             future.set_exception(Conflict(self.error or "the session is shutting down"))
             return future
-        self._queue.put((command, body or {}, client, future))
+        self._queue.put((command, body or {}, client, control, future))
         return future
 
     def call(self, command: str, body: dict | None = None, client: str = ANONYMOUS, control: bool = True,
@@ -208,7 +207,7 @@ class Session:
             except queue.Empty:
                 return
             if item is not None:
-                item[3].set_exception(Conflict(self.error or "the session has stopped"))
+                item[-1].set_exception(Conflict(self.error or "the session has stopped"))
 
     def _serve_commands(self) -> None:
         """Apply every queued command; wait for one when nothing is due."""
@@ -223,10 +222,14 @@ class Session:
                 return
             if item is None:
                 return
-            command, body, client, future = item
+            command, body, client, control, future = item
             try:
+                if control:  # again here: another client's command may have taken the lease meanwhile
+                    self.lease.check(client)
                 result = self._apply(command, body, client)
-            except (UserInputError, Conflict) as exc:
+                if control:
+                    self.lease.take(client)
+            except (UserInputError, Conflict, LeaseHeld, LeaseLapsed) as exc:
                 future.set_exception(exc)
             except Exception as exc:  # a bug in one command must not kill the session
                 log.error("command %s failed\n%s", command, traceback.format_exc())

@@ -1,25 +1,52 @@
-/** The bench's REST API under /api, as this page's client (its X-Client-Id holds the control lease). */
+/** The bench's REST API under /api, as this page's client: its id, issued by the server (a secret sent as
+ * X-Client-Id), is what holds the control lease; others see the page by the id's public name. */
 
 /** A request the server refused (status 4xx) or could not answer (status 0); the message is the server's. */
 export class ApiError extends Error {
-  constructor(status, message) {
+  constructor(status, message, reason = null) {
     super(message);
     this.status = status;
+    this.reason = reason;
   }
 }
 
-function newClientId() {
-  const bytes = crypto.getRandomValues(new Uint8Array(4));
-  return "cockpit-" + Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join("");
+const CLIENT_KEY = "hilbench.client";
+
+/** This tab's client, `{client_id, name}` (kept across reloads of the tab, so a reload keeps the lease). */
+let client = JSON.parse(sessionStorage.getItem(CLIENT_KEY) || "null");
+let registering = null;
+
+async function register() {
+  let response;
+  try {
+    response = await fetch("/api/clients", {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify({ label: "cockpit" }),
+    });
+  } catch {
+    throw new ApiError(0, "the bench does not answer");
+  }
+  const data = await response.json().catch(() => null);
+  if (!response.ok) throw new ApiError(response.status, data?.detail ?? response.statusText, data?.reason);
+  client = data;
+  sessionStorage.setItem(CLIENT_KEY, JSON.stringify(client));
+  return client;
 }
 
-/** One id per browser tab (kept across reloads of the tab, so a reload keeps the lease). */
-export const clientId = sessionStorage.getItem("hilbench.client_id") || newClientId();
-sessionStorage.setItem("hilbench.client_id", clientId);
+/** This page's client, asked of the server once (and again with `fresh` after the server forgot it). */
+export function identify(fresh = false) {
+  if (fresh) client = null;
+  if (client) return Promise.resolve(client);
+  registering ??= register().finally(() => { registering = null; });
+  return registering;
+}
+
+/** The public name of this page's client (null until the server gave one). */
+export const clientName = () => client?.name ?? null;
 
 /** Call `method path` with an optional JSON body; resolves to the JSON answer, rejects with ApiError. */
-export async function api(method, path, body) {
-  const headers = { "X-Client-Id": clientId };
+export async function api(method, path, body, retried = false) {
+  const me = await identify();
+  const headers = { "X-Client-Id": me.client_id };
   if (body !== undefined) headers["Content-Type"] = "application/json";
   let response;
   try {
@@ -36,6 +63,10 @@ export async function api(method, path, body) {
   } catch {
     data = null;
   }
-  if (!response.ok) throw new ApiError(response.status, data?.detail ?? (text || response.statusText));
+  if (response.status === 403 && data?.reason === "unknown_client" && !retried) {
+    await identify(true); // a restarted server forgot this page's id: a new one (the lease is not carried over)
+    return api(method, path, body, true);
+  }
+  if (!response.ok) throw new ApiError(response.status, data?.detail ?? (text || response.statusText), data?.reason);
   return data;
 }

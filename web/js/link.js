@@ -1,9 +1,10 @@
 /** The WebSocket /ws: newest frame, events, replies to what the page sends, and reconnection by itself. */
 
-import { ApiError, clientId } from "./api.js";
+import { ApiError, identify } from "./api.js";
 
 const RETRY_MS = [250, 500, 1000, 2000, 3000];
-const PING_MS = 2000;
+const PING_MS = 2000; // the holder's pings renew its lease (a sign of life): this page is open and running
+const UNKNOWN_CLIENT = 4403; // the server does not know this page's id (it restarted): ask for a new one
 
 /** Events it dispatches: `status` (detail: connecting | open | closed), `frame` (detail: the frame). */
 export class Link extends EventTarget {
@@ -19,11 +20,21 @@ export class Link extends EventTarget {
     this._pinger = null;
   }
 
-  connect() {
-    const scheme = location.protocol === "https:" ? "wss:" : "ws:";
-    const socket = new WebSocket(`${scheme}//${location.host}/ws?client_id=${encodeURIComponent(clientId)}`);
-    this._socket = socket;
+  /** Open the socket as this page's client (its id from the server first), and again whenever it closes. */
+  connect(fresh = false) {
     this._setStatus("connecting");
+    identify(fresh).then((me) => this._open(me), () => this._retry());
+  }
+
+  _retry(fresh = false) {
+    const delay = RETRY_MS[Math.min(this._attempt++, RETRY_MS.length - 1)];
+    setTimeout(() => this.connect(fresh), delay);
+  }
+
+  _open(me) {
+    const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+    const socket = new WebSocket(`${scheme}//${location.host}/ws?client_id=${encodeURIComponent(me.client_id)}`);
+    this._socket = socket;
     socket.onopen = () => {
       this._attempt = 0;
       this._setStatus("open");
@@ -31,12 +42,11 @@ export class Link extends EventTarget {
       this._pinger = setInterval(() => this.send({ ping: Date.now() }).catch(() => {}), PING_MS);
     };
     socket.onmessage = (message) => this._receive(JSON.parse(message.data));
-    socket.onclose = () => {
+    socket.onclose = (event) => {
       clearInterval(this._pinger);
       for (const waiting of this._pending.splice(0)) waiting.reject(new ApiError(0, "connection lost"));
       this._setStatus("closed");
-      const delay = RETRY_MS[Math.min(this._attempt++, RETRY_MS.length - 1)];
-      setTimeout(() => this.connect(), delay);
+      this._retry(event.code === UNKNOWN_CLIENT);
     };
   }
 
@@ -65,7 +75,7 @@ export class Link extends EventTarget {
     if (message.type === "hello") return;
     const waiting = this._pending.shift();
     if (!waiting) return;
-    if (message.type === "error") waiting.reject(new ApiError(message.status, message.message));
+    if (message.type === "error") waiting.reject(new ApiError(message.status, message.message, message.reason));
     else waiting.resolve(message);
   }
 

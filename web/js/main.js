@@ -1,7 +1,7 @@
 /** The cockpit page: wires the WebSocket, the REST API and the panels, and draws from requestAnimationFrame
  * with the newest frame only (frames that arrive faster than the screen draws are dropped, never queued). */
 
-import { api, clientId } from "./api.js";
+import { api, clientName } from "./api.js";
 import { Link } from "./link.js";
 import { History } from "./history.js";
 import { Traces } from "./traces.js";
@@ -190,7 +190,7 @@ async function pollState() {
 function applyAccess() {
   const holder = state?.lease?.holder ?? null;
   const connected = link.status === "open" && state !== null;
-  access = !connected ? "offline" : holder === clientId ? "control" : holder ? "viewer" : "free";
+  access = !connected ? "offline" : state.lease.yours ? "control" : holder ? "viewer" : "free";
   const mayControl = access === "control" || access === "free";
   const running = Boolean(link.frame?.run_id);
   document.body.dataset.access = access;
@@ -291,7 +291,7 @@ async function loadCatalogues() {
   for (const name of Object.keys(PANELS)) refreshPanel(name);
 }
 
-window.cockpit = { perf, link, history, traces, report: () => perf.report(link.received), clientId };
+window.cockpit = { perf, link, history, traces, report: () => perf.report(link.received), clientName };
 link.connect();
 setInterval(pollState, STATE_POLL_MS);
 pollState();
