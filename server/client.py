@@ -67,6 +67,15 @@ class LeaseLost(BenchError):
     The next control call takes control again."""
 
 
+def issued_headers(url: str, label: str = "script") -> dict[str, str]:
+    """The X-Client-Id header of a new client of the bench at `url` (issued by POST /api/clients), for a
+    plain httpx client; raises BenchError if the server refuses."""
+    response = httpx.post(url.rstrip("/") + "/api/clients", json={"label": label})
+    if response.status_code >= 400:
+        raise BenchClient._refusal(response)
+    return {"X-Client-Id": response.json()["client_id"]}
+
+
 def _error(status: int, detail: str, reason: str | None) -> BenchError:
     return (LeaseLost if reason == "lease_lapsed" else BenchError)(status, detail, reason)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import httpx
 import pytest
 from conftest import free_port
+from websockets.exceptions import ConnectionClosedError
 from websockets.sync.client import connect
 
 from server.client import BenchClient, BenchError
@@ -26,10 +27,10 @@ TOKEN = "a-test-token-of-some-length"
 
 
 @contextmanager
-def serve(data_dir: Path, *args: str):
-    """`python -m server serve` in its own process; yields (url, process)."""
+def serve(data_dir: Path, *args: str, env: dict[str, str] | None = None):
+    """`python -m server serve` in its own process (its environment with `env`); yields (url, process)."""
     port = free_port()
-    env = {**os.environ, "HILBENCH_DATA_DIR": str(data_dir)}
+    env = {**os.environ, "HILBENCH_DATA_DIR": str(data_dir), **(env or {})}
     process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port), *args], env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     url = f"http://127.0.0.1:{port}"
@@ -37,7 +38,7 @@ def serve(data_dir: Path, *args: str):
         deadline = time.monotonic() + 60
         while True:
             try:
-                headers = {"Authorization": f"Bearer {TOKEN}"} if "--token" in args else {}
+                headers = {"Authorization": f"Bearer {TOKEN}"}
                 if httpx.get(url + "/api/health", headers=headers, timeout=1).status_code in (200, 401):
                     break
             except httpx.TransportError:
@@ -82,7 +83,7 @@ def test_a_script_drives_the_live_server_and_streams_its_frames(tmp_path):
         viewer = BenchClient(url)
         with pytest.raises(BenchError, match="409: control is held by client"):
             viewer.controls(pedal=1.0)
-        assert viewer.state().lease.holder == bench.client_id
+        assert viewer.state().lease.holder == bench.name and not viewer.state().lease.yours
         bench.stop()
         assert bench.runs()[0].status == "finished"
 
@@ -139,14 +140,15 @@ def test_sigkill_loses_at_most_two_seconds_and_sigterm_finishes_the_recording(tm
 
 
 def test_a_token_guards_every_request_and_the_websocket(tmp_path):
-    with serve(tmp_path, "--token", TOKEN) as (url, _):
+    with serve(tmp_path, env={"HILBENCH_TOKEN": TOKEN}) as (url, _):
         assert httpx.get(url + "/api/state").status_code == 401
         assert httpx.get(url + "/").status_code == 401
         with BenchClient(url, token=TOKEN) as bench:
             assert bench.health().status == "ok"
         assert httpx.get(url + f"/?token={TOKEN}").status_code == 200
-        with pytest.raises(Exception), connect(url.replace("http", "ws") + "/ws") as ws:  # noqa: B017 4401
+        with connect(url.replace("http", "ws") + "/ws") as ws, pytest.raises(ConnectionClosedError) as closed:
             ws.recv()
+        assert closed.value.rcvd.code == 4401
         with connect(url.replace("http", "ws") + f"/ws?token={TOKEN}") as ws:
             assert json.loads(ws.recv())["type"] == "hello"
 
@@ -156,5 +158,6 @@ def test_binding_beyond_loopback_without_a_token_is_refused_in_one_line(tmp_path
     command = [sys.executable, "-m", "server", "serve", "--host", "0.0.0.0"]
     child = subprocess.run(command, capture_output=True, text=True, timeout=60, env=env)
     assert child.returncode == 2
-    assert child.stderr.strip() == ("hilbench serve: error: --host 0.0.0.0 is beyond loopback: give --token "
-                                    "(or HILBENCH_TOKEN), which every request will then need")
+    assert child.stderr.strip() == ("hilbench serve: error: --host 0.0.0.0 is beyond loopback: give a token "
+                                    "(--token-file PATH or HILBENCH_TOKEN), which every request will then "
+                                    "need")

@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import httpx
 import pytest
 from test_service_live import ready, serve
 
@@ -23,7 +22,7 @@ def test_no_server_error_and_no_response_outside_the_schema(tmp_path):
     st = shutil.which("schemathesis", path=str(Path(sys.executable).parent))
     with serve(tmp_path) as (url, _), BenchClient(url) as bench:
         ready(bench)
-        httpx.post(url + "/api/sim/start", json={"mode": "paused"})  # a run, so run-bound routes answer too
+        bench.start(mode="paused")  # a run, so run-bound routes answer too
         run = subprocess.run([st, "run", f"{url}/openapi.json", "--checks", CHECKS, "--max-examples", "10",
                               "--workers", "1", "--seed", "1", "--no-color"],
                              capture_output=True, text=True, timeout=600, cwd=tmp_path)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import httpx
 
+from server.client import issued_headers
 from server.paths import vecto_dir
 from server.processes import memory_mb
 
@@ -95,7 +96,7 @@ def _wait_state(client: httpx.Client, condition, timeout_s: float, poll_s: float
 async def _ws_client(url: str, seconds: float, rate_hz: float, counts: list, index: int) -> None:
     from websockets.asyncio.client import connect
 
-    async with connect(url.replace("http", "ws", 1) + f"/ws?client_id=load{index}") as ws:
+    async with connect(url.replace("http", "ws", 1) + "/ws") as ws:
         await ws.send(json.dumps({"rate_hz": rate_hz}))
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -105,7 +106,7 @@ async def _ws_client(url: str, seconds: float, rate_hz: float, counts: list, ind
 
 
 async def _rest_load(url: str, seconds: float, per_s: float, latencies: list) -> None:
-    async with httpx.AsyncClient(base_url=url, headers={"X-Client-Id": "rest-load"}) as client:
+    async with httpx.AsyncClient(base_url=url) as client:
         end = time.monotonic() + seconds
         due = time.monotonic()
         while time.monotonic() < end:
@@ -128,7 +129,7 @@ async def _load(url: str, seconds: float, clients: int, rate_hz: float, rest_per
 def measure_realtime(realtime_s: float) -> dict:
     """A hand-driven run at rate 1 under the full client load."""
     with tempfile.TemporaryDirectory() as tmp, served(Path(tmp)) as (url, _, _), \
-            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+            httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client:
         _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
         client.post("/api/sim/start", json={"mode": "realtime", "rate": 1.0})
         client.put("/api/controls", json={"pedal": 0.3, "gear": "D"})
@@ -158,7 +159,7 @@ def _service_fast_run(url: str, client: httpx.Client) -> float:
     simulated over wall time between its first and its last frame of the run."""
     from websockets.sync.client import connect
 
-    with connect(url.replace("http", "ws", 1) + "/ws?client_id=viewer") as ws:
+    with connect(url.replace("http", "ws", 1) + "/ws") as ws:
         ws.send(json.dumps({"rate_hz": 200}))
         started = client.post("/api/sim/start", json={"profile": FAST_PROFILE, "mode": "fast"})
         run_id = started.json()["run_id"]
@@ -186,7 +187,7 @@ def measure_fast() -> dict:
     """Fast mode through the service (one client streaming) against `hilbench run`, alternated pairs."""
     ratios, service_rtf, cli_rtf = [], [], []
     with tempfile.TemporaryDirectory() as tmp, served(Path(tmp)) as (url, _, _), \
-            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+            httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client:
         _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
         _service_fast_run(url, client)  # a first run loads what the session had not loaded yet
         for _ in range(FAST_PAIRS):
@@ -206,7 +207,7 @@ def measure_soak(soak_s: float) -> dict:
     """Server memory over soak_s of real time while clients connect, stream and leave."""
     samples = []
     with tempfile.TemporaryDirectory() as tmp, served(Path(tmp)) as (url, process, _), \
-            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+            httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client:
         _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
         client.post("/api/sim/start", json={"mode": "realtime"})
         client.put("/api/controls", json={"pedal": 0.3, "gear": "D"})
@@ -259,7 +260,7 @@ def measure_first_second(cold: bool) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             env = {"NUMBA_CACHE_DIR": f"{tmp}/numba"} if label == "cold" else {}
             with served(Path(tmp) / "data", env) as (url, _, spawned), \
-                    httpx.Client(base_url=url, timeout=1800) as client:
+                    httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=1800) as client:
                 client.post("/api/sim/start", json={"mode": "realtime"})
                 _wait_state(client, lambda s: s["time_s"] >= 1.0, 1800)
                 out[f"{label}_s"] = time.monotonic() - spawned

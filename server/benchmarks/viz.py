@@ -31,6 +31,7 @@ import httpx
 import numpy as np
 
 from server.benchmarks.service import FAST_PROFILE, _wait_state, rss_mb, served
+from server.client import issued_headers
 from server.paths import vecto_dir
 from server.viz.grpc_probe import ProxyReader
 
@@ -107,7 +108,7 @@ def measure_stream_cost() -> dict:
     for _ in range(COST_ROUNDS):
         for name, args in CONFIGS.items():
             with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, process, _), \
-                    httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+                    httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client:
                 _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
                 pids = [process.pid] + ([rerun_pid(process.pid)] if "serve" in args else [])
                 _fast_factor(client, run, 20.0, pids)  # loads what the first run loads
@@ -129,7 +130,7 @@ def _frames(url: str, seconds: float, out: list, started: threading.Event) -> No
     """(wall time, simulated time, run id) of every frame a 200 Hz WebSocket client gets."""
     from websockets.sync.client import connect
 
-    with connect(url.replace("http", "ws", 1) + "/ws?client_id=latency") as ws:
+    with connect(url.replace("http", "ws", 1) + "/ws") as ws:
         ws.send(json.dumps({"rate_hz": 200}))
         started.set()
         end = time.monotonic() + seconds
@@ -163,7 +164,7 @@ def _realtime_run(seconds: float, args: tuple[str, ...], watch: bool) -> dict:
     """One `hilbench serve [args]` with a profile run at rate 1 for `seconds`: its timing and, when
     `watch`, the viewer latency and the rerun program's memory."""
     with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, process, _), \
-            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+            httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client:
         _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
         reader = ProxyReader(client.get("/api/state").json()["viewers"]["rerun_grpc"]) if watch else None
         frames: list = []
@@ -248,7 +249,7 @@ def measure_rerun_memory() -> dict:
     args = ("--rerun", "serve", "--no-viser", "--no-live-reference", "--rerun-memory-limit", MEMORY_LIMIT)
     samples = []
     with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=args) as (url, process, _), \
-            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+            httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client:
         _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
         rerun = rerun_pid(process.pid)
         samples.append(rss_mb(rerun))
