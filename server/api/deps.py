@@ -23,12 +23,14 @@ ClientDep = Annotated[str | None, Depends(client_name)]
 async def controlling_client(session: SessionDep, client: ClientDep):
     """The client of a request that changes something: it needs an id of this server and the lease free
     or its own (409 naming the holder otherwise); the lease is its once the request has succeeded (a
-    request refused, invalid or of something that does not exist takes nothing)."""
+    request refused, invalid or of something that does not exist takes nothing), and does not lapse while
+    the request is in flight."""
     if client is None:
         raise HTTPException(403, "changing the bench needs a client id: POST /api/clients gives one, sent "
                                  "as X-Client-Id")
     session.lease.check(client)
-    yield client
+    with session.lease.acting(client):
+        yield client
     session.lease.take(client)
 
 

@@ -74,7 +74,8 @@ async def websocket(socket: WebSocket) -> None:
     session: Session = socket.app.state.session
     secret = socket.query_params.get("client_id")
     await socket.accept()
-    if secret is None:
+    own = secret is None  # a client of this connection alone, forgotten when it closes
+    if own:
         secret, client = session.lease.register("ws")
     else:
         client = session.lease.name_of(secret)
@@ -96,6 +97,8 @@ async def websocket(socket: WebSocket) -> None:
         pass
     finally:
         sender.cancel()
+        if own:
+            session.lease.forget(secret)
 
 
 def nested_deeper(text: str, limit: int) -> bool:

@@ -5,8 +5,9 @@ public name (`cockpit-3`) that everyone may see; the lease and the command log n
 public name, and only the API layer, which maps a request's secret to its name, lets a request act as one.
 The lease is taken by a control command that succeeds while it is free (a refused or failed one takes
 nothing), and renewed only by the holder's own control commands and keepalives, never by reads. After
-`LEASE_S` of silence it lapses: the session releases the pedal, and the holder's next control request is
-refused once (`LeaseLapsed`), so that a script learns it no longer drives; the one after takes it again.
+`LEASE_S` of silence it lapses; where that releases the pedal (a run driven by hand), the holder's next
+control request is refused once (`LeaseLapsed`), so that a script learns it no longer drives; the one after
+takes it again.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ from __future__ import annotations
 import secrets
 import threading
 import time
-from collections import OrderedDict
-from collections.abc import Callable
+from collections import Counter, OrderedDict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 LEASE_S = 10.0
 ANONYMOUS = "anonymous"  # an in-process caller of the session (tests, benchmarks); never a client of the API
@@ -54,6 +56,7 @@ class ControlLease:
         self._holder: str | None = None
         self._seen = 0.0
         self._lapsed: set[str] = set()
+        self._acting: Counter[str] = Counter()  # control requests of each client in flight
         self._clients: OrderedDict[str, str] = OrderedDict()  # secret -> public name
         self._issued = 0
 
@@ -69,6 +72,12 @@ class ControlLease:
                 del self._clients[oldest]
             return secret, name
 
+    def forget(self, secret: str) -> None:
+        """A client that is gone (a WebSocket's own); one holding the lease is kept until it lapses."""
+        with self._lock:
+            if self._clients.get(secret) != self._holder:
+                self._clients.pop(secret, None)
+
     def name_of(self, secret: str) -> str | None:
         """The public name of the client with this secret id, None if this server did not issue it."""
         with self._lock:
@@ -76,7 +85,23 @@ class ControlLease:
 
     # --- the lease --------------------------------------------------------------------------------------
     def _expired(self, now: float) -> bool:
-        return self._holder is not None and now - self._seen > self.lease_s
+        """Silent too long: no sign of life for `lease_s`, and no control request of its own in flight (a
+        compare window or a long step may take longer than the lease; its client waits, it is not gone)."""
+        return (self._holder is not None and now - self._seen > self.lease_s
+                and not self._acting[self._holder])
+
+    @contextmanager
+    def acting(self, client: str) -> Iterator[None]:
+        """While a control request of `client` is in flight."""
+        with self._lock:
+            self._acting[client] += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._acting[client] -= 1
+                if not self._acting[client]:
+                    del self._acting[client]
 
     def check(self, client: str) -> None:
         """LeaseHeld if another client holds the lease; LeaseLapsed (once) if the client's own lapsed."""
@@ -93,10 +118,8 @@ class ControlLease:
         another client took it meanwhile)."""
         with self._lock:
             now = self.clock()
-            if self._holder is not None and self._holder != client:
-                if not self._expired(now):
-                    return
-                self._lapsed.add(self._holder)
+            if self._holder is not None and self._holder != client and not self._expired(now):
+                return
             self._holder, self._seen = client, now
 
     def renew(self, client: str) -> bool:
@@ -119,12 +142,14 @@ class ControlLease:
             self._holder = None
             return True
 
-    def expire(self) -> str | None:
-        """Drop the lease if its holder has been silent too long; returns that holder (else None)."""
+    def expire(self, tell_holder: bool) -> str | None:
+        """Drop the lease if its holder has been silent too long; returns that holder (else None). With
+        `tell_holder` (the lapse released its pedal), the holder's next control request is refused once."""
         with self._lock:
             if self._expired(self.clock()):
                 holder, self._holder = self._holder, None
-                self._lapsed.add(holder)
+                if tell_holder:
+                    self._lapsed.add(holder)
                 return holder
             return None
 

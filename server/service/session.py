@@ -276,8 +276,9 @@ class Session:
         return finished or self._remaining_tasks() == 0
 
     def _expire_lease(self) -> None:
-        holder = self.lease.expire()
-        if holder is not None and self.run is not None and self.run.loop.driver.is_manual:
+        driven = self.run is not None and self.run.loop.driver.is_manual
+        holder = self.lease.expire(tell_holder=driven)
+        if holder is not None and driven:
             # the holder went silent: the pedal is released (and logged, so replay does the same)
             body = {"pedal": 0.0, "retarder": 0.0}
             self.run.apply("controls", body)
