@@ -62,9 +62,7 @@ class AllowedHosts:
         names = {*LOOPBACK_HOSTS}
         if bound_host.lower() not in WILDCARD_HOSTS:
             names.add(bound_host.strip("[]").lower())
-        given = [split_host(e, 0) for e in extra]
-        if None in given:
-            raise ValueError(f"an allowed host is NAME or NAME:PORT, got {extra[given.index(None)]!r}")
+        given = [split_host(e, 0) for e in extra]  # checked by ServiceConfig
         self.any_port = frozenset(names | {name for name, port in given if port == 0})
         self.exact = frozenset((name, port) for name, port in given if port != 0)
 
