@@ -145,8 +145,7 @@ def test_polling_reads_as_the_holder_do_not_keep_the_lease_only_its_actions_do(a
 
 
 def test_a_lapsed_lease_refuses_its_holders_next_command_once_then_it_takes_it_again(api, alice):
-    api.post("/api/sim/mode", json={"mode": "realtime"}, headers=alice)
-    api.put("/api/controls", json={"pedal": 0.4}, headers=alice)
+    api.put("/api/controls", json={"pedal": 0.4}, headers=alice)  # on a paused run, too
     time.sleep(LEASE_S + 0.5)
     assert api.get("/api/state").json()["controls"]["pedal"] == 0.0  # the server released the pedal
     refused = api.put("/api/controls", json={"pedal": 0.4}, headers=alice)

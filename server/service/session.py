@@ -284,6 +284,7 @@ class Session:
             self.run.apply("controls", body)
             self.run.log_command("server", "controls", body)
             self.run.event(self.run.loop.time_s, "lease", "expired", f"holder {holder}")
+            self._publish(force=True)  # a paused run publishes no burst: the state shows the release now
 
     # --- commands -----------------------------------------------------------------------------------
     def _apply(self, command: str, body: dict, client: str):
