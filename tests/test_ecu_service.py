@@ -4,16 +4,15 @@ the builtin one records, bit for bit; an interface the service does not allow is
 from __future__ import annotations
 
 import pytest
-from conftest import service_client
+from conftest import issued, service_client
 
 from server.sim.scenarios.recording import read_recording
-
-A = {"X-Client-Id": "alice"}
 
 
 @pytest.mark.slow
 def test_a_lockstep_process_fmr_in_the_service_records_the_builtin_run(tmp_path):
     with service_client(tmp_path) as api:
+        A = issued(api)
         recordings = {}
         for kind, ecu in (("builtin", {}), ("process", {"kind": "process", "lockstep": True})):
             response = api.post("/api/sim/start", json={"profile": "idle_injector_cutoff", "mode": "paused",
@@ -34,6 +33,7 @@ def test_a_lockstep_process_fmr_in_the_service_records_the_builtin_run(tmp_path)
 
 def test_an_interface_the_service_does_not_allow_is_refused(tmp_path):
     with service_client(tmp_path) as api:
+        A = issued(api)
         response = api.post("/api/sim/start", json={"ecu": {"kind": "external", "interface": "socketcan",
                                                             "channel": "can0"}}, headers=A)
         assert response.status_code == 422 and "interface" in response.text
@@ -48,7 +48,8 @@ def test_an_ecu_process_needs_the_operators_leave_for_its_default_transport(tmp_
     from server.service.session import Session
 
     config = ServiceConfig(data_dir=tmp_path, can_interfaces=("virtual",))
-    with TestClient(create_app(config, session=Session(tmp_path))) as api:
+    with TestClient(create_app(config, session=Session(tmp_path)), base_url="http://127.0.0.1:8000") as api:
+        A = issued(api)
         response = api.post("/api/sim/start", json={"ecu": {"kind": "process", "lockstep": True}}, headers=A)
         assert response.status_code == 422, response.text
         assert "ecu.interface: CAN interface udp_multicast is not allowed here" in response.json()["detail"]
@@ -59,6 +60,7 @@ def test_an_ecu_process_needs_the_operators_leave_for_its_default_transport(tmp_
 def test_the_operators_default_fmr_applies_to_a_start_request_that_names_none(tmp_path):
     ecu = {"kind": "process", "interface": None, "channel": None, "lockstep": True}
     with service_client(tmp_path, ecu=ecu) as api:
+        A = issued(api)
         response = api.post("/api/sim/start", json={"profile": "idle_injector_cutoff", "mode": "paused"},
                             headers=A)
         assert response.status_code == 200, response.text

@@ -18,7 +18,7 @@ from pathlib import Path
 import httpx
 import psutil
 import pytest
-from conftest import free_port, service_client
+from conftest import free_port, issued, service_client
 
 from server.api.config import ServiceConfig
 from server.campaign.results import read_results
@@ -58,6 +58,7 @@ BOMB = "name:\n  - &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]\n" + "".join
 def api(tmp_path_factory):
     folder = tmp_path_factory.mktemp("hostile")
     with service_client(folder) as client:
+        client.headers.update(issued(client, "hostile"))
         yield client
 
 
