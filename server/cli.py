@@ -13,7 +13,7 @@ from server.errors import UserInputError
 
 # Each name is a module in server.commands with `register(subparsers)`.
 COMMAND_MODULES: tuple[str, ...] = ("serve", "demo", "truck", "run", "replay", "identify", "reference",
-                                    "compare", "bench", "campaign", "warmup", "rerun")
+                                    "compare", "bench", "campaign", "warmup", "rerun", "a2l")
 
 
 class OneLineParser(argparse.ArgumentParser):
