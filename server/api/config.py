@@ -36,6 +36,8 @@ class ServiceConfig:
     viz_public: bool = False
     rerun_memory_limit: str = DEFAULT_MEMORY_LIMIT
     live_reference: bool = True
+    xcp_port: int | None = None  # the XCP slave's TCP and UDP port (None: no XCP)
+    xcp_public: bool = False
 
     def __post_init__(self) -> None:
         if self.token is not None and len(self.token) < 16:
@@ -46,6 +48,15 @@ class ServiceConfig:
         if self.viz_public and is_loopback(self.host):
             raise UserInputError("--viz-public needs the service bound beyond loopback with a token (--host "
                                  "ADDRESS --token SECRET); on loopback the viewers are on loopback anyway")
+        if self.xcp_public and (is_loopback(self.host) or self.xcp_port is None):
+            raise UserInputError("--xcp-public needs --xcp PORT and the service bound beyond loopback with a "
+                                 "token (--host ADDRESS --token SECRET)")
+
+    @property
+    def xcp_bind(self) -> str:
+        """Where the XCP slave listens: loopback (XCP has no authentication), or with `xcp_public` the
+        service's host, as the viewers do with `viz_public`."""
+        return self.host if self.xcp_public else LOOPBACK
 
     def viz(self) -> VizConfig:
         """The viewers' settings (checked: the Rerun mode, a save folder that exists)."""

@@ -24,6 +24,7 @@ from server.service.models import ErrorView
 from server.service.session import Session
 from server.service.specs import NotFound
 from server.viz.viewers import Viewers, start_viewers
+from server.xcp.server import start_xcp
 
 SWAGGER = "/vendor/swagger-ui-dist"
 ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status, text in (
@@ -51,10 +52,13 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
         app.state.session, app.state.viewers = live, beside
         app.state.campaigns = CampaignJobs(live.registry.data_dir / "campaigns", live.registry, live.hub)
         live.start()
+        app.state.xcp = start_xcp(config, live)
         try:
             yield
         finally:
             app.state.campaigns.shutdown()
+            if app.state.xcp is not None:
+                app.state.xcp.stop()
             live.shutdown()
             beside.close()
 

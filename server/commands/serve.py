@@ -33,6 +33,12 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="with --host beyond loopback and --token: Rerun and viser listen on that host "
                              "too (they have no authentication of their own; by default they stay on "
                              "127.0.0.1)")
+    parser.add_argument("--xcp", type=int_in(1, 65535), default=None, metavar="PORT",
+                        help="an XCP-on-Ethernet slave (TCP and UDP) on PORT for CANape, INCA or pyxcp, on "
+                             "127.0.0.1 (default: none); its A2L comes by GET_ID or `hilbench a2l`")
+    parser.add_argument("--xcp-public", action="store_true",
+                        help="with --host beyond loopback and --token: the XCP slave listens on that host "
+                             "too (XCP has no authentication; by default it stays on 127.0.0.1)")
     parser.set_defaults(func=run)
 
 
@@ -48,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port, token=args.token,
                            rerun=args.rerun, viser=not args.no_viser, viz_public=args.viz_public,
                            rerun_memory_limit=args.rerun_memory_limit,
-                           live_reference=not args.no_live_reference)
+                           live_reference=not args.no_live_reference, xcp_port=args.xcp,
+                           xcp_public=args.xcp_public)
     viewers = start_viewers(config.viz(), config.data_dir / "viewers")
     try:
         session = Session(config.data_dir, sinks=viewers.sinks)
@@ -60,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
             grpc = f" (gRPC {urls['rerun_grpc']})" if urls["rerun_grpc"] else ""
             print(f"hilbench: Rerun: {urls['rerun'] or viewers.stream.target.describe()}{grpc}, "
                   f"server memory limit {config.rerun_memory_limit}", file=sys.stderr)
+        if config.xcp_port is not None:
+            print(f"hilbench: XCP on Ethernet (TCP and UDP) at {config.xcp_bind}:{config.xcp_port}, A2L by "
+                  f"GET_ID or `hilbench a2l --port {config.xcp_port}`", file=sys.stderr)
         if urls["viser"]:
             print(f"hilbench: 3D scene (viser): {urls['viser']}", file=sys.stderr)
         uvicorn.run(create_app(config, session, viewers), host=args.host, port=args.port, log_level="warning")

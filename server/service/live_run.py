@@ -9,6 +9,7 @@ expectation verdicts) go to the recording, the frame hub and the sinks alike.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -67,7 +68,8 @@ class LiveRun:
 
     def __init__(self, run_id: str, spec: dict, setup: RunSetup, folder: Path, hub: FrameHub,
                  sinks: tuple[RowSink, ...], parent_run: str | None = None,
-                 parent_snapshot: str | None = None, command_seq: int = 0) -> None:
+                 parent_snapshot: str | None = None, command_seq: int = 0,
+                 row_listeners: list[Callable[[LiveRun, np.ndarray], None]] | None = None) -> None:
         self.id = run_id
         self.spec = spec
         self.setup = setup
@@ -75,6 +77,7 @@ class LiveRun:
         self.folder = folder
         self.hub = hub
         self.sinks = sinks
+        self.row_listeners = row_listeners if row_listeners is not None else []  # every row of each burst
         self.parent_run = parent_run
         self.parent_snapshot = parent_snapshot
         self.names = self.loop.names
@@ -142,6 +145,8 @@ class LiveRun:
                 result = self.tracker.verdicts[index]
                 self.event(float(rows[-1, 0]), "expectation", "passed" if result["passed"] else "failed",
                            result["expectation"])
+        for listener in self.row_listeners:
+            listener(self, rows)
 
     def _shift_events(self, rows: np.ndarray) -> None:
         gears = rows[:, self.column["gear"]]

@@ -112,6 +112,7 @@ class Session:
         self.error: str | None = None
         self.signal_names = loop_signal_names(DEFAULT_CYLINDERS)  # until a run says otherwise
         self.viewers: dict[str, str | None] = {}  # name -> URL of a viewer running beside the service
+        self.row_listeners: list[Callable] = []  # (run, rows) after every burst, in this thread: be quick
         self._warm_up = warm_up or default_warm_up
         self._queue: queue.Queue = queue.Queue()
         self._stopping = threading.Event()
@@ -316,7 +317,7 @@ class Session:
         folder.mkdir(parents=True)
         self.registry.add(run_id, setup.source, setup.truck, spec, parent_run, parent_snapshot)
         self.run = LiveRun(run_id, spec, setup, folder, self.hub, self.sinks, parent_run, parent_snapshot,
-                           command_seq)
+                           command_seq, row_listeners=self.row_listeners)
         self.run.begin(first_row)
         self.status = "paused" if self.mode == "paused" else "running"
         self._next_auto_snapshot_s = self.run.loop.time_s
