@@ -99,10 +99,16 @@ class Connection:
                            PROTOCOL_LAYER_VERSION, TRANSPORT_LAYER_VERSION)
 
     async def _disconnect(self, p: bytes) -> bytes:
+        self.close()
+        return b""
+
+    def close(self) -> None:
+        """The master is gone (DISCONNECT, or its TCP connection closed): its DAQ lists stop and the control
+        lease its calibration took is given back."""
         self.connected = False
         self.daq.free()
         self.on_daq()
-        return b""
+        self.ecu.session.lease.release(self.client)
 
     async def _get_status(self, p: bytes) -> bytes:
         status = STATUS_DAQ_RUNNING if self.daq.running else 0

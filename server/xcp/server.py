@@ -135,7 +135,7 @@ class XcpServer:
         finally:
             self.links.pop(conn, None)
             self._tcp_writers.discard(writer)
-            self._daq_changed()
+            conn.close()
             writer.close()
 
     # --- DAQ ---------------------------------------------------------------------------------------------
