@@ -10,13 +10,20 @@ from pyxcp import Master
 from pyxcp.config import create_application_from_config, set_application
 
 
-@contextmanager
-def xcp_master(port: int, protocol: str = "TCP", policy=None) -> Iterator[Master]:
-    """A connected pyxcp master on 127.0.0.1:`port` over TCP or UDP (disconnected at the end)."""
+def xcp_application(port: int, protocol: str = "TCP"):
+    """pyxcp's configuration for 127.0.0.1:`port` over TCP or UDP, made its current one (a DAQ policy reads
+    it when it is made)."""
     app = create_application_from_config(
         {"Transport": {"Eth": {"host": "127.0.0.1", "port": port, "protocol": protocol}}},
         log_level=logging.ERROR)
     set_application(app)
+    return app
+
+
+@contextmanager
+def xcp_master(port: int, protocol: str = "TCP", policy=None) -> Iterator[Master]:
+    """A connected pyxcp master on 127.0.0.1:`port` over TCP or UDP (disconnected at the end)."""
+    app = xcp_application(port, protocol)
     with Master("eth", config=app, policy=policy) as master:
         master.connect()
         try:
