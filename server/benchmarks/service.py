@@ -2,8 +2,9 @@
 
 Each figure comes from a `hilbench serve` (or `hilbench run`) process of its own, started here, loaded
 from this process over loopback with real WebSocket and REST clients:
-- real time: a hand-driven run at rate 1 for `realtime_s` with 20 WebSocket clients at 50 Hz and 100 REST
-  requests a second: overruns, lateness percentiles, each client's frame rate, the achieved real-time factor;
+- real time: a hand-driven run at rate 1 for `realtime_s` with 20 WebSocket clients at 50 Hz, 100 REST
+  requests a second and an XCP DAQ client on the 10 ms task (`serve --xcp`): overruns, lateness
+  percentiles, each client's frame rate, the achieved real-time factor, the DAQ samples and tasks missed;
 - fast mode with one client streaming against `hilbench run` of the same profile, pairs alternated;
 - memory of the server over `soak_s` of real time with clients connecting and leaving;
 - peak memory of `hilbench run` of VECTO's Long Haul mission (5650 s simulated) against a 100 s run;
@@ -28,6 +29,7 @@ from pathlib import Path
 
 import httpx
 
+from server.benchmarks.xcp_daq import DaqClient
 from server.paths import vecto_dir
 from server.processes import memory_mb
 
@@ -125,16 +127,24 @@ async def _load(url: str, seconds: float, clients: int, rate_hz: float, rest_per
     return counts, latencies
 
 
-def measure_realtime(realtime_s: float) -> dict:
-    """A hand-driven run at rate 1 under the full client load."""
-    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp)) as (url, _, _), \
+def measure_realtime(realtime_s: float, xcp_daq: bool = True) -> dict:
+    """A hand-driven run at rate 1 under the full client load, with an XCP DAQ client on the 10 ms task
+    among it unless `xcp_daq` is False."""
+    xcp_port = _free_port()
+    serve_args = (*VIEWERS_OFF, "--xcp", str(xcp_port)) if xcp_daq else VIEWERS_OFF
+    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=serve_args) as (url, _, _), \
             httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
         _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
         client.post("/api/sim/start", json={"mode": "realtime", "rate": 1.0})
         client.put("/api/controls", json={"pedal": 0.3, "gear": "D"})
         first = client.get("/api/state").json()
         wall0 = time.monotonic()
+        daq = DaqClient(xcp_port, realtime_s) if xcp_daq else None
+        if daq is not None:
+            daq.start()
         counts, latencies = asyncio.run(_load(url, realtime_s, CLIENTS, CLIENT_RATE_HZ, REST_PER_S))
+        if daq is not None:
+            daq.join(30)
         last = client.get("/api/state").json()
         wall = time.monotonic() - wall0
         client.post("/api/sim/stop")
@@ -147,7 +157,7 @@ def measure_realtime(realtime_s: float) -> dict:
         "rest_latency_ms": {"median": 1e3 * statistics.median(latencies),
                             "p99": 1e3 * sorted(latencies)[int(0.99 * (len(latencies) - 1))]},
         "overruns": timing["overruns"], "stalls": timing["stalls"], "lateness_ms": timing["lateness_ms"],
-        "real_time_factor": (last["time_s"] - first["time_s"]) / wall,
+        "real_time_factor": (last["time_s"] - first["time_s"]) / wall, "xcp_daq": daq.result if daq else None,
         "targets": {"overruns": 0, "lateness_p99_ms_below": 5.0, "client_rate_within_pct": 5.0,
                     "real_time_factor_within_pct": 0.5},
     }
