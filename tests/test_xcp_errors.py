@@ -98,3 +98,24 @@ def test_udp_frames_several_per_datagram_and_a_truncated_one(port):
         assert sock.recv(2048)[4:] == error(Err.CMD_SYNTAX)
         sock.sendto(frame(GET_STATUS, 4), ("127.0.0.1", port))
         assert sock.recv(2048)[4] == 0xFF
+
+
+def test_serve_refuses_a_taken_xcp_port_and_xcp_public_on_loopback(tmp_path):
+    import subprocess
+    import sys
+
+    from server.api.config import ServiceConfig
+    from server.errors import UserInputError
+
+    assert ServiceConfig(data_dir=tmp_path, xcp_port=5555).xcp_bind == "127.0.0.1"
+    wide = ServiceConfig(data_dir=tmp_path, host="0.0.0.0", token="x" * 16, xcp_port=5555)
+    assert wide.xcp_bind == "127.0.0.1"
+    with pytest.raises(UserInputError, match="--xcp-public"):
+        ServiceConfig(data_dir=tmp_path, xcp_port=5555, xcp_public=True)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        done = subprocess.run([sys.executable, "-m", "server", "serve", "--xcp", str(port), "--rerun", "off",
+                               "--no-viser", "--port", str(free_port())], capture_output=True, text=True,
+                              timeout=60)
+    assert done.returncode == 2 and f"--xcp {port}" in done.stderr and done.stderr.count("\n") == 1

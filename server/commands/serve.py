@@ -56,6 +56,10 @@ def run(args: argparse.Namespace) -> int:
                            rerun_memory_limit=args.rerun_memory_limit,
                            live_reference=not args.no_live_reference, xcp_port=args.xcp,
                            xcp_public=args.xcp_public)
+    if config.xcp_port is not None:
+        from server.xcp.server import check_port_free
+
+        check_port_free(config.xcp_bind, config.xcp_port)
     viewers = start_viewers(config.viz(), config.data_dir / "viewers")
     try:
         session = Session(config.data_dir, sinks=viewers.sinks)

@@ -9,10 +9,12 @@ import asyncio
 import concurrent.futures
 import logging
 import queue
+import socket
 import threading
 
 import numpy as np
 
+from server.errors import UserInputError
 from server.service.session import Session
 from server.xcp.a2l import a2l_text
 from server.xcp.daq import event_occurrences
@@ -206,6 +208,18 @@ class UdpEndpoint(asyncio.DatagramProtocol):
             link = self.server.links.get(conn)
             if answer is not None and link is not None:
                 link.send(answer)
+
+
+def check_port_free(host: str, port: int) -> None:
+    """A UserInputError naming `--xcp` if TCP or UDP `port` on `host` is taken (before the service starts,
+    rather than a failed start-up)."""
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        with socket.socket(socket.AF_INET, kind) as probe:
+            try:
+                probe.bind((host, port))
+            except OSError as exc:
+                raise UserInputError(f"--xcp {port}: {host}:{port} is taken ({exc.strerror}); choose another "
+                                     "port") from exc
 
 
 def start_xcp(config, session: Session) -> XcpServer | None:
