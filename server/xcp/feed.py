@@ -1,8 +1,9 @@
 """The session's side of the XCP slave: a row listener the session calls after each burst, in its own
 thread, with the run and the burst's rows (every 10 ms task). It keeps what the XCP thread reads (the run's
-description and memory map, the newest row, the parameters' present values, the smoke-limit curve) as
-whole-object assignments, hands the rows to DAQ through a bounded queue (a full queue drops them, counted,
-never waits), and records the calibration-page events the XCP thread asks for."""
+description and memory map, the newest row; while a master is connected the parameters' present values
+and the smoke-limit curve) as whole-object assignments, hands the rows to DAQ through a bounded queue (a
+full queue drops them, counted, never waits), and records the calibration-page events the XCP thread asks
+for."""
 
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ class RowFeed:
         self.latest_row: np.ndarray | None = None
         self.params: dict[str, float] | None = None
         self.smoke: np.ndarray | None = None
+        self.attached = False  # a master is connected: keep the parameters' values too
         self.daq_active = False
         self.batches: queue.Queue = queue.Queue(maxsize=QUEUE_BATCHES)
         self.dropped_rows = 0
@@ -57,9 +59,10 @@ class RowFeed:
         if self.view is None or self.view.run_id != run.id:
             description = describe(run.loop, run.setup.truck)
             self.view = RunView(run.id, description, MemoryMap(description), run.task_s)
-        self.params = tuning.current_values(run.loop)
-        self.smoke = smoke_curve(run.loop)
         self.latest_row = rows[-1].copy()
+        if self.attached:
+            self.params = tuning.current_values(run.loop)
+            self.smoke = smoke_curve(run.loop)
         while self._events:
             run_id, time_s, kind, name, detail = self._events.popleft()
             if run_id == run.id:

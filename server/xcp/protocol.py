@@ -53,15 +53,15 @@ MIN_LENGTH = {Cmd.CONNECT: 2, Cmd.GET_ID: 2, Cmd.SET_MTA: 8, Cmd.UPLOAD: 2, Cmd.
 
 
 class Connection:
-    """One master's session with the slave (see the module docstring). `on_daq` is told when its DAQ
-    lists start or stop running."""
+    """One master's session with the slave (see the module docstring). `on_change` is told when its DAQ
+    lists start or stop running and when it connects or goes."""
 
     def __init__(self, ecu: XcpEcu, client: str, a2l: Callable[[], Awaitable[tuple[str, bytes]]],
-                 on_daq: Callable[[], None] = lambda: None) -> None:
+                 on_change: Callable[[], None] = lambda: None) -> None:
         self.ecu = ecu
         self.client = client
         self._a2l = a2l  # (name, file contents) of the A2L for the present run
-        self.on_daq = on_daq
+        self.on_change = on_change
         self.connected = False
         self.daq = Daq()
         self.mta = (0, 0)
@@ -95,6 +95,7 @@ class Connection:
         if p[1] not in (0, 1):
             raise XcpError(Err.OUT_OF_RANGE, "CONNECT mode is 0 (normal) or 1 (user defined)")
         self.connected = True
+        self.on_change()
         return struct.pack("<BBBHBB", RESOURCE_CAL_PAG | RESOURCE_DAQ, COMM_MODE_OPTIONAL, MAX_CTO, MAX_DTO,
                            PROTOCOL_LAYER_VERSION, TRANSPORT_LAYER_VERSION)
 
@@ -107,7 +108,7 @@ class Connection:
         lease its calibration took is given back."""
         self.connected = False
         self.daq.free()
-        self.on_daq()
+        self.on_change()
         self.ecu.session.lease.release(self.client)
 
     async def _get_status(self, p: bytes) -> bytes:
@@ -227,7 +228,7 @@ class Connection:
 
     async def _free_daq(self, p: bytes) -> bytes:
         self.daq.free()
-        self.on_daq()
+        self.on_change()
         return b""
 
     async def _alloc_daq(self, p: bytes) -> bytes:
@@ -245,7 +246,7 @@ class Connection:
     async def _clear_daq_list(self, p: bytes) -> bytes:
         daq = struct.unpack_from("<H", p, 2)[0]
         self.daq.start_stop(0, daq)
-        self.on_daq()
+        self.on_change()
         return b""
 
     async def _set_daq_ptr(self, p: bytes) -> bytes:
@@ -268,12 +269,12 @@ class Connection:
 
     async def _start_stop_daq_list(self, p: bytes) -> bytes:
         first_pid = self.daq.start_stop(p[1], struct.unpack_from("<H", p, 2)[0])
-        self.on_daq()
+        self.on_change()
         return bytes((first_pid,))
 
     async def _start_stop_synch(self, p: bytes) -> bytes:
         self.daq.synch(p[1])
-        self.on_daq()
+        self.on_change()
         return b""
 
     async def _get_daq_clock(self, p: bytes) -> bytes:

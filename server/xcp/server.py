@@ -106,7 +106,7 @@ class XcpServer:
             await tcp.wait_closed()
 
     def connection(self, client: str) -> Connection:
-        return Connection(self.ecu, client, self.a2l, self._daq_changed)
+        return Connection(self.ecu, client, self.a2l, self._connections_changed)
 
     async def a2l(self) -> tuple[str, bytes]:
         """The present run's A2L (name, text), made once per run."""
@@ -116,7 +116,8 @@ class XcpServer:
             self._a2l = (view.run_id, view.description.name, text)
         return self._a2l[1], self._a2l[2]
 
-    def _daq_changed(self) -> None:
+    def _connections_changed(self) -> None:
+        self.feed.attached = any(c.connected for c in self.links)
         self.feed.daq_active = any(c.daq.running for c in self.links)
 
     async def _serve_tcp(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
