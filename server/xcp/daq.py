@@ -176,6 +176,10 @@ class Daq:
             plan.append(offsets)
         d.plan, d.seen, d.running = plan, 0, True
 
+    def widest_offset(self) -> int:
+        """The largest row byte offset a running list reads (-1: none)."""
+        return max((int(offsets.max()) for d in self.lists if d.running for offsets in d.plan), default=-1)
+
     def _list(self, daq: int) -> DaqList:
         if not 0 <= daq < len(self.lists):
             raise XcpError(Err.OUT_OF_RANGE, f"DAQ lists are 0..{len(self.lists) - 1}")

@@ -38,7 +38,7 @@ class XcpEcu:
     def __init__(self, session: Session, feed: RowFeed, default_view: Future) -> None:
         self.session = session
         self.feed = feed
-        self._default = default_view  # the default truck's view, made in a thread at start-up
+        self._default = default_view  # the default truck's view (before any run), made in a thread
         self.ecu_page = PAGE_WORKING
         self.xcp_page = PAGE_WORKING
         self._working: dict[str, float] | None = None  # the working page while the ECU runs on the reference

@@ -30,6 +30,7 @@ log = logging.getLogger("hilbench.xcp")
 PUMP_IDLE_S = 0.05
 PUMP_BUSY_S = 0.005
 MAX_UDP_PEERS = 32
+MAX_UDP_BACKLOG = 256  # packets of one UDP master waiting for their answers; beyond, they are dropped
 START_TIMEOUT_S = 10.0
 
 
@@ -151,7 +152,10 @@ class XcpServer:
                     run_id, rows = self.feed.batches.get_nowait()
                 except queue.Empty:
                     break
-                self._sample(run_id, rows)
+                try:
+                    self._sample(run_id, rows)
+                except Exception:  # the pump goes on for the other masters and the next rows
+                    log.exception("XCP DAQ sampling failed")
 
     def _sample(self, run_id: str, rows: np.ndarray) -> None:
         view = self.feed.view
@@ -164,8 +168,13 @@ class XcpServer:
         self._previous = (run_id, rows[-1].copy())
         row_bytes = rows.astype(FLOAT64).view(np.uint8).reshape(rows.shape[0], -1)
         for conn, link in list(self.links.items()):
-            if conn.daq.running:
-                link.send_dtos(conn.daq.sample(row_bytes, occurrences))
+            if not conn.daq.running:
+                continue
+            if conn.daq.widest_offset() >= row_bytes.shape[1]:  # a run of fewer signals than its set-up
+                conn.daq.synch(0)
+                self._connections_changed()
+                continue
+            link.send_dtos(conn.daq.sample(row_bytes, occurrences))
 
 
 class UdpEndpoint(asyncio.DatagramProtocol):
@@ -184,7 +193,8 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         if peer is None:
             peer = self._add_peer(addr)
         for packet in split_datagram(data):
-            peer[1].put_nowait(packet)
+            if not peer[1].full():  # a flood is dropped, as a UDP network would drop it
+                peer[1].put_nowait(packet)
 
     def _add_peer(self, addr) -> tuple[Connection, asyncio.Queue, asyncio.Task]:
         if len(self.peers) >= MAX_UDP_PEERS:  # forget masters that are not connected
@@ -192,7 +202,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
                 self._drop(old)
         conn = self.server.connection(f"xcp:udp:{addr[0]}:{addr[1]}")
         self.server.links[conn] = Link(lambda frame: self.transport.sendto(frame, addr))
-        packets: asyncio.Queue = asyncio.Queue()
+        packets: asyncio.Queue = asyncio.Queue(MAX_UDP_BACKLOG)
         task = asyncio.get_running_loop().create_task(self._answer(conn, packets))
         self.peers[addr] = (conn, packets, task)
         return self.peers[addr]
