@@ -110,6 +110,8 @@ def test_download_is_a_calibration_command_on_state_recording_and_replay(bench):
         assert error_code(refused.value) == Err.ACCESS_DENIED
         assert params(client)["speed_limit_kmh"] != 70.0
         client.post("/api/sim/release")  # ... until it gives it up
+        master.shortDownload(address, 0, struct.pack("<d", 75.0))
+        assert params(client)["speed_limit_kmh"] == 75.0
         write_value(master, address, 70.0)
         assert params(client)["speed_limit_kmh"] == 70.0
         assert value_at(master, address) == 70.0
@@ -119,14 +121,14 @@ def test_download_is_a_calibration_command_on_state_recording_and_replay(bench):
     assert stopped.status_code == 200, stopped.text
     commands = client.get(f"/api/runs/{run_id}/commands").json()
     calibration = [c for c in commands if c["command"] == "params" and c["client"].startswith("xcp:tcp:")]
-    assert [c["body"] for c in calibration] == [{"speed_limit_kmh": 70.0}]
+    assert [c["body"] for c in calibration] == [{"speed_limit_kmh": 75.0}, {"speed_limit_kmh": 70.0}]
     events = client.get(f"/api/runs/{run_id}/events").json()
     assert any(e["kind"] == "param" and e["name"] == "speed_limit_kmh" and e["detail"].endswith("-> 70")
                for e in events)
     session = client.app.state.session
     recording = read_recording(session.registry.run_dir(run_id) / "recording.mf4")
     limit = recording.signals["speed_limit_kmh"]
-    changed_at = calibration[0]["time_s"]
+    changed_at = calibration[1]["time_s"]
     assert np.all(limit[recording.time_s > changed_at + 0.011] == 70.0)
     assert np.all(limit[recording.time_s < changed_at] != 70.0)
     assert replay_run(session.registry, run_id).identical
@@ -176,3 +178,20 @@ def test_calibration_pages_switch_the_ecu_and_are_recorded(bench):
         _wait_for(lambda: sum(e.kind == "cal_page" for e in hub.events_after(0)) == 2)
     kinds = [(e.name, e.run_id) for e in hub.events_after(0) if e.kind == "cal_page"]
     assert kinds == [("reference", run_id), ("working", run_id)]
+
+
+def test_while_paused_a_rest_change_reads_back_at_once_and_the_reference_page_resets(bench):
+    client, port = bench
+    address = param_address("governor_kp_nm_per_rpm")
+    with xcp_master(port, "TCP") as master:
+        reference = value_at(master, address)
+        assert client.post("/api/sim/pause").status_code == 200
+        patched = client.patch("/api/params", json={"values": {"governor_kp_nm_per_rpm": 7.5}})
+        assert patched.status_code == 200, patched.text
+        assert value_at(master, address) == 7.5  # no task has run since
+        clock_s = master.getDaqClock().timestamp / 1e6  # the slave's clock: simulated time
+        assert clock_s == pytest.approx(client.get("/api/state").json()["time_s"], abs=1e-6)
+        client.post("/api/sim/release")
+        master.copyCalPage(0, 1, 0, 0)  # the reference page onto the working page
+        assert params(client)["governor_kp_nm_per_rpm"] == reference == value_at(master, address)
+    assert client.post("/api/sim/resume").status_code == 200  # the master's DISCONNECT gave the lease back

@@ -1,6 +1,6 @@
-"""DAQ with pyxcp: lists on the 10 ms task, the 100 ms task and every combustion while the run goes in real
-time; every task's values arrive, equal to the recording at the same instants, stamped in simulated time,
-monotonic."""
+"""DAQ with pyxcp over UDP and TCP: lists on the 10 ms task, the 100 ms task and every combustion while
+the run goes in real time; every task's values arrive, equal to the recording at the same instants, stamped
+in simulated time, monotonic."""
 
 from __future__ import annotations
 
@@ -48,17 +48,18 @@ def daq_list(name: str, event: int, signals) -> DaqList:
                    priority=0, prescaler=1)
 
 
-def test_daq_lists_carry_every_task_equal_to_the_recording(tmp_path):
+@pytest.mark.parametrize("protocol", ["UDP", "TCP"])
+def test_daq_lists_carry_every_task_equal_to_the_recording(tmp_path, protocol):
     port = free_port()
     lists = [daq_list("task_10ms", 0, ("time_s", *SIGNALS)),
              daq_list("task_100ms", 1, ("time_s", SIGNALS[0])),
              daq_list("combustion", 2, ("time_s", "engine_speed_rpm"))]
-    xcp_application(port, "UDP")
+    xcp_application(port, protocol)
     policy = Collector(lists)
     with xcp_service(tmp_path, port) as client:
         assert client.post("/api/sim/start", json={"mode": "realtime"}).status_code == 200
         client.put("/api/controls", json={"gear": "D", "pedal": 0.4})
-        with xcp_master(port, "UDP", policy=policy) as master:
+        with xcp_master(port, protocol, policy=policy) as master:
             policy.setup()
             policy.start()
             time.sleep(DAQ_S)
