@@ -88,3 +88,20 @@ def test_cli_writes_it_and_refuses_a_bad_folder(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "server", "a2l", "--out", str(tmp_path / "no" / "x.a2l")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--out" in bad.stderr
+
+
+def test_a_vecto_truck_gets_its_own_a2l(vecto, tmp_path):
+    truck = vecto / "truck_40t_declaration" / "40t_Long_Haul_Truck.vecto"
+    description = description_of_truck(str(truck))
+    path = tmp_path / "vecto.a2l"
+    path.write_text(a2l_text(description), encoding="ascii")
+    session = pya2l.import_a2l(str(path), in_memory=True, progress_bar=False, loglevel="ERROR")
+    try:
+        validator = Validator(session)
+        validator()
+        assert [d.text for d in validator.diagnostics] == []
+        module = session.query(model.Module).one()
+        assert module.name == "hilbench_40t_Long_Haul_Truck"
+        assert session.query(model.Measurement).count() == len(description.signals)
+    finally:
+        session.close()

@@ -66,7 +66,7 @@ class EcuDescription:
         return signal_description(signal) or signal.replace("_", " ")
 
 
-def describe(loop: ClosedLoop, truck: str) -> EcuDescription:
+def describe(loop: ClosedLoop) -> EcuDescription:
     """The description of `loop` (call it where the loop may be read: the session thread, or a loop of
     one's own); arrays are copied."""
     pld, fmr = loop.pld.params, loop.fmr.params
@@ -96,7 +96,7 @@ def describe(loop: ClosedLoop, truck: str) -> EcuDescription:
               ("fmr_pedal_axis", "fmr_speed_axis_rpm"), fmr.pedal_map_nm),
     )
     return EcuDescription(
-        truck=truck, signals=tuple(loop.names), params=tuning.current_values(loop),
+        truck=loop.truck.name, signals=tuple(loop.names), params=tuning.current_values(loop),
         axes=tuple(Axis(a.name, a.unit, a.description, np.array(a.points, dtype=np.float64)) for a in axes),
         tables=tuple(Table(t.name, t.unit, t.description, t.axes, np.array(t.values, dtype=np.float64))
                      for t in tables),
@@ -111,5 +111,4 @@ def smoke_curve(loop: ClosedLoop) -> np.ndarray:
 def description_of_truck(truck: str | None = None) -> EcuDescription:
     """The description of a fresh closed loop of `truck` (default: the preset a run by hand uses), as a run
     of it begins."""
-    name = truck or DEFAULT_TRUCK
-    return describe(ClosedLoop(load_truck(name)), name)
+    return describe(ClosedLoop(load_truck(truck or DEFAULT_TRUCK)))

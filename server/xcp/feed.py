@@ -57,7 +57,7 @@ class RowFeed:
 
     def _take(self, run, rows: np.ndarray) -> None:
         if self.view is None or self.view.run_id != run.id:
-            description = describe(run.loop, run.setup.truck)
+            description = describe(run.loop)
             self.view = RunView(run.id, description, MemoryMap(description), run.task_s)
         self.latest_row = rows[-1].copy()
         if self.attached:
