@@ -51,8 +51,8 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
             beside.attach(live)
         app.state.session, app.state.viewers = live, beside
         app.state.campaigns = CampaignJobs(live.registry.data_dir / "campaigns", live.registry, live.hub)
+        app.state.xcp = start_xcp(config, live)  # before the session thread starts
         live.start()
-        app.state.xcp = start_xcp(config, live)
         try:
             yield
         finally:
