@@ -89,6 +89,9 @@ def test_the_a2l_by_get_id_and_every_characteristic_reads_back(bench, protocol, 
                 values = np.frombuffer(master.fetch(a.maxAxisPoints * 8), dtype="<f8")
                 np.testing.assert_array_equal(values, tables[a.name], err_msg=a.name)
             assert len(characteristics) == len(fresh.params) + len(fresh.tables)
+            mod_par = db.query(model.ModPar).one()
+            epk = mod_par.epk.identifier.encode()
+            assert master.shortUpload(len(epk), mod_par.addr_epk[0].address) == epk
         finally:
             db.close()
 

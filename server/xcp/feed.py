@@ -71,6 +71,8 @@ class RowFeed:
             try:
                 self.batches.put_nowait((run.id, rows.copy()))
             except queue.Full:
+                if not self.dropped_rows:
+                    log.warning("XCP DAQ falls behind the session: rows dropped (counted in dropped_rows)")
                 self.dropped_rows += rows.shape[0]
 
     def record_event(self, run_id: str, time_s: float | None, kind: str, name: str, detail: str) -> None:
