@@ -100,3 +100,25 @@ def test_daq_lists_carry_every_task_equal_to_the_recording(tmp_path, protocol):
     fired = np.diff(np.floor((unwrapped + recording.signals["crank_angle_deg"][0]) / 90.0))
     first, last = row_of[round(values[0, 0] / 0.01)], row_of[round(values[-1, 0] / 0.01)]
     assert len(values) == fired[first:last].sum() + np.count_nonzero(values[:, 0] == values[0, 0])
+
+
+def test_the_feed_drops_rows_it_cannot_queue_and_never_waits(tmp_path):
+    """With nothing draining its queue (the XCP thread stopped), the session's row listener drops the rows
+    beyond its bound, counts them, and returns at once."""
+    from server.xcp.feed import QUEUE_BATCHES
+
+    with xcp_service(tmp_path, free_port()) as client:
+        assert client.post("/api/sim/start", json={"mode": "paused"}).status_code == 200
+        client.app.state.xcp.stop()  # its pump no longer drains the feed
+        session, feed = client.app.state.session, client.app.state.xcp.feed
+        run = session.run
+        rows = np.tile(run.last_row, (3, 1))
+        feed.daq_active = True
+        durations = []
+        for _ in range(QUEUE_BATCHES + 20):
+            start = time.perf_counter()
+            feed(run, rows)
+            durations.append(time.perf_counter() - start)
+        assert feed.batches.qsize() == QUEUE_BATCHES
+        assert feed.dropped_rows == 20 * 3 and feed.failures == 0
+        assert max(durations) < 0.05  # never waits for the queue (0.05 s: a loaded machine's scheduling)
