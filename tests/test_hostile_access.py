@@ -102,6 +102,15 @@ def test_allowed_hosts_are_the_operators_choice(tmp_path):
 
 
 # --- item 7: the lease ------------------------------------------------------------------------------------
+def test_the_command_log_names_clients_by_their_public_name_never_their_secret_id(api, alice):
+    assert api.put("/api/controls", json={"pedal": 0.2}, headers=alice).status_code == 200
+    run_id = api.get("/api/state").json()["run_id"]
+    commands = api.get(f"/api/runs/{run_id}/commands").json()
+    secret = alice["X-Client-Id"]
+    assert commands and secret not in json.dumps(commands)
+    assert commands[-1]["client"] == lease(api)["holder"] and commands[-1]["client"].startswith("alice-")
+
+
 def test_naming_the_holder_takes_nothing_and_its_id_is_never_shown(api, alice):
     shown = lease(api)
     assert shown["holder"].startswith("alice-") and shown["yours"] is False

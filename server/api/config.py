@@ -41,6 +41,8 @@ class ServiceConfig:
     rerun_memory_limit: str = DEFAULT_MEMORY_LIMIT
     live_reference: bool = True
     can_interfaces: tuple[str, ...] = DEFAULT_CAN_INTERFACES
+    xcp_port: int | None = None  # the XCP slave's TCP and UDP port (None: no XCP)
+    xcp_public: bool = False
 
     def __post_init__(self) -> None:
         check_can_interfaces(self.can_interfaces)
@@ -55,6 +57,15 @@ class ServiceConfig:
         for name in self.allowed_hosts:
             if split_host(name, 0) is None or not split_host(name, 0)[0]:
                 raise UserInputError(f"--allow-host must be NAME or NAME:PORT, got {name!r}")
+        if self.xcp_public and (is_loopback(self.host) or self.xcp_port is None):
+            raise UserInputError("--xcp-public needs --xcp PORT and the service bound beyond loopback with a "
+                                 "token (--host ADDRESS --token-file PATH)")
+
+    @property
+    def xcp_bind(self) -> str:
+        """Where the XCP slave listens: loopback (XCP has no authentication), or with `xcp_public` the
+        service's host, as the viewers do with `viz_public`."""
+        return self.host if self.xcp_public else LOOPBACK
 
     def viz(self) -> VizConfig:
         """The viewers' settings (checked: the Rerun mode, a save folder that exists)."""

@@ -23,6 +23,7 @@ from server.service.lease import LeaseHeld, LeaseLapsed
 from server.service.models import ErrorView
 from server.service.session import Session
 from server.viz.viewers import Viewers, start_viewers
+from server.xcp.server import start_xcp
 
 SWAGGER = "/vendor/swagger-ui-dist"
 ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status, text in (
@@ -52,11 +53,14 @@ def create_app(config: ServiceConfig | None = None, session: Session | None = No
         app.state.session, app.state.viewers = live, beside
         app.state.campaigns = CampaignJobs(live.registry.data_dir / "campaigns", live.registry, live.hub,
                                            config.can_interfaces)
+        app.state.xcp = start_xcp(config, live)  # before the session thread starts
         live.start()
         try:
             yield
         finally:
             app.state.campaigns.shutdown()
+            if app.state.xcp is not None:
+                app.state.xcp.stop()
             live.shutdown()
             beside.close()
 

@@ -48,6 +48,12 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "virtual,udp_multicast: python-can's in-process bus and multicast on the local "
                              "link, nothing of the host's CAN hardware; the bench's own `inprocess` bus is "
                              "always allowed)")
+    parser.add_argument("--xcp", type=int_in(1, 65535), default=None, metavar="PORT",
+                        help="an XCP-on-Ethernet slave (TCP and UDP) on PORT for CANape, INCA or pyxcp, on "
+                             "127.0.0.1 (default: none); its A2L comes by GET_ID or `hilbench a2l`")
+    parser.add_argument("--xcp-public", action="store_true",
+                        help="with --host beyond loopback and a token: the XCP slave listens on that host "
+                             "too (XCP has no authentication; by default it stays on 127.0.0.1)")
     parser.set_defaults(func=run)
 
 
@@ -68,7 +74,12 @@ def run(args: argparse.Namespace) -> int:
                            rerun_memory_limit=args.rerun_memory_limit,
                            live_reference=not args.no_live_reference,
                            can_interfaces=DEFAULT_CAN_INTERFACES if args.can_interfaces is None
-                           else parse_can_interfaces(args.can_interfaces))
+                           else parse_can_interfaces(args.can_interfaces),
+                           xcp_port=args.xcp, xcp_public=args.xcp_public)
+    if config.xcp_port is not None:
+        from server.xcp.server import check_port_free
+
+        check_port_free(config.xcp_bind, config.xcp_port)
     viewers = start_viewers(config.viz(), config.data_dir / "viewers")
     try:
         ecu = EcuSpec(args.ecu, args.can_interface, args.can_channel, args.lockstep).as_dict()
@@ -81,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
             grpc = f" (gRPC {urls['rerun_grpc']})" if urls["rerun_grpc"] else ""
             print(f"hilbench: Rerun: {urls['rerun'] or viewers.stream.target.describe()}{grpc}, "
                   f"server memory limit {config.rerun_memory_limit}", file=sys.stderr)
+        if config.xcp_port is not None:
+            print(f"hilbench: XCP on Ethernet (TCP and UDP) at {config.xcp_bind}:{config.xcp_port}, A2L by "
+                  f"GET_ID or `hilbench a2l --port {config.xcp_port}`", file=sys.stderr)
         if urls["viser"]:
             print(f"hilbench: 3D scene (viser): {urls['viser']}", file=sys.stderr)
         uvicorn.run(create_app(config, session, viewers), host=args.host, port=args.port, log_level="warning")

@@ -9,6 +9,7 @@ expectation verdicts) go to the recording, the frame hub and the sinks alike.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -67,7 +68,9 @@ class LiveRun:
 
     def __init__(self, run_id: str, spec: dict, setup: RunSetup, folder: Path, hub: FrameHub,
                  sinks: tuple[RowSink, ...], parent_run: str | None = None,
-                 parent_snapshot: str | None = None, command_seq: int = 0) -> None:
+                 parent_snapshot: str | None = None, command_seq: int = 0,
+                 row_listeners: list[Callable[[LiveRun, np.ndarray], None]] | None = None,
+                 client_name: Callable[[str], str | None] = lambda client: None) -> None:
         self.id = run_id
         self.spec = spec
         self.setup = setup
@@ -75,6 +78,8 @@ class LiveRun:
         self.folder = folder
         self.hub = hub
         self.sinks = sinks
+        self.row_listeners = row_listeners if row_listeners is not None else []  # every row of each burst
+        self.client_name = client_name  # a client's public name: its secret id never goes in the log
         self.parent_run = parent_run
         self.parent_snapshot = parent_snapshot
         self.names = self.loop.names
@@ -142,6 +147,8 @@ class LiveRun:
                 result = self.tracker.verdicts[index]
                 self.event(float(rows[-1, 0]), "expectation", "passed" if result["passed"] else "failed",
                            result["expectation"])
+        for listener in self.row_listeners:
+            listener(self, rows)
 
     def _shift_events(self, rows: np.ndarray) -> None:
         gears = rows[:, self.column["gear"]]
@@ -187,10 +194,11 @@ class LiveRun:
             sink.event(event)
 
     def log_command(self, client: str, command: str, body: dict) -> dict:
-        """Stamp a command with the instant it takes effect and append it to the run's log."""
+        """Stamp a command with the instant it takes effect and append it to the run's log, naming its
+        client by its public name (the log is readable by every client; the secret id only by its holder)."""
         self.command_seq += 1
         entry = {"seq": self.command_seq, "step": self.loop.plant.step_count, "time_s": self.loop.time_s,
-                 "client": client, "command": command, "body": body}
+                 "client": self.client_name(client) or client, "command": command, "body": body}
         self.log.write(json.dumps(entry) + "\n")
         self.log.flush()
         detail = " ".join(f"{k}={v}" for k, v in body.items())
