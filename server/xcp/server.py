@@ -125,7 +125,6 @@ class XcpServer:
         self.feed.daq_active = any(c.daq.running for c in self.links)
 
     async def _serve_tcp(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        peer = writer.get_extra_info("peername")
         conn = self.connection("xcp-tcp")
         link = Link(writer.write, writer.transport.get_write_buffer_size)
         self.links[conn] = link
