@@ -19,22 +19,36 @@ pytestmark = pytest.mark.slow
 
 
 def scalar_series(path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """entity -> (time_ns, values) of every temporal scalar series of an .rrd, in time order."""
+    """`/<run>/<signal>` -> (time_ns, values) of every temporal scalar series of an .rrd, in time order: each
+    series of a view's entity `/<run>/<view>` by the name its static style gives it (`<run> <signal>`), as
+    the viewer's legend shows it."""
+    chunks = list(RrdReader(path).stream())
+    names: dict[str, list[str]] = {}
+    for chunk in chunks:
+        batch = chunk.to_record_batch()
+        for column in ("SeriesLines:names", "SeriesPoints:names"):
+            if chunk.is_static and column in batch.schema.names:
+                names[chunk.entity_path] = batch.column(column).to_pylist()[-1]
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-    for chunk in RrdReader(path).stream():
+    for chunk in chunks:
         batch = chunk.to_record_batch()
         temporal = not chunk.is_static and "time" in chunk.timeline_names
         if not temporal or "Scalars:scalars" not in batch.schema.names:
             continue
         times = batch.column("time").cast(pa.int64()).to_numpy()
-        values = np.array([row[0] for row in batch.column("Scalars:scalars").to_pylist()])
-        parts.setdefault(chunk.entity_path, []).append((times, values))
+        values = np.array(batch.column("Scalars:scalars").to_pylist(), dtype=np.float64)
+        values = values.reshape(times.size, -1)
+        labels = names.get(chunk.entity_path, [])
+        run = chunk.entity_path.rsplit("/", 1)[0]
+        for k in range(values.shape[1]):
+            key = f"{run}/{labels[k].split(' ', 1)[-1]}" if k < len(labels) else chunk.entity_path
+            parts.setdefault(key, []).append((times, values[:, k]))
     series = {}
-    for entity, pieces in parts.items():
+    for key, pieces in parts.items():
         times = np.concatenate([t for t, _ in pieces])
         values = np.concatenate([v for _, v in pieces])
         order = np.argsort(times, kind="stable")
-        series[entity] = (times[order], values[order])
+        series[key] = (times[order], values[order])
     return series
 
 
@@ -109,5 +123,5 @@ def test_events_are_text_and_the_blueprint_goes_with_the_recording(saved_run):
         batch = chunk.to_record_batch()
         if "ViewBlueprint:display_name" in batch.schema.names:
             names += [row[0] for row in batch.column("ViewBlueprint:display_name").to_pylist()]
-    for title, _ in bp.view_groups(8):
+    for _, title, _ in bp.view_groups(8):
         assert title in names and f"{title}: error against the reference" in names

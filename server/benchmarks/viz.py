@@ -159,6 +159,42 @@ def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engi
     return np.array(out)
 
 
+def stream_rates(chunks: list, run_id: str, from_wall_s: float, to_wall_s: float) -> dict:
+    """Chunks and bytes a Rerun viewer takes per second of a run's recording, over the wall-time span
+    [from_wall_s, to_wall_s) of their arrival from the gRPC server (monotonic clock), and per entity."""
+    span = [c for c in chunks if c.recording_id == run_id and from_wall_s <= c.received_s < to_wall_s]
+    seconds = to_wall_s - from_wall_s
+    per_entity: dict[str, int] = {}
+    for chunk in span:
+        per_entity[chunk.entity_path] = per_entity.get(chunk.entity_path, 0) + 1
+    return {"seconds": seconds, "chunks": len(span), "chunks_per_s": len(span) / seconds,
+            "bytes_per_s": sum(c.size_bytes for c in span) / seconds,
+            "rows_per_chunk": (sum(c.table.num_rows for c in span) / len(span)) if span else 0.0,
+            "entities": len(per_entity)}
+
+
+def measure_stream_rates(seconds: float) -> dict:
+    """What the live stream sends a viewer per run: a profile run at rate 1 for `seconds` with the live
+    reference (the default `serve`, no scene), every chunk of its recording read from Rerun's gRPC server;
+    the rates over the whole run and after its first 5 s (the reference process's start)."""
+    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=("--no-viser",)) as (url, _, _), \
+            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client:
+        _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
+        reader = ProxyReader(client.get("/api/state").json()["viewers"]["rerun_grpc"])
+        started = time.monotonic()
+        start = {"profile": FAST_PROFILE, "mode": "realtime"}
+        run_id = client.post("/api/sim/start", json=start).json()["run_id"]
+        time.sleep(seconds)
+        ended = time.monotonic()
+        client.post("/api/sim/stop")
+        time.sleep(1.0)
+        reader.stop()
+    return {"profile": FAST_PROFILE, "live_reference": True, "whole_run": stream_rates(reader.chunks, run_id,
+                                                                                       started, ended),
+            "after_5_s": stream_rates(reader.chunks, run_id, started + 5.0, ended),
+            "target_chunks_per_s_at_most": 50.0}
+
+
 def _realtime_run(seconds: float, args: tuple[str, ...], watch: bool) -> dict:
     """One `hilbench serve [args]` with a profile run at rate 1 for `seconds`: its timing and, when
     `watch`, the viewer latency and the rerun program's memory."""
@@ -268,6 +304,7 @@ def run_viz_bench(realtime_s: float = 60.0, scene_s: float = 10.0) -> dict:
     real-time factors move with it; the CPU seconds per simulated second much less)."""
     return {
         "cores": os.cpu_count(),
+        "stream_rates": measure_stream_rates(realtime_s),
         "stream_cost": measure_stream_cost(),
         "realtime": measure_realtime(realtime_s),
         "scene": measure_scene_rate(scene_s),

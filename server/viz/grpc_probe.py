@@ -35,6 +35,7 @@ class ArrowChunk:
     recording_id: str
     entity_path: str
     table: pa.Table
+    size_bytes: int  # the chunk's message as it came over the wire (compressed)
 
     def times_ns(self, timeline: str = "time") -> list[int]:
         if timeline not in self.table.column_names:
@@ -90,7 +91,8 @@ def arrow_chunk(message: bytes, received_s: float) -> ArrowChunk | None:
     entity = next((v for k, v in metadata.items() if k.endswith("entity_path")), "")
     store = fields(msg[STORE_ID])
     recording = store.get(RECORDING_ID, b"")
-    return ArrowChunk(received_s, recording.decode() if isinstance(recording, bytes) else "", entity, table)
+    return ArrowChunk(received_s, recording.decode() if isinstance(recording, bytes) else "", entity, table,
+                      len(message))
 
 
 def read_proxy(grpc_url: str, on_chunk: Callable[[ArrowChunk], None], stop: threading.Event,

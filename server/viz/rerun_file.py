@@ -43,17 +43,18 @@ SCALAR_FIELD = {"rerun:kind": "data", "rerun:archetype": "rerun.archetypes.Scala
 
 def send_scalars(recording: rr.RecordingStream, time_ns: np.ndarray, series: Mapping[str, np.ndarray],
                  timeline: str = "time") -> None:
-    """Several entities' scalar samples on the same instants (integer ns) in one Arrow batch: the same
-    chunks as one `send_columns` call per entity gives, at a tenth of its Python work (the stream sends
-    every signal of a run ten times a second)."""
+    """Several entities' scalar samples on the same instants (integer ns) in one Arrow batch, one chunk per
+    entity: an entity's values are (n,) for one series or (n, k) for k series (one `Scalars` batch of k a
+    row, as a view of several signals takes them), at a tenth of the Python work of `send_columns`."""
     times = pa.array(np.asarray(time_ns, dtype=np.int64), type=pa.duration("ns"))
-    offsets = pa.array(np.arange(len(times) + 1, dtype=np.int32))
     fields = [pa.field(timeline, times.type, metadata={"rerun:kind": "index", "rerun:index_name": timeline})]
     arrays = [times]
     for entity, values in series.items():
+        samples = np.asarray(values, dtype=np.float64).reshape(len(times), -1)
+        offsets = pa.array(np.arange(len(times) + 1, dtype=np.int32) * samples.shape[1])
         fields.append(pa.field(f"{entity}:Scalars:scalars", pa.list_(pa.float64()),
                                metadata={**SCALAR_FIELD, "rerun:entity_path": entity}))
-        arrays.append(pa.ListArray.from_arrays(offsets, pa.array(np.asarray(values, dtype=np.float64))))
+        arrays.append(pa.ListArray.from_arrays(offsets, pa.array(samples.reshape(-1))))
     batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
     rr.send_chunks(Chunk.from_record_batch(batch), recording=recording)
 

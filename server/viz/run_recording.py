@@ -2,8 +2,10 @@
 
 The recording id is the run id and the application id `hilbench`, so everything logged for a run (by
 the live stream, its reference, a compare window later, a recording opened again) lands in the same
-recording of a viewer. The blueprint goes with it at connect (or save) time; series are named and
-coloured once, static. All samples sit on the `time` timeline in integer nanoseconds, sent in columns.
+recording of a viewer. The blueprint goes with it at connect (or save) time, live or for a finished run;
+series are named, coloured and sized once, static. All samples sit on the `time` timeline in integer
+nanoseconds, sent in columns, one entity per view (see blueprint.py). A live recording sends a viewer
+the min-max envelope of every LIVE_BUCKET_S (decimate.py) instead of every row.
 """
 
 from __future__ import annotations
@@ -18,11 +20,13 @@ import rerun as rr
 from server.service.frames import Event
 from server.service.window import WindowChunk
 from server.viz import blueprint as bp
+from server.viz.decimate import envelope
 from server.viz.rerun_file import seconds_to_ns, send_scalars
 
 APPLICATION_ID = "hilbench"
-TIMELINE = "time"
+TIMELINE = bp.TIMELINE
 WARNING_EVENTS = ("fault_on", "dtc_set", "lease")
+LIVE_BUCKET_S = 0.1  # 20 samples a second a series: a 30 s plot's pixels, with each bucket's extremes
 
 
 @dataclass(frozen=True)
@@ -42,48 +46,74 @@ def cylinders_of(names: Sequence[str]) -> int:
 
 
 class RunRecording:
-    """See the module docstring; `names` are the run's columns (time first)."""
+    """See the module docstring; `names` are the run's columns (time first); `live` for a run still going
+    (the live blueprint, decimated traces)."""
 
-    def __init__(self, run_id: str, names: Sequence[str], target: RerunTarget, file_name: str | None = None
-                 ) -> None:
+    def __init__(self, run_id: str, names: Sequence[str], target: RerunTarget, file_name: str | None = None,
+                 live: bool = False) -> None:
         self.run_id = run_id
         self.names = tuple(names)
+        self.live = live
         self.cylinders = cylinders_of(self.names)
         self.compared = [n for n in bp.compared_signals(self.cylinders) if n in self.names]
         self.recording = rr.RecordingStream(APPLICATION_ID, recording_id=run_id)
-        blueprint = bp.bench_blueprint(self.cylinders)
+        blueprint = bp.bench_blueprint(self.cylinders, live)
         if target.save_dir is not None:
             self.path: Path | None = target.save_dir / (file_name or f"{run_id}.rrd")
             self.recording.save(self.path, default_blueprint=blueprint)
         else:
             self.path = None
             self.recording.connect_grpc(target.grpc_url, default_blueprint=blueprint)
-        self._styled: set[str] = set()
+        self._view_of = {signal: view for view, _, signals in bp.view_groups(self.cylinders)
+                         for signal in signals}
+        self._view_of[bp.CYCLE_MEAN_TORQUE] = bp.CYCLE_MEAN_VIEW
+        self._series: dict[tuple[str, str], tuple[str, ...]] = {}  # (run, view) -> its signals, in order
+        for path, style in bp.marker_styles():
+            self.recording.log(path, style, static=True)
 
-    def _style(self, run: str) -> None:
-        """Name and colour a run's series once, before its first samples."""
-        if run not in self._styled:
-            self._styled.add(run)
-            signals = self.names[1:] if run in bp.TRACE_RUNS else self.compared
-            bp.style_series(self.recording, (run,), [*signals, bp.CYCLE_MEAN_TORQUE], self.cylinders)
+    def _entities(self, run: str, signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The signals as one (n, k) block per view entity; an entity's series (named and styled once, at
+        its first samples) stay the signals it first had, in the run's column order."""
+        grouped: dict[str, list[str]] = {}
+        for name in signals:
+            grouped.setdefault(self._view_of.get(name, bp.OTHER_SIGNALS), []).append(name)
+        blocks = {}
+        for view, names in grouped.items():
+            key = (run, view)
+            if key not in self._series:
+                order = {name: k for k, name in enumerate(self.names)}
+                self._series[key] = tuple(sorted(names, key=lambda n: order.get(n, len(order))))
+                self.recording.log(bp.entity(run, view), bp.series_style(run, self._series[key]), static=True)
+            blocks[bp.entity(run, view)] = np.column_stack([signals[name] for name in self._series[key]])
+        return blocks
 
     def send(self, run: str, time_ns: np.ndarray, signals: dict[str, np.ndarray]) -> None:
-        """Signals of a run (sim, reference, error, ...) on the same instants, in one batch."""
-        if time_ns.size:
-            self._style(run)
-            send_scalars(self.recording, time_ns, {bp.entity(run, name): v for name, v in signals.items()})
+        """Signals of a run (sim, reference, error, ...) on the same instants, one chunk per view."""
+        if not time_ns.size:
+            return
+        blocks = self._entities(run, signals)
+        if not self.live:
+            send_scalars(self.recording, time_ns, blocks)
+            return
+        bucket_ns = int(LIVE_BUCKET_S * 1e9)
+        for path, block in blocks.items():  # each its own envelope: its extremes, its instants
+            times, values = envelope(time_ns, block, bucket_ns)
+            send_scalars(self.recording, times, {path: values})
 
     # --- the run ---------------------------------------------------------------------------------------
     def rows(self, rows: np.ndarray, run: str = bp.SIM) -> None:
-        """Rows (time first, the run's columns) as one column batch per signal under /<run>/."""
+        """Rows (time first, the run's columns) under /<run>/, one batch per view."""
         signals = {name: rows[:, k] for k, name in enumerate(self.names[1:], start=1)}
         self.send(run, seconds_to_ns(rows[:, 0]), signals)
         self.recording.flush(timeout_sec=0.0)
 
     def event(self, event: Event) -> None:
+        """An event as a line of the event log and a marker on its row of the events strip."""
         text = f"{event.kind} {event.name}: {event.detail}" if event.detail else f"{event.kind} {event.name}"
         level = "WARN" if event.kind in WARNING_EVENTS else "INFO"
         self.text_at(event.time_s, bp.EVENTS, rr.TextLog(text, level=level))
+        row, category = bp.marker_category(event.kind)
+        self.recording.log(f"{bp.MARKERS}/{category}", rr.Scalars(float(row)))
 
     def text_at(self, time_s: float, path: str, archetype) -> None:
         """Log one archetype at a simulated instant of the time timeline."""
@@ -93,8 +123,8 @@ class RunRecording:
 
     # --- a window's twin and reference -----------------------------------------------------------------
     def window_chunk(self, chunk: WindowChunk, compare: bool) -> None:
-        """A reference process's chunk: the reference's rows, the errors of the twin (the run itself)
-        against it on the same instants, the cycle-mean torques of the cycles completed."""
+        """A reference process's chunk (or several joined): the reference's rows, the errors of the twin
+        (the run itself) against it on the same instants, the cycle-mean torques of the cycles completed."""
         reference, error, sim = ((bp.COMPARE_REFERENCE, bp.COMPARE_ERROR, bp.COMPARE_SIM) if compare else
                                  (bp.REFERENCE, bp.ERROR, bp.SIM))
         self.rows(chunk.reference, reference)

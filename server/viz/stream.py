@@ -2,13 +2,16 @@
 variable-step reference beside it.
 
 The session thread only puts what it hands over (a run's start, its rows, its events, its end) on a
-queue; the stream's own thread takes them off, gathers rows, and every BATCH_S of wall time sends each
-signal's new samples in one column batch, so streaming never holds the simulation back. Events are text
-logs at their instants. A run that starts from a profile or a VECTO cycle (not a branch) gets its live
-reference: a `reference_process.ReferenceProcess` that follows the run's horizon (sent with every
-batch) and whose chunks the stream logs under /reference and /error; the recording stays open after
-the run's end until the reference has caught up (or failed, or was stopped because a newer run started
-its own: one live reference at a time, so the two cores stay the session's). Compare windows run the
+queue; the stream's own thread takes them off, gathers rows, and every BATCH_S of wall time sends the
+run's new samples, one column batch per view (a viewer takes a few large chunks a second, not one per
+signal and tenth of a second; a live viewer gets each view's min-max envelope, a saved file every row), so
+streaming never holds the simulation back. Events are text logs and markers at their instants. A run
+that starts from a profile or a VECTO cycle (not a branch) gets its live reference: a
+`reference_process.ReferenceProcess` that follows the run's horizon (sent with every batch) and whose
+chunks the stream gathers and logs under /reference and /error every REFERENCE_BATCH_S (it runs behind
+the run anyway); the recording stays open after the run's end until the reference has caught up (or
+failed, or was stopped because a newer run started its own: one live reference at a time, so the two
+cores stay the session's). Compare windows run the
 same way, for the API, and log under /compare.
 """
 
@@ -31,7 +34,8 @@ from server.viz.run_recording import RerunTarget, RunRecording
 
 log = logging.getLogger("hilbench.rerun")
 
-BATCH_S = 0.1
+BATCH_S = 0.5
+REFERENCE_BATCH_S = 1.0
 LIVE_SOURCES = ("profile:", "cycle:")
 
 
@@ -47,6 +51,8 @@ class StreamedRun:
     reference: ReferenceProcess | None = None
     compare: ReferenceProcess | None = None
     on_compare: Callable[[str, object], None] | None = None
+    reference_chunks: list[WindowChunk] = field(default_factory=list)  # gathered since the last send
+    reference_sent_s: float = 0.0  # time.monotonic() of the last send
 
 
 class RerunStream:
@@ -150,8 +156,7 @@ class RerunStream:
         if kind == "compare" and item[1] not in self._runs:
             _, run_id, names, step_s, _, _ = item
             file_name = f"{run_id}.compare-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
-            self._runs[run_id] = StreamedRun(RunRecording(run_id, names, self.target, file_name), step_s,
-                                             ended=True)
+            self._runs[run_id] = StreamedRun(self._recording(run_id, names, file_name), step_s, ended=True)
         run = self._runs.get(item[1])
         if run is None:
             return
@@ -170,9 +175,13 @@ class RerunStream:
                 run.compare.stop()
             run.compare, run.on_compare = process, on_message
 
+    def _recording(self, run_id: str, names: tuple[str, ...], file_name: str | None = None) -> RunRecording:
+        """A run's recording: live (the following blueprint, decimated) when it goes to a viewer's server."""
+        return RunRecording(run_id, names, self.target, file_name, live=self.target.grpc_url is not None)
+
     def _start(self, run_id: str, names: tuple[str, ...], info: dict) -> None:
         spec = info["spec"]
-        run = StreamedRun(RunRecording(run_id, names, self.target), spec["step_us"] * 1e-6)
+        run = StreamedRun(self._recording(run_id, names), spec["step_us"] * 1e-6)
         self._runs[run_id] = run
         live = (self.live_reference and info["parent_run"] is None
                 and info["source"].startswith(LIVE_SOURCES))
@@ -220,13 +229,14 @@ class RerunStream:
     def _reference_messages(self, run: StreamedRun, process: ReferenceProcess, compare: bool) -> None:
         for kind, value in process.messages():
             if kind == "chunk":
-                chunk: WindowChunk = value
-                run.recording.window_chunk(chunk, compare)
-                if not compare:
-                    at_s = chunk.step * run.step_s
-                    behind = run.last_step * run.step_s - at_s
-                    run.recording.status(at_s, f"reference at {at_s:.2f} s, {behind:.2f} s behind the run")
-            elif kind == "figures":
+                if compare:
+                    run.recording.window_chunk(value, compare)
+                else:
+                    run.reference_chunks.append(value)
+                continue
+            if not compare:
+                self._send_reference(run)
+            if kind == "figures":
                 run.recording.figures(value, compare)
                 if not compare:
                     run.recording.status(value["end_s"], f"reference done at {value['end_s']:.2f} s")
@@ -238,11 +248,25 @@ class RerunStream:
             if compare and kind in ("figures", "failed") and run.on_compare is not None:
                 run.on_compare(kind, value)
                 run.on_compare = None
+        if not compare and time.monotonic() - run.reference_sent_s >= REFERENCE_BATCH_S:
+            self._send_reference(run)
         if compare and process.done:
             if run.on_compare is not None:
                 run.on_compare("failed", "the compare window's process stopped")
             process.stop()
             run.compare, run.on_compare = None, None
+
+    def _send_reference(self, run: StreamedRun) -> None:
+        """The live reference's chunks gathered since the last send, as one, and where it has got."""
+        run.reference_sent_s = time.monotonic()
+        if not run.reference_chunks:
+            return
+        chunk = joined(run.reference_chunks)
+        run.reference_chunks = []
+        run.recording.window_chunk(chunk, compare=False)
+        at_s = chunk.step * run.step_s
+        behind = run.last_step * run.step_s - at_s
+        run.recording.status(at_s, f"reference at {at_s:.2f} s, {behind:.2f} s behind the run")
 
     def _close(self, run_id: str, why: str) -> None:
         run = self._runs.pop(run_id)
@@ -254,4 +278,17 @@ class RerunStream:
         if run.on_compare is not None:
             run.on_compare("failed", f"the compare window stopped: {why or 'its run was closed'}")
         self._flush(run)
+        self._send_reference(run)
         run.recording.close()
+
+
+def joined(chunks: list[WindowChunk]) -> WindowChunk:
+    """Consecutive chunks of one window as one (the last one's step and failure)."""
+    if len(chunks) == 1:
+        return chunks[0]
+    last = chunks[-1]
+    return WindowChunk(last.names, np.concatenate([c.twin for c in chunks]),
+                       np.concatenate([c.reference for c in chunks]),
+                       np.concatenate([c.cycle_end_s for c in chunks]),
+                       np.concatenate([c.cycle_mean_reference_nm for c in chunks]),
+                       np.concatenate([c.cycle_mean_twin_nm for c in chunks]), last.step, last.failure)
