@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 import pytest
+import rerun as rr
 from rerun.chunk import RrdReader
 
 from server.service.session import Session
@@ -125,3 +126,66 @@ def test_events_are_text_and_the_blueprint_goes_with_the_recording(saved_run):
             names += [row[0] for row in batch.column("ViewBlueprint:display_name").to_pylist()]
     for _, title, _ in bp.view_groups(8):
         assert title in names and f"{title}: error against the reference" in names
+
+
+def blueprint_time_ranges(path) -> dict[str, list]:
+    """View name -> its visible time ranges ({timeline, range: {start, end}}) in an .rrd's blueprint."""
+    reader = RrdReader(path)
+    names, ranges = {}, {}
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            names[chunk.entity_path] = batch.column("ViewBlueprint:display_name").to_pylist()[-1][0]
+        if "VisibleTimeRanges:ranges" in batch.schema.names:
+            ranges[chunk.entity_path.removesuffix("/VisibleTimeRanges")] = \
+                batch.column("VisibleTimeRanges:ranges").to_pylist()[-1]
+    return {name: ranges.get(view, []) for view, name in names.items()}
+
+
+def series_styles(path) -> dict[str, dict]:
+    """Entity -> its static SeriesLines (names, colors, widths)."""
+    styles: dict[str, dict] = {}
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        if chunk.is_static and "SeriesLines:names" in batch.schema.names:
+            styles[chunk.entity_path] = {key: batch.column(f"SeriesLines:{key}").to_pylist()[-1]
+                                         for key in ("names", "colors", "widths")}
+    return styles
+
+
+def test_a_finished_run_opens_on_the_whole_run_and_a_live_one_follows_the_last_30_s(saved_run, tmp_path):
+    whole = blueprint_time_ranges(saved_run)
+    assert "engine speed" in whole and "events" in whole
+    for _, title, _ in bp.view_groups(8):
+        for name in (title, f"{title}: error against the reference"):
+            assert whole[name] == [{"timeline": "time", "range": {"start": None, "end": None}}]
+    live = tmp_path / "live.rrd"
+    recording = rr.RecordingStream("hilbench", recording_id="live")
+    recording.save(live, default_blueprint=bp.bench_blueprint(8, live=True))
+    recording.disconnect()
+    following = blueprint_time_ranges(live)
+    assert following["engine speed"] == [{"timeline": "time", "range": {"start": -30_000_000_000, "end": 0}}]
+    assert following["events"] == following["engine speed"]
+
+
+def test_each_view_is_one_entity_per_run_and_the_reference_is_drawn_apart_alike_in_every_view(saved_run):
+    styles = series_styles(saved_run)
+    for view, _, _ in bp.view_groups(8):
+        sim, reference = styles[f"/sim/{view}"], styles[f"/reference/{view}"]
+        assert [n.removeprefix("sim ") for n in sim["names"]] == \
+            [n.removeprefix("reference ") for n in reference["names"]]
+        assert set(reference["widths"]) == {bp.RUN_STYLES[bp.REFERENCE].width}
+        assert min(reference["widths"]) > max(sim["widths"])
+        assert reference["colors"][0] != sim["colors"][0]
+    assert len(styles["/sim/pulse_widths"]["names"]) == 9  # pulse_width_ms and each of 8 cylinders
+    temporal = {chunk.entity_path for chunk in RrdReader(saved_run).stream()
+                if not chunk.is_static and chunk.entity_path.startswith("/sim/")}
+    assert temporal == {f"/sim/{view}" for view, _, _ in bp.view_groups(8)} | {"/sim/signals",
+                                                                               "/sim/cycle_mean_torque"}
+
+
+def test_events_are_markers_on_the_time_axis(saved_run):
+    series = scalar_series(saved_run)
+    t, rows = series["/markers/fault"]
+    assert 600_000_000 <= t[0] <= 620_000_000 and set(rows) == {1.0}  # the injector switched off at 0.6 s
+    assert "/markers/command" in series

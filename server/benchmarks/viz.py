@@ -139,7 +139,7 @@ def _frames(url: str, seconds: float, out: list, started: threading.Event) -> No
                 out.append((time.monotonic(), message["t"], message["run_id"]))
 
 
-def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engine_speed_rpm",
+def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engine_speed",
                from_s: float = 0.0) -> np.ndarray:
     """Per row of `entity` from simulated time from_s on: its chunk's arrival from the gRPC server minus
     the first frame at or after the row's instant."""
