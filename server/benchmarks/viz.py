@@ -11,6 +11,8 @@
   publishes it right after the stream's sink got the row) to that row's arrival from Rerun's gRPC server,
   read the way the web viewer reads it (`grpc_probe`), with the default batching (also from the run's
   first second on: a run's recording connects to the server when it starts, and its first rows wait);
+- what the stream sends a viewer per run (chunks and bytes per second), and the latency of Rerun's web
+  viewer in a real browser (chromium) from its own state, with the frames its page draws;
 - the viser scene's update rate while a run goes at rate 1 (a session and the scene in this process, a
   WebSocket client of viser connected);
 - the Rerun server's resident memory while runs far beyond its memory limit stream into it.
@@ -195,6 +197,50 @@ def measure_stream_rates(seconds: float) -> dict:
             "target_chunks_per_s_at_most": 50.0}
 
 
+FRAMES_IN_1_S = """new Promise((done) => { let frames = 0; const count = () => { frames += 1;
+    requestAnimationFrame(count); }; requestAnimationFrame(count); setTimeout(() => done(frames), 1000); })"""
+
+
+def measure_browser_latency(seconds: float) -> dict:
+    """The viewer latency as a person sees it: Rerun's web viewer (the address the cockpit embeds) in
+    Debian's chromium, headless, at 1280x800, while a profile run goes at rate 1 with the live reference;
+    once a second the session's time against the newest instant the viewer has taken in (its own state,
+    `viewer_state`), and the frames its page drew in that second. Skipped where chromium is missing."""
+    from playwright.sync_api import sync_playwright
+
+    from server.viz.viewer_state import READ_IN_PAGE, decode_viewer_state
+
+    if not Path("/usr/bin/chromium").exists():
+        return {"skipped": "Debian's chromium is not installed (apt-get install -y chromium)"}
+    lags, frames = [], []
+    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=("--no-viser",)) as (url, _, _), \
+            httpx.Client(base_url=url, headers={"X-Client-Id": "bench"}, timeout=600) as client, \
+            sync_playwright() as playwright:
+        state = _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
+        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                             args=["--no-sandbox", "--disable-gpu"])
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(state["viewers"]["rerun"])
+        page.wait_for_function("window._handle !== undefined", timeout=180_000)
+        start = {"profile": "cruise_control_gradient", "mode": "realtime"}  # 180 s long
+        run_id = client.post("/api/sim/start", json=start).json()["run_id"]
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            frames.append(page.evaluate(FRAMES_IN_1_S))
+            session_s = client.get("/api/state").json()["time_s"]
+            shown = decode_viewer_state(page.evaluate(READ_IN_PAGE)).recordings.get(run_id)
+            newest_s = shown.time_ranges["time"][1] / 1e9 if shown and "time" in shown.time_ranges else 0.0
+            lags.append(1e3 * (session_s - newest_s))
+        client.post("/api/sim/stop")
+        browser.close()
+    steady = lags[len(lags) // 3:] or lags
+    return {"seconds": seconds, "viewport": "1280x800", "samples": len(lags),
+            "lag_ms_after_the_first_third": {"p50": float(np.percentile(steady, 50)),
+                                             "p95": float(np.percentile(steady, 95)), "max": max(steady)},
+            "frames_per_s": {"min": min(frames), "median": statistics.median(frames), "max": max(frames)},
+            "machine_load_average": os.getloadavg()[0], "target_lag_ms_below": 3000.0}
+
+
 def _realtime_run(seconds: float, args: tuple[str, ...], watch: bool) -> dict:
     """One `hilbench serve [args]` with a profile run at rate 1 for `seconds`: its timing and, when
     `watch`, the viewer latency and the rerun program's memory."""
@@ -305,6 +351,7 @@ def run_viz_bench(realtime_s: float = 60.0, scene_s: float = 10.0) -> dict:
     return {
         "cores": os.cpu_count(),
         "stream_rates": measure_stream_rates(realtime_s),
+        "browser_latency": measure_browser_latency(realtime_s),
         "stream_cost": measure_stream_cost(),
         "realtime": measure_realtime(realtime_s),
         "scene": measure_scene_rate(scene_s),

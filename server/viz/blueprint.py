@@ -147,9 +147,12 @@ def bench_blueprint(cylinders: int, live: bool) -> rrb.Blueprint:
         row_shares=[3, 1, 2, 2],
     )
     plots = rrb.Vertical(rrb.Grid(*columns, grid_columns=4), events, row_shares=[8, 1])
-    time_panel = (rrb.TimePanel(state="expanded", timeline=TIMELINE, play_state="following") if live else
-                  rrb.TimePanel(state="expanded", timeline=TIMELINE))
-    return rrb.Blueprint(rrb.Horizontal(plots, text, column_shares=[4, 1]), time_panel, collapse_panels=False)
+    layout = rrb.Horizontal(plots, text, column_shares=[4, 1])
+    if live:  # the plots get the page (the cockpit's tab); the time bar stays, following the newest data
+        following = rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following")
+        return rrb.Blueprint(layout, following, rrb.BlueprintPanel(state="collapsed"),
+                             rrb.SelectionPanel(state="collapsed"))
+    return rrb.Blueprint(layout, rrb.TimePanel(state="expanded", timeline=TIMELINE), collapse_panels=False)
 
 
 def _shade(color: tuple[int, int, int, int], index: int, count: int) -> list[int]:

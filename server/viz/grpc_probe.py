@@ -54,25 +54,32 @@ def _varint(data: bytes, at: int) -> tuple[int, int]:
         shift += 7
 
 
-def fields(data: bytes) -> dict[int, object]:
-    """The top-level fields of a protobuf message: number -> int (varint) or bytes (length-delimited)."""
-    out: dict[int, object] = {}
+def field_list(data: bytes) -> list[tuple[int, object]]:
+    """The top-level fields of a protobuf message in order, repeated ones each: (number, int (varint) or
+    bytes (length-delimited or fixed))."""
+    out: list[tuple[int, object]] = []
     at = 0
     while at < len(data):
         key, at = _varint(data, at)
         number, wire = key >> 3, key & 7
         if wire == 0:
-            out[number], at = _varint(data, at)
+            value, at = _varint(data, at)
         elif wire == 2:
             size, at = _varint(data, at)
-            out[number], at = data[at:at + size], at + size
+            value, at = data[at:at + size], at + size
         elif wire == 1:
-            out[number], at = data[at:at + 8], at + 8
+            value, at = data[at:at + 8], at + 8
         elif wire == 5:
-            out[number], at = data[at:at + 4], at + 4
+            value, at = data[at:at + 4], at + 4
         else:
             raise ValueError(f"protobuf wire type {wire} not handled")
+        out.append((number, value))
     return out
+
+
+def fields(data: bytes) -> dict[int, object]:
+    """The top-level fields of a protobuf message: number -> its last value (see field_list)."""
+    return dict(field_list(data))
 
 
 def arrow_chunk(message: bytes, received_s: float) -> ArrowChunk | None:

@@ -1,10 +1,11 @@
-/** The viewers beside the service (GET /api/state's `viewers`): Rerun in a new tab, viser in a frame. */
+/** The viewers beside the service (GET /api/state's `viewers`): Rerun's web viewer in its tab
+ * (rerun_tab.js), viser in a frame. */
 
-import { el } from "./format.js";
+import { RerunTab } from "./rerun_tab.js";
 
 export class Viewers {
   constructor() {
-    this.rerun = document.getElementById("rerun-link");
+    this.rerun = new RerunTab();
     this.sceneState = document.getElementById("scene-state");
     this.frame = document.getElementById("scene-frame");
     this.shown = {};
@@ -13,11 +14,7 @@ export class Viewers {
   show(viewers) {
     const rerun = viewers?.rerun ?? null;
     const viser = viewers?.viser ?? null;
-    if (rerun !== this.shown.rerun) {
-      this.rerun.replaceChildren(rerun
-        ? el("a", { href: rerun, target: "_blank", rel: "noopener" }, "Open Rerun (new tab)")
-        : "not running");
-    }
+    this.rerun.show(rerun);
     if (viser !== this.shown.viser) {
       this.sceneState.textContent = viser ? "" : "not running";
       this.sceneState.hidden = Boolean(viser);
