@@ -1,5 +1,7 @@
 """`hilbench rerun RUN_ID|RECORDING [--reference]`: a recorded run in Rerun's viewer, with the bench's
-blueprint; with --reference its variable-step reference and the errors against it, computed here."""
+blueprint; with --reference its variable-step reference and the errors against it, computed here. With
+--web the rerun program serving the web viewer is a child that ends with this command however it ends
+(Ctrl-C, SIGTERM, or killed: the kernel's parent-death signal)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from server.errors import UserInputError
@@ -40,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from server.viz.rerun_server import start_native_viewer, start_web_server
     from server.viz.run_recording import RerunTarget, RunRecording
 
+    signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM ends it as Ctrl-C does: the viewer stopped first
     registry = RunRegistry(data_dir())
     is_run = RUN_ID.match(args.source) is not None
     if args.reference and not is_run:
@@ -71,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"hilbench rerun: wrote {args.rrd}", file=sys.stderr)
         elif args.web:
             print(f"hilbench rerun: Rerun web viewer at {viewer.viewer_url} (Ctrl-C ends it)",
-                  file=sys.stderr)
+                  file=sys.stderr, flush=True)
             _wait_for_interrupt(viewer)
     return 0
 
@@ -115,23 +119,29 @@ def _log_reference(registry, run_id: str, shown, folder: Path) -> None:
 
 
 def _open_rrd(path: Path, web: bool) -> int:
-    from server.viz.rerun_server import rerun_program
+    from server.viz.config import DEFAULT_MEMORY_LIMIT
+    from server.viz.rerun_server import rerun_program, start_web_server
 
-    arguments = ["--serve-web", "--bind", "127.0.0.1"] if web else []
-    process = subprocess.Popen([str(rerun_program()), *arguments, str(path)])
-    if web:
-        print("hilbench rerun: serving the web viewer on loopback (Ctrl-C ends it)", file=sys.stderr)
-        try:
-            return process.wait()
-        except KeyboardInterrupt:
-            process.terminate()
-            return 130
+    if not web:
+        subprocess.Popen([str(rerun_program()), str(path)])  # the native viewer, on its own
+        return 0
+    with tempfile.TemporaryDirectory(prefix="hilbench-rerun-") as tmp:
+        viewer = start_web_server("127.0.0.1", DEFAULT_MEMORY_LIMIT, Path(tmp), files=(path.resolve(),))
+        print(f"hilbench rerun: Rerun web viewer at {viewer.viewer_url} (Ctrl-C ends it)", file=sys.stderr,
+              flush=True)
+        _wait_for_interrupt(viewer)
     return 0
 
 
+def _interrupt(signum: int, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def _wait_for_interrupt(viewer) -> None:
+    """Until Ctrl-C or SIGTERM (or the viewer's program ends by itself), then the program stopped."""
     try:
-        signal.pause()
+        while viewer.process.poll() is None:
+            time.sleep(0.5)
     except KeyboardInterrupt:
         pass
     finally:

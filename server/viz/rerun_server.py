@@ -90,12 +90,15 @@ def url_host(bind: str) -> str:
     return socket.getfqdn() if bind in WILDCARDS else bind
 
 
-def start_web_server(bind: str, memory_limit: str, log_dir: Path) -> RerunProcess:
-    """`rerun --serve-web`: the gRPC server and the web viewer on free ports of `bind`."""
+def start_web_server(bind: str, memory_limit: str, log_dir: Path,
+                     files: tuple[Path, ...] = ()) -> RerunProcess:
+    """`rerun --serve-web`: the gRPC server and the web viewer on free ports of `bind` (serving `files`,
+    .rrd recordings, too)."""
     probe = "127.0.0.1" if bind in WILDCARDS else bind
     grpc_port, web_port = free_port(bind), free_port(bind)
     process = _launch(["--serve-web", "--bind", bind, "--port", str(grpc_port), "--web-viewer-port",
-                       str(web_port), "--server-memory-limit", check_memory_limit(memory_limit)],
+                       str(web_port), "--server-memory-limit", check_memory_limit(memory_limit),
+                       *map(str, files)],
                       log_dir / "rerun-serve.log", [(probe, grpc_port), (probe, web_port)])
     host = url_host(bind)
     grpc_url = f"rerun+http://{host}:{grpc_port}/proxy"
