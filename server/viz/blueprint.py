@@ -125,34 +125,38 @@ def time_range(live: bool) -> rrb.VisibleTimeRange:
 
 
 def bench_blueprint(cylinders: int, live: bool) -> rrb.Blueprint:
-    """The views of view_groups, each over the runs and above its error view (its y axis fitted to the
-    errors alone), the events strip under them on the same time axis, and the text panels."""
+    """The views of view_groups, each over the runs with its error view (its y axis fitted to the errors
+    alone), the events strip under them on the same time axis, and the text panels. A finished run has
+    each error view under its traces; live, the traces and the errors are two tabs (a viewer draws the
+    shown tab only: half the plots each frame, so a software-rendered page keeps up) and the viewer's
+    side panels are collapsed (the plots get the cockpit's tab), the time bar following the newest data."""
     visible = time_range(live)
-    columns = []
+    traces, errors = [], []
     for view, title, _ in view_groups(cylinders):
         views = [view, CYCLE_MEAN_VIEW] if view == "torque" else [view]
-        traces = rrb.TimeSeriesView(origin="/", name=title, time_ranges=visible,
-                                    contents=[entity(run, v) for run in TRACE_RUNS for v in views])
-        errors = rrb.TimeSeriesView(origin="/", name=f"{title}: error against the reference",
-                                    time_ranges=visible,
-                                    contents=[entity(run, v) for run in ERROR_RUNS for v in views])
-        columns.append(rrb.Vertical(traces, errors, row_shares=[2, 1]))
+        traces.append(rrb.TimeSeriesView(origin="/", name=title, time_ranges=visible,
+                                         contents=[entity(run, v) for run in TRACE_RUNS for v in views]))
+        errors.append(rrb.TimeSeriesView(origin="/", name=f"{title}: error against the reference",
+                                         time_ranges=visible,
+                                         contents=[entity(run, v) for run in ERROR_RUNS for v in views]))
     rows = rrb.ScalarAxis(range=(0.0, len(MARKER_CATEGORIES) + 1.0), zoom_lock=True)
     events = rrb.TimeSeriesView(origin=MARKERS, name="events", time_ranges=visible, axis_y=rows)
-    text = rrb.Vertical(
-        rrb.TextLogView(origin=EVENTS, name="event log"),
-        rrb.TextDocumentView(origin=REFERENCE_STATUS, name="reference"),
-        rrb.TextDocumentView(origin=REFERENCE_FIGURES, name="run against the reference"),
-        rrb.TextDocumentView(origin=COMPARE_FIGURES, name="compare window"),
-        row_shares=[3, 1, 2, 2],
-    )
-    plots = rrb.Vertical(rrb.Grid(*columns, grid_columns=4), events, row_shares=[8, 1])
-    layout = rrb.Horizontal(plots, text, column_shares=[4, 1])
-    if live:  # the plots get the page (the cockpit's tab); the time bar stays, following the newest data
+    texts = [rrb.TextLogView(origin=EVENTS, name="event log"),
+             rrb.TextDocumentView(origin=REFERENCE_STATUS, name="reference"),
+             rrb.TextDocumentView(origin=REFERENCE_FIGURES, name="run against the reference"),
+             rrb.TextDocumentView(origin=COMPARE_FIGURES, name="compare window")]
+    if live:
+        plots = rrb.Vertical(rrb.Tabs(rrb.Grid(*traces, grid_columns=4, name="traces"),
+                                      rrb.Grid(*errors, grid_columns=4, name="errors against the reference")),
+                             events, row_shares=[8, 1])
         following = rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following")
-        return rrb.Blueprint(layout, following, rrb.BlueprintPanel(state="collapsed"),
-                             rrb.SelectionPanel(state="collapsed"))
-    return rrb.Blueprint(layout, rrb.TimePanel(state="expanded", timeline=TIMELINE), collapse_panels=False)
+        return rrb.Blueprint(rrb.Horizontal(plots, rrb.Tabs(*texts), column_shares=[4, 1]), following,
+                             rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
+    columns = [rrb.Vertical(t, e, row_shares=[2, 1]) for t, e in zip(traces, errors, strict=True)]
+    plots = rrb.Vertical(rrb.Grid(*columns, grid_columns=4), events, row_shares=[8, 1])
+    text = rrb.Vertical(*texts, row_shares=[3, 1, 2, 2])
+    return rrb.Blueprint(rrb.Horizontal(plots, text, column_shares=[4, 1]),
+                         rrb.TimePanel(state="expanded", timeline=TIMELINE), collapse_panels=False)
 
 
 def _shade(color: tuple[int, int, int, int], index: int, count: int) -> list[int]:
