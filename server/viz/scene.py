@@ -37,8 +37,8 @@ from server.sim.plant import engine as en
 SCENE_HZ = 30.0
 ENGINE_SCALE = 6.0
 ENGINE_POSITION = (2.0, 0.0, 6.5)  # above the cab
-CAMERA_POSITION = (-6.0, -15.0, 8.5)
-CAMERA_LOOK_AT = (1.0, 0.0, 4.5)
+CAMERA_POSITION = (-2.0, -26.0, 11.0)
+CAMERA_LOOK_AT = (0.0, 0.0, 4.0)
 ROAD_BEHIND_M, ROAD_AHEAD_M = 150.0, 450.0
 ROAD_STEP_M = 2.0
 SPEED_HEIGHT_M_PER_KMH = 0.05  # the target-speed line: 80 km/h drawn 4 m above the road
@@ -308,10 +308,11 @@ class SceneServer:
         with contextlib.redirect_stdout(sys.stderr):  # viser's banner: stdout is for a command's output
             self.server = viser.ViserServer(host=host, port=port, label="hilbench", verbose=False)
         self.server.scene.set_up_direction("+z")
-        # viser's panel collapsed to a button at the side (it floated over half a 1280x800 tab), the camera
-        # on the cab and the crank train above it, the trailer running out of the view behind
-        self.server.gui.configure_theme(control_layout="collapsible", control_width="small", show_logo=False,
-                                        show_share_button=False)
+        # viser's panel docked at the right edge and minimized to its strip (a click there shows it; it
+        # floated over half a 1280x800 tab), the camera on the cab and the crank train above it
+        self.server.gui.configure_theme(control_width="small", show_logo=False, show_share_button=False)
+        self.server.gui.main_panel.dock_right()
+        self.server.gui.main_panel.minimize()
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
         self.scene: TruckScene | None = None
