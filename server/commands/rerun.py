@@ -1,5 +1,6 @@
-"""`hilbench rerun RUN_ID|RECORDING [--reference]`: a recorded run in Rerun's viewer, with the bench's
-blueprint; with --reference its variable-step reference and the errors against it, computed here. With
+"""`hilbench rerun RUN_ID|RECORDING [RUN_ID|RECORDING] [--reference]`: a recorded run in Rerun's viewer,
+with the bench's blueprint; with --reference its variable-step reference and the errors against it,
+computed here; two runs side by side from their starts with their differences (run_pair.py). With
 --web the rerun program serving the web viewer is a child that ends with this command however it ends
 (Ctrl-C, SIGTERM, or killed: the kernel's parent-death signal)."""
 
@@ -20,8 +21,10 @@ VIEWER_MEMORY_LIMIT = "25%"  # of the machine's memory, for the native viewer
 
 def register(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser("rerun", help="open a recorded run (and its reference) in the Rerun viewer")
-    parser.add_argument("source", metavar="RUN_ID|RECORDING",
-                        help="a run id of the registry, or a recording (.mf4, .csv; an .rrd opens as it is)")
+    parser.add_argument("source", metavar="RUN_ID|RECORDING", nargs="+",
+                        help="a run id of the registry, or a recording (.mf4, .csv; an .rrd opens as it is); "
+                             "two of them: both on one time axis from their starts, with their differences "
+                             "(RMS and max per signal, event times printed)")
     parser.add_argument("--reference", action="store_true",
                         help="with a run id: run its variable-step reference from its start with its stamped "
                              "commands, and show it and the errors beside the run (slower than real time)")
@@ -41,22 +44,33 @@ def run(args: argparse.Namespace) -> int:
     from server.viz.recorded import log_recording, recording_names
     from server.viz.rerun_file import rrd_output
     from server.viz.rerun_server import start_native_viewer, start_web_server
+    from server.viz.run_pair import log_pair, pair_figures, pair_markdown
     from server.viz.run_recording import RerunTarget, RunRecording
 
     signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM ends it as Ctrl-C does: the viewer stopped first
     registry = RunRegistry(data_dir())
-    is_run = RUN_ID.match(args.source) is not None
-    if args.reference and not is_run:
-        raise UserInputError("--reference needs a run id (a recording has no spec or commands to rerun)")
-    path = _recording_path(registry, args.source) if is_run else Path(args.source)
-    if not path.is_file():
-        raise UserInputError(f"recording {path}: no such file")
-    if path.suffix.lower() == ".rrd":
+    if len(args.source) > 2:
+        raise UserInputError(f"hilbench rerun takes one run or recording, or two to compare, got "
+                             f"{len(args.source)}")
+    pair = len(args.source) == 2
+    is_run = RUN_ID.match(args.source[0]) is not None
+    if args.reference and (pair or not is_run):
+        raise UserInputError("--reference needs one run id (a recording has no spec or commands to rerun)")
+    paths = [_recording_path(registry, s) if RUN_ID.match(s) else Path(s) for s in args.source]
+    for path in paths:
+        if not path.is_file():
+            raise UserInputError(f"recording {path}: no such file")
+    path = paths[0]
+    if path.suffix.lower() == ".rrd" and not pair:
         if args.rrd is not None:
             raise UserInputError("the source is an .rrd already; open it without --rrd")
         return _open_rrd(path, args.web)
-    recording = read_recording(path)
-    run_id = args.source if is_run else path.stem
+    if pair and any(p.suffix.lower() == ".rrd" for p in paths):
+        raise UserInputError("two runs are compared from their recordings (run ids, .mf4, .csv), not .rrd")
+    recordings = [read_recording(p) for p in paths]
+    ids = [s if RUN_ID.match(s) else p.stem for s, p in zip(args.source, paths, strict=True)]
+    recording = recordings[0]
+    run_id = f"{ids[0]}-vs-{ids[1]}" if pair else ids[0]
     viewer = None
     with tempfile.TemporaryDirectory(prefix="hilbench-rerun-") as tmp:
         if args.rrd is not None:
@@ -67,7 +81,12 @@ def run(args: argparse.Namespace) -> int:
             target = RerunTarget(grpc_url=viewer.grpc_url)
         out_name = Path(args.rrd).name if args.rrd is not None else None
         shown = RunRecording(run_id, recording_names(recording), target, out_name)
-        log_recording(shown, recording)
+        if pair:
+            figures = pair_figures(*recordings, *ids)
+            log_pair(shown, *recordings, figures)
+            print(pair_markdown(figures))
+        else:
+            log_recording(shown, recording)
         if args.reference:
             _log_reference(registry, run_id, shown, Path(tmp))
         shown.close()

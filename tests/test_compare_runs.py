@@ -1,0 +1,83 @@
+"""Two recorded runs side by side: `POST /api/compare/runs` and `hilbench rerun RUN_A RUN_B`. Two hand-driven
+runs of the same set-up with different pedals differ in engine speed (and a run against itself does not),
+their events are matched by kind and name, the pair goes to Rerun as run A under /sim, run B under /other and
+A minus B under /difference on one time axis from their starts; bad input is refused naming the field."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from server.api.config import ServiceConfig
+from server.api.main import create_app
+from server.cli import main
+from server.service.session import Session
+from tests.test_rerun_stream import scalar_series
+
+A = {"X-Client-Id": "alice"}
+
+
+@pytest.fixture(scope="module")
+def api(tmp_path_factory):
+    """The service saving its Rerun stream into a folder, with two finished 2 s runs in D: pedal 0.2, 0.6."""
+    folder = tmp_path_factory.mktemp("compare-runs")
+    (folder / "rrd").mkdir()
+    config = ServiceConfig(data_dir=folder, rerun=f"save:{folder / 'rrd'}", live_reference=False)
+    with TestClient(create_app(config, session=Session(folder))) as client:
+        deadline = time.monotonic() + 600
+        while client.get("/api/state").json()["status"] == "compiling":
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        client.runs = []
+        for pedal in (0.2, 0.6):
+            started = client.post("/api/sim/start", json={"mode": "paused"}, headers=A)
+            client.runs.append(started.json()["run_id"])
+            client.put("/api/controls", json={"gear": "D", "pedal": pedal}, headers=A)
+            client.post("/api/sim/step", json={"tasks": 200}, headers=A)
+            client.post("/api/sim/stop", headers=A)
+        client.folder = folder
+        yield client
+
+
+def test_two_runs_come_back_with_their_differences_and_events(api):
+    a, b = api.runs
+    figures = api.post("/api/compare/runs", json={"run_a": a, "run_b": b}).json()
+    assert figures["run_a"] == a and figures["aligned"] == "start"
+    assert figures["common_s"] == pytest.approx(2.0, abs=0.02)
+    assert figures["differences"]["pedal"]["max"] == pytest.approx(0.4)
+    assert figures["differences"]["engine_speed_rpm"]["rms"] > 10.0
+    pedal = [e for e in figures["events"] if e["kind"] == "command" and e["name"] == "controls"]
+    assert pedal and pedal[0]["difference_s"] == pytest.approx(0.0)
+    same = api.post("/api/compare/runs", json={"run_a": a, "run_b": a}).json()
+    assert all(d["max"] == 0.0 for d in same["differences"].values() if d["max"] is not None)
+    series = scalar_series(api.folder / "rrd" / f"{figures['rerun_recording']}.rrd")
+    t, difference = series["/difference/engine_speed_rpm"]
+    _, sim = series["/sim/engine_speed_rpm"]
+    _, other = series["/other/engine_speed_rpm"]
+    np.testing.assert_allclose(difference, sim[:t.size] - other[:t.size])
+    assert t[0] == 0 and t[-1] == pytest.approx(2e9, abs=2e7)
+
+
+@pytest.mark.parametrize(("body", "status", "says"), [
+    ({"run_a": "r20990101-000000-abcdef", "run_b": "r20990101-000000-abcdef"}, 404, "no run"),
+    ({"run_a": "nope", "run_b": "nope"}, 422, "run_a"),
+    ({"run_a": "r20990101-000000-abcdef"}, 422, "run_b"),
+])
+def test_bad_pairs_are_refused_naming_the_field(api, body, status, says):
+    response = api.post("/api/compare/runs", json=body)
+    assert response.status_code == status and says in str(response.json()["detail"])
+
+
+def test_hilbench_rerun_of_two_runs_writes_the_pair_and_prints_figures(api, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("HILBENCH_DATA_DIR", str(api.folder))
+    a, b = api.runs
+    out = tmp_path / "pair.rrd"
+    assert main(["rerun", a, b, "--rrd", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"**{a}** against **{b}**" in printed and "| engine_speed_rpm |" in printed
+    series = scalar_series(out)
+    assert {"/sim/engine_speed_rpm", "/other/engine_speed_rpm", "/difference/engine_speed_rpm"} <= set(series)
+    assert main(["rerun", a, b, "--reference"]) == 2
