@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     pair = len(args.source) == 2
     is_run = RUN_ID.match(args.source[0]) is not None
     if args.reference and (pair or not is_run):
-        raise UserInputError("--reference needs one run id (a recording has no spec or commands to rerun)")
+        raise UserInputError("--reference needs a run id, one (a recording has no spec or commands to rerun)")
     paths = [_recording_path(registry, s) if RUN_ID.match(s) else Path(s) for s in args.source]
     for path in paths:
         if not path.is_file():
