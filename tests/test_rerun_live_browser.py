@@ -51,8 +51,11 @@ def test_the_embedded_viewer_shows_the_newest_engine_speed_and_keeps_drawing(coc
     with BenchClient(bench.url, client_id="rerun-test") as client:
         run_id = client.start(profile="cruise_control_gradient", mode="realtime").run_id  # 180 s long
         frames, cursors = [], []
+        deadline = time.monotonic() + 2 * RUN_S  # a page that answers too rarely to be read fails, not hangs
         while (state := client.state()).time_s < RUN_S:
             assert state.run_id == run_id and state.status == "running", state.status
+            assert time.monotonic() < deadline, f"the viewer's page answered {len(frames)} times in " \
+                f"{2 * RUN_S:.0f} s (frames a second: {frames}): it does not keep up"
             frames.append(viewer.evaluate(FRAMES_IN_1_S))
             shown = decode_viewer_state(viewer.evaluate(READ_IN_PAGE))
             if shown.active_recording == run_id:
