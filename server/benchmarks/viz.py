@@ -11,6 +11,8 @@
   publishes it right after the stream's sink got the row) to that row's arrival from Rerun's gRPC server,
   read the way the web viewer reads it (`grpc_probe`), with the default batching (also from the run's
   first second on: a run's recording connects to the server when it starts, and its first rows wait);
+- what the stream sends a viewer per run (chunks and bytes per second), and the latency of Rerun's web
+  viewer in a real browser (chromium) from its own state, with the frames its page draws;
 - the viser scene's update rate while a run goes at rate 1 (a session and the scene in this process, a
   WebSocket client of viser connected);
 - the Rerun server's resident memory while runs far beyond its memory limit stream into it.
@@ -140,7 +142,7 @@ def _frames(url: str, seconds: float, out: list, started: threading.Event) -> No
                 out.append((time.monotonic(), message["t"], message["run_id"]))
 
 
-def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engine_speed_rpm",
+def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engine_speed",
                from_s: float = 0.0) -> np.ndarray:
     """Per row of `entity` from simulated time from_s on: its chunk's arrival from the gRPC server minus
     the first frame at or after the row's instant."""
@@ -158,6 +160,86 @@ def latency_ms(frames: list, chunks: list, run_id: str, entity: str = "/sim/engi
             if 0 < k < times_ns.size:  # rows before the client's first frame or after its last say nothing
                 out.append(1e3 * (chunk.received_s - walls[k]))
     return np.array(out)
+
+
+def stream_rates(chunks: list, run_id: str, from_wall_s: float, to_wall_s: float) -> dict:
+    """Chunks and bytes a Rerun viewer takes per second of a run's recording, over the wall-time span
+    [from_wall_s, to_wall_s) of their arrival from the gRPC server (monotonic clock), and per entity."""
+    span = [c for c in chunks if c.recording_id == run_id and from_wall_s <= c.received_s < to_wall_s]
+    seconds = to_wall_s - from_wall_s
+    per_entity: dict[str, int] = {}
+    for chunk in span:
+        per_entity[chunk.entity_path] = per_entity.get(chunk.entity_path, 0) + 1
+    return {"seconds": seconds, "chunks": len(span), "chunks_per_s": len(span) / seconds,
+            "bytes_per_s": sum(c.size_bytes for c in span) / seconds,
+            "rows_per_chunk": (sum(c.table.num_rows for c in span) / len(span)) if span else 0.0,
+            "entities": len(per_entity)}
+
+
+def measure_stream_rates(seconds: float) -> dict:
+    """What the live stream sends a viewer per run: a profile run at rate 1 for `seconds` with the live
+    reference (the default `serve`, no scene), every chunk of its recording read from Rerun's gRPC server;
+    the rates over the whole run and after its first 5 s (the reference process's start)."""
+    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=("--no-viser",)) as (url, _, _), \
+            httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client:
+        _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
+        reader = ProxyReader(client.get("/api/state").json()["viewers"]["rerun_grpc"])
+        started = time.monotonic()
+        start = {"profile": FAST_PROFILE, "mode": "realtime"}
+        run_id = client.post("/api/sim/start", json=start).json()["run_id"]
+        time.sleep(seconds)
+        ended = time.monotonic()
+        client.post("/api/sim/stop")
+        time.sleep(1.0)
+        reader.stop()
+    return {"profile": FAST_PROFILE, "live_reference": True, "whole_run": stream_rates(reader.chunks, run_id,
+                                                                                       started, ended),
+            "after_5_s": stream_rates(reader.chunks, run_id, started + 5.0, ended),
+            "target_chunks_per_s_at_most": 50.0}
+
+
+FRAMES_IN_1_S = """new Promise((done) => { let frames = 0; const count = () => { frames += 1;
+    requestAnimationFrame(count); }; requestAnimationFrame(count); setTimeout(() => done(frames), 1000); })"""
+
+
+def measure_browser_latency(seconds: float) -> dict:
+    """The viewer latency as a person sees it: Rerun's web viewer (the address the cockpit embeds) in
+    Debian's chromium, headless, at 1280x800, while a profile run goes at rate 1 with the live reference;
+    once a second the session's time against the newest instant the viewer has taken in (its own state,
+    `viewer_state`), and the frames its page drew in that second. Skipped where chromium is missing."""
+    from playwright.sync_api import sync_playwright
+
+    from server.viz.viewer_state import READ_IN_PAGE, decode_viewer_state
+
+    if not Path("/usr/bin/chromium").exists():
+        return {"skipped": "Debian's chromium is not installed (apt-get install -y chromium)"}
+    lags, frames = [], []
+    with tempfile.TemporaryDirectory() as tmp, served(Path(tmp), args=("--no-viser",)) as (url, _, _), \
+            httpx.Client(base_url=url, headers=issued_headers(url, "bench"), timeout=600) as client, \
+            sync_playwright() as playwright:
+        state = _wait_state(client, lambda s: s["status"] != "compiling", 600, 0.2)
+        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                             args=["--no-sandbox", "--disable-gpu"])
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(state["viewers"]["rerun"])
+        page.wait_for_function("window._handle !== undefined", timeout=180_000)
+        start = {"profile": "cruise_control_gradient", "mode": "realtime"}  # 180 s long
+        run_id = client.post("/api/sim/start", json=start).json()["run_id"]
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            frames.append(page.evaluate(FRAMES_IN_1_S))
+            session_s = client.get("/api/state").json()["time_s"]
+            shown = decode_viewer_state(page.evaluate(READ_IN_PAGE)).recordings.get(run_id)
+            newest_s = shown.time_ranges["time"][1] / 1e9 if shown and "time" in shown.time_ranges else 0.0
+            lags.append(1e3 * (session_s - newest_s))
+        client.post("/api/sim/stop")
+        browser.close()
+    steady = lags[len(lags) // 3:] or lags
+    return {"seconds": seconds, "viewport": "1280x800", "samples": len(lags),
+            "lag_ms_after_the_first_third": {"p50": float(np.percentile(steady, 50)),
+                                             "p95": float(np.percentile(steady, 95)), "max": max(steady)},
+            "frames_per_s": {"min": min(frames), "median": statistics.median(frames), "max": max(frames)},
+            "machine_load_average": os.getloadavg()[0], "target_lag_ms_below": 3000.0}
 
 
 def _realtime_run(seconds: float, args: tuple[str, ...], watch: bool) -> dict:
@@ -269,6 +351,8 @@ def run_viz_bench(realtime_s: float = 60.0, scene_s: float = 10.0) -> dict:
     real-time factors move with it; the CPU seconds per simulated second much less)."""
     return {
         "cores": os.cpu_count(),
+        "stream_rates": measure_stream_rates(realtime_s),
+        "browser_latency": measure_browser_latency(realtime_s),
         "stream_cost": measure_stream_cost(),
         "realtime": measure_realtime(realtime_s),
         "scene": measure_scene_rate(scene_s),

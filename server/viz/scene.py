@@ -37,6 +37,8 @@ from server.sim.plant import engine as en
 SCENE_HZ = 30.0
 ENGINE_SCALE = 6.0
 ENGINE_POSITION = (2.0, 0.0, 6.5)  # above the cab
+CAMERA_POSITION = (-2.0, -26.0, 11.0)
+CAMERA_LOOK_AT = (0.0, 0.0, 4.0)
 ROAD_BEHIND_M, ROAD_AHEAD_M = 150.0, 450.0
 ROAD_STEP_M = 2.0
 SPEED_HEIGHT_M_PER_KMH = 0.05  # the target-speed line: 80 km/h drawn 4 m above the road
@@ -306,8 +308,13 @@ class SceneServer:
         with contextlib.redirect_stdout(sys.stderr):  # viser's banner: stdout is for a command's output
             self.server = viser.ViserServer(host=host, port=port, label="hilbench", verbose=False)
         self.server.scene.set_up_direction("+z")
-        self.server.initial_camera.position = (-28.0, -22.0, 14.0)
-        self.server.initial_camera.look_at = (-2.0, 0.0, 3.0)
+        # viser's panel docked at the right edge and minimized to its strip (a click there shows it; it
+        # floated over half a 1280x800 tab), the camera on the cab and the crank train above it
+        self.server.gui.configure_theme(control_width="small", show_logo=False, show_share_button=False)
+        self.server.gui.main_panel.dock_right()
+        self.server.gui.main_panel.minimize()
+        self.server.initial_camera.position = CAMERA_POSITION
+        self.server.initial_camera.look_at = CAMERA_LOOK_AT
         self.scene: TruckScene | None = None
         self.run_id: str | None = None
         self.updates: deque[float] = deque(maxlen=int(5 * SCENE_HZ))
