@@ -529,7 +529,7 @@ def test_the_physics_guard_names_the_instant_the_phase_and_the_cause():
     from server.sim.driver.model import observation_array
 
     cycle = cycle_from_table([[0, 30], [600, 30]], "flat")
-    backward = Driver.manual(TRUCK)  # the guard judges the cycle-following driver only
+    backward = Driver.manual(TRUCK)
     assert backward.guard_message() is None
     rolling = Driver(DriverParams(), TRUCK, cycle)
     obs, controls = np.zeros(dk.OBS_SIZE), np.zeros(dk.CONTROLS_SIZE)
@@ -543,7 +543,25 @@ def test_the_physics_guard_names_the_instant_the_phase_and_the_cause():
     assert message.startswith(f"physics guard: t = {0.05 * first:.2f} s, ")
     assert "-4.0 km/h" in message and "moved backward faster than 3 km/h for more than 5 s" in message
     stalled = driving_driver(cycle, gear=6, speed_kmh=30.0, engine_rpm=1500.0)
-    for k in range(30):  # the engine at 200 rpm in gear, the clutch pedal released: stalled after 1 s
+    for k in range(50):  # the engine at 200 rpm in gear, the clutch pedal released: stalled after 2 s
         stalled.update(observe(time_s=100.05 + 0.05 * k, distance_m=100.0 + 0.4 * k, vehicle_speed_kmh=30.0,
                                gear=6, engine_speed_rpm=200.0, clutch_locked=False))
     assert stalled.state.clutch_pedal == 0.0 and "the engine has stalled" in stalled.guard_message()
+
+
+def test_the_physics_guard_judges_a_persons_driving_on_the_stalled_engine_alone():
+    by_hand = Driver.manual(TRUCK)
+    by_hand.set_controls(DriverControls(gear=6))  # the clutch pedal as given: released
+    for k in range(60):  # rolling back at 4 km/h for 3 s, the engine at 380 rpm in gear 6
+        by_hand.update(observe(time_s=0.05 * k, distance_m=-0.05 * k, vehicle_speed_kmh=-4.0, gear=6,
+                               engine_speed_rpm=380.0))
+        if k == 40:  # 2.0 s: not yet (below 3/4 of idle, 420 rpm, for more than 2 s)
+            assert by_hand.guard_message() is None
+    message = by_hand.guard_message()
+    assert message.startswith("physics guard: t = 2.05 s, ") and "in gear 6, phase manual" in message
+    assert "the engine has stalled (held below 420 rpm, 75% of its 560 rpm idle" in message
+    pressed = Driver.manual(TRUCK)
+    pressed.set_controls(DriverControls(gear=6, clutch_pedal=1.0))  # the clutch pressed: no stall
+    for k in range(60):
+        pressed.update(observe(time_s=0.05 * k, vehicle_speed_kmh=4.0, gear=6, engine_speed_rpm=380.0))
+    assert pressed.guard_message() is None

@@ -5,8 +5,11 @@ with the driver model's own shift strategy, `kernels.gear_choice`, and its start
 person chooses; the gearbox still works the clutch). The clutch is automatic in both: pressed while
 standing in gear and during a shift (with the pedal cut, the torque interruption of an AMT), released
 progressively at a start-off as the person presses the pedal with the brake released (the idle governor
-pulls the truck away at a light pedal; the clutch is pressed again when the engine is dragged below idle,
-so it never stalls), and pressed when the truck slows to a stop in gear. The third way to drive, the
+pulls the truck away at a light pedal), and pressed when the truck slows to a stop in gear. Before the
+engine falls below idle in gear (the pedal released or the brake pressed as the engine nears idle, or any
+pedal once the engine is dragged below idle) the gearbox shifts down while the truck rolls fast enough for
+a lower gear (in D), else it opens the clutch; the clutch stays open while closing it would drag the
+released engine down, and closes again once the engine can take it, so the engine never stalls in gear. The third way to drive, the
 clutch pedal itself, bypasses all of this (`Driver.set_controls` with `automated=None`).
 
 It runs at the driver's task period on the same observation array as the driver model and keeps its
@@ -75,8 +78,18 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
         if choice != gear:
             phase, gear, clutch = AMT_SHIFTING, choice, PRESSED
             state = replace(state, last_shift_s=time_s)
-    if phase == AMT_ENGAGED and pedal < 0.5 and engine_rpm < stall_rpm:
-        phase = AMT_CLOSING  # slowing toward a stop in gear: the clutch opens before the engine stalls
+    released = pedal <= LAUNCH_PEDAL
+    near_idle = dk.stall_risk(obs, gear, tables)  # engine and gearbox near idle: the clutch drags it down
+    if phase == AMT_ENGAGED and (engine_rpm < stall_rpm or (near_idle and (braking or released))):
+        # the engine is dragged toward idle in gear: a lower gear while the truck rolls fast enough for one
+        # (in D, not braking to a stop), else the clutch opens before the engine stalls
+        lower = min(gear - 1, _gear_for_speed(speed_kmh, grade, tables))
+        if wanted < 0 and not braking and lower >= 1 and \
+                dk.speed_after_shift_kmh(speed_kmh, grade, tables) >= p[dk.P_START_SPEED_KMH]:
+            phase, gear, clutch = AMT_SHIFTING, lower, PRESSED
+            state = replace(state, last_shift_s=time_s)
+        else:
+            phase = AMT_CLOSING
     if phase == AMT_SHIFTING:
         clutch = PRESSED
         if obs[dk.B_SHIFTING] == 0.0 and int(obs[dk.B_GEAR]) == gear:
@@ -92,13 +105,15 @@ def automated_controls(state: TransmissionState, request: DriverControls, select
                 gear = dk.start_gear(grade, tables)
         else:
             release_s = p[dk.P_CLUTCH_RELEASE_S] if phase == AMT_LAUNCHING else p[dk.P_SHIFT_CLUTCH_RELEASE_S]
-            if engine_rpm < stall_rpm:
+            if engine_rpm < stall_rpm or (released and near_idle):
+                # pressed while the engine is dragged down (a clutch still locked as it goes down is not
+                # engaged again), held open while closing it would drag the released engine down
                 clutch = min(clutch + press_step, PRESSED)
             else:
                 clutch = max(clutch - period_s / release_s * max(pedal, 0.3), RELEASED)
-            if obs[dk.B_CLUTCH_LOCKED] != 0.0 or clutch == RELEASED:
-                phase, clutch = AMT_ENGAGED, RELEASED
-            elif phase == AMT_CLOSING and wanted < 0 and clutch == PRESSED and not standing:
+                if obs[dk.B_CLUTCH_LOCKED] != 0.0 or clutch == RELEASED:
+                    phase, clutch = AMT_ENGAGED, RELEASED
+            if phase == AMT_CLOSING and wanted < 0 and clutch == PRESSED and not standing:
                 best = _gear_for_speed(speed_kmh, grade, tables)  # coasting down with the clutch open
                 if best != gear:
                     phase, gear = AMT_SHIFTING, best

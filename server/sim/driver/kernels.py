@@ -32,7 +32,8 @@ PULL_SURPLUS = 1.5  # a full-load upshift landing below the plateau needs this m
 # the physics guard: a run that leaves physics ends (driver_update returns TASK_GUARD)
 GUARD_BACKWARD_KMH, GUARD_BACKWARD_S = 3.0, 5.0  # moving backward faster than this for longer than that
 GUARD_STUCK_S = 30.0  # not doing what the cycle asks (standing or starting off while it asks to drive)
-GUARD_STALL_SHARE, GUARD_STALL_S = 0.5, 1.0  # engine below this share of idle with a gear and the clutch in
+GUARD_STALL_SHARE, GUARD_STALL_S = 0.75, 2.0  # engine held below this share of idle with a gear and the
+# clutch in for longer than that: stalled, or dragged so far below idle that a real engine would stall
 GUARD_NONE, GUARD_ROLLED_BACK, GUARD_STUCK, GUARD_STALLED = range(4)
 
 # state_f: the driver's memory, floats
@@ -787,31 +788,55 @@ def _lasted(f: np.ndarray, since: int, holds: bool, time_s: float, limit_s: floa
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def _stalled(f: np.ndarray, obs: np.ndarray, t: DriverTables) -> bool:
+    """The engine has run below GUARD_STALL_SHARE of idle for GUARD_STALL_S with a gear in and the clutch
+    engaged (the clutch pedal in f[F_CLUTCH_PEDAL] below half)."""
+    held = obs[B_ENGINE_SPEED_RPM] < GUARD_STALL_SHARE * t.params[P_IDLE_SPEED_RPM] and obs[B_GEAR] > 0 \
+        and f[F_CLUTCH_PEDAL] < 0.5
+    return _lasted(f, F_STALLED_SINCE_S, held, obs[B_TIME_S], GUARD_STALL_S)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def _trip(f: np.ndarray, i: np.ndarray, obs: np.ndarray, verdict: int, phase: int) -> None:
+    """Keep the guard's first trip with its instant, place, speed, gear and the phase the task began in."""
+    if verdict != GUARD_NONE and i[I_GUARD] == GUARD_NONE:
+        i[I_GUARD] = verdict
+        i[I_GUARD_PHASE] = phase
+        i[I_GUARD_GEAR] = int(obs[B_GEAR])
+        f[F_GUARD_TIME_S] = obs[B_TIME_S]
+        f[F_GUARD_DISTANCE_M] = obs[B_DISTANCE_M]
+        f[F_GUARD_SPEED_KMH] = obs[B_VEHICLE_SPEED_KMH]
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def _guard(f: np.ndarray, i: np.ndarray, obs: np.ndarray, content: bool, phase: int, t: DriverTables) -> int:
     """The physics guard after a task: GUARD_ROLLED_BACK when the truck has moved backward faster than
-    GUARD_BACKWARD_KMH for GUARD_BACKWARD_S, GUARD_STALLED when the engine has run below GUARD_STALL_SHARE
-    of idle for GUARD_STALL_S with a gear in and the clutch engaged, GUARD_STUCK when the driver has not
-    done what the cycle asks for GUARD_STUCK_S (`content`: it has); the first trip is kept with its
-    instant, place, speed, gear and the phase the task began in."""
+    GUARD_BACKWARD_KMH for GUARD_BACKWARD_S, GUARD_STALLED when the engine has stalled in gear
+    (`_stalled`), GUARD_STUCK when the driver has not done what the cycle asks for GUARD_STUCK_S
+    (`content`: it has); the first trip is kept (`_trip`)."""
     time = obs[B_TIME_S]
     verdict = GUARD_NONE
     if _lasted(f, F_BACKWARD_SINCE_S, obs[B_VEHICLE_SPEED_KMH] < -GUARD_BACKWARD_KMH, time, GUARD_BACKWARD_S):
         verdict = GUARD_ROLLED_BACK
-    stalled = obs[B_ENGINE_SPEED_RPM] < GUARD_STALL_SHARE * t.params[P_IDLE_SPEED_RPM] and obs[B_GEAR] > 0 \
-        and f[F_CLUTCH_PEDAL] < 0.5
-    if _lasted(f, F_STALLED_SINCE_S, stalled, time, GUARD_STALL_S):
+    if _stalled(f, obs, t):
         verdict = GUARD_STALLED
     if content or math.isnan(f[F_CONTENT_S]):
         f[F_CONTENT_S] = time
     elif time - f[F_CONTENT_S] > GUARD_STUCK_S and verdict == GUARD_NONE:
         verdict = GUARD_STUCK
-    if verdict != GUARD_NONE and i[I_GUARD] == GUARD_NONE:
-        i[I_GUARD] = verdict
-        i[I_GUARD_PHASE] = phase
-        i[I_GUARD_GEAR] = int(obs[B_GEAR])
-        f[F_GUARD_TIME_S] = time
-        f[F_GUARD_DISTANCE_M] = obs[B_DISTANCE_M]
-        f[F_GUARD_SPEED_KMH] = obs[B_VEHICLE_SPEED_KMH]
+    _trip(f, i, obs, verdict, phase)
+    return verdict
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def manual_guard(obs: np.ndarray, f: np.ndarray, i: np.ndarray, t: DriverTables, clutch_pedal: float) -> int:
+    """The physics guard after a task of a person's driving (by hand, or the automated gearbox on their
+    pedal), with the clutch pedal the task gave: GUARD_STALLED when the engine has stalled in gear
+    (`_stalled`), else GUARD_NONE. A person may stand or roll back as they like; an engine held far below
+    idle with the clutch in leaves the engine's physics, whoever drives."""
+    f[F_CLUTCH_PEDAL] = clutch_pedal
+    verdict = GUARD_STALLED if _stalled(f, obs, t) else GUARD_NONE
+    _trip(f, i, obs, verdict, MANUAL)
     return verdict
 
 

@@ -32,7 +32,9 @@ hold in the start gear the truck stays on the brake.
 Physics guard: the task reports a run that leaves physics (`kernels.TASK_GUARD`): the truck moving
 backward faster than 3 km/h for more than 5 s, the driver not doing what the cycle asks (standing or
 starting off while it asks to drive) for more than 30 s, or the engine stalled with a gear in and the
-clutch engaged; `Driver.guard_message` names the instant, place, phase and cause.
+clutch engaged (held below three quarters of idle for more than 2 s); a person's driving (a manual driver,
+by hand or through the automated gearbox) is judged on the stalled engine alone (`kernels.manual_guard`).
+`Driver.guard_message` names the instant, place, phase and cause.
 
 With `cruise_kmh` set the driver presses the FMR's SET button near that speed and, while the cruise
 control holds the speed, keeps its feet off the pedals (it still shifts and brakes for stops ahead).
@@ -528,9 +530,10 @@ class Driver:
             cause = (f"the truck has moved backward faster than {dk.GUARD_BACKWARD_KMH:g} km/h for more than "
                      f"{dk.GUARD_BACKWARD_S:g} s")
         elif verdict == dk.GUARD_STALLED:
-            stall_rpm = dk.GUARD_STALL_SHARE * self.truck.engine.idle_speed_rpm
-            cause = (f"the engine has stalled (below {stall_rpm:g} rpm with a gear in and the clutch engaged "
-                     f"for more than {dk.GUARD_STALL_S:g} s)")
+            idle_rpm = self.truck.engine.idle_speed_rpm
+            cause = (f"the engine has stalled (held below {dk.GUARD_STALL_SHARE * idle_rpm:g} rpm, "
+                     f"{dk.GUARD_STALL_SHARE:.0%} of its {idle_rpm:g} rpm idle, with a gear in and the clutch "
+                     f"engaged for more than {dk.GUARD_STALL_S:g} s)")
         else:
             cause = (f"the driver has been standing or starting off for more than {dk.GUARD_STUCK_S:g} s "
                      f"while the cycle asks to drive")
@@ -553,10 +556,12 @@ class Driver:
         if self.is_manual:
             self.state_f[dk.F_LAST_TIME_S] = obs[dk.B_TIME_S]
             if self.selector is None:
+                dk.manual_guard(obs, self.state_f, self.state_i, self.tables, self.manual_controls.clutch_pedal)
                 return self._take_buttons(self.manual_controls)
             self.transmission, controls = automated_controls(self.transmission, self.manual_controls,
                                                              self.selector, obs, self.tables,
                                                              self.params.period_s)
+            dk.manual_guard(obs, self.state_f, self.state_i, self.tables, controls.clutch_pedal)
             return self._take_buttons(controls)
         dk.driver_update(obs, self.state_f, self.state_i, self.tables, self._controls)
         return controls_from_array(self._controls)
