@@ -9,8 +9,9 @@ pulls the truck away at a light pedal), and pressed when the truck slows to a st
 engine falls below idle in gear (the pedal released or the brake pressed as the engine nears idle, or any
 pedal once the engine is dragged below idle) the gearbox shifts down while the truck rolls fast enough for
 a lower gear (in D), else it opens the clutch; the clutch stays open while closing it would drag the
-released engine down, and closes again once the engine can take it, so the engine never stalls in gear. The third way to drive, the
-clutch pedal itself, bypasses all of this (`Driver.set_controls` with `automated=None`).
+released engine down, and closes again once the engine can take it, so the engine never stalls in gear.
+The third way to drive, the clutch pedal itself, bypasses all of this (`Driver.set_controls` with
+`automated=None`).
 
 It runs at the driver's task period on the same observation array as the driver model and keeps its
 state in a frozen `TransmissionState`, so a snapshot is a value and a run stays reproducible.

@@ -532,8 +532,8 @@ class Driver:
         elif verdict == dk.GUARD_STALLED:
             idle_rpm = self.truck.engine.idle_speed_rpm
             cause = (f"the engine has stalled (held below {dk.GUARD_STALL_SHARE * idle_rpm:g} rpm, "
-                     f"{dk.GUARD_STALL_SHARE:.0%} of its {idle_rpm:g} rpm idle, with a gear in and the clutch "
-                     f"engaged for more than {dk.GUARD_STALL_S:g} s)")
+                     f"{dk.GUARD_STALL_SHARE:.0%} of its {idle_rpm:g} rpm idle, with a gear in and the "
+                     f"clutch engaged for more than {dk.GUARD_STALL_S:g} s)")
         else:
             cause = (f"the driver has been standing or starting off for more than {dk.GUARD_STUCK_S:g} s "
                      f"while the cycle asks to drive")
@@ -556,7 +556,8 @@ class Driver:
         if self.is_manual:
             self.state_f[dk.F_LAST_TIME_S] = obs[dk.B_TIME_S]
             if self.selector is None:
-                dk.manual_guard(obs, self.state_f, self.state_i, self.tables, self.manual_controls.clutch_pedal)
+                dk.manual_guard(obs, self.state_f, self.state_i, self.tables,
+                                self.manual_controls.clutch_pedal)
                 return self._take_buttons(self.manual_controls)
             self.transmission, controls = automated_controls(self.transmission, self.manual_controls,
                                                              self.selector, obs, self.tables,
