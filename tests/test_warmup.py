@@ -48,7 +48,7 @@ print(json.dumps({"warm": warmup.cache_is_warm(workloads), "compiled": report.co
 def test_the_workloads_and_their_kernels():
     assert list(warmup.KERNELS) == list(WORKLOADS)
     for workload, split in warmup.SPLITS.items():
-        assert {kernel for _, kernel in split} <= set(warmup.KERNELS[workload])
+        assert {kernel for _, kernels in split for kernel in kernels} <= set(warmup.KERNELS[workload])
     names = warmup.kernel_names()
     assert len(names) == len(set(names)) == warmup.kernel_count()
     assert warmup.kernel_names(["event blocks"]) == ("events.blocks.grid_reset_kernel",
@@ -209,20 +209,22 @@ def test_hilbench_warmup_reports_every_kernel(capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("part", "kernel"), [part for split in warmup.SPLITS.values() for part in split],
-                         ids=lambda value: value if isinstance(value, str) else value.__name__)
-def test_each_split_part_compiles_its_kernel_for_the_types_the_compiled_periods_call_it_with(part, kernel,
-                                                                                            tmp_path):
+@pytest.mark.parametrize(("part", "kernels"), [part for split in warmup.SPLITS.values() for part in split],
+                         ids=lambda value: value.__name__ if callable(value) else "")
+def test_each_split_part_compiles_its_kernels_for_the_types_the_compiled_periods_call_them_with(part, kernels,
+                                                                                              tmp_path):
     """A cold warm-up compiles the parts of `SPLITS` side by side; the closed loop then loads what they
-    compiled only if each part gives its kernel the very types the compiled periods give it."""
+    compiled only if each part gives its kernels the very types the compiled periods give them."""
     code = f"""
 import sys
 from server.sim import warmup, warmup_workloads
 warmup_workloads.{part.__name__}()
-print(warmup._cached_signatures(warmup._dispatcher(sys.argv[1])))
+for kernel in sys.argv[1:]:
+    print(kernel, warmup._cached_signatures(warmup._dispatcher(kernel)))
 """
-    done = _python(code, kernel, cache=tmp_path)
+    done = _python(code, *kernels, cache=tmp_path)
     assert done.returncode == 0, done.stderr
-    in_the_tests_cache = warmup._cached_signatures(warmup._dispatcher(kernel))
-    assert done.stdout.strip() == str(in_the_tests_cache)
+    in_the_tests_cache = [f"{kernel} {warmup._cached_signatures(warmup._dispatcher(kernel))}"
+                          for kernel in kernels]
+    assert done.stdout.splitlines() == in_the_tests_cache
 

@@ -55,15 +55,18 @@ KERNELS: dict[str, tuple[str, ...]] = {
     "closed loop": (
         "driver.kernels.driver_update", "ecu.pld.inverse_torque_map", "ecu.pld.smoke_limit_quantity_mg",
         "ecu.task.ecu_task", "identify.smoke_map.build_up_time_s", "loop.periods.apply_driver_controls",
-        "loop.periods.driver_due", "loop.periods.ecu_row", "loop.periods.low_load_task",
-        "loop.periods.observe_driver", "loop.periods.plant_until", "loop.periods.run_periods",
+        "loop.periods.driver_due", "loop.periods.ecu_row", "loop.periods.lolimot_task",
+        "loop.periods.low_load_task", "loop.periods.observe_driver", "loop.periods.plant_until",
+        "loop.periods.run_periods",
         "plant.engine.indicated_torque_from_quantity_nm", "plant.kernel.crank_torque_nm",
         "plant.kernel.held_terms", "plant.kernel.plant_derivatives", "plant.kernel.record_row",
         "plant.turbo.fuel_flow", "plant.turbo.turbo_derivatives", "plant.turbo.turbo_step_rk4",
     ),
     "hand driving": (
-        "driver.kernels.gear_choice", "driver.kernels.gear_for_speed", "driver.kernels.pedal_torque_nm",
-        "driver.kernels.resistance_n", "driver.kernels.start_gear", "ecu.pld.inverse_torque_map",
+        "driver.kernels.gear_choice", "driver.kernels.gear_for_speed", "driver.kernels.manual_guard",
+        "driver.kernels.pedal_torque_nm", "driver.kernels.resistance_n",
+        "driver.kernels.speed_after_shift_kmh", "driver.kernels.stall_risk", "driver.kernels.start_gear",
+        "ecu.pld.inverse_torque_map",
         "ecu.pld.smoke_limit_quantity_mg", "ecu.task.ecu_task", "identify.smoke_map.build_up_time_s",
         "loop.periods.apply_driver_controls", "loop.periods.driver_due", "loop.periods.ecu_row",
         "loop.periods.low_load_task", "loop.periods.observe_driver", "loop.periods.plant_until",
@@ -116,13 +119,20 @@ KERNELS: dict[str, tuple[str, ...]] = {
     ),
 }
 
-# workload -> its split on a cold cache: (a part, the kernel it compiles) for a second process, then the same
-# for this one, meanwhile; the two biggest kernels under the compiled periods, about a fifth of the closed
-# loop's compile time each, so that on two cores a cold run waits for one of them, not both
-Part = tuple[Callable[[], None], str]
+# workload -> its split on a cold cache: (a part, the kernels it compiles) for a second process, then the
+# same for this one, meanwhile. The closed loop's compiled periods link in every kernel they call, so those
+# compile first: the plant's period here (about two fifths of the closed loop's compile time), and in the
+# second process everything else they call (the ECU task and the driver's task, a fifth each, the row,
+# the small tasks), so that on two cores a cold run waits for the plant's period and then the periods
+# themselves alone
+Part = tuple[Callable[[], None], tuple[str, ...]]
 SPLITS: dict[str, tuple[Part, Part]] = {
-    "closed loop": ((warmup_workloads.closed_loop_ecu_task, "ecu.task.ecu_task"),
-                    (warmup_workloads.closed_loop_plant_period, "loop.periods.plant_until")),
+    "closed loop": ((warmup_workloads.closed_loop_period_callees,
+                     ("ecu.task.ecu_task", "loop.periods.low_load_task", "loop.periods.driver_due",
+                      "loop.periods.observe_driver", "driver.kernels.driver_update",
+                      "loop.periods.apply_driver_controls", "loop.periods.ecu_row",
+                      "loop.periods.lolimot_task")),
+                    (warmup_workloads.closed_loop_plant_period, ("loop.periods.plant_until",))),
 }
 
 LOCK_NAME = "hilbench-warm-up.lock"
@@ -219,7 +229,8 @@ def warm_up(progress: Progress | None = None, workloads: Sequence[str] | None = 
             for workload in KERNELS if workloads is None else workloads:
                 if any(name not in ready for name in KERNELS[workload]):
                     split = SPLITS.get(workload)
-                    if split is not None and not any(kernel in ready for _, kernel in split):
+                    if split is not None and not any(kernel in ready for _, kernels in split
+                                                     for kernel in kernels):
                         _compile_split(split)
                     warmup_workloads.WORKLOADS[workload]()
                     for name in KERNELS[workload]:  # compiled for another kernel before Python called it

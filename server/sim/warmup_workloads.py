@@ -7,11 +7,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from server.sim.driver.automated import SELECT_DRIVE, SELECT_GEAR
 from server.sim.driver.controls import DriverControls
 from server.sim.driver.cycles import SpeedCycle, cycle_from_table
+from server.sim.driver.kernels import B_ROAD_GRADIENT_PCT, B_VEHICLE_SPEED_KMH, speed_after_shift_kmh
 from server.sim.ecu.faults import ScheduledFault
 from server.sim.events import blocks
 from server.sim.identify.surrogate import LolimotTurbo
@@ -57,23 +59,34 @@ def _closed_loop() -> None:
     loop.run(RUN_S)
 
 
-def closed_loop_ecu_task() -> None:
-    """The compiled ECU task alone, called as the closed loop calls it: with a cold cache another process
-    compiles it into the cache while the warm-up compiles the plant's period (`closed_loop_plant_period`),
-    and the compiled periods that call both then load them (`warmup.SPLITS`)."""
+def closed_loop_period_callees() -> None:
+    """Every kernel the compiled periods call but the plant's period, each called as the closed loop calls it:
+    the ECU task (with its low-load task), the driver's task (observation, driver, controls to the plant),
+    the recorded row, and the LOLIMOT task compiled for the physical turbo's arguments (it runs only with
+    an identified turbo). With a cold cache another process compiles them into the cache while the warm-up
+    compiles the plant's period (`closed_loop_plant_period`), and the compiled periods that call them all
+    then load them (`warmup.SPLITS`)."""
     loop = ClosedLoop(_truck(), _cycle())
-    loop._ecu_task(loop.task_steps)  # the loop's own call, with its own argument tuple
+    loop._ecu_task(loop.task_steps)  # the loop's own calls, with its own argument tuples
+    loop._driver_due(loop.task_steps)
+    loop._driver_task()
+    loop._ecu_row(np.zeros(len(loop.names)))
+    plant = loop.plant
+    lolimot_args = (plant.u, 0.0, loop.pld.pulse_width_ms, loop.loop_f, loop.loop_i, *loop._lolimot_args)
+    periods.lolimot_task.compile(tuple(numba.typeof(value) for value in lolimot_args))
 
 
 def closed_loop_plant_period() -> None:
-    """The compiled plant period alone, called as the closed loop calls it (see `closed_loop_ecu_task`)."""
+    """The compiled plant period alone, called as the closed loop calls it (see
+    `closed_loop_period_callees`)."""
     loop = ClosedLoop(_truck(), _cycle())
     periods.plant_until(loop.task_steps, loop.task_steps, False, *loop._plant_args)
 
 
 def _hand_driving() -> None:
     """The service's hand-driven run: the automated gearbox (D) working from Python on the person's pedal:
-    a start-off and an upshift, neutral while rolling and D again, a chosen gear, braking to a stop."""
+    a start-off and an upshift, neutral while rolling and D again, a chosen gear, braking to a stop; and
+    the speed a downshift near idle would leave, which the gearbox asks only as the engine nears idle."""
     loop = ClosedLoop(_truck())
     for controls, selector, seconds in (
             (DriverControls(pedal=0.6), SELECT_DRIVE, 6.0), (DriverControls(), SELECT_GEAR, 1.0),
@@ -82,6 +95,8 @@ def _hand_driving() -> None:
             (DriverControls(brake=0.6), SELECT_DRIVE, 6.0)):
         loop.set_controls(controls, selector)
         loop.run(seconds)
+    obs = loop._obs
+    speed_after_shift_kmh(obs[B_VEHICLE_SPEED_KMH], obs[B_ROAD_GRADIENT_PCT], loop.driver.tables)
 
 
 def _python_can_loop() -> None:
