@@ -121,18 +121,17 @@ KERNELS: dict[str, tuple[str, ...]] = {
 
 # workload -> its split on a cold cache: (a part, the kernels it compiles) for a second process, then the
 # same for this one, meanwhile. The closed loop's compiled periods link in every kernel they call, so those
-# compile first: the plant's period here (about two fifths of the closed loop's compile time), and in the
-# second process everything else they call (the ECU task and the driver's task, a fifth each, the row,
-# the small tasks), so that on two cores a cold run waits for the plant's period and then the periods
-# themselves alone
+# compile first, in two parts of about equal cost (the plant's period is about two fifths of the closed
+# loop's compile work, the driver's task and the ECU task a fifth each): on two cores a cold run then waits
+# for the longer part and the periods themselves, not for every kernel one after the other
 Part = tuple[Callable[[], None], tuple[str, ...]]
 SPLITS: dict[str, tuple[Part, Part]] = {
-    "closed loop": ((warmup_workloads.closed_loop_period_callees,
+    "closed loop": ((warmup_workloads.closed_loop_ecu_and_driver_tasks,
                      ("ecu.task.ecu_task", "loop.periods.low_load_task", "loop.periods.driver_due",
                       "loop.periods.observe_driver", "driver.kernels.driver_update",
-                      "loop.periods.apply_driver_controls", "loop.periods.ecu_row",
-                      "loop.periods.lolimot_task")),
-                    (warmup_workloads.closed_loop_plant_period, ("loop.periods.plant_until",))),
+                      "loop.periods.apply_driver_controls")),
+                    (warmup_workloads.closed_loop_plant_period,
+                     ("loop.periods.plant_until", "loop.periods.ecu_row", "loop.periods.lolimot_task"))),
 }
 
 LOCK_NAME = "hilbench-warm-up.lock"

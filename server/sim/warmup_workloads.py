@@ -59,28 +59,27 @@ def _closed_loop() -> None:
     loop.run(RUN_S)
 
 
-def closed_loop_period_callees() -> None:
-    """Every kernel the compiled periods call but the plant's period, each called as the closed loop calls it:
-    the ECU task (with its low-load task), the driver's task (observation, driver, controls to the plant),
-    the recorded row, and the LOLIMOT task compiled for the physical turbo's arguments (it runs only with
-    an identified turbo). With a cold cache another process compiles them into the cache while the warm-up
-    compiles the plant's period (`closed_loop_plant_period`), and the compiled periods that call them all
-    then load them (`warmup.SPLITS`)."""
+def closed_loop_ecu_and_driver_tasks() -> None:
+    """The ECU task (with its low-load task) and the driver's task (observation, driver, controls to the
+    plant), called as the closed loop calls them: with a cold cache another process compiles them into the
+    cache while the warm-up compiles the plant's period and the rest (`closed_loop_plant_period`), and the
+    compiled periods that call them all then load them (`warmup.SPLITS`)."""
     loop = ClosedLoop(_truck(), _cycle())
     loop._ecu_task(loop.task_steps)  # the loop's own calls, with its own argument tuples
     loop._driver_due(loop.task_steps)
     loop._driver_task()
+
+
+def closed_loop_plant_period() -> None:
+    """The compiled plant period, the recorded row and the LOLIMOT task (compiled for the physical turbo's
+    arguments: it runs only with an identified turbo), called as the closed loop calls them (see
+    `closed_loop_ecu_and_driver_tasks`)."""
+    loop = ClosedLoop(_truck(), _cycle())
+    periods.plant_until(loop.task_steps, loop.task_steps, False, *loop._plant_args)
     loop._ecu_row(np.zeros(len(loop.names)))
     plant = loop.plant
     lolimot_args = (plant.u, 0.0, loop.pld.pulse_width_ms, loop.loop_f, loop.loop_i, *loop._lolimot_args)
     periods.lolimot_task.compile(tuple(numba.typeof(value) for value in lolimot_args))
-
-
-def closed_loop_plant_period() -> None:
-    """The compiled plant period alone, called as the closed loop calls it (see
-    `closed_loop_period_callees`)."""
-    loop = ClosedLoop(_truck(), _cycle())
-    periods.plant_until(loop.task_steps, loop.task_steps, False, *loop._plant_args)
 
 
 def _hand_driving() -> None:
