@@ -4,7 +4,7 @@
     bench = BenchClient("http://127.0.0.1:8000")
     bench.start(profile="cruise_control_gradient", mode="fast")
     bench.wait_until(lambda s: s.status == "idle", timeout=60)
-    print(bench.runs()[0].summary["passed"])
+    print(bench.runs(limit=1)[0].summary["passed"])
 
 Every call raises `BenchError` (with the HTTP status and the server's message) when the server refuses.
 """
@@ -33,6 +33,7 @@ from server.service.models import (
     ParamsPatch,
     ParamView,
     ProfileView,
+    RunPage,
     RunView,
     SignalView,
     SnapshotRequest,
@@ -43,6 +44,8 @@ from server.service.models import (
     StepRequest,
     TruckView,
 )
+
+RUNS_PAGE_MAX = 500  # the most runs GET /api/runs gives in one page
 
 
 class BenchError(RuntimeError):
@@ -88,7 +91,11 @@ class BenchClient:
 
     # --- run control -----------------------------------------------------------------------------------
     def health(self) -> Health:
-        return Health(**self._call("GET", "/health"))
+        """`status` ok, or error with the `reason` (the server answers 503 then)."""
+        response = self._http.get("/api/health")
+        if response.status_code not in (200, 503):
+            raise BenchError(response.status_code, response.text)
+        return Health(**response.json())
 
     def state(self) -> State:
         return State(**self._call("GET", "/state"))
@@ -171,8 +178,20 @@ class BenchClient:
     def can(self) -> list[CanMessageView]:
         return [CanMessageView(**m) for m in self._call("GET", "/can")]
 
-    def runs(self) -> list[RunView]:
-        return [RunView(**r) for r in self._call("GET", "/runs")]
+    def runs_page(self, limit: int = 50, offset: int = 0) -> RunPage:
+        """`limit` runs (at most 500), newest first, after the first `offset`, with the registry's total."""
+        return RunPage(**self._call("GET", "/runs", limit=limit, offset=offset))
+
+    def runs(self, limit: int | None = None) -> list[RunView]:
+        """The newest `limit` runs (every run when None), newest first, page by page."""
+        runs: list[RunView] = []
+        while limit is None or len(runs) < limit:
+            size = RUNS_PAGE_MAX if limit is None else min(RUNS_PAGE_MAX, limit - len(runs))
+            page = self.runs_page(size, len(runs))
+            runs.extend(page.runs)
+            if not page.runs or len(runs) >= page.total:
+                break
+        return runs
 
     def run(self, run_id: str) -> RunView:
         return RunView(**self._call("GET", f"/runs/{run_id}"))

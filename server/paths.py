@@ -4,6 +4,7 @@ cwd."""
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from server.errors import UserInputError
@@ -15,10 +16,30 @@ CAMPAIGNS_DIR = PROJECT_ROOT / "campaigns"
 
 
 def data_dir() -> Path:
-    """Recordings and the run registry: `HILBENCH_DATA_DIR`, default `~/.local/share/hilbench`."""
+    """Recordings and the run registry: `HILBENCH_DATA_DIR`, default `~/.local/share/hilbench` (made if
+    missing); a UserInputError naming the folder when it cannot be made."""
     configured = os.environ.get("HILBENCH_DATA_DIR")
     path = Path(configured) if configured else Path.home() / ".local" / "share" / "hilbench"
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise UserInputError(f"data folder {path} (HILBENCH_DATA_DIR): is a file, not a folder") from None
+    except OSError as exc:
+        raise UserInputError(f"data folder {path} (HILBENCH_DATA_DIR): cannot be made "
+                             f"({exc.strerror or exc})") from None
+    return path
+
+
+def writable_data_dir() -> Path:
+    """The data folder (`data_dir`) once a file could be written and removed in it: what a service needs
+    before it records anything."""
+    path = data_dir()
+    try:
+        with tempfile.TemporaryFile(dir=path, prefix=".hilbench-probe-"):
+            pass
+    except OSError as exc:
+        raise UserInputError(f"data folder {path} (HILBENCH_DATA_DIR): cannot be written "
+                             f"({exc.strerror or exc})") from None
     return path
 
 

@@ -213,7 +213,7 @@ def test_snapshot_continue_restore_continue_gives_the_same_continuation(api):
     api.patch("/api/params", json={"values": {"road_gradient_offset_pct": 4.0}}, headers=A)
     api.post("/api/sim/step", json={"tasks": 400}, headers=A)
     api.post("/api/sim/stop", headers=A)
-    runs = {r["id"]: r for r in api.get("/api/runs").json()}
+    runs = {r["id"]: r for r in api.get("/api/runs").json()["runs"]}
     assert runs[run_id]["status"] == "branched" and runs[branch]["parent_snapshot"] == snap["id"]
     first = read_recording(runs[run_id]["recording"])
     second = read_recording(runs[branch]["recording"])

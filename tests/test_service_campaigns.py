@@ -153,7 +153,7 @@ def test_one_campaign_at_a_time_and_a_stopped_one_keeps_its_runs(api):
     made = done["progress"]["done"]
     assert 1 <= made < 8 and len(done["runs"]) == made
     assert done["summary"]["outcomes"]["not run"] == 8 - made
-    sources = [r["source"] for r in api.get("/api/runs").json()]
+    sources = [r["source"] for r in api.get("/api/runs", params={"limit": 500}).json()["runs"]]
     assert sources.count(f"campaign:{job['id']}") == made
     assert api.post(f"/api/campaigns/{job['id']}/stop").status_code == 409  # not running any more
     assert api.get(f"/api/campaigns/{job['id']}/report").status_code == 200

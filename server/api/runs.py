@@ -2,23 +2,25 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import pathlib
 import shutil
 from typing import Annotated, Literal
 
-import numpy as np
 from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import FileResponse
 
+from server.api.conversions import Conversions
 from server.api.deps import SessionDep
-from server.service.models import CommandRecord, EventView, RunView
+from server.service.models import CommandRecord, EventView, RunPage, RunView
 from server.service.registry import RUN_ID, RunRow
-from server.sim.scenarios.recorder import RecordingStream
 from server.sim.scenarios.recording import read_recording
-from server.viz.recorded import recording_rrd
 
 router = APIRouter(tags=["runs"])
+CONVERSIONS = Conversions()  # CSV and .rrd made in a worker process, one at a time per file
+RUNS_PAGE = 50  # runs GET /api/runs lists unless `limit` says otherwise
+RUNS_PAGE_MAX = 500
 RunId = Annotated[str, Path(pattern=RUN_ID.pattern, description="a run id, as GET /api/runs lists them")]
 
 
@@ -42,9 +44,11 @@ def _recording(session, run_id: str) -> pathlib.Path:
     return session.registry.run_dir(run_id) / "recording.mf4"
 
 
-@router.get("/runs", response_model=list[RunView], summary="Every run, newest first")
-def runs(session: SessionDep):
-    return [_view(r) for r in session.registry.list()]
+@router.get("/runs", response_model=RunPage, summary="The runs, newest first, a page at a time")
+def runs(session: SessionDep, limit: int = Query(RUNS_PAGE, ge=1, le=RUNS_PAGE_MAX),
+         offset: int = Query(0, ge=0, description="runs to skip (the newest first)")) -> RunPage:
+    rows, total = session.registry.page(limit, offset)
+    return RunPage(total=total, limit=limit, offset=offset, runs=[_view(r) for r in rows])
 
 
 @router.get("/runs/{run_id}", response_model=RunView)
@@ -55,21 +59,17 @@ def run(run_id: RunId, session: SessionDep):
 @router.get("/runs/{run_id}/recording", summary="The run's recording as MDF4, CSV or Rerun .rrd",
             response_class=FileResponse,
             responses={200: {"content": {"application/octet-stream": {}, "text/csv": {}}}})
-def recording(run_id: RunId, session: SessionDep,
-              format: Literal["mf4", "csv", "rrd"] = Query("mf4")):  # noqa: A002
+async def recording(run_id: RunId, session: SessionDep,
+                    format: Literal["mf4", "csv", "rrd"] = Query("mf4")):  # noqa: A002
+    """MDF4 as recorded; CSV and .rrd converted on the first request in a worker process (a request for
+    one being made waits for it) and kept beside the recording."""
     mf4 = _recording(session, run_id)
     if format == "mf4":
         return FileResponse(mf4, media_type="application/octet-stream", filename=f"{run_id}.mf4")
     if format == "rrd":
-        return FileResponse(recording_rrd(run_id, mf4), media_type="application/octet-stream",
-                            filename=f"{run_id}.rrd")
-    csv = mf4.with_suffix(".csv")
-    if not csv.exists():
-        source = read_recording(mf4)
-        stream = RecordingStream(csv, ["time_s", *source.signals], source.units)
-        stream.write(np.column_stack([source.time_s, *source.signals.values()]))
-        stream.add_events(source.events)
-        stream.close()
+        rrd = await asyncio.wrap_future(CONVERSIONS.rrd(run_id, mf4))
+        return FileResponse(rrd, media_type="application/octet-stream", filename=f"{run_id}.rrd")
+    csv = await asyncio.wrap_future(CONVERSIONS.csv(mf4))
     return FileResponse(csv, media_type="text/csv", filename=f"{run_id}.csv")
 
 

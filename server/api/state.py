@@ -38,6 +38,7 @@ def state_view(session: Session) -> State:
                 "bursts": pacer.bursts, "wall_time_s": pacer.wall_time_s},
         lease={"holder": holder, "expires_in_s": expires},
         viewers=session.viewers,
+        error=session.problem,
     )
 
 

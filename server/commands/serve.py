@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
-from server.commands.args import int_in
+from server.commands.args import float_in, int_in
+from server.errors import UserInputError
 from server.viz.config import DEFAULT_MEMORY_LIMIT
 
 
@@ -29,6 +31,12 @@ def register(verbs: argparse._SubParsersAction) -> None:
                         help="no live variable-step reference beside profile and cycle runs (compare windows "
                              "still run)")
     parser.add_argument("--no-viser", action="store_true", help="no viser 3D scene")
+    parser.add_argument("--max-run-h", type=float_in(0.01, 1000.0), default=4.0,
+                        help="a run is stopped after this many simulated hours (default 4)")
+    parser.add_argument("--max-disk-gb", type=float_in(0.001, 1e6), default=20.0,
+                        help="recordings and spools in the data folder's runs/ at most this many GB: the "
+                             "live run is stopped there and a start refused until runs are deleted "
+                             "(default 20)")
     parser.add_argument("--viz-public", action="store_true",
                         help="with --host beyond loopback and --token: Rerun and viser listen on that host "
                              "too (they have no authentication of their own; by default they stay on "
@@ -41,17 +49,22 @@ def run(args: argparse.Namespace) -> int:
 
     from server.api.config import ServiceConfig
     from server.api.main import create_app
-    from server.paths import data_dir
+    from server.paths import writable_data_dir
     from server.service.session import Session
     from server.viz.viewers import start_viewers
 
-    config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port, token=args.token,
+    _make_rerun_folder(args.rerun)
+    config = ServiceConfig(data_dir=writable_data_dir(), host=args.host, port=args.port, token=args.token,
                            rerun=args.rerun, viser=not args.no_viser, viz_public=args.viz_public,
                            rerun_memory_limit=args.rerun_memory_limit,
                            live_reference=not args.no_live_reference)
-    viewers = start_viewers(config.viz(), config.data_dir / "viewers")
+    viz = config.viz()
+    # the data folder's lock first: a second server on it stops here, before it starts any viewer
+    session = Session(config.data_dir, max_run_s=args.max_run_h * 3600.0,
+                      max_disk_bytes=int(args.max_disk_gb * 1e9))
+    viewers = start_viewers(viz, config.data_dir / "viewers")
     try:
-        session = Session(config.data_dir, sinks=viewers.sinks)
+        session.sinks = viewers.sinks
         viewers.attach(session)
         print(f"hilbench: cockpit at http://{args.host}:{args.port}/ , API docs at /docs, "
               f"data in {config.data_dir}", file=sys.stderr)
@@ -65,4 +78,16 @@ def run(args: argparse.Namespace) -> int:
         uvicorn.run(create_app(config, session, viewers), host=args.host, port=args.port, log_level="warning")
     finally:
         viewers.close()
+        session.shutdown()
     return 0
+
+
+def _make_rerun_folder(rerun: str) -> None:
+    """`--rerun save:DIR`: DIR made when it does not exist yet, as `--out` folders are."""
+    if not rerun.startswith("save:"):
+        return
+    folder = Path(rerun[len("save:"):]).expanduser()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserInputError(f"--rerun save:DIR: cannot make {folder} ({exc.strerror or exc})") from None

@@ -8,6 +8,7 @@ expectation verdicts) go to the recording, the frame hub and the sinks alike.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -274,12 +275,24 @@ class LiveRun:
     def expectation_results(self) -> list[dict]:
         return self.tracker.results() if self.tracker is not None else []
 
+    @property
+    def spool_bytes(self) -> int:
+        """What the run's spool holds on disk, about (its rows)."""
+        return self.spool.rows * len(self.names) * 8
+
     def finish(self) -> Path:
         """Close the log and turn the spool into the run's MDF4 recording."""
-        self.log.close()
         for sink in self.sinks:
             sink.end_run(self.id)
+        self.log.close()
         return self.spool.finish(self.folder / RECORDING_FILE)
+
+    def abandon(self) -> None:
+        """After a write failed: close the log and the spool as far as they go, so what reached the disk
+        stays there for a later `finish_spool`."""
+        for handle in (self.log, self.spool._rows, self.spool._events):
+            with contextlib.suppress(OSError):  # the buffered tail that did not fit: the disk holds the rest
+                handle.close()
 
 
 class FaultConflict(Conflict):

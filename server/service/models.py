@@ -101,8 +101,9 @@ class ErrorView(View):
 
 
 class Health(View):
-    status: str
+    status: Literal["ok", "error"]
     version: str
+    reason: str | None = Field(None, description="with status error: why (the server answers 503)")
 
 
 class CompileProgress(View):
@@ -195,6 +196,9 @@ class State(View):
     timing: Timing
     lease: LeaseView
     viewers: Viewers
+    error: str | None = Field(None, description=(
+        "what keeps the session from recording: a data folder that failed a write (until a run starts "
+        "again), or why the session stopped"))
 
 
 class Stamped(View):
@@ -306,6 +310,15 @@ class RunView(View):
     recording: str | None
     parent_run: str | None
     parent_snapshot: str | None
+
+
+class RunPage(View):
+    """A page of the run registry, newest first."""
+
+    total: int = Field(description="runs in the registry")
+    limit: int
+    offset: int
+    runs: list[RunView]
 
 
 class CommandRecord(View):

@@ -2,9 +2,9 @@
 
 A row is written when a run starts (status `running`) and updated when it ends (`finished`, `branched`
 when a restore started a branch from it, `interrupted` when the server died and the next start finished
-its recording). Each run keeps its folder `runs/<id>/` with the stamped command log and, once finished,
-its MDF4 recording. Every call opens its own connection, so the session thread and request threads can
-use the registry at once.
+its recording, `error` when the data folder could not be written: `summary.error` says why). Each run
+keeps its folder `runs/<id>/` with the stamped command log and, once finished, its MDF4 recording. Every
+call opens its own connection, so the session thread and request threads can use the registry at once.
 """
 
 from __future__ import annotations
@@ -89,6 +89,10 @@ class RunRegistry:
         with closing(self._connect()) as db, db:
             db.execute("PRAGMA journal_mode=WAL")
             db.execute(SCHEMA)
+        # held open for the registry's life: a connection that opens while no other is open rebuilds the
+        # WAL index (it writes), which a full disk refuses, and then every read would fail with it
+        self._anchor = self._connect()
+        self._anchor.execute("SELECT COUNT(*) FROM runs").fetchone()  # a connection maps the index lazily
 
     def _connect(self) -> sqlite3.Connection:
         return sqlite3.connect(self.path, timeout=10.0)
@@ -123,12 +127,21 @@ class RunRegistry:
 
     def list(self) -> list[RunRow]:
         """Every run, newest first."""
+        return self.page(limit=-1)[0]
+
+    def page(self, limit: int, offset: int = 0) -> tuple[list[RunRow], int]:
+        """`limit` runs (all for -1), newest first, after the first `offset`; and how many there are."""
         with closing(self._connect()) as db:
-            rows = db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY started_at DESC, id DESC")
-            return [self._row(r) for r in rows.fetchall()]
+            total = db.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
+            rows = db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY started_at DESC, id DESC "
+                              "LIMIT ? OFFSET ?", (limit, offset))
+            return [self._row(r) for r in rows.fetchall()], total
 
     def with_status(self, status: str) -> list[RunRow]:
-        return [r for r in self.list() if r.status == status]
+        with closing(self._connect()) as db:
+            rows = db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs WHERE status = ? "
+                              "ORDER BY started_at DESC, id DESC", (status,))
+            return [self._row(r) for r in rows.fetchall()]
 
     def delete(self, run_id: str) -> None:
         with closing(self._connect()) as db, db:

@@ -76,7 +76,8 @@ def _advance_to(run: LiveRun, step: int) -> None:
 def rerun_chain(registry: RunRegistry, run_id: str, folder: Path, stop_step: int | None = None
                 ) -> tuple[LiveRun, int]:
     """Rerun `run_id` from its log (after the runs it branched from, up to their snapshots) in `folder`, to
-    `stop_step` (its commands before that step applied) or, by default, to where the run ended. Returns
+    `stop_step` (its commands before that step applied) or, by default, to where the run ended (its commands
+    at that step and after change nothing it recorded). Returns
     the run, still open at that step, and the number of commands applied."""
     chain = _chain(registry, run_id)
     target = chain[-1]
@@ -84,6 +85,8 @@ def rerun_chain(registry: RunRegistry, run_id: str, folder: Path, stop_step: int
     hub = FrameHub()
     previous = None
     commands = 0
+    if stop_step is None:  # where the recording ends: a killed run's log may go on past its last row
+        stop_step = round(target.summary.get("time_s", 0.0) / setup.loop.step_s)
     for i, row in enumerate(chain):
         run = LiveRun(row.id, row.spec, setup, folder / str(i), hub, (), row.parent_run, row.parent_snapshot)
         if previous is not None:
@@ -94,7 +97,7 @@ def rerun_chain(registry: RunRegistry, run_id: str, folder: Path, stop_step: int
         run.begin(None if previous is None else previous.last_row)
         stop_at = chain[i + 1].parent_snapshot if i + 1 < len(chain) else None
         for entry in read_log(registry, row.id):
-            if stop_at is None and stop_step is not None and entry["step"] >= stop_step:
+            if stop_at is None and entry["step"] >= stop_step:
                 break
             _advance_to(run, entry["step"])
             if entry["command"] == "snapshot" and entry["body"].get("id") == stop_at:
@@ -106,8 +109,6 @@ def rerun_chain(registry: RunRegistry, run_id: str, folder: Path, stop_step: int
             run.log.close()
             run.spool.close()
             previous = run
-    if stop_step is None:
-        stop_step = round(target.summary.get("time_s", 0.0) / setup.loop.step_s)
     _advance_to(run, stop_step)
     return run, commands
 

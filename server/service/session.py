@@ -17,6 +17,8 @@ import gc
 import logging
 import math
 import queue
+import shutil
+import sqlite3
 import sys
 import threading
 import time
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from server.errors import UserInputError
+from server.service.data_lock import DataFolderLock
 from server.service.errors import Conflict
 from server.service.frames import Frame, FrameHub, RowSink
 from server.service.lease import ANONYMOUS, LEASE_S, ControlLease
@@ -41,20 +44,24 @@ from server.service.models import (
     StepRequest,
 )
 from server.service.pacing import Pacer
+from server.service.recovery import finish_kept_spool, folder_bytes
 from server.service.registry import RunRegistry, new_run_id
 from server.service.specs import NotFound, build_run
 from server.sim import warmup
 from server.sim.ecu import fmr
 from server.sim.loop import tuning
 from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopSnapshot, loop_signal_names
-from server.sim.scenarios.recorder import finish_spool
 from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 log = logging.getLogger("hilbench.session")
 
 AUTO_SNAPSHOT_S = 5.0  # a snapshot into the ring every this much simulated time (compare windows)
 AUTO_SNAPSHOTS = 64
-USER_SNAPSHOTS = 200
+USER_SNAPSHOTS = 200  # the oldest is dropped beyond this
+MAX_BRANCHES = 100  # restores (each a new run) after one start or reset
+MAX_RUN_S = 4 * 3600.0  # simulated seconds a run may last (`hilbench serve --max-run-h`)
+MAX_DISK_BYTES = 20 * 10**9  # recordings and spools under runs/ (`hilbench serve --max-disk-gb`)
+STORAGE_ERRORS = (OSError, sqlite3.Error)  # a data folder that cannot be written: full, gone, read-only
 GIL_SWITCH_S = 0.0005
 PUBLISH_EVERY_S = 0.004  # frames at most this often in wall time (the fastest client asks 200 Hz)
 IDLE_POLL_S = 0.2
@@ -82,6 +89,10 @@ class StoredSnapshot:
     row: object  # the run's recorded row at that instant: a branch's first row
 
 
+class StorageFailure(Conflict):
+    """A command that needed the data folder, which could not be written (HTTP 409 with the reason)."""
+
+
 @dataclass
 class CompileState:
     done: int = 0
@@ -97,8 +108,13 @@ class Session:
 
     def __init__(self, data_dir: Path, sinks: tuple[RowSink, ...] = (),
                  warm_up: Callable[[Callable[[int, int, str], None]], object] | None = None,
-                 lease_s: float = LEASE_S) -> None:
+                 lease_s: float = LEASE_S, max_run_s: float = MAX_RUN_S,
+                 max_disk_bytes: int = MAX_DISK_BYTES) -> None:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        self.folder_lock = DataFolderLock(data_dir)  # one service per data folder (DataFolderBusy)
         self.registry = RunRegistry(data_dir)
+        self.max_run_s = max_run_s
+        self.max_disk_bytes = max_disk_bytes
         self.hub = FrameHub()
         self.lease = ControlLease(lease_s)
         self.sinks = sinks
@@ -109,7 +125,11 @@ class Session:
         self.run: LiveRun | None = None
         self.snapshots: dict[str, StoredSnapshot] = {}
         self.ring: deque[StoredSnapshot] = deque(maxlen=AUTO_SNAPSHOTS)
-        self.error: str | None = None
+        self.error: str | None = None  # the session thread died: why
+        self.storage_error: str | None = None  # the data folder failed a write: why (until a run starts)
+        self._unwritten_rows: dict[str, dict] = {}  # registry updates a failing data folder refused
+        self._stored_bytes = 0  # recordings and spools under runs/ when the live run began
+        self._branches = 0
         self.signal_names = loop_signal_names(DEFAULT_CYLINDERS)  # until a run says otherwise
         self.viewers: dict[str, str | None] = {}  # name -> URL of a viewer running beside the service
         self._warm_up = warm_up or default_warm_up
@@ -127,12 +147,18 @@ class Session:
         self._thread.start()
 
     def shutdown(self, timeout_s: float = 60.0) -> None:
-        """Finish the running run's recording and stop the thread."""
-        if not self._thread.is_alive():
-            return
-        self._stopping.set()
-        self._queue.put(None)
-        self._thread.join(timeout_s)
+        """Finish the running run's recording, stop the thread and give the data folder up."""
+        if self._thread.is_alive():
+            self._stopping.set()
+            self._queue.put(None)
+            self._thread.join(timeout_s)
+        self.folder_lock.release()
+
+    @property
+    def problem(self) -> str | None:
+        """What keeps the session from recording (a data folder that failed a write) or from running at
+        all; None when it is well."""
+        return self.error or self.storage_error
 
     def submit(self, command: str, body: dict | None = None, client: str = ANONYMOUS,
                control: bool = True) -> Future:
@@ -154,19 +180,25 @@ class Session:
         return self.submit(command, body, client, control).result(timeout_s)
 
     def recover_interrupted(self) -> list[str]:
-        """Runs a killed server left `running`: finish their spools into recordings, mark `interrupted`."""
+        """Runs a killed server left `running`: finish their spools into recordings with the duration and
+        the figures the recording gives, mark `interrupted`."""
         recovered = []
         for row in self.registry.with_status("running"):
-            folder = self.registry.run_dir(row.id)
-            recording = None
-            if (folder / "spool").is_dir():
-                try:
-                    recording = str(finish_spool(folder / "spool", folder / "recording.mf4"))
-                except UserInputError as exc:
-                    log.warning("run %s: spool not finished: %s", row.id, exc)
-            self.registry.update(row.id, status="interrupted", recording=recording)
+            fields = finish_kept_spool(self.registry, row)
+            self.registry.update(row.id, status="interrupted", **fields)
             recovered.append(row.id)
         return recovered
+
+    def _retry_unfinished(self) -> None:
+        """Once the data folder takes writes again: the registry updates it refused, then the spools of runs
+        stopped by its failure, finished into their recordings (their status stays `error`)."""
+        for run_id, fields in list(self._unwritten_rows.items()):
+            self.registry.update(run_id, **fields)
+            del self._unwritten_rows[run_id]
+        for row in self.registry.with_status("error"):
+            if row.recording is None and (self.registry.run_dir(row.id) / "spool").is_dir():
+                fields = finish_kept_spool(self.registry, row, summary=False)
+                self.registry.update(row.id, recording=fields["recording"])
 
     # --- the thread -----------------------------------------------------------------------------------
     def _main(self) -> None:
@@ -181,9 +213,12 @@ class Session:
             self._publish(force=True)
             while not self._stopping.is_set():
                 self._serve_commands()
-                self._expire_lease()
-                if self.run is not None and self.mode in ("realtime", "fast"):
-                    self._burst()
+                try:
+                    self._expire_lease()
+                    if self.run is not None and self.mode in ("realtime", "fast"):
+                        self._burst()
+                except STORAGE_ERRORS as exc:
+                    self._storage_failed(exc)
         except BaseException as exc:  # the session must say why it died, not hang its clients
             self.error = f"session stopped: {exc!r}"
             log.error("session thread failed\n%s", traceback.format_exc())
@@ -226,6 +261,9 @@ class Session:
             command, body, client, future = item
             try:
                 result = self._apply(command, body, client)
+            except STORAGE_ERRORS as exc:
+                self._storage_failed(exc)
+                future.set_exception(StorageFailure(self.storage_error))
             except (UserInputError, Conflict) as exc:
                 future.set_exception(exc)
             except Exception as exc:  # a bug in one command must not kill the session
@@ -250,18 +288,26 @@ class Session:
         if loop.time_s >= self._next_auto_snapshot_s:
             self.ring.append(self._snapshot("", auto=True))
             self._next_auto_snapshot_s = loop.time_s + AUTO_SNAPSHOT_S
+        limit = self._limit_reached()
         if message != "ok":
             run.event(loop.time_s, "run", "failed", message)
             self._end_run("failed")
+        elif limit is not None:
+            run.event(loop.time_s, "run", "limit", limit)
+            self._end_run("finished", stopped=limit)
         elif self._run_is_over():
             self._end_run("finished")
         self._publish(force=self.run is None)
 
-    def _remaining_tasks(self) -> int | None:
+    def _run_s(self) -> float:
+        """Simulated seconds since the live run began (a branch's since its snapshot)."""
+        return self.run.loop.time_s - self.run.started_step * self.run.loop.step_s
+
+    def _remaining_tasks(self) -> int:
         run = self.run
-        if run.setup.duration_s is None or run.loop.driver.taken_over:
-            return None
-        left_s = run.setup.duration_s - run.loop.time_s
+        left_s = self.max_run_s - self._run_s()
+        if run.setup.duration_s is not None and not run.loop.driver.taken_over:
+            left_s = min(left_s, run.setup.duration_s - run.loop.time_s)
         return max(int(round(left_s / run.task_s)), 0)
 
     def _run_is_over(self) -> bool:
@@ -271,6 +317,16 @@ class Session:
         ends_with_cycle = run.setup.profile is not None and run.setup.profile.duration_s is None
         finished = ends_with_cycle and run.loop.driver.phase_name == "finished"
         return finished or self._remaining_tasks() == 0
+
+    def _limit_reached(self) -> str | None:
+        """Why the live run must stop here by the service's limits (README, "Limits"), or None."""
+        if self._run_s() >= self.max_run_s - self.run.task_s / 2:
+            return f"stopped at the run length limit of {self.max_run_s:g} s simulated"
+        used = self._stored_bytes + self.run.spool_bytes
+        if used >= self.max_disk_bytes:
+            return (f"stopped at the disk limit: the data folder's recordings use {used / 1e9:.3g} GB of "
+                    f"{self.max_disk_bytes / 1e9:.3g} GB; delete runs (DELETE /api/runs/{{id}})")
+        return None
 
     def _expire_lease(self) -> None:
         holder = self.lease.expire()
@@ -304,6 +360,7 @@ class Session:
         if self.run is not None:
             self._end_run("finished")
         self.mode = spec["mode"]
+        self._branches = 0
         self._begin_run(spec, setup)
         self.pacer.reset_figures()
         self.pacer.restart(self.run.loop.time_s, realtime=self.mode == "realtime", rate=spec["rate"])
@@ -311,28 +368,90 @@ class Session:
 
     def _begin_run(self, spec: dict, setup, parent_run: str | None = None, parent_snapshot: str | None = None,
                    command_seq: int = 0, first_row=None) -> None:
+        """A new live run; a data folder that cannot take it leaves none (StorageFailure), one that holds
+        as much as the disk limit allows neither (Conflict)."""
+        if self.storage_error or self._unwritten_rows:
+            self._retry_unfinished()
+        self._stored_bytes = folder_bytes(self.registry.runs_dir)
+        if self._stored_bytes >= self.max_disk_bytes:
+            self.status, self.mode = "idle", None
+            raise Conflict(f"the data folder's recordings use {self._stored_bytes / 1e9:.3g} GB, at the disk "
+                           f"limit of {self.max_disk_bytes / 1e9:.3g} GB (hilbench serve --max-disk-gb): "
+                           "delete runs (DELETE /api/runs/{id}) to start another")
         run_id = new_run_id()
         folder = self.registry.run_dir(run_id)
-        folder.mkdir(parents=True)
-        self.registry.add(run_id, setup.source, setup.truck, spec, parent_run, parent_snapshot)
-        self.run = LiveRun(run_id, spec, setup, folder, self.hub, self.sinks, parent_run, parent_snapshot,
-                           command_seq)
-        self.run.begin(first_row)
+        added = False
+        try:
+            folder.mkdir(parents=True)
+            self.registry.add(run_id, setup.source, setup.truck, spec, parent_run, parent_snapshot)
+            added = True
+            self.run = LiveRun(run_id, spec, setup, folder, self.hub, self.sinks, parent_run, parent_snapshot,
+                               command_seq)
+            self.run.begin(first_row)
+            self.run.spool.flush()  # a data folder that takes no rows says so now, not a second later
+        except STORAGE_ERRORS as exc:
+            if self.run is None:  # nothing recorded: no run left behind
+                self._note_storage_error(exc)
+                if added:
+                    self._write_row(run_id, status="error", summary={"error": self.storage_error})
+                shutil.rmtree(folder, ignore_errors=True)
+                self.status, self.mode = "idle", None
+            else:
+                self._storage_failed(exc)
+            raise StorageFailure(self.storage_error) from None
+        self.storage_error = None
         self.status = "paused" if self.mode == "paused" else "running"
         self._next_auto_snapshot_s = self.run.loop.time_s
 
-    def _end_run(self, status: str) -> None:
+    def _end_run(self, status: str, stopped: str | None = None) -> None:
+        """Finish the live run's recording and its registry row; a data folder that fails leaves the spool
+        (finished once it takes writes again) and marks the row `error`."""
         run, self.run = self.run, None
+        summary = run.summary()
+        recording = None
         try:
             recording = str(run.finish())
         except UserInputError as exc:
             log.warning("run %s: recording not written: %s", run.id, exc)
-            recording = None
-        duration_s = run.loop.time_s - run.started_step * run.loop.step_s
-        self.registry.update(run.id, status=status, duration_s=duration_s, summary=run.summary(),
-                             recording=recording)
+        except STORAGE_ERRORS as exc:
+            self._note_storage_error(exc)
+            run.abandon()
+        if self.storage_error is not None:  # set by this run's failure: a healthy run begins without one
+            status = "error"
+            summary["error"] = self.storage_error
+        if stopped is not None:
+            summary["stopped"] = stopped
+        self._write_row(run.id, status=status, duration_s=self._span_s(run), summary=summary,
+                        recording=recording)
         self.status = "idle"
         self.mode = None
+
+    @staticmethod
+    def _span_s(run: LiveRun) -> float:
+        return run.loop.time_s - run.started_step * run.loop.step_s
+
+    def _write_row(self, run_id: str, **fields) -> None:
+        """Update a run's registry row; one the data folder refuses is kept and written once it takes
+        writes again (at the next start)."""
+        try:
+            self.registry.update(run_id, **fields)
+        except STORAGE_ERRORS as exc:
+            self._note_storage_error(exc)
+            self._unwritten_rows[run_id] = {**self._unwritten_rows.get(run_id, {}), **fields}
+
+    def _note_storage_error(self, exc: BaseException) -> None:
+        if self.storage_error is None:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            self.storage_error = (f"data folder {self.registry.data_dir} cannot be written ({reason}); the "
+                                  "run was stopped with what it recorded; free space and start a new run")
+            log.error("%s\n%s", self.storage_error, traceback.format_exc())
+
+    def _storage_failed(self, exc: BaseException) -> None:
+        """A write of the live run failed: stop it, keeping what it recorded, and say why."""
+        self._note_storage_error(exc)
+        if self.run is not None:
+            self._end_run("error")
+        self._publish(force=True)
 
     def _cmd_stop(self, body: dict, client: str) -> dict:
         run = self._need_run()
@@ -346,6 +465,7 @@ class Session:
         setup = build_run(spec)
         self._end_run("finished")
         self.mode = mode
+        self._branches = 0
         self._begin_run(spec, setup)
         self.pacer.restart(0.0, realtime=self.mode == "realtime")
         return self._stamp({"reset_from": run.id})
@@ -458,6 +578,9 @@ class Session:
         previous = run.id
         run.event(run.loop.time_s, "restore", snap.id, f"branch from {snap.run_id} at {snap.time_s:g} s")
         run.log_command(client, "restore", {"id": snap.id})
+        if self._branches >= MAX_BRANCHES:
+            raise Conflict(f"at most {MAX_BRANCHES} branches (restores) after one start: start again")
+        self._branches += 1
         loop, setup, seq, mode = run.loop, run.setup, run.command_seq, self.mode
         self._end_run("branched")
         loop.restore(snap.loop)

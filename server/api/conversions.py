@@ -1,0 +1,89 @@
+"""A run's recording in another format (CSV, Rerun .rrd), made in a worker process off the session's way
+and kept beside the recording.
+
+A conversion of a large recording is seconds to a minute of Python work: in a request handler it held
+the GIL against the session thread (overruns in a real-time run) and the event loop (every other request
+waited). Here it runs in one worker process at reduced priority, one conversion at a time; a request for
+a file already being made waits for that conversion and gets its result, and a file made once is served
+from where it was put.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+
+WORKER_NICE = 10  # below the session (which keeps its real-time pacing) and the reference processes' level
+
+
+def _lower_priority() -> None:
+    os.nice(WORKER_NICE)
+
+
+def make_csv(mf4: Path) -> Path:
+    """The MDF4 recording as `recording.csv` beside it (with its units-and-events sidecar)."""
+    import numpy as np
+
+    from server.sim.scenarios.recorder import RecordingStream
+    from server.sim.scenarios.recording import read_recording
+
+    target = mf4.with_suffix(".csv")
+    source = read_recording(mf4)
+    stream = RecordingStream(target, ["time_s", *source.signals], source.units)
+    stream.write(np.column_stack([source.time_s, *source.signals.values()]))
+    stream.add_events(source.events)
+    return stream.close()
+
+
+def make_rrd(run_id: str, mf4: Path) -> Path:
+    """The MDF4 recording as `recording.rrd` beside it (signals, events, the blueprint)."""
+    from server.viz.recorded import recording_rrd
+
+    return recording_rrd(run_id, mf4)
+
+
+class Conversions:
+    """The worker and the conversions in flight, by target file (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+        self._running: dict[Path, Future] = {}
+        self.made = 0  # conversions started: a file served from the cache or an awaited one counts none
+
+    def csv(self, mf4: Path) -> Future:
+        return self._get(mf4.with_suffix(".csv"), make_csv, mf4)
+
+    def rrd(self, run_id: str, mf4: Path) -> Future:
+        return self._get(mf4.with_suffix(".rrd"), make_rrd, run_id, mf4)
+
+    def _get(self, target: Path, make, *args) -> Future:
+        with self._lock:
+            running = self._running.get(target)
+            if running is not None:
+                return running
+            if target.exists():
+                done: Future = Future()
+                done.set_result(target)
+                return done
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_lower_priority)
+            future = self._pool.submit(make, *args)
+            self.made += 1
+            self._running[target] = future
+        future.add_done_callback(lambda _: self._done(target))
+        return future
+
+    def _done(self, target: Path) -> None:
+        with self._lock:
+            self._running.pop(target, None)
+
+    def shutdown(self) -> None:
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
