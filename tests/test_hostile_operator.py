@@ -140,7 +140,6 @@ def test_two_csv_downloads_at_once_both_succeed_from_one_conversion(tmp_path):
         api.put("/api/controls", json={"gear": "D", "pedal": 0.4}, headers=A)
         wait_for(api, lambda s: s["time_s"] >= 120.0)
         api.post("/api/sim/stop", headers=A)
-        made = runs_api.CONVERSIONS.made
         answers: list[httpx.Response] = []
 
         def download() -> None:
@@ -153,9 +152,9 @@ def test_two_csv_downloads_at_once_both_succeed_from_one_conversion(tmp_path):
             thread.join(120)
         assert [a.status_code for a in answers] == [200, 200], [a.text[:200] for a in answers]
         assert answers[0].content == answers[1].content and answers[0].text.startswith("time_s,")
-        assert runs_api.CONVERSIONS.made == made + 1  # the second waited for the first's file
+        assert api.app.state.conversions.made == 1  # the second waited for the first's file
         again = api.get(f"/api/runs/{run_id}/recording", params={"format": "csv"})
-        assert again.content == answers[0].content and runs_api.CONVERSIONS.made == made + 1
+        assert again.content == answers[0].content and api.app.state.conversions.made == 1
 
 
 # --- item 10: an interrupted run ----------------------------------------------------------------------------

@@ -5,7 +5,7 @@ A conversion of a large recording is seconds to a minute of Python work: in a re
 the GIL against the session thread (overruns in a real-time run) and the event loop (every other request
 waited). Here it runs in one worker process at reduced priority, one conversion at a time; a request for
 a file already being made waits for that conversion and gets its result, and a file made once is served
-from where it was put.
+from where it was put. The worker starts with the first conversion and ends with the service.
 """
 
 from __future__ import annotations
@@ -14,12 +14,17 @@ import multiprocessing
 import os
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
+
+from server.processes import die_with_parent
 
 WORKER_NICE = 10  # below the session (which keeps its real-time pacing) and the reference processes' level
 
 
-def _lower_priority() -> None:
+def _worker_setup() -> None:
+    """The worker ends with the service however that ends, and yields the cores to it."""
+    die_with_parent()
     os.nice(WORKER_NICE)
 
 
@@ -46,7 +51,8 @@ def make_rrd(run_id: str, mf4: Path) -> Path:
 
 
 class Conversions:
-    """The worker and the conversions in flight, by target file (see the module docstring)."""
+    """The worker and the conversions in flight, by target file (see the module docstring). The worker
+    dies with the thread that started it (`die_with_parent`): an app's event loop, so one per app."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -69,21 +75,22 @@ class Conversions:
                 done: Future = Future()
                 done.set_result(target)
                 return done
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_lower_priority)
-            future = self._pool.submit(make, *args)
+            try:
+                future = self._worker().submit(make, *args)
+            except BrokenProcessPool:  # the worker died (killed, out of memory): a new one
+                self._pool = None
+                future = self._worker().submit(make, *args)
             self.made += 1
             self._running[target] = future
         future.add_done_callback(lambda _: self._done(target))
         return future
 
+    def _worker(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_worker_setup)
+        return self._pool
+
     def _done(self, target: Path) -> None:
         with self._lock:
             self._running.pop(target, None)
-
-    def shutdown(self) -> None:
-        with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)

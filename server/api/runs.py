@@ -8,7 +8,7 @@ import pathlib
 import shutil
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, HTTPException, Path, Query
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request
 from fastapi.responses import FileResponse
 
 from server.api.conversions import Conversions
@@ -18,10 +18,21 @@ from server.service.registry import RUN_ID, RunRow
 from server.sim.scenarios.recording import read_recording
 
 router = APIRouter(tags=["runs"])
-CONVERSIONS = Conversions()  # CSV and .rrd made in a worker process, one at a time per file
 RUNS_PAGE = 50  # runs GET /api/runs lists unless `limit` says otherwise
 RUNS_PAGE_MAX = 500
 RunId = Annotated[str, Path(pattern=RUN_ID.pattern, description="a run id, as GET /api/runs lists them")]
+
+
+async def conversions_of(request: Request) -> Conversions:
+    """The app's conversions (its worker process starts with the first; made here, in the event loop, so
+    two first requests share one)."""
+    state = request.app.state
+    if not hasattr(state, "conversions"):
+        state.conversions = Conversions()
+    return state.conversions
+
+
+ConversionsDep = Annotated[Conversions, Depends(conversions_of)]
 
 
 def _view(row: RunRow) -> RunView:
@@ -59,7 +70,7 @@ def run(run_id: RunId, session: SessionDep):
 @router.get("/runs/{run_id}/recording", summary="The run's recording as MDF4, CSV or Rerun .rrd",
             response_class=FileResponse,
             responses={200: {"content": {"application/octet-stream": {}, "text/csv": {}}}})
-async def recording(run_id: RunId, session: SessionDep,
+async def recording(run_id: RunId, session: SessionDep, conversions: ConversionsDep,
                     format: Literal["mf4", "csv", "rrd"] = Query("mf4")):  # noqa: A002
     """MDF4 as recorded; CSV and .rrd converted on the first request in a worker process (a request for
     one being made waits for it) and kept beside the recording."""
@@ -67,9 +78,9 @@ async def recording(run_id: RunId, session: SessionDep,
     if format == "mf4":
         return FileResponse(mf4, media_type="application/octet-stream", filename=f"{run_id}.mf4")
     if format == "rrd":
-        rrd = await asyncio.wrap_future(CONVERSIONS.rrd(run_id, mf4))
+        rrd = await asyncio.wrap_future(conversions.rrd(run_id, mf4))
         return FileResponse(rrd, media_type="application/octet-stream", filename=f"{run_id}.rrd")
-    csv = await asyncio.wrap_future(CONVERSIONS.csv(mf4))
+    csv = await asyncio.wrap_future(conversions.csv(mf4))
     return FileResponse(csv, media_type="text/csv", filename=f"{run_id}.csv")
 
 

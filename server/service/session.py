@@ -184,21 +184,31 @@ class Session:
         the figures the recording gives, mark `interrupted`."""
         recovered = []
         for row in self.registry.with_status("running"):
-            fields = finish_kept_spool(self.registry, row)
-            self.registry.update(row.id, status="interrupted", **fields)
+            try:
+                fields = finish_kept_spool(self.registry, row)
+            except STORAGE_ERRORS as exc:  # no room for the recording: the spool waits for the next start
+                self._note_storage_error(exc)
+                fields = {}
+            self._write_row(row.id, status="interrupted", **fields)
             recovered.append(row.id)
         return recovered
 
     def _retry_unfinished(self) -> None:
-        """Once the data folder takes writes again: the registry updates it refused, then the spools of runs
-        stopped by its failure, finished into their recordings (their status stays `error`)."""
+        """Once the data folder takes writes again: the registry updates it refused, then the spools a
+        failing data folder left, finished into their recordings as far as there is room (their status
+        stays `error` or `interrupted`)."""
         for run_id, fields in list(self._unwritten_rows.items()):
             self.registry.update(run_id, **fields)
             del self._unwritten_rows[run_id]
-        for row in self.registry.with_status("error"):
-            if row.recording is None and (self.registry.run_dir(row.id) / "spool").is_dir():
-                fields = finish_kept_spool(self.registry, row, summary=False)
-                self.registry.update(row.id, recording=fields["recording"])
+        for row in (*self.registry.with_status("error"), *self.registry.with_status("interrupted")):
+            if row.recording is not None or not (self.registry.run_dir(row.id) / "spool").is_dir():
+                continue
+            try:
+                fields = finish_kept_spool(self.registry, row, summary=row.status == "interrupted")
+            except STORAGE_ERRORS as exc:
+                log.warning("run %s: spool kept, its recording does not fit yet: %s", row.id, exc)
+                continue
+            self.registry.update(row.id, **fields)
 
     # --- the thread -----------------------------------------------------------------------------------
     def _main(self) -> None:
@@ -413,7 +423,7 @@ class Session:
             recording = str(run.finish())
         except UserInputError as exc:
             log.warning("run %s: recording not written: %s", run.id, exc)
-        except STORAGE_ERRORS as exc:
+        except Exception as exc:  # a full disk can reach asammdf's writer as more than an OSError
             self._note_storage_error(exc)
             run.abandon()
         if self.storage_error is not None:  # set by this run's failure: a healthy run begins without one

@@ -119,16 +119,39 @@ export class Replay {
   }
 }
 
+const RUNS_PAGE = 50; // runs shown at a time (GET /api/runs gives them a page at a time, newest first)
+
 export class Runs {
   constructor(replay) {
     this.body = document.querySelector("#runs tbody");
     this.replay = replay;
+    this.offset = 0;
+    this.range = el("span", { className: "hint", "aria-live": "polite" });
+    this.newer = el("button", { type: "button", className: "view-only", "aria-label": "newer runs" }, "Newer");
+    this.older = el("button", { type: "button", className: "view-only", "aria-label": "older runs" }, "Older");
+    this.newer.addEventListener("click", () => this._turn(-RUNS_PAGE));
+    this.older.addEventListener("click", () => this._turn(RUNS_PAGE));
+    document.getElementById("runs").after(el("div", { className: "runs-pager" }, this.newer, " ", this.range, " ",
+      this.older));
+  }
+
+  _turn(by) {
+    this.offset = Math.max(0, this.offset + by);
+    act(() => this.refresh());
   }
 
   async refresh() {
-    const runs = await api("GET", "/runs");
+    let page = await api("GET", `/runs?limit=${RUNS_PAGE}&offset=${this.offset}`);
+    if (!page.runs.length && this.offset > 0) {  // runs deleted meanwhile: the last page there is
+      this.offset = Math.max(0, Math.floor((page.total - 1) / RUNS_PAGE) * RUNS_PAGE);
+      page = await api("GET", `/runs?limit=${RUNS_PAGE}&offset=${this.offset}`);
+    }
+    const runs = page.runs;
     this.body.replaceChildren(...runs.map((r) => this._row(r)));
     if (!runs.length) this.body.append(el("tr", {}, el("td", { colSpan: 4, className: "empty" }, "no runs yet")));
+    this.range.textContent = runs.length ? `${this.offset + 1}–${this.offset + runs.length} of ${page.total}` : "";
+    this.newer.disabled = this.offset === 0;
+    this.older.disabled = this.offset + runs.length >= page.total;
     return runs;
   }
 
