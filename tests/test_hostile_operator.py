@@ -232,6 +232,10 @@ def test_a_run_stops_at_the_run_length_limit(tmp_path):
         assert row["status"] == "finished" and row["duration_s"] == pytest.approx(3.0)
         assert row["summary"]["stopped"] == "stopped at the run length limit of 3 s simulated"
         assert read_recording(row["recording"]).time_s[-1] == pytest.approx(3.0)
+        stepped = api.post("/api/sim/start", json={"mode": "paused"}, headers=A).json()["run_id"]
+        assert api.post("/api/sim/step", json={"tasks": 1000}, headers=A).json()["result"]["tasks"] == 300
+        row = api.get(f"/api/runs/{stepped}").json()
+        assert row["status"] == "finished" and row["summary"]["stopped"].startswith("stopped at the run")
 
 
 def test_the_disk_limit_stops_the_run_and_refuses_a_start_until_runs_are_deleted(tmp_path):

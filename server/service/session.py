@@ -313,12 +313,17 @@ class Session:
         """Simulated seconds since the live run began (a branch's since its snapshot)."""
         return self.run.loop.time_s - self.run.started_step * self.run.loop.step_s
 
+    def _tasks_to_limit(self) -> int:
+        """ECU tasks the live run has left before the run length limit."""
+        return max(int(round((self.max_run_s - self._run_s()) / self.run.task_s)), 0)
+
     def _remaining_tasks(self) -> int:
+        """ECU tasks the live run has left: to the limit, or to the profile's duration when it has one."""
         run = self.run
-        left_s = self.max_run_s - self._run_s()
+        tasks = self._tasks_to_limit()
         if run.setup.duration_s is not None and not run.loop.driver.taken_over:
-            left_s = min(left_s, run.setup.duration_s - run.loop.time_s)
-        return max(int(round(left_s / run.task_s)), 0)
+            tasks = min(tasks, max(int(round((run.setup.duration_s - run.loop.time_s) / run.task_s)), 0))
+        return tasks
 
     def _run_is_over(self) -> bool:
         run = self.run
@@ -511,7 +516,12 @@ class Session:
             raise Conflict(f"step needs a paused run; the run is in {self.mode} mode (POST /api/sim/pause)")
         left = request.tasks
         while left > 0 and self.run is run:
-            done, message = run.advance(min(left, 1000))
+            limit = self._limit_reached()
+            if limit is not None:
+                run.event(run.loop.time_s, "run", "limit", limit)
+                self._end_run("finished", stopped=limit)
+                break
+            done, message = run.advance(min(left, 1000, self._tasks_to_limit()))
             left -= done
             if message != "ok" or done == 0:
                 run.event(run.loop.time_s, "run", "failed", message)

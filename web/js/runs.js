@@ -147,6 +147,9 @@ export class Runs {
       page = await api("GET", `/runs?limit=${RUNS_PAGE}&offset=${this.offset}`);
     }
     const runs = page.runs;
+    const shown = JSON.stringify(page);
+    if (shown === this._shown) return runs;  // the rows stay as they are: a button being clicked stays put
+    this._shown = shown;
     this.body.replaceChildren(...runs.map((r) => this._row(r)));
     if (!runs.length) this.body.append(el("tr", {}, el("td", { colSpan: 4, className: "empty" }, "no runs yet")));
     this.range.textContent = runs.length ? `${this.offset + 1}–${this.offset + runs.length} of ${page.total}` : "";
