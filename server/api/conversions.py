@@ -23,9 +23,17 @@ WORKER_NICE = 10  # below the session (which keeps its real-time pacing) and the
 
 
 def _worker_setup() -> None:
-    """The worker ends with the service however that ends, and yields the cores to it."""
+    """The worker ends with the service however that ends, yields the cores to it, and imports what a
+    conversion needs now (numba with server.sim, asammdf: seconds) rather than at the first download."""
     die_with_parent()
     os.nice(WORKER_NICE)
+    import asammdf  # noqa: F401
+
+    import server.sim.scenarios.recorder  # noqa: F401
+
+
+def _ready() -> None:
+    """A task that only starts the worker."""
 
 
 def make_csv(mf4: Path) -> Path:
@@ -59,6 +67,11 @@ class Conversions:
         self._pool: ProcessPoolExecutor | None = None
         self._running: dict[Path, Future] = {}
         self.made = 0  # conversions started: a file served from the cache or an awaited one counts none
+
+    def warm(self) -> None:
+        """Start the worker now, so the first download waits for its conversion alone."""
+        with self._lock:
+            self._worker().submit(_ready)
 
     def csv(self, mf4: Path) -> Future:
         return self._get(mf4.with_suffix(".csv"), make_csv, mf4)

@@ -29,6 +29,7 @@ async def conversions_of(request: Request) -> Conversions:
     state = request.app.state
     if not hasattr(state, "conversions"):
         state.conversions = Conversions()
+        state.conversions.warm()
     return state.conversions
 
 
@@ -55,7 +56,8 @@ def _recording(session, run_id: str) -> pathlib.Path:
     return session.registry.run_dir(run_id) / "recording.mf4"
 
 
-@router.get("/runs", response_model=RunPage, summary="The runs, newest first, a page at a time")
+@router.get("/runs", response_model=RunPage, summary="The runs, newest first, a page at a time",
+            dependencies=[Depends(conversions_of)])  # a client that lists runs may download one next
 def runs(session: SessionDep, limit: int = Query(RUNS_PAGE, ge=1, le=RUNS_PAGE_MAX),
          offset: int = Query(0, ge=0, description="runs to skip (the newest first)")) -> RunPage:
     rows, total = session.registry.page(limit, offset)
