@@ -40,6 +40,7 @@ def state_view(session: Session, client: str | None = None) -> State:
                 "bursts": pacer.bursts, "wall_time_s": pacer.wall_time_s},
         lease={"holder": holder, "expires_in_s": expires, "yours": holder is not None and holder == client},
         viewers=session.viewers,
+        error=session.problem,
     )
 
 

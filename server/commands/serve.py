@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from server.commands.args import int_in
+from server.commands.args import float_in, int_in
 from server.commands.run_closed import add_ecu_arguments
 from server.errors import UserInputError
 from server.viz.config import DEFAULT_MEMORY_LIMIT
@@ -38,6 +38,12 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "still run)")
     parser.add_argument("--no-viser", action="store_true", help="no viser 3D scene")
     add_ecu_arguments(parser)  # the FMR of a start request that names none
+    parser.add_argument("--max-run-h", type=float_in(0.01, 1000.0), default=4.0,
+                        help="a run is stopped after this many simulated hours (default 4)")
+    parser.add_argument("--max-disk-gb", type=float_in(0.001, 1e6), default=20.0,
+                        help="recordings and spools in the data folder's runs/ at most this many GB: the "
+                             "live run is stopped there and a start refused until runs are deleted "
+                             "(default 20)")
     parser.add_argument("--viz-public", action="store_true",
                         help="with --host beyond loopback and a token: Rerun and viser listen on that host "
                              "too (they have no authentication of their own; by default they stay on "
@@ -62,13 +68,14 @@ def run(args: argparse.Namespace) -> int:
 
     from server.api.config import ServiceConfig
     from server.api.main import create_app
-    from server.paths import data_dir
+    from server.paths import writable_data_dir
     from server.service.can_access import DEFAULT_CAN_INTERFACES, parse_can_interfaces
     from server.service.session import Session
     from server.sim.ecu.boundary import EcuSpec
     from server.viz.viewers import start_viewers
 
-    config = ServiceConfig(data_dir=data_dir(), host=args.host, port=args.port,
+    _make_rerun_folder(args.rerun)
+    config = ServiceConfig(data_dir=writable_data_dir(), host=args.host, port=args.port,
                            token=read_token(args.token_file), allowed_hosts=tuple(args.allow_host),
                            rerun=args.rerun, viser=not args.no_viser, viz_public=args.viz_public,
                            rerun_memory_limit=args.rerun_memory_limit,
@@ -80,10 +87,14 @@ def run(args: argparse.Namespace) -> int:
         from server.xcp.server import check_port_free
 
         check_port_free(config.xcp_bind, config.xcp_port)
-    viewers = start_viewers(config.viz(), config.data_dir / "viewers")
+    viz = config.viz()
+    ecu = EcuSpec(args.ecu, args.can_interface, args.can_channel, args.lockstep).as_dict()
+    # the data folder's lock first: a second server on it stops here, before it starts any viewer
+    session = Session(config.data_dir, max_run_s=args.max_run_h * 3600.0,
+                      max_disk_bytes=int(args.max_disk_gb * 1e9), ecu=ecu)
+    viewers = start_viewers(viz, config.data_dir / "viewers")
     try:
-        ecu = EcuSpec(args.ecu, args.can_interface, args.can_channel, args.lockstep).as_dict()
-        session = Session(config.data_dir, sinks=viewers.sinks, ecu=ecu)
+        session.sinks = viewers.sinks
         viewers.attach(session)
         print(f"hilbench: cockpit at http://{args.host}:{args.port}/ , API docs at /docs, "
               f"data in {config.data_dir}", file=sys.stderr)
@@ -100,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
         uvicorn.run(create_app(config, session, viewers), host=args.host, port=args.port, log_level="warning")
     finally:
         viewers.close()
+        session.shutdown()
     return 0
 
 
@@ -115,3 +127,14 @@ def read_token(path: str | None) -> str | None:
     if not token:
         raise UserInputError(f"--token-file {path}: the file is empty (its first line is the token)")
     return token
+
+
+def _make_rerun_folder(rerun: str) -> None:
+    """`--rerun save:DIR`: DIR made when it does not exist yet, as `--out` folders are."""
+    if not rerun.startswith("save:"):
+        return
+    folder = Path(rerun[len("save:"):]).expanduser()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserInputError(f"--rerun save:DIR: cannot make {folder} ({exc.strerror or exc})") from None
