@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from server.commands.kernels import compile_kernels, loop_workloads
 from server.errors import UserInputError
 from server.json_values import json_safe
 from server.sim.ecu.boundary import ECU_KINDS, EcuSpec
+from server.sim.scenarios.can_log import check_can_log_path
 from server.sim.trucks.vecto import LOADINGS
 
 MISSIONS = ("LongHaul", "RegionalDelivery", "UrbanDelivery")  # VECTO's truck missions with a cycle
@@ -42,6 +44,9 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep", action="store_true",
                         help="a time frame per 10 ms task and the FMR's answer awaited: deterministic, "
                              "the builtin run bit for bit")
+    parser.add_argument("--can-log", metavar="PATH",
+                        help="log the run's J1939 vehicle network to PATH (.asc, .blf, .trc, .csv, .log: "
+                             "python-can's writers; .mf4: ASAM MDF4 bus logging), in simulated time")
     parser.add_argument("--vsum", metavar="PATH",
                         help="write the trip summary as a VECTO .vsum row to PATH (appended when PATH "
                              "already has the same columns)")
@@ -64,9 +69,12 @@ def run_closed_loop(args: argparse.Namespace) -> int:
     truck, mission = truck_for_run(args.truck or profile.truck, profile, args.mission, args.loading)
     if args.vsum is not None:
         vsum_appends(args.vsum)  # a file with other columns is refused before the run
+    if args.can_log is not None:
+        check_can_log_path(Path(args.can_log))
     run = dp.run_drive_profile(profile, truck=truck, step_s=args.step,
                                compensate=not args.no_compensation, duration_s=args.duration,
-                               keep_rows=False, out=args.out, from_rest=args.from_rest, ecu=ecu)
+                               keep_rows=False, out=args.out, from_rest=args.from_rest, ecu=ecu,
+                               can_log=args.can_log)
     result = run.result
     final = result.final_values()
     trip = run.trip

@@ -57,6 +57,7 @@ from server.sim.loop import tuning
 from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopResult
 from server.sim.plant.stepper import DEFAULT_STEP_S, SCALAR_INPUTS, Plant, ScheduleEntry
 from server.sim.plant.vehicle import GRADIENT_LIMIT_PCT
+from server.sim.scenarios.can_log import RunBusLog
 from server.sim.scenarios.recorder import RecordingStream
 from server.sim.scenarios.recording import events_from_dtcs, events_from_faults
 from server.sim.scenarios.trip import TripMeter
@@ -587,13 +588,14 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
                       duration_s: float | None = None, plant_factory: Callable[..., Plant] = Plant,
                       keep_rows: bool = True, out: str | None = None, from_rest: bool = False,
                       on_rows: Callable[[tuple[str, ...], np.ndarray], None] | None = None,
-                      ecu: EcuSpec | None = None) -> DriveRun:
+                      ecu: EcuSpec | None = None, can_log: str | None = None) -> DriveRun:
     """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
     and check its expectations and sum up its trip. With `out` the recording is written as the run goes
     (`recorded_columns`, faults and DTCs as events); without `keep_rows` the result keeps only the last
     row, so a run of any length takes the same memory; `from_rest` as `build_loop`. `on_rows(names,
     rows)` sees every row (all the loop's columns) in chunks, in time order; `ecu` as `build_loop` (an FMR
-    process it starts ends with the run)."""
+    process it starts ends with the run); `can_log` a bus log of the run's J1939 vehicle network
+    (`can_log.RunBusLog`)."""
     loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
                       plant_factory=plant_factory, from_rest=from_rest, ecu=ecu)
     duration = duration_s if duration_s is not None else profile.duration_s
@@ -604,6 +606,9 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
     meter = TripMeter(loop.names, loop.truck)
     columns = recorded_columns(loop.names, profile.record, loop.cylinders)
     stream = RecordingStream(out, [loop.names[i] for i in columns]) if out is not None else None
+    bus_log = None if can_log is None else RunBusLog(
+        can_log, loop.truck, loop.names, loop.task_steps * loop.step_s, dtcs=lambda: loop.diagnostics.records,
+        engine_side=loop.ecu.kind == "builtin")
 
     def take(rows: np.ndarray) -> None:
         tracker.update(rows)
@@ -612,6 +617,8 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
             on_rows(loop.names, rows)
         if stream is not None:
             stream.write(rows[:, columns])
+        if bus_log is not None:
+            bus_log.write(rows)
 
     try:
         result = loop.run(duration, stop_when_cycle_ends=until_cycle_end, on_rows=None if keep_rows else take)
@@ -620,9 +627,13 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
         if stream is not None:
             stream.add_events([*events_from_faults(result.fault_events), *events_from_dtcs(result.dtcs)])
             stream.close()
+        if bus_log is not None:
+            bus_log.close()
     except BaseException:
         if stream is not None:
             stream.abort()
+        if bus_log is not None:
+            bus_log.abort()
         raise
     finally:
         loop.close()
