@@ -187,7 +187,10 @@ def test_the_logged_bus_decodes_with_cantools_to_the_recorded_values(logged_run,
     frames = read_can_log(log)
     database = vehicle_dbc().database
     decoded: dict[str, list] = {name: [] for name in BIT}
+    known = {m.frame_id for m in database.messages}
     for t, can_id, data in zip(frames.time_s, frames.can_id, frames.data, strict=True):
+        if int(can_id) not in known:  # TP.CM and TP.DT of a DM1 BAM
+            continue
         message = database.get_message_by_frame_id(int(can_id))
         for signal, (name, _bit) in BIT.items():
             if message.name == name:
