@@ -97,8 +97,9 @@ class Session:
 
     def __init__(self, data_dir: Path, sinks: tuple[RowSink, ...] = (),
                  warm_up: Callable[[Callable[[int, int, str], None]], object] | None = None,
-                 lease_s: float = LEASE_S) -> None:
+                 lease_s: float = LEASE_S, ecu: dict | None = None) -> None:
         self.registry = RunRegistry(data_dir)
+        self.default_ecu = ecu  # the FMR of a start request that names none (hilbench serve --ecu ...)
         self.hub = FrameHub()
         self.lease = ControlLease(lease_s)
         self.sinks = sinks
@@ -247,7 +248,7 @@ class Session:
             tasks = min(tasks, remaining)
         done, message = run.advance(tasks)
         self.pacer.burst_done(loop.time_s)
-        if loop.time_s >= self._next_auto_snapshot_s:
+        if loop.time_s >= self._next_auto_snapshot_s and loop.remote is None:  # an FMR elsewhere: none
             self.ring.append(self._snapshot("", auto=True))
             self._next_auto_snapshot_s = loop.time_s + AUTO_SNAPSHOT_S
         if message != "ok":
@@ -299,7 +300,8 @@ class Session:
                 "step": run.loop.plant.step_count if run else 0, "result": result or {}}
 
     def _cmd_start(self, body: dict, client: str) -> dict:
-        spec = StartRequest.model_validate(body).model_dump()
+        defaults = {"ecu": self.default_ecu} if self.default_ecu else {}
+        spec = StartRequest.model_validate({**defaults, **body}).model_dump()
         setup = build_run(spec)  # a bad spec fails here and leaves the present run as it is
         if self.run is not None:
             self._end_run("finished")
@@ -323,6 +325,7 @@ class Session:
 
     def _end_run(self, status: str) -> None:
         run, self.run = self.run, None
+        run.loop.close()  # the FMR process of the run, if it had one
         try:
             recording = str(run.finish())
         except UserInputError as exc:
@@ -545,7 +548,9 @@ def frame_state(session: Session, run: LiveRun) -> dict:
         "lamps": {"dtc": bool(loop.diagnostics.active), "limp_home": loop.diagnostics.limp_home,
                   "smoke_limit": bool(run.last_row[run.column["smoke_limited"]]),
                   "speed_limit": bool(out[fmr.O_SPEED_LIMITED]),
-                  "cruise": int(out[fmr.O_CRUISE_STATE]) == fmr.CRUISE_ACTIVE},
+                  "cruise": int(out[fmr.O_CRUISE_STATE]) == fmr.CRUISE_ACTIVE,
+                  "ecu_silent": loop.fmr_silent},
+        "ecu": loop.ecu.as_dict(),
     }
 
 
