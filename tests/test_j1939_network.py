@@ -273,3 +273,15 @@ def test_dm1_is_sent_every_second_and_on_change():
     frames = Dm1Sender(lambda: records).frames(t, np.zeros(t.size))
     assert [f[0] for f in frames] == [0.0, 1.0, 1.61, 2.0, 3.0, 3.08, 4.0, 5.0]
     assert frames[2][2][2:6] == bytes([653 & 0xFF, 653 >> 8, 5, 1])  # SPN 653, FMI 5, occurrence 1
+
+
+def test_the_bus_load_figure_counts_the_frames_the_network_sends():
+    from server.sim.ecu.j1939 import vehicle_network_load
+
+    names = loop_signal_names(8)
+    rows = synthetic_rows(names)
+    rows[:, names.index("gear")] = 12  # no shift: no TSC1
+    frames = VehicleNetwork(load_truck(TRUCK), names, 0.01).frames(rows[:-1])  # 10 s: 0 .. 9.99 s
+    load = vehicle_network_load()
+    assert len(frames) / 10.0 == load["steady"]["frames_per_s"] - 1.0  # all but DM1 (the diagnostics')
+    assert load["steady"]["percent_of_250k"] == pytest.approx(load["steady"]["frames_per_s"] * 131 / 2500)

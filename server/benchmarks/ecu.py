@@ -19,6 +19,7 @@ import uuid
 from pathlib import Path
 
 from server.sim.ecu.boundary import EcuSpec
+from server.sim.ecu.j1939 import vehicle_network_load
 from server.sim.loop.closed_loop import ClosedLoop
 from server.sim.scenarios import profiles
 from server.sim.trucks.presets import load_truck
@@ -96,9 +97,10 @@ def free_running(duration_s: float) -> dict:
 
 
 def run_ecu_bench(duration_s: float, realtime_s: float, against: str | None) -> dict:
-    """The three parts, as JSON."""
+    """The three parts, and the J1939 vehicle network's bus load at its standard rates, as JSON."""
     return {
         "builtin": builtin_side_by_side(duration_s, against),
         "process_lockstep": lockstep_breakdown(duration_s),
         "process_free_running": free_running(realtime_s),
+        "j1939_bus_load": vehicle_network_load(),
     }

@@ -129,3 +129,30 @@ def pack_frames(layout: MessageLayout, values: dict[str, np.ndarray], count: int
         mask = np.uint64(all_ones << s.start)
         words = (words & ~mask) | (raw << np.uint64(s.start))
     return words.astype("<u8").view(np.uint8).reshape(count, 8)
+
+
+# an extended data frame with 8 bytes: SOF, 11+18 id bits, SRR, IDE, RTR, r1, r0, DLC 4, 64 data, CRC 15,
+# CRC and ACK delimiters, ACK, EOF 7 and the 3-bit interframe space; stuff bits (one after five equal bits,
+# SOF to CRC: 118 bits) add at most 29
+FRAME_BITS = 131
+FRAME_BITS_WORST_STUFFING = FRAME_BITS + (118 - 1) // 4
+J1939_BITRATES = (250_000, 500_000)  # J1939-11/-14 (and -15: 250 kbit/s)
+SHIFT_ONLY = ("TSC1_TE",)  # sent only while the gearbox shifts
+
+
+def vehicle_network_load(dbc: VehicleDbc | None = None) -> dict:
+    """The vehicle network's load at its standard rates: frames per second, kbit/s and percent of 250 and
+    500 kbit/s, with no stuff bits and with the worst case of them, steadily and while the gearbox shifts
+    (TSC1 on top). A DM1 BAM (more than one DTC) adds a few frames a second, left out."""
+    layouts = (dbc or vehicle_dbc()).layouts.values()
+    steady = sum(1000.0 / m.cycle_ms for m in layouts if m.name not in SHIFT_ONLY)
+    shifting = steady + sum(1000.0 / m.cycle_ms for m in layouts if m.name in SHIFT_ONLY)
+    out = {"frame_bits": FRAME_BITS, "frame_bits_worst_stuffing": FRAME_BITS_WORST_STUFFING}
+    for case, frames_per_s in (("steady", steady), ("while_shifting", shifting)):
+        figures = {"frames_per_s": frames_per_s}
+        for bits_name, bits in (("", FRAME_BITS), ("_worst_stuffing", FRAME_BITS_WORST_STUFFING)):
+            figures[f"kbit_per_s{bits_name}"] = frames_per_s * bits / 1000.0
+            for rate in J1939_BITRATES:
+                figures[f"percent_of_{rate // 1000}k{bits_name}"] = 100.0 * frames_per_s * bits / rate
+        out[case] = figures
+    return out
