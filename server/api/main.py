@@ -12,7 +12,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server import __version__
-from server.api import campaigns, catalog, compare, faults, health, runs, sim, state, tuning, ws
+from server.api import campaigns, can_log, catalog, compare, faults, health, runs, sim, state, tuning, ws
 from server.api.config import ServiceConfig
 from server.api.security import AccessGuard
 from server.errors import UserInputError
@@ -31,7 +31,7 @@ ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status,
     (409, "the command does not fit the state, or another client holds the control lease"),
     (413, "body over 1 MB"), (422, "a value out of range, of the wrong type, or unknown"))}
 ROUTERS = (health.router, state.router, sim.router, faults.router, tuning.router, catalog.router, runs.router,
-           compare.router, campaigns.router)
+           compare.router, campaigns.router, can_log.router)
 
 
 def create_app(config: ServiceConfig | None = None, session: Session | None = None,

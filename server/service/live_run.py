@@ -25,6 +25,7 @@ from server.sim.ecu import fmr
 from server.sim.ecu.faults import FaultEvent
 from server.sim.loop import tuning
 from server.sim.loop.closed_loop import ClosedLoop
+from server.sim.scenarios.can_log import RunBusLog
 from server.sim.scenarios.profiles import ExpectationTracker
 from server.sim.scenarios.recorder import RowSpool
 from server.sim.scenarios.recording import RecordedEvent, unit_for_signal
@@ -36,6 +37,7 @@ CRUISE_BUTTONS = {"set": fmr.BUTTON_SET, "resume": fmr.BUTTON_RESUME, "plus": fm
                   "minus": fmr.BUTTON_MINUS, "off": fmr.BUTTON_OFF}
 COMMANDS_FILE = "commands.jsonl"
 RECORDING_FILE = "recording.mf4"
+CAN_LOG_FILE = "can.mf4"  # the run's J1939 vehicle network (ASAM MDF4 bus logging), beside its recording
 SUMMARY_SIGNALS = ("vehicle_speed_kmh", "engine_speed_rpm", "distance_m", "gear")
 
 
@@ -89,6 +91,9 @@ class LiveRun:
         self.spool = RowSpool(folder / "spool", self.names,
                               comments={n: signal_description(n) for n in self.names[1:]})
         self.log = (folder / COMMANDS_FILE).open("a", encoding="utf-8")
+        self.bus_log = RunBusLog(folder / CAN_LOG_FILE, self.loop.truck, self.names, self.task_s,
+                                 dtcs=lambda: self.loop.diagnostics.records,
+                                 engine_side=self.loop.ecu.kind == "builtin")
         self.command_seq = command_seq
         self.person = PersonControls()
         self.faults: dict[str, ActiveFault] = {}
@@ -131,6 +136,7 @@ class LiveRun:
         task_index = np.rint(rows[:, 0] / self.task_s).astype(np.int64)
         kept = rows[task_index % self.decimation == 0]
         self.spool.append(kept)
+        self.bus_log.write(rows)
         for sink in self.sinks:
             sink.rows(self.id, kept)
         self._shift_events(rows)
@@ -277,6 +283,7 @@ class LiveRun:
     def finish(self) -> Path:
         """Close the log and turn the spool into the run's MDF4 recording."""
         self.log.close()
+        self.bus_log.close()
         for sink in self.sinks:
             sink.end_run(self.id)
         return self.spool.finish(self.folder / RECORDING_FILE)
