@@ -46,6 +46,8 @@ def test_cruise_control_gradient_runs_from_the_driver_panel_with_every_expectati
     row.wait_for()
     assert "profile:cruise_control_gradient" in row.text_content() and "✓ all 7 passed" in row.text_content()
     assert " g/km, " in row.locator(".trip").text_content()  # the trip summary's fuel over its 3 km
+    blf = page.request.get(row.locator("a", has_text="CAN BLF").evaluate("a => a.href"))
+    assert blf.status == 200 and blf.body()[:4] == b"LOGG"  # the run's J1939 bus as a BLF log
     screenshot(page, tmp_path, "cruise-finished")
     assert not page.errors
 

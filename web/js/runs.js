@@ -138,6 +138,13 @@ export class Runs {
       actions.append(
         el("a", { href: `/api/runs/${r.id}/recording?format=mf4`, download: `${r.id}.mf4` }, "MF4"), " ",
         el("a", { href: `/api/runs/${r.id}/recording?format=csv`, download: `${r.id}.csv` }, "CSV"), " ");
+      if (!r.source.startsWith("campaign:")) {  // the session logs the J1939 bus of its own runs
+        actions.append(
+          el("a", { href: `/api/runs/${r.id}/can?format=blf`, download: `${r.id}-can.blf`,
+                    title: "the run's J1939 vehicle network (BLF)" }, "CAN BLF"), " ",
+          el("a", { href: `/api/runs/${r.id}/can?format=mf4`, download: `${r.id}-can.mf4`,
+                    title: "the run's J1939 vehicle network (MDF4 bus logging)" }, "CAN MF4"), " ");
+      }
       const replay = el("button", { type: "button", className: "view-only", "aria-label": `replay run ${r.id}` },
         "Replay");
       replay.addEventListener("click", () => act(() => this.replay.open(r)));
