@@ -285,3 +285,16 @@ def test_the_bus_load_figure_counts_the_frames_the_network_sends():
     load = vehicle_network_load()
     assert len(frames) / 10.0 == load["steady"]["frames_per_s"] - 1.0  # all but DM1 (the diagnostics')
     assert load["steady"]["percent_of_250k"] == pytest.approx(load["steady"]["frames_per_s"] * 131 / 2500)
+
+
+@pytest.mark.slow
+def test_with_a_process_fmr_the_bench_logs_the_restbus_only(tmp_path):
+    """The engine side (EEC1, CCVS1, ..., DM1) is the FMR's to send; the bench sends the restbus."""
+    log = tmp_path / "bus.asc"
+    result = subprocess.run([sys.executable, "-m", "server", "run", PROFILE, "--ecu", "process", "--lockstep",
+                             "--duration", "1", "--can-log", str(log)], capture_output=True, text=True,
+                            timeout=600)
+    assert result.returncode == 0, result.stderr
+    database = vehicle_dbc().database
+    sent = {database.get_message_by_frame_id(int(i)).name for i in read_can_log(log).can_id}
+    assert sent == {"ETC1", "ETC2", "EBC1", "ERC1_RD"}
