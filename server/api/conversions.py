@@ -1,5 +1,5 @@
-"""A run's recording in another format (CSV, Rerun .rrd), made in a worker process off the session's way
-and kept beside the recording.
+"""A run's recording in another format (CSV, Rerun .rrd) or its bus log in another (BLF, ASC), made in a
+worker process off the session's way and kept beside the recording.
 
 A conversion of a large recording is seconds to a minute of Python work: in a request handler it held
 the GIL against the session thread (overruns in a real-time run) and the event loop (every other request
@@ -51,6 +51,19 @@ def make_csv(mf4: Path) -> Path:
     return stream.close()
 
 
+def make_bus_log(mf4: Path, target: Path) -> Path:
+    """A run's MDF4 bus log (`can.mf4`) in python-can's format of `target`'s suffix (.blf, .asc) beside it."""
+    from server.sim.scenarios.can_log import CanLog, read_can_log
+
+    log = CanLog(target)
+    try:
+        log.write(read_can_log(mf4))
+        return log.close()
+    except BaseException:
+        log.abort()
+        raise
+
+
 def make_rrd(run_id: str, mf4: Path) -> Path:
     """The MDF4 recording as `recording.rrd` beside it (signals, events, the blueprint)."""
     from server.viz.recorded import recording_rrd
@@ -75,6 +88,10 @@ class Conversions:
 
     def csv(self, mf4: Path) -> Future:
         return self._get(mf4.with_suffix(".csv"), make_csv, mf4)
+
+    def bus_log(self, mf4: Path, suffix: str) -> Future:
+        target = mf4.with_suffix(suffix)
+        return self._get(target, make_bus_log, mf4, target)
 
     def rrd(self, run_id: str, mf4: Path) -> Future:
         return self._get(mf4.with_suffix(".rrd"), make_rrd, run_id, mf4)

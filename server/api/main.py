@@ -14,6 +14,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from server import __version__
 from server.api import (
     campaigns,
+    can_log,
     catalog,
     clients,
     compare,
@@ -46,7 +47,7 @@ ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status,
     (409, "the command does not fit the state, or another client holds the control lease"),
     (413, "body over 1 MB"), (422, "a value out of range, of the wrong type, or unknown"))}
 ROUTERS = (health.router, clients.router, state.router, sim.router, faults.router, tuning.router,
-           catalog.router, runs.router, compare.router, compare_runs.router, campaigns.router)
+           catalog.router, runs.router, compare.router, compare_runs.router, campaigns.router, can_log.router)
 
 
 def create_app(config: ServiceConfig | None = None, session: Session | None = None,
