@@ -4,7 +4,7 @@ the builtin one records, bit for bit; an interface the service does not allow is
 from __future__ import annotations
 
 import pytest
-from conftest import issued, service_client
+from conftest import issued, ready, service_client
 
 from server.sim.scenarios.recording import read_recording
 
@@ -48,7 +48,9 @@ def test_an_ecu_process_needs_the_operators_leave_for_its_default_transport(tmp_
     from server.service.session import Session
 
     config = ServiceConfig(data_dir=tmp_path, can_interfaces=("virtual",))
-    with TestClient(create_app(config, session=Session(tmp_path)), base_url="http://127.0.0.1:8000") as api:
+    session = Session(tmp_path)
+    with TestClient(create_app(config, session=session), base_url="http://127.0.0.1:8000") as api:
+        ready(session)
         A = issued(api)
         response = api.post("/api/sim/start", json={"ecu": {"kind": "process", "lockstep": True}}, headers=A)
         assert response.status_code == 422, response.text

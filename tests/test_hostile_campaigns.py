@@ -23,7 +23,7 @@ from conftest import free_port, issued, service_client
 from server.api.config import ServiceConfig
 from server.campaign.results import read_results
 from server.campaign.store import RESULT_FILE
-from server.client import BenchClient, BenchError
+from server.client import BenchClient, BenchError, issued_headers
 from server.errors import UserInputError
 from server.paths import vecto_dir
 from server.service.can_access import check_can_bus
@@ -232,7 +232,8 @@ def campaign_rows(bench: BenchClient, campaign_id: str) -> list:
 @pytest.mark.slow
 def test_a_campaign_of_a_sigkilled_server_is_reconciled_reported_and_resumed(tmp_path):
     with serve(tmp_path) as (url, server):
-        posted = httpx.post(f"{url}/api/campaigns", json={"yaml": KILLED}, timeout=30)
+        posted = httpx.post(f"{url}/api/campaigns", json={"yaml": KILLED}, timeout=30,
+                            headers=issued_headers(url, "campaigner"))
         assert posted.status_code == 202, posted.text
         campaign_id = posted.json()["id"]
         out = tmp_path / "campaigns" / campaign_id

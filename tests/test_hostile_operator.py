@@ -129,7 +129,10 @@ def test_a_second_server_on_the_data_folder_is_refused_naming_the_first_ones_pid
                                         "HILBENCH_DATA_DIR to another folder")
         assert api.get("/api/state").json()["run_id"] == run_id  # the first server's run goes on
         assert api.get(f"/api/runs/{run_id}").json()["status"] == "running"
-        api.post("/api/sim/stop", headers=A)
+        stopped = api.post("/api/sim/stop", headers=A)
+        if stopped.status_code == 409 and stopped.json().get("reason") == "lease_lapsed":
+            stopped = api.post("/api/sim/stop", headers=A)  # told once that its lease lapsed meanwhile
+        assert stopped.status_code == 200, stopped.text
         assert api.get(f"/api/runs/{run_id}").json()["recording"] is not None
 
 

@@ -48,7 +48,7 @@ def test_the_embedded_viewer_shows_the_newest_engine_speed_and_keeps_drawing(coc
     page.wait_for_selector("#rerun-frame[src]", timeout=30_000)
     viewer = page.query_selector("#rerun-frame").content_frame()
     viewer.wait_for_function("window._handle !== undefined", timeout=180_000)
-    with BenchClient(bench.url, client_id="rerun-test") as client:
+    with BenchClient(bench.url) as client:
         run_id = client.start(profile="cruise_control_gradient", mode="realtime").run_id  # 180 s long
         frames, cursors = [], []
         deadline = time.monotonic() + 2 * RUN_S  # a page that answers too rarely to be read fails, not hangs

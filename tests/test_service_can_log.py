@@ -5,18 +5,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import service_client
+from conftest import issued, service_client
 
 from server.sim.ecu.j1939 import VEHICLE_DBC_PATH, vehicle_dbc
 from server.sim.scenarios.can_log import read_can_log
 from server.sim.scenarios.recording import read_recording
 
-A = {"X-Client-Id": "alice"}
+A: dict[str, str] = {}  # alice's X-Client-Id, issued once the service is up
 
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     with service_client(tmp_path_factory.mktemp("service")) as client:
+        A.update(issued(client, "alice"))
         yield client
 
 

@@ -106,7 +106,7 @@ def test_viz_public_on_loopback_is_refused():
 
 @pytest.mark.parametrize(("args", "expected"), [
     (["--rerun", "sometimes"], "--rerun must be one of serve, spawn, save:DIR, off"),
-    (["--rerun", "save:/nonexistent/dir"], "--rerun save:DIR: directory /nonexistent/dir does not exist"),
+    (["--rerun", "save:/dev/null/dir"], "--rerun save:DIR: cannot make /dev/null/dir (Not a directory)"),
     (["--rerun-memory-limit", "lots"], "--rerun-memory-limit must be a size"),
     (["--viz-public"], "--viz-public needs the service bound beyond loopback"),
 ])

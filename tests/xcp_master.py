@@ -40,9 +40,11 @@ def xcp_service(folder, port: int) -> Iterator:
     from server.api.config import ServiceConfig
     from server.api.main import create_app
     from server.service.session import Session
-    from tests.conftest import ready
+    from tests.conftest import issued, ready
 
     session = Session(folder)
-    with TestClient(create_app(ServiceConfig(data_dir=folder, xcp_port=port), session=session)) as client:
+    with TestClient(create_app(ServiceConfig(data_dir=folder, xcp_port=port), session=session),
+                    base_url="http://127.0.0.1:8000") as client:
         ready(session)
+        client.headers.update(issued(client, "rest"))
         yield client

@@ -55,9 +55,8 @@ KERNELS: dict[str, tuple[str, ...]] = {
     "closed loop": (
         "driver.kernels.driver_update", "ecu.pld.inverse_torque_map", "ecu.pld.smoke_limit_quantity_mg",
         "ecu.task.ecu_task", "identify.smoke_map.build_up_time_s", "loop.periods.apply_driver_controls",
-        "loop.periods.driver_due", "loop.periods.ecu_row", "loop.periods.lolimot_task",
-        "loop.periods.low_load_task", "loop.periods.observe_driver", "loop.periods.plant_until",
-        "loop.periods.run_periods",
+        "loop.periods.driver_due", "loop.periods.ecu_row", "loop.periods.low_load_task",
+        "loop.periods.observe_driver", "loop.periods.plant_until", "loop.periods.run_periods",
         "plant.engine.indicated_torque_from_quantity_nm", "plant.kernel.crank_torque_nm",
         "plant.kernel.held_terms", "plant.kernel.plant_derivatives", "plant.kernel.record_row",
         "plant.turbo.fuel_flow", "plant.turbo.turbo_derivatives", "plant.turbo.turbo_step_rk4",
