@@ -130,7 +130,7 @@ SPLITS: dict[str, tuple[Part, Part]] = {
                       "loop.periods.observe_driver", "driver.kernels.driver_update",
                       "loop.periods.apply_driver_controls")),
                     (warmup_workloads.closed_loop_plant_period,
-                     ("loop.periods.plant_until", "loop.periods.ecu_row", "loop.periods.lolimot_task"))),
+                     ("loop.periods.plant_until", "loop.periods.ecu_row"))),
 }
 
 LOCK_NAME = "hilbench-warm-up.lock"

@@ -7,7 +7,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from server.sim.driver.automated import SELECT_DRIVE, SELECT_GEAR
@@ -71,15 +70,11 @@ def closed_loop_ecu_and_driver_tasks() -> None:
 
 
 def closed_loop_plant_period() -> None:
-    """The compiled plant period, the recorded row and the LOLIMOT task (compiled for the physical turbo's
-    arguments: it runs only with an identified turbo), called as the closed loop calls them (see
+    """The compiled plant period and the recorded row, called as the closed loop calls them (see
     `closed_loop_ecu_and_driver_tasks`)."""
     loop = ClosedLoop(_truck(), _cycle())
     periods.plant_until(loop.task_steps, loop.task_steps, False, *loop._plant_args)
     loop._ecu_row(np.zeros(len(loop.names)))
-    plant = loop.plant
-    lolimot_args = (plant.u, 0.0, loop.pld.pulse_width_ms, loop.loop_f, loop.loop_i, *loop._lolimot_args)
-    periods.lolimot_task.compile(tuple(numba.typeof(value) for value in lolimot_args))
 
 
 def _hand_driving() -> None:
