@@ -127,11 +127,14 @@ def test_rerun_writes_a_run_with_its_reference(recorded, tmp_path, capsys):
     (["compare", "RUN", "--rrd", "x.txt"], "--rrd must name an .rrd file"),
     (["rerun", "nothing.mf4"], "no such file"),
     (["rerun", "nothing.mf4", "--reference"], "--reference needs a run id"),
-    (["rerun", "RUN", "--rrd", "/nonexistent/x.rrd"], "--rrd: directory /nonexistent does not exist"),
+    (["rerun", "RUN", "--rrd", "MISSING/x.rrd"], "--rrd: directory MISSING does not exist"),
 ])
-def test_bad_input_is_one_line_naming_the_option(recorded, capsys, args, expected):
+def test_bad_input_is_one_line_naming_the_option(recorded, capsys, tmp_path, args, expected):
+    missing = str(tmp_path / "missing")  # a folder nobody made, even for root (unlike /nonexistent)
+    args = [recorded["manual"] if a == "RUN" else a.replace("MISSING", missing) for a in args]
+    expected = expected.replace("MISSING", missing)
     try:
-        status = main([recorded["manual"] if a == "RUN" else a for a in args])
+        status = main(args)
     except SystemExit as exc:  # argparse's own errors
         status = exc.code
     assert status == 2

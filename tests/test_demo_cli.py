@@ -152,7 +152,7 @@ def test_latch_rrd(tmp_path, capsys):
         (("reset-integrator", "--step", "0.6"), ["--step", "reset period", "0.505"]),
         (("reset-integrator", "--step", "1e-9"), ["--duration/--step", "at most 2000000 steps"]),
         (("reset-integrator", "--frobnicate"), ["unrecognized arguments: --frobnicate"]),
-        (("reset-integrator", "--rrd", "/nonexistent/dir/x.rrd"), ["--rrd", "does not exist"]),
+        (("reset-integrator", "--rrd", "MISSING/x.rrd"), ["--rrd", "does not exist"]),
         (("latch", "--step", "1e-10", "--rrd", "x.rrd"), ["--step", ">= 1e-09 s with --rrd"]),
         (("latch", "--level", "0"), ["--level", "> 0"]),
         (("latch", "--slope", "-2"), ["--slope", "> 0"]),
@@ -161,8 +161,9 @@ def test_latch_rrd(tmp_path, capsys):
         (("walk",), ["invalid choice: 'walk'"]),
     ],
 )
-def test_bad_input_is_one_line_naming_the_option(capsys, args, expected):
-    line = failure_line(capsys, *args)
+def test_bad_input_is_one_line_naming_the_option(capsys, tmp_path, args, expected):
+    missing = str(tmp_path / "missing")  # a folder nobody made, even for root (unlike /nonexistent)
+    line = failure_line(capsys, *(a.replace("MISSING", missing) for a in args))
     for fragment in expected:
         assert fragment in line
 

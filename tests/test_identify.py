@@ -237,13 +237,14 @@ def test_cli_bad_recording_is_one_line_with_exit_2(tmp_path, content, message):
     [
         (["turbo", "--sample", "0"], "--sample"),
         (["turbo", "--max-models", "0"], "--max-models"),
-        (["turbo", "--data", "/nonexistent/rec.csv"], "no such file"),
-        (["turbo", "--out", "/nonexistent/dir/m.npz"], "does not exist"),
+        (["turbo", "--data", "MISSING/rec.csv"], "no such file"),
+        (["turbo", "--out", "MISSING/m.npz"], "does not exist"),
         (["engine"], "invalid choice"),
     ],
 )
-def test_cli_bad_options_are_one_line_with_exit_2(args, message):
-    result = run_cli(*args)
+def test_cli_bad_options_are_one_line_with_exit_2(tmp_path, args, message):
+    missing = str(tmp_path / "missing")  # a folder nobody made, even for root (unlike /nonexistent)
+    result = run_cli(*(a.replace("MISSING", missing) for a in args))
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], result.stderr
