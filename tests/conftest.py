@@ -1,6 +1,6 @@
 """Shared fixtures: a data folder of the test session's own, the VECTO data folder, a live bench server on a
-free port, a headless chromium, a Dask cluster of two worker processes; and every kernel compiled
-once before the first test."""
+free port, `serve` (a server in a process of its own), a headless chromium, a Dask cluster of two worker
+processes; and every kernel compiled once before the first test."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import logging
 import os
 import shutil
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -15,6 +16,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import httpx
 import pytest
 
 from server.paths import vecto_dir
@@ -78,6 +80,37 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+@contextmanager
+def serve(data_dir: Path, *args: str, env: dict[str, str] | None = None,
+          timeout_s: float = 120.0) -> Iterator[tuple[str, subprocess.Popen]]:
+    """`hilbench serve ARGS` on `data_dir` in a process of its own (its environment with `env`); yields
+    (url, process) once /api/health answers (200, or 401 in token mode), and ends it after."""
+    port = free_port()
+    log = data_dir.parent / f"serve-{port}.stderr"  # a file, not a pipe: a chatty server never blocks on it
+    data_dir.mkdir(parents=True, exist_ok=True)
+    with open(log, "w+") as stderr:
+        process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port), *args],
+                                   env={**os.environ, "HILBENCH_DATA_DIR": str(data_dir), **(env or {})},
+                                   stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+        url = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + timeout_s
+            while True:
+                try:
+                    if httpx.get(url + "/api/health", timeout=1).status_code in (200, 401):
+                        break
+                except httpx.TransportError:
+                    pass
+                assert process.poll() is None, log.read_text()
+                assert time.monotonic() < deadline, f"the server did not answer within {timeout_s:g} s"
+                time.sleep(0.1)
+            yield url, process
+        finally:
+            if process.poll() is None:
+                process.terminate()
+                process.wait(30)
 
 
 @pytest.fixture(scope="session")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import WS_URL, free_port, issued, service_client
+from conftest import WS_URL, free_port, issued, serve, service_client
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
@@ -233,23 +233,9 @@ def test_a_snapshot_needs_no_body(api, alice):
 def test_a_token_from_a_file_stays_out_of_ps_and_refusals_are_readable(tmp_path):
     token_file = tmp_path / "token"
     token_file.write_text(TOKEN + "\n")
-    port = free_port()
-    env = {**os.environ, "HILBENCH_DATA_DIR": str(tmp_path / "data"), "HILBENCH_TOKEN": ""}
-    process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port), "--rerun",
-                                "off", "--no-viser", "--token-file", str(token_file)], env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(url + "/api/health", timeout=1).status_code == 401:
-                    break
-            except httpx.TransportError:
-                pass
-            assert process.poll() is None, process.stderr.read()
-            assert time.monotonic() < deadline, "server did not answer within 120 s"
-            time.sleep(0.2)
+    with serve(tmp_path / "data", "--rerun", "off", "--no-viser", "--token-file", str(token_file),
+               env={"HILBENCH_TOKEN": ""}) as (url, process):
+        assert httpx.get(url + "/api/health").status_code == 401
         assert TOKEN not in Path(f"/proc/{process.pid}/cmdline").read_text()
         assert httpx.get(url + "/api/health", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
         page = httpx.get(url + "/", headers={"Accept": "text/html,application/xhtml+xml"})
@@ -262,9 +248,6 @@ def test_a_token_from_a_file_stays_out_of_ps_and_refusals_are_readable(tmp_path)
         with socket, pytest.raises(ConnectionClosedError) as closed:
             socket.recv()
         assert closed.value.rcvd.code == 4401 and "token required" in closed.value.rcvd.reason
-    finally:
-        process.terminate()
-        process.wait(30)
 
 
 def test_an_unreadable_token_file_is_one_line(tmp_path):

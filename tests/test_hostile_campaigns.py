@@ -12,13 +12,12 @@ import signal
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import psutil
 import pytest
-from conftest import free_port, issued, service_client
+from conftest import issued, serve, service_client
 
 from server.api.config import ServiceConfig
 from server.campaign.results import read_results
@@ -201,37 +200,13 @@ report: {plot: [engine_speed_rpm]}
 """
 
 
-@contextmanager
-def serve(data_dir: Path):
-    """`python -m server serve` on `data_dir` in its own process, once it answers; yields (url, process)."""
-    port = free_port()
-    process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--rerun", "off", "--no-viser",
-                                "--port", str(port)], env={**os.environ, "HILBENCH_DATA_DIR": str(data_dir)},
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            assert process.poll() is None and time.monotonic() < deadline, "the server did not start"
-            try:
-                if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.2)
-        yield url, process
-    finally:
-        if process.poll() is None:
-            process.terminate()
-            process.wait(60)
-
-
 def campaign_rows(bench: BenchClient, campaign_id: str) -> list:
     return [r for r in bench.runs() if r.source == f"campaign:{campaign_id}"]
 
 
 @pytest.mark.slow
 def test_a_campaign_of_a_sigkilled_server_is_reconciled_reported_and_resumed(tmp_path):
-    with serve(tmp_path) as (url, server):
+    with serve(tmp_path, "--rerun", "off", "--no-viser") as (url, server):
         posted = httpx.post(f"{url}/api/campaigns", json={"yaml": KILLED}, timeout=30,
                             headers=issued_headers(url, "campaigner"))
         assert posted.status_code == 202, posted.text
@@ -249,7 +224,7 @@ def test_a_campaign_of_a_sigkilled_server_is_reconciled_reported_and_resumed(tmp
     made = {p.parent.name for p in out.glob(f"runs/*/{RESULT_FILE}")}
     assert 2 <= len(made) < 8
 
-    with serve(tmp_path) as (url, _), BenchClient(url) as bench:
+    with serve(tmp_path, "--rerun", "off", "--no-viser") as (url, _), BenchClient(url) as bench:
         job = bench.campaign(campaign_id)
         assert job.status == "interrupted" and f"{len(made)} of 8 runs made" in job.error
         rows = campaign_rows(bench, campaign_id)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import free_port, issued, service_client
+from conftest import free_port, issued, serve, service_client
 
 from server.api import runs as runs_api
 from server.client import BenchClient
@@ -52,32 +52,6 @@ def tmpfs(folder: Path, size: str, *options: str):
         yield folder
     finally:
         subprocess.run(["umount", "-l", str(folder)], check=False)
-
-
-@contextmanager
-def serve(data_dir: Path, *args: str):
-    """`hilbench serve` in its own process (no viewers); yields its URL once it answers."""
-    port = free_port()
-    env = {**os.environ, "HILBENCH_DATA_DIR": str(data_dir)}
-    process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port), "--no-viser",
-                                *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(url + "/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert process.poll() is None, process.stderr.read()
-            assert time.monotonic() < deadline, "server did not answer within 60 s"
-            time.sleep(0.1)
-        yield url, process
-    finally:
-        if process.poll() is None:
-            process.terminate()
-            process.wait(30)
 
 
 # --- item 4: a full disk --------------------------------------------------------------------------------
@@ -164,7 +138,7 @@ def test_two_csv_downloads_at_once_both_succeed_from_one_conversion(tmp_path):
 # --- item 10: an interrupted run ----------------------------------------------------------------------------
 @pytest.mark.slow
 def test_an_interrupted_runs_row_has_its_duration_and_it_replays_and_compares(tmp_path):
-    with serve(tmp_path, "--rerun", "off") as (url, process), BenchClient(url) as bench:
+    with serve(tmp_path, "--rerun", "off", "--no-viser") as (url, process), BenchClient(url) as bench:
         bench.wait_until(lambda s: s.status != "compiling", timeout=600)
         run_id = bench.start(mode="realtime").run_id
         bench.controls(gear="D", pedal=0.4)
@@ -278,6 +252,6 @@ def test_restores_after_one_start_are_limited(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_serve_makes_the_rerun_save_folder(tmp_path):
     folder = tmp_path / "not" / "there"
-    with serve(tmp_path / "data", "--rerun", f"save:{folder}"):
+    with serve(tmp_path / "data", "--no-viser", "--rerun", f"save:{folder}"):
         assert folder.is_dir()
     assert RunRegistry(tmp_path / "data").list() == []

@@ -9,12 +9,10 @@ import signal
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
-from pathlib import Path
 
 import httpx
 import pytest
-from conftest import free_port
+from conftest import serve
 from websockets.exceptions import ConnectionClosedError
 from websockets.sync.client import connect
 
@@ -24,33 +22,6 @@ from server.sim.scenarios.recording import read_recording
 
 pytestmark = pytest.mark.slow
 TOKEN = "a-test-token-of-some-length"
-
-
-@contextmanager
-def serve(data_dir: Path, *args: str, env: dict[str, str] | None = None):
-    """`python -m server serve` in its own process (its environment with `env`); yields (url, process)."""
-    port = free_port()
-    env = {**os.environ, "HILBENCH_DATA_DIR": str(data_dir), **(env or {})}
-    process = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port), *args], env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                headers = {"Authorization": f"Bearer {TOKEN}"}
-                if httpx.get(url + "/api/health", headers=headers, timeout=1).status_code in (200, 401):
-                    break
-            except httpx.TransportError:
-                pass
-            assert process.poll() is None, process.stderr.read()
-            assert time.monotonic() < deadline, "server did not answer within 60 s"
-            time.sleep(0.1)
-        yield url, process
-    finally:
-        if process.poll() is None:
-            process.terminate()
-            process.wait(30)
 
 
 def ready(bench: BenchClient) -> None:

@@ -10,7 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_service_live import ready, serve
+from conftest import serve
+from test_service_live import ready
 
 from server.client import BenchClient
 
