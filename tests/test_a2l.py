@@ -60,7 +60,9 @@ def test_every_parameter_curve_and_map_is_a_characteristic(imported, description
         assert not c.read_only
     for t in description.tables:
         c = found[t.name]
-        assert c.type == ("CURVE" if t.values.ndim == 1 else "MAP") and c.read_only
+        limits = tuning.TABLES_BY_NAME[t.name]
+        assert c.type == ("CURVE" if t.values.ndim == 1 else "MAP") and not c.read_only
+        assert (c.lowerLimit, c.upperLimit) == (limits.min, limits.max)
         assert c.address == memory.tables[t.name].address
         assert [a.axis_pts_ref.axisPoints for a in c.axis_descr] == list(t.axes)
         assert [a.maxAxisPoints for a in c.axis_descr] == list(t.values.shape)
@@ -68,6 +70,7 @@ def test_every_parameter_curve_and_map_is_a_characteristic(imported, description
             "cruise_ki_nm_per_kmh_s"} <= set(found)
     axes = {a.name: a for a in imported.query(model.AxisPts).all()}
     assert {n: a.address for n, a in axes.items()} == {n: p.address for n, p in memory.axes.items()}
+    assert all(a.read_only for a in axes.values())
 
 
 def test_if_data_names_xcp_on_tcp_and_udp_with_the_events(imported):

@@ -121,6 +121,14 @@ def test_parameters_are_listed_with_ranges_and_changed_all_or_none(api):
     assert bad.status_code == 422
     assert "payload_kg must be a number within [0, 40000] kg" in bad.json()["detail"]
     assert {p["name"]: p["value"] for p in api.get("/api/params").json()}["idle_speed_rpm"] == 560.0
+    tables = {t["name"]: t for t in api.get("/api/params/tables").json()}
+    curve = tables["pld_smoke_air_fuel_ratio"]
+    assert [a["name"] for a in curve["axes"]] == ["pld_full_load_speed_axis_rpm"]
+    assert len(curve["values"]) == len(curve["axes"][0]["points"])
+    smoky = [5.0, *curve["values"][1:]]
+    bad_curve = api.patch("/api/params", json={"values": {"pld_smoke_air_fuel_ratio": smoky}}, headers=A)
+    assert bad_curve.status_code == 422
+    assert "every value must be within [10, 120], got 5.0 at [0]" in bad_curve.json()["detail"]
     ok = api.patch("/api/params", json={"values": {"idle_speed_rpm": 700}}, headers=A)
     assert ok.status_code == 200
     stepped = api.post("/api/sim/step", json={"tasks": 400}, headers=A)

@@ -18,7 +18,7 @@ def truck():
 
 def test_catalogue_values_are_as_built_and_within_their_ranges(truck):
     values = tuning.current_values(ClosedLoop(truck))
-    assert list(values) == [p.name for p in tuning.CATALOGUE]
+    assert list(values) == [p.name for p in tuning.CATALOGUE] + [t.name for t in tuning.TABLES]
     for p in tuning.CATALOGUE:
         assert p.min <= values[p.name] <= p.max, p.name
     assert values["speed_limit_kmh"] == 85.0 and values["sensor_noise_factor"] == 1.0
@@ -91,3 +91,22 @@ def test_smoke_air_fuel_ratio_scales_the_calibrated_curve_and_nothing_else(truck
     np.testing.assert_allclose(loop.pld.params.smoke_air_fuel_ratio, built * 30.0 / built.min())
     np.testing.assert_array_equal(loop.pld.scalars, scalars)  # the limp-home torque is not the smoke limit
     assert tuning.current_values(ClosedLoop(truck))["smoke_min_air_fuel_ratio"] == pytest.approx(built.min())
+
+
+def test_a_table_is_set_whole_into_the_loops_array_and_a_bad_point_changes_nothing(truck):
+    loop = ClosedLoop(truck)
+    curve = tuning.current_values(loop)["pld_full_load_torque_nm"]
+    curve[3] = 2000.0
+    applied = tuning.apply_values(loop, {"pld_full_load_torque_nm": curve})
+    assert loop.pld.params.full_load_torque_nm[3] == 2000.0 and applied["pld_full_load_torque_nm"] == curve
+    before = tuning.current_values(loop)
+    torque_map = [row[:] for row in before["pld_torque_map_nm"]]
+    torque_map[5][2] = torque_map[4][2]  # no longer strictly rising with quantity
+    for name, value, words in (
+            ("pld_torque_map_nm", torque_map, "must rise strictly along pld_quantity_axis_mg, got"),
+            ("pld_full_load_torque_nm", [*curve[:-1], 6000.0], "within [0, 5000] Nm, got 6000.0 at [9]"),
+            ("pld_full_load_pt1_s", [0.5] * 3, "of shape [10], got shape [3]"),
+            ("pld_soi_map_deg", [[True] * 10] * 30, "must be numbers of shape [30, 10]")):
+        with pytest.raises(UserInputError, match=words.replace("[", r"\[")):
+            tuning.apply_values(loop, {"idle_speed_rpm": 700.0, name: value})
+    assert tuning.current_values(loop) == before

@@ -1,7 +1,8 @@
 """pyxcp, the real XCP master, against the service's XCP slave over TCP and UDP: it reads the A2L through
-GET_ID, every CHARACTERISTIC's address reads back its value, and a DOWNLOAD is a calibration command like
-`PATCH /api/params`: applied at a task, shown by /api/state and the recording, in the command log (replay
-repeats it bit for bit), refused out of range with ERR_OUT_OF_RANGE and nothing changed."""
+GET_ID, every CHARACTERISTIC's address (values, curves, maps) reads back its value, and a DOWNLOAD into a
+parameter or a curve is a calibration command like `PATCH /api/params`: applied at a task, shown by
+/api/state, `GET /api/params/tables` and the recording, in the command log (replay repeats it bit for bit),
+refused out of range with ERR_OUT_OF_RANGE and nothing changed."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from server.sim.loop import tuning  # noqa: E402
 from server.sim.scenarios.recording import read_recording  # noqa: E402
 from server.xcp.codes import Err  # noqa: E402
 from server.xcp.description import description_of_truck  # noqa: E402
-from server.xcp.memory import CAL_BASE, MEAS_BASE  # noqa: E402
+from server.xcp.memory import CAL_BASE, MEAS_BASE, MemoryMap  # noqa: E402
 from tests.xcp_master import xcp_master, xcp_service  # noqa: E402
 
 pytestmark = pytest.mark.slow
@@ -38,8 +39,18 @@ def bench(tmp_path_factory):
         yield client, port
 
 
+@pytest.fixture(scope="module")
+def memory():
+    """The memory map of the default truck (the runs' truck)."""
+    return MemoryMap(description_of_truck())
+
+
 def params(client) -> dict[str, float]:
     return {p["name"]: p["value"] for p in client.get("/api/params").json()}
+
+
+def tables(client) -> dict[str, list]:
+    return {t["name"]: t["values"] for t in client.get("/api/params/tables").json()}
 
 
 def param_address(name: str) -> int:
@@ -96,6 +107,12 @@ def test_the_a2l_by_get_id_and_every_characteristic_reads_back(bench, protocol, 
             db.close()
 
 
+def take_lease(client) -> None:
+    """The REST client holds the control lease (a lease that lapsed over the earlier tests is told once)."""
+    if client.put("/api/controls", json={"pedal": 0.0}).status_code == 409:
+        assert client.put("/api/controls", json={"pedal": 0.0}).status_code == 200
+
+
 def _wait_for(predicate, timeout_s: float = 5.0):
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -103,11 +120,11 @@ def _wait_for(predicate, timeout_s: float = 5.0):
         time.sleep(0.02)
 
 
-def test_download_is_a_calibration_command_on_state_recording_and_replay(bench):
+def test_download_is_a_calibration_command_on_state_recording_and_replay(bench, memory):
     client, port = bench
     with xcp_master(port, "TCP") as master:
         address = param_address("speed_limit_kmh")
-        client.put("/api/controls", json={"pedal": 0.0})  # the REST client holds the control lease ...
+        take_lease(client)  # the REST client holds the control lease ...
         with pytest.raises(XcpRefused) as refused:
             write_value(master, address, 70.0)
         assert error_code(refused.value) == Err.ACCESS_DENIED
@@ -119,17 +136,31 @@ def test_download_is_a_calibration_command_on_state_recording_and_replay(bench):
         assert params(client)["speed_limit_kmh"] == 70.0
         assert value_at(master, address) == 70.0
         _wait_for(lambda: client.get("/api/state").json()["values"]["speed_limit_kmh"] == 70.0)
+        full_load = tables(client)["pld_full_load_torque_nm"]
+        point = memory.tables["pld_full_load_torque_nm"].address + 8 * 5
+        write_value(master, point, full_load[5] - 150.0)  # one point of the full-load curve
+        full_load[5] -= 150.0
+        assert value_at(master, point) == full_load[5]
+        assert tables(client)["pld_full_load_torque_nm"] == full_load
+        pt1 = [0.1 * (i + 1) for i in range(10)]  # the whole PT1 curve in one DOWNLOAD
+        master.setMta(memory.tables["pld_full_load_pt1_s"].address)
+        master.download(np.array(pt1, dtype="<f8").tobytes())
+        assert tables(client)["pld_full_load_pt1_s"] == pt1
         run_id = client.get("/api/state").json()["run_id"]
     stopped = client.post("/api/sim/stop")
     assert stopped.status_code == 200, stopped.text
     commands = client.get(f"/api/runs/{run_id}/commands").json()
     calibration = [c for c in commands if c["command"] == "params" and c["client"].startswith("xcp-tcp-")]
-    assert [c["body"] for c in calibration] == [{"speed_limit_kmh": 75.0}, {"speed_limit_kmh": 70.0}]
+    assert [c["body"] for c in calibration] == [{"speed_limit_kmh": 75.0}, {"speed_limit_kmh": 70.0},
+                                                {"pld_full_load_torque_nm": full_load},
+                                                {"pld_full_load_pt1_s": pt1}]
     events = client.get(f"/api/runs/{run_id}/events").json()
     assert any(e["kind"] == "param" and e["name"] == "speed_limit_kmh" and e["detail"].endswith("-> 70")
                for e in events)
     session = client.app.state.session
     recording = read_recording(session.registry.run_dir(run_id) / "recording.mf4")
+    assert any(e.kind == "param" and e.name == "pld_full_load_torque_nm"
+               and e.detail == f"[5] {full_load[5] + 150:g} -> {full_load[5]:g}" for e in recording.events)
     limit = recording.signals["speed_limit_kmh"]
     changed_at = calibration[1]["time_s"]
     assert np.all(limit[recording.time_s > changed_at + 0.011] == 70.0)
@@ -139,15 +170,23 @@ def test_download_is_a_calibration_command_on_state_recording_and_replay(bench):
     client.post("/api/sim/release")
 
 
-def test_out_of_range_and_read_only_writes_are_refused_and_change_nothing(bench):
+def test_out_of_range_and_read_only_writes_are_refused_and_change_nothing(bench, memory):
     client, port = bench
     names = [p.name for p in tuning.CATALOGUE]
-    before = params(client)
+    before, tables_before = params(client), tables(client)
+    torque_map = memory.tables["pld_torque_map_nm"].address  # [quantity, speed], rows along quantity
+    map_points = (("pld_soi_map_deg", memory.tables["pld_soi_map_deg"].address, 40.0),  # beyond 30 deg
+                  ("pld_torque_map_nm", torque_map + 8 * 10, tables_before["pld_torque_map_nm"][0][0]),
+                  ("pld_full_load_torque_nm", memory.tables["pld_full_load_torque_nm"].address, -1.0))
     with xcp_master(port, "UDP") as master:
         for name, value in (("speed_limit_kmh", 200.0), ("idle_speed_rpm", float("nan")),
                             ("payload_kg", -1.0)):
             with pytest.raises(XcpRefused) as refused:
                 write_value(master, param_address(name), value)
+            assert error_code(refused.value) == Err.OUT_OF_RANGE, name
+        for name, address, value in map_points:  # out of range, and a torque map falling with quantity
+            with pytest.raises(XcpRefused) as refused:
+                write_value(master, address, value)
             assert error_code(refused.value) == Err.OUT_OF_RANGE, name
         table = CAL_BASE + 8 * len(names)  # the first axis, read-only
         for address in (table, MEAS_BASE):
@@ -158,7 +197,7 @@ def test_out_of_range_and_read_only_writes_are_refused_and_change_nothing(bench)
             master.shortUpload(8, 0x0300_0000)
         assert error_code(refused.value) == Err.ACCESS_DENIED
         assert master.getStatus() is not None  # the connection carries on
-    assert params(client) == before
+    assert params(client) == before and tables(client) == tables_before
 
 
 def test_calibration_pages_switch_the_ecu_and_are_recorded(bench):

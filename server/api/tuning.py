@@ -7,8 +7,16 @@ from typing import Annotated
 from fastapi import APIRouter, Path
 
 from server.api.deps import ControlDep, SessionDep, command, query
-from server.service.models import ParamsPatch, ParamView, SnapshotRequest, SnapshotView, Stamped
-from server.sim.loop.tuning import CATALOGUE
+from server.service.models import (
+    AxisView,
+    ParamsPatch,
+    ParamView,
+    SnapshotRequest,
+    SnapshotView,
+    Stamped,
+    TableView,
+)
+from server.sim.loop.tuning import CATALOGUE, TABLES
 
 router = APIRouter(tags=["tuning and snapshots"])
 
@@ -20,7 +28,20 @@ async def params(session: SessionDep):
                       description=p.description) for p in CATALOGUE]
 
 
-@router.patch("/params", response_model=Stamped, summary="Change parameters (all checked before any is set)")
+@router.get("/params/tables", response_model=list[TableView],
+            summary="The ECU's curves and maps, their axes and their values (set them by PATCH /params)")
+async def tables(session: SessionDep):
+    running = session.run is not None
+    values = await query(session, "params") if running else {}
+    points = await query(session, "axes") if running else {}
+    return [TableView(name=t.name, group=t.group, unit=t.unit, min=t.min, max=t.max, rising=t.rising,
+                      axes=[AxisView(name=a.name, unit=a.unit, description=a.description,
+                                     points=points.get(a.name)) for a in t.axes],
+                      values=values.get(t.name), description=t.description) for t in TABLES]
+
+
+@router.patch("/params", response_model=Stamped,
+              summary="Change parameters and tables (all checked before any is set)")
 async def patch_params(body: ParamsPatch, session: SessionDep, client: ControlDep):
     return await command(session, "params", body.model_dump(), client)
 

@@ -266,7 +266,7 @@ class LiveRun:
         applied = tuning.apply_values(self.loop, values)
         self.loop.invalidate_cached_terms()
         for name, value in applied.items():
-            self.event(self.loop.time_s, "param", name, f"{before[name]:g} -> {value:g}")
+            self.event(self.loop.time_s, "param", name, tuning.change_text(name, before[name], value))
         return {"params": applied}
 
     # --- the end ----------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from server.sim.loop import tuning
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$"
 PATH_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\- /]{0,299}$"
+MAX_TABLE_POINTS = 256  # a curve's points, a map's rows or columns (the ECU's tables have a few tens)
 MAX_WHOLE = 10**15  # an integer beyond this is out of every numeric field's range (and a float's digits)
 RECORD_HZ = (100, 50, 25, 20, 10, 5, 1)  # whole numbers of 10 ms ECU tasks per sample
 Mode = Literal["realtime", "fast", "paused"]
@@ -97,9 +98,15 @@ class FaultRequest(Command):
     value: float = Field(0.0, ge=-1e6, le=1e6, description="offset or noise in the sensor's unit")
 
 
+TableRow = Annotated[list[float], Field(max_length=MAX_TABLE_POINTS)]
+TableValue = TableRow | Annotated[list[TableRow], Field(max_length=MAX_TABLE_POINTS)]  # a curve or a map
+
+
 class ParamsPatch(Command):
-    values: dict[Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,63}$")], float | int] = Field(
-        description="parameter name -> new value (all are checked before any is set)")
+    values: dict[Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,63}$")],
+                 float | int | TableValue] = Field(
+        description="parameter name -> new value, or table name -> its whole curve (a list) or map (a list "
+                    "of rows along its first axis); all are checked before any is set")
 
     @field_validator("values")
     @classmethod
@@ -300,6 +307,26 @@ class ParamView(View):
     min: float
     max: float
     value: float | None
+    description: str
+
+
+class AxisView(View):
+    name: str
+    unit: str
+    description: str
+    points: list[float] | None = Field(description="the axis of the present run's truck (None: no run)")
+
+
+class TableView(View):
+    name: str
+    group: str
+    unit: str
+    min: float = Field(description="every value's least")
+    max: float = Field(description="every value's greatest")
+    rising: str = Field(description="'strictly' or 'not falling' along the first axis, or '' (no rule)")
+    axes: list[AxisView]
+    values: list[float] | list[list[float]] | None = Field(
+        description="the curve, or the map as rows along its first axis (None: no run)")
     description: str
 
 

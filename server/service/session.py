@@ -644,6 +644,8 @@ class Session:
             return [vars(r) for r in run.loop.diagnostics.records]
         if what == "params":
             return tuning.current_values(run.loop)
+        if what == "axes":
+            return tuning.axis_points(run.loop)
         if what == "can":
             return can_view(run)
         raise UserInputError(f"unknown query {what!r}")

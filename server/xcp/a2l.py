@@ -1,7 +1,8 @@
 """The A2L (ASAM MCD-2 MC, ASAP2 1.71) of the bench's ECU, generated from a description and its memory map:
 MEASUREMENTs for every recorded signal, CHARACTERISTICs for every tunable parameter (VALUE) and for the
-ECU's curves and maps (CURVE, MAP over AXIS_PTS; read-only), COMPU_METHODs with units, RECORD_LAYOUTs,
-MOD_PAR with the two memory segments, MOD_COMMON, and IF_DATA XCP on TCP and UDP with the event channels."""
+ECU's curves and maps (CURVE, MAP over read-only AXIS_PTS; writable, within the catalogue's limits),
+COMPU_METHODs with units, RECORD_LAYOUTs, MOD_PAR with the two memory segments, MOD_COMMON, and IF_DATA XCP
+on TCP and UDP with the event channels."""
 
 from __future__ import annotations
 
@@ -207,7 +208,7 @@ def _characteristics(description: EcuDescription, memory: MemoryMap) -> list[str
             f"      PHYS_UNIT {_string(a.unit)}\n"
             f"    /end AXIS_PTS")
     for t in description.tables:
-        lo, hi = _limits(t.values)
+        limits = tuning.TABLES_BY_NAME[t.name]
         kind = "CURVE" if len(t.axes) == 1 else "MAP"
         descriptors = []
         for axis_name in t.axes:
@@ -221,8 +222,7 @@ def _characteristics(description: EcuDescription, memory: MemoryMap) -> list[str
         out.append(
             f"    /begin CHARACTERISTIC {t.name} {_string(t.description)}\n"
             f"      {kind} 0x{memory.tables[t.name].address:08X} RL_TABLE_F64 0 {compu_method_name(t.unit)} "
-            f"{_format(lo)} {_format(hi)}\n"
-            f"      READ_ONLY\n"
+            f"{_format(limits.min)} {_format(limits.max)}\n"
             f"      PHYS_UNIT {_string(t.unit)}\n" + "\n".join(descriptors) + "\n"
             "    /end CHARACTERISTIC")
     return out
@@ -238,11 +238,14 @@ def _groups(description: EcuDescription) -> list[str]:
     ecu = [s for s in description.signals if s in ECU_SIGNALS or s.endswith("_pulse_width_ms")]
     plant = [measurement_name(s) for s in description.signals if s not in ecu]
     ecu = [measurement_name(s) for s in ecu]
-    tables = [a.name for a in description.axes] + [t.name for t in description.tables]
+    axes = [a.name for a in description.axes]
+    tables = [t.name for t in description.tables]
     return [
         _group("ECU_signals", "what the FMR and PLD compute and measure", "REF_MEASUREMENT", ecu),
         _group("Plant_signals", "the engine, drive chain, vehicle and driver", "REF_MEASUREMENT", plant),
         _group("Tuning", "the tuning catalogue (writable)", "REF_CHARACTERISTIC",
                [p.name for p in tuning.CATALOGUE]),
-        _group("Calibration_tables", "the ECU's curves and maps (read-only)", "REF_CHARACTERISTIC", tables),
+        _group("Calibration_tables", "the ECU's curves and maps (writable)", "REF_CHARACTERISTIC", tables),
+        _group("Calibration_axes", "the curves' and maps' axes (read-only: the truck's)",
+               "REF_CHARACTERISTIC", axes),
     ]

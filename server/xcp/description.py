@@ -32,7 +32,7 @@ class Axis:
 
 @dataclass(frozen=True)
 class Table:
-    """A calibration curve (one axis) or map (two, x then y) as the ECU holds it; read-only over XCP."""
+    """A calibration curve (one axis) or map (two, x then y) as the ECU held it when the run began."""
 
     name: str
     unit: str
@@ -44,7 +44,7 @@ class Table:
 @dataclass(frozen=True)
 class EcuDescription:
     """A run's ECU for XCP: the truck, the recorded signals in row order, every catalogue parameter's value
-    when the run began (the reference page), the curves and maps, and the firing TDCs of the cylinders."""
+    and the curves and maps when the run began (the reference page), and the firing TDCs of the cylinders."""
 
     truck: str
     signals: tuple[str, ...]
@@ -59,6 +59,10 @@ class EcuDescription:
         safe = "".join(c if c.isalnum() else "_" for c in self.truck)
         return f"hilbench_{safe}"
 
+    def reference_values(self) -> dict[str, float | list]:
+        """The reference page as `tuning.current_values` gives values: parameters, then tables as lists."""
+        return dict(self.params) | {t.name: t.values.tolist() for t in self.tables}
+
     def unit(self, signal: str) -> str:
         return unit_for_signal(signal)
 
@@ -68,44 +72,16 @@ class EcuDescription:
 
 def describe(loop: ClosedLoop) -> EcuDescription:
     """The description of `loop` (call it where the loop may be read: the session thread, or a loop of
-    one's own); arrays are copied."""
-    pld, fmr = loop.pld.params, loop.fmr.params
-    axes = (
-        Axis("pld_full_load_speed_axis_rpm", "rpm", "PLD full-load and smoke-limit curves: engine speed",
-             pld.full_load_speed_rpm),
-        Axis("pld_quantity_axis_mg", "mg", "PLD maps: injection quantity per stroke", pld.quantity_axis_mg),
-        Axis("pld_speed_axis_rpm", "rpm", "PLD maps: engine speed", pld.speed_axis_rpm),
-        Axis("fmr_pedal_axis", "", "FMR pedal map: accelerator pedal 0..1", fmr.pedal_axis),
-        Axis("fmr_speed_axis_rpm", "rpm", "FMR pedal map: engine speed", fmr.speed_axis_rpm),
-    )
-    curve = ("pld_full_load_speed_axis_rpm",)
-    pld_map = ("pld_quantity_axis_mg", "pld_speed_axis_rpm")
-    tables = (
-        Table("pld_full_load_torque_nm", "Nm", "PLD full-load torque over engine speed", curve,
-              pld.full_load_torque_nm),
-        Table("pld_smoke_air_fuel_ratio", "", "PLD smoke limit: least air/fuel ratio over engine speed "
-              "(scaled by smoke_min_air_fuel_ratio)", curve, smoke_curve(loop)),
-        Table("pld_full_load_pt1_s", "s",
-              "PLD transient full-load limit: PT1 time constant over engine speed", curve,
-              pld.full_load_pt1_s),
-        Table("pld_torque_map_nm", "Nm", "PLD torque map: engine torque over quantity and speed", pld_map,
-              pld.torque_map_nm),
-        Table("pld_soi_map_deg", "deg", "PLD start of injection before firing TDC over quantity and speed",
-              pld_map, pld.soi_map_deg),
-        Table("fmr_pedal_map_nm", "Nm", "FMR torque demand over pedal and engine speed",
-              ("fmr_pedal_axis", "fmr_speed_axis_rpm"), fmr.pedal_map_nm),
-    )
+    one's own); arrays are copied. The axes and tables are the tuning catalogue's."""
+    values = tuning.current_values(loop)
     return EcuDescription(
-        truck=loop.truck.name, signals=tuple(loop.names), params=tuning.current_values(loop),
-        axes=tuple(Axis(a.name, a.unit, a.description, np.array(a.points, dtype=np.float64)) for a in axes),
-        tables=tuple(Table(t.name, t.unit, t.description, t.axes, np.array(t.values, dtype=np.float64))
-                     for t in tables),
-        firing_tdc_deg=tuple(float(x) for x in pld.firing_tdc_deg))
-
-
-def smoke_curve(loop: ClosedLoop) -> np.ndarray:
-    """The smoke limit's curve as the loop's kernels read it now (a copy)."""
-    return np.array(loop.pld.params.smoke_air_fuel_ratio, dtype=np.float64)
+        truck=loop.truck.name, signals=tuple(loop.names),
+        params={p.name: values[p.name] for p in tuning.CATALOGUE},
+        axes=tuple(Axis(a.name, a.unit, a.description, np.array(a.points(loop), dtype=np.float64))
+                   for a in tuning.AXES),
+        tables=tuple(Table(t.name, t.unit, t.description, tuple(a.name for a in t.axes),
+                           np.array(values[t.name], dtype=np.float64)) for t in tuning.TABLES),
+        firing_tdc_deg=tuple(float(x) for x in loop.pld.params.firing_tdc_deg))
 
 
 def description_of_truck(truck: str | None = None) -> EcuDescription:

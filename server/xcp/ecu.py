@@ -1,8 +1,9 @@
-"""The ECU behind the XCP slave, on the XCP thread: reads of the memory image, calibration writes as the
-session's `params` command (the one `PATCH /api/params` posts: the same range check, the same command log,
-applied at the next ECU task), and the calibration pages of segment 0: the working page (what the master
-writes) and the reference page (the values the run began with). Switching the ECU between them sets the
-loop's parameters by that same command and is recorded as a `cal_page` event."""
+"""The ECU behind the XCP slave, on the XCP thread: reads of the memory image, calibration writes (to a
+parameter, or to points of a curve or map, which go whole) as the session's `params` command (the one
+`PATCH /api/params` posts: the same range check, the same command log, applied at the next ECU task), and
+the calibration pages of segment 0: the working page (what the master writes) and the reference page (the
+values the run began with). Switching the ECU between them sets the loop's parameters and tables by that
+same command and is recorded as a `cal_page` event."""
 
 from __future__ import annotations
 
@@ -43,6 +44,8 @@ class XcpEcu:
         self.xcp_page = PAGE_WORKING
         self._working: dict[str, float] | None = None  # the working page while the ECU runs on the reference
         self._pages_of: str | None = None
+        # what this ECU last set, and the feed's copy count then: shown over the feed's older copies
+        self._written: tuple[int, dict[str, float | list]] | None = None
 
     # --- what is there ---------------------------------------------------------------------------------
     async def view(self) -> RunView:
@@ -52,42 +55,47 @@ class XcpEcu:
         if view.run_id != self._pages_of:  # a new run starts on its working page
             self._pages_of, self.ecu_page, self.xcp_page, self._working = view.run_id, PAGE_WORKING, \
                 PAGE_WORKING, None
+            self._written = None
         return view
 
     def _live(self, view: RunView) -> bool:
         run = self.session.run
         return view.run_id is not None and run is not None and run.id == view.run_id
 
-    async def loop_params(self, view: RunView) -> dict[str, float]:
-        """The loop's parameters now: asked of the session while it is paused (a REST change between tasks
-        shows at once), else the feed's copy from the latest burst."""
+    async def loop_params(self, view: RunView) -> dict[str, float | list]:
+        """The loop's parameters and tables now: asked of the session while it is paused (a REST change
+        between tasks shows at once) or while the feed has no copy yet, else the feed's copy from the latest
+        burst, with what this ECU set since (a read after a write shows the write)."""
         if not self._live(view):
-            return dict(view.description.params)
-        if self.session.mode == "paused":
+            return view.description.reference_values()
+        copied, values = self.feed.params_copies, self.feed.params
+        if self.session.mode == "paused" or values is None:
             try:
                 return await self._post("query", {"what": "params"}, "xcp", control=False)
             except XcpError:
-                pass
-        return dict(self.feed.params or view.description.params)
+                if values is None:
+                    return view.description.reference_values()
+        values = dict(values)
+        if self._written is not None and copied <= self._written[0]:
+            values |= self._written[1]
+        return values
 
-    async def page_params(self, view: RunView, page: int) -> dict[str, float]:
+    async def _set(self, changed: dict[str, float | list], client: str) -> dict:
+        """The session's `params` command for `changed`, remembered until the feed's copy has it."""
+        stamp = await self._post("params", {"values": changed}, client)
+        self._written = (self.feed.params_copies, changed)  # the copies after this one follow the change
+        return stamp
+
+    async def page_params(self, view: RunView, page: int) -> dict[str, float | list]:
         if page == PAGE_REFERENCE:
-            return dict(view.description.params)
+            return view.description.reference_values()
         if self.ecu_page == PAGE_REFERENCE and self._working is not None:
             return dict(self._working)
         return await self.loop_params(view)
 
     async def calibration_image(self, view: RunView, page: int) -> bytes:
-        """The calibration segment as `page` shows it: the smoke-limit curve as the loop holds it where the
-        ECU runs on that page, else the run's first curve scaled to the page's smoke_min_air_fuel_ratio."""
-        params = await self.page_params(view, page)
-        live = page == PAGE_WORKING and self.ecu_page == PAGE_WORKING and self._live(view)
-        if live and self.feed.smoke is not None:
-            smoke = self.feed.smoke
-        else:
-            reference = reference_smoke(view)
-            smoke = reference * (params["smoke_min_air_fuel_ratio"] / reference.min())
-        return view.memory.calibration_bytes(params, smoke)
+        """The calibration segment as `page` shows it."""
+        return view.memory.calibration_bytes(await self.page_params(view, page))
 
     async def read(self, ext: int, address: int, size: int) -> bytes:
         """`size` bytes of the image at `address` as the XCP page shows them (ERR_ACCESS_DENIED outside)."""
@@ -108,8 +116,9 @@ class XcpEcu:
 
     # --- calibration -----------------------------------------------------------------------------------
     async def write(self, ext: int, address: int, data: bytes, client: str) -> None:
-        """A DOWNLOAD into the calibration segment: the parameters it touches, range-checked as `PUT
-        /api/params` checks them (ERR_OUT_OF_RANGE, nothing changed), applied through the session."""
+        """A DOWNLOAD into the calibration segment: the parameters and the whole tables it touches,
+        range-checked as `PATCH /api/params` checks them (ERR_OUT_OF_RANGE, nothing changed), applied through
+        the session."""
         if ext != 0:
             raise XcpError(Err.OUT_OF_RANGE, f"address extension {ext}: the image has only extension 0")
         view = await self.view()
@@ -117,7 +126,7 @@ class XcpEcu:
             raise XcpError(Err.WRITE_PROTECTED, "the reference page is read-only (SET_CAL_PAGE to page 0)")
         memory: MemoryMap = view.memory
         image = await self.calibration_image(view, PAGE_WORKING)
-        written = memory.written_params(address, data, image)
+        written = memory.written_values(address, data, image)
         values = {name: checked(name, value) for name, value in written.items()}
         if not self._live(view):
             raise XcpError(Err.RESOURCE_TEMPORARY_NOT_ACCESSIBLE, "no run is active: start one first")
@@ -127,7 +136,7 @@ class XcpEcu:
         current = await self.loop_params(view)
         changed = {name: v for name, v in values.items() if v != current[name]}
         if changed:
-            await self._post("params", {"values": changed}, client)
+            await self._set(changed, client)
 
     async def set_page(self, mode: int, segment: int, page: int, client: str) -> None:
         if not mode & (PAGE_ECU | PAGE_XCP) or mode & ~(PAGE_ECU | PAGE_XCP | 0x80):
@@ -161,26 +170,28 @@ class XcpEcu:
         view = await self.view()
         if not self._live(view):
             raise XcpError(Err.RESOURCE_TEMPORARY_NOT_ACCESSIBLE, "no run is active: start one first")
-        reference = dict(view.description.params)
+        reference = view.description.reference_values()
         if self.ecu_page == PAGE_REFERENCE:
             self._working = reference
             return
         current = await self.loop_params(view)
         changed = {n: v for n, v in reference.items() if v != current[n]}
         if changed:
-            await self._post("params", {"values": changed}, client)
+            await self._set(changed, client)
 
     async def _switch_ecu(self, view: RunView, page: int, client: str) -> None:
         if not self._live(view):
             raise XcpError(Err.RESOURCE_TEMPORARY_NOT_ACCESSIBLE, "no run is active: start one first")
         current = await self.loop_params(view)
-        target = dict(view.description.params) if page == PAGE_REFERENCE else dict(self._working or current)
+        reference = view.description.reference_values()
+        target = reference if page == PAGE_REFERENCE else dict(self._working or current)
         changed = {n: v for n, v in target.items() if v != current[n]}
-        stamp = await self._post("params", {"values": changed}, client) if changed else None
+        stamp = await self._set(changed, client) if changed else None
         self._working = current if page == PAGE_REFERENCE else None
         self.ecu_page = page
         detail = (f"ECU on the {PAGE_NAMES[page]} page (XCP client {client}); "
-                  + (" ".join(f"{n}={v:g}" for n, v in changed.items()) or "no value differs"))
+                  + ("; ".join(f"{n} {tuning.change_text(n, current[n], v)}" for n, v in changed.items())
+                     or "no value differs"))
         self.feed.record_event(view.run_id, stamp["time_s"] if stamp else None, "cal_page", PAGE_NAMES[page],
                                detail)
 
@@ -199,15 +210,14 @@ class XcpEcu:
             raise XcpError(Err.CMD_BUSY, f"no answer from the session in {COMMAND_TIMEOUT_S:g} s") from exc
 
 
-def checked(name: str, value: float) -> float:
-    """The parameter's value if `tuning.check_value` (what `PUT /api/params` runs) accepts it."""
-    if not math.isfinite(value):
-        raise XcpError(Err.OUT_OF_RANGE, f"{name}: {value!r} is not a finite number")
+def checked(name: str, value: float | list) -> float | list:
+    """The parameter's value or the table's values if the catalogue's check (what `PATCH /api/params` runs)
+    accepts them."""
     try:
+        if name in tuning.TABLES_BY_NAME:
+            return tuning.check_table(name, value, np.shape(value))
+        if not math.isfinite(value):
+            raise XcpError(Err.OUT_OF_RANGE, f"{name}: {value!r} is not a finite number")
         return tuning.check_value(name, value)
     except UserInputError as exc:
         raise XcpError(Err.OUT_OF_RANGE, str(exc)) from exc
-
-
-def reference_smoke(view: RunView) -> np.ndarray:
-    return next(t.values for t in view.description.tables if t.name == "pld_smoke_air_fuel_ratio")

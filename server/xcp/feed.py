@@ -1,7 +1,7 @@
 """The session's side of the XCP slave: a row listener the session calls after each burst, in its own
 thread, with the run and the burst's rows (every 10 ms task). It keeps what the XCP thread reads (the run's
-description and memory map, the newest row; while a master is connected the parameters' present values
-and the smoke-limit curve) as whole-object assignments, hands the rows to DAQ through a bounded queue (a
+description and memory map, the newest row; while a master is connected the parameters' and tables' present
+values) as whole-object assignments, hands the rows to DAQ through a bounded queue (a
 full queue drops them, counted, never waits), and records the calibration-page events the XCP thread asks
 for."""
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from server.sim.loop import tuning
-from server.xcp.description import EcuDescription, describe, smoke_curve
+from server.xcp.description import EcuDescription, describe
 from server.xcp.memory import MemoryMap
 
 log = logging.getLogger("hilbench.xcp")
@@ -39,8 +39,8 @@ class RowFeed:
     def __init__(self) -> None:
         self.view: RunView | None = None
         self.latest_row: np.ndarray | None = None
-        self.params: dict[str, float] | None = None
-        self.smoke: np.ndarray | None = None
+        self.params: dict[str, float | list] | None = None  # None: no copy since a master attached
+        self.params_copies = 0  # how many copies of the parameters were taken, counting `params`
         self.attached = False  # a master is connected: keep the parameters' values too
         self.daq_active = False
         self.batches: queue.Queue = queue.Queue(maxsize=QUEUE_BATCHES)
@@ -62,7 +62,7 @@ class RowFeed:
         self.latest_row = rows[-1].copy()
         if self.attached:
             self.params = tuning.current_values(run.loop)
-            self.smoke = smoke_curve(run.loop)
+            self.params_copies += 1
         while self._events:
             run_id, time_s, kind, name, detail = self._events.popleft()
             if run_id == run.id:

@@ -62,15 +62,12 @@ class MemoryMap:
         if self.cal_end > CAL_BASE + SEGMENT_BYTES or self.meas_end > MEAS_BASE + SEGMENT_BYTES:
             raise ValueError("the description does not fit the 64 KiB segments")
 
-    def calibration_bytes(self, params: dict[str, float], smoke_curve: np.ndarray | None = None) -> bytes:
-        """The calibration segment's defined bytes for these parameter values (tables as described, the
-        smoke-limit curve as given: the loop scales it with smoke_min_air_fuel_ratio)."""
-        parts = [np.array([params[name] for name in self.params], dtype=FLOAT64).tobytes()]
+    def calibration_bytes(self, values: dict[str, float | list]) -> bytes:
+        """The calibration segment's defined bytes for these values (`tuning.current_values`' form: the
+        parameters, and the tables as nested lists; the axes are the description's)."""
+        parts = [np.array([values[name] for name in self.params], dtype=FLOAT64).tobytes()]
         parts += [a.points.astype(FLOAT64).tobytes() for a in self.description.axes]
-        for table in self.description.tables:
-            values = smoke_curve if table.name == "pld_smoke_air_fuel_ratio" and smoke_curve is not None \
-                else table.values
-            parts.append(np.asarray(values, dtype=FLOAT64).tobytes())
+        parts += [np.asarray(values[t.name], dtype=FLOAT64).tobytes() for t in self.description.tables]
         return b"".join(parts)
 
     def segment_of(self, address: int, size: int) -> str:
@@ -86,17 +83,28 @@ class MemoryMap:
                                           f"(0x{CAL_BASE:08X}..0x{self.cal_end:08X}) and measurement "
                                           f"(0x{MEAS_BASE:08X}..0x{self.meas_end:08X}) segments")
 
-    def written_params(self, address: int, data: bytes, image: bytes) -> dict[str, float]:
-        """The parameter values a write of `data` at `address` into the calibration image `image` makes
-        (a partial write merges with the image's bytes); ERR_WRITE_PROTECTED past the parameters."""
+    def written_values(self, address: int, data: bytes, image: bytes) -> dict[str, float | list]:
+        """What a write of `data` at `address` into the calibration image `image` makes of every parameter
+        and table it touches (a partial write merges with the image's bytes; a table comes whole, as nested
+        lists of its shape); ERR_WRITE_PROTECTED where it touches an axis or lies outside the segment."""
         end = address + len(data)
-        if self.segment_of(address, len(data)) != "cal" or end > self.params_end:
-            raise XcpError(Err.WRITE_PROTECTED, f"0x{address:08X}+{len(data)}: only the tunable parameters "
-                                                f"(0x{CAL_BASE:08X}..0x{self.params_end:08X}) are writable")
-        first = (address - CAL_BASE) // VALUE_BYTES
-        last = (end - 1 - CAL_BASE) // VALUE_BYTES
-        merged = bytearray(image[first * VALUE_BYTES:(last + 1) * VALUE_BYTES])
-        start = address - CAL_BASE - first * VALUE_BYTES
-        merged[start:start + len(data)] = data
-        names = list(self.params)[first:last + 1]
-        return {name: struct.unpack_from("<d", merged, i * VALUE_BYTES)[0] for i, name in enumerate(names)}
+        if self.segment_of(address, len(data)) != "cal":
+            raise XcpError(Err.WRITE_PROTECTED, f"0x{address:08X}+{len(data)}: only the calibration segment "
+                                                f"(0x{CAL_BASE:08X}..0x{self.cal_end:08X}) is writable")
+        for axis in self.axes.values():
+            if address < axis.end and end > axis.address:
+                raise XcpError(Err.WRITE_PROTECTED, f"0x{address:08X}+{len(data)} touches the axis "
+                                                    f"{axis.name} (0x{axis.address:08X}..0x{axis.end:08X}): "
+                                                    "axes are read-only, the truck's")
+        merged = bytearray(image)
+        merged[address - CAL_BASE:end - CAL_BASE] = data
+        values: dict[str, float | list] = {}
+        for placed in self.params.values():
+            if address < placed.end and end > placed.address:
+                values[placed.name] = struct.unpack_from("<d", merged, placed.address - CAL_BASE)[0]
+        shapes = {t.name: t.values.shape for t in self.description.tables}
+        for placed in self.tables.values():
+            if address < placed.end and end > placed.address:
+                table = np.frombuffer(merged, FLOAT64, placed.count, placed.address - CAL_BASE)
+                values[placed.name] = table.reshape(shapes[placed.name]).tolist()
+        return values

@@ -121,7 +121,10 @@ class XcpServer:
         return self._a2l[1], self._a2l[2]
 
     def _connections_changed(self) -> None:
-        self.feed.attached = any(c.connected for c in self.links)
+        attached = any(c.connected for c in self.links)
+        if attached and not self.feed.attached:
+            self.feed.params = None  # the copy kept from an earlier master is stale
+        self.feed.attached = attached
         self.feed.daq_active = any(c.daq.running for c in self.links)
 
     async def _serve_tcp(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:

@@ -3,7 +3,9 @@
 Each tunable parameter has a name with its unit, a range, a description and the place in the loop's
 arrays it writes (the compiled kernels hold views of those arrays, so a change acts from the next
 step on). Calibration of the ECU (idle set point, governor gains, speed limiter, smoke limit, cruise
-gains), the truck (payload) and its surroundings (gradient offset, head wind), and the sensors' noise.
+gains), the truck (payload) and its surroundings (gradient offset, head wind), and the sensors' noise;
+and the ECU's curves and maps (TABLES: the PLD's full-load, smoke-limit and PT1 curves, its torque and
+start-of-injection maps, the FMR's pedal map), set whole, each value within the table's range.
 Parameters are not part of `ClosedLoop.snapshot()` (they are the model, not the state): whoever
 restores a snapshot taken under other values puts those values back with `apply_values`.
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 
@@ -106,6 +109,70 @@ CATALOGUE: tuple[TunableParam, ...] = (
 )
 BY_NAME = {p.name: p for p in CATALOGUE}
 
+
+@dataclass(frozen=True)
+class TableAxis:
+    """An axis of curves and maps (read-only: its points are the truck's); `points` reads them off a loop."""
+
+    name: str
+    unit: str
+    description: str
+    points: Callable[[ClosedLoop], np.ndarray]
+
+
+@dataclass(frozen=True)
+class TunableTable:
+    """A curve (one axis) or map (two: rows along the first) of the ECU, set whole: every value within
+    [min, max] and, where `rising` says so, rising along the first axis at every point of the second."""
+
+    name: str
+    group: str
+    unit: str
+    min: float
+    max: float
+    description: str
+    axes: tuple[TableAxis, ...]
+    array: Callable[[ClosedLoop], np.ndarray]  # the loop's own array, which the kernels read
+    rising: Literal["", "strictly", "not falling"] = ""
+
+
+_FULL_LOAD_SPEED = TableAxis("pld_full_load_speed_axis_rpm", "rpm",
+                             "PLD full-load and smoke-limit curves: engine speed",
+                             lambda loop: loop.pld.params.full_load_speed_rpm)
+_QUANTITY = TableAxis("pld_quantity_axis_mg", "mg", "PLD maps: injection quantity per stroke",
+                      lambda loop: loop.pld.params.quantity_axis_mg)
+_PLD_SPEED = TableAxis("pld_speed_axis_rpm", "rpm", "PLD maps: engine speed",
+                       lambda loop: loop.pld.params.speed_axis_rpm)
+_PEDAL = TableAxis("fmr_pedal_axis", "", "FMR pedal map: accelerator pedal 0..1",
+                   lambda loop: loop.fmr.params.pedal_axis)
+_FMR_SPEED = TableAxis("fmr_speed_axis_rpm", "rpm", "FMR pedal map: engine speed",
+                       lambda loop: loop.fmr.params.speed_axis_rpm)
+AXES: tuple[TableAxis, ...] = (_FULL_LOAD_SPEED, _QUANTITY, _PLD_SPEED, _PEDAL, _FMR_SPEED)
+
+TABLES: tuple[TunableTable, ...] = (
+    TunableTable("pld_full_load_torque_nm", "ecu", "Nm", 0.0, 5000.0,
+                 "PLD full-load torque over engine speed", (_FULL_LOAD_SPEED,),
+                 lambda loop: loop.pld.params.full_load_torque_nm),
+    TunableTable("pld_smoke_air_fuel_ratio", "ecu", "", 10.0, 120.0,
+                 "PLD smoke limit: least air/fuel ratio over engine speed (smoke_min_air_fuel_ratio is its "
+                 "least value and scales it)", (_FULL_LOAD_SPEED,),
+                 lambda loop: loop.pld.params.smoke_air_fuel_ratio),
+    TunableTable("pld_full_load_pt1_s", "ecu", "s", 0.0, 10.0,
+                 "PLD transient full-load limit: PT1 time constant over engine speed (0: none)",
+                 (_FULL_LOAD_SPEED,), lambda loop: loop.pld.params.full_load_pt1_s),
+    TunableTable("pld_torque_map_nm", "ecu", "Nm", -5000.0, 10000.0,
+                 "PLD torque map: engine torque over quantity and speed (rising strictly with quantity)",
+                 (_QUANTITY, _PLD_SPEED), lambda loop: loop.pld.params.torque_map_nm, "strictly"),
+    TunableTable("pld_soi_map_deg", "ecu", "deg", 0.0, 30.0,
+                 "PLD start of injection before firing TDC over quantity and speed", (_QUANTITY, _PLD_SPEED),
+                 lambda loop: loop.pld.params.soi_map_deg),
+    TunableTable("fmr_pedal_map_nm", "ecu", "Nm", -5000.0, 5000.0,
+                 "FMR torque demand over pedal and engine speed (not falling with pedal)",
+                 (_PEDAL, _FMR_SPEED),
+                 lambda loop: loop.fmr.params.pedal_map_nm, "not falling"),
+)
+TABLES_BY_NAME = {t.name: t for t in TABLES}
+
 _ACCESS: dict[str, tuple[Callable[[ClosedLoop], float], Callable[[ClosedLoop, float], None]]] = {
     "idle_speed_rpm": _scalar(lambda loop: loop.pld.scalars, PLD_IDLE_RPM),
     "governor_kp_nm_per_rpm": _scalar(lambda loop: loop.pld.scalars, PLD_GOVERNOR_KP),
@@ -133,14 +200,83 @@ def check_value(name: str, value: object) -> float:
     return float(value)
 
 
-def current_values(loop: ClosedLoop) -> dict[str, float]:
-    """Every parameter's present value, in catalogue order."""
-    return {p.name: _ACCESS[p.name][0](loop) for p in CATALOGUE}
+def _index(shape: tuple[int, ...], flat: int) -> str:
+    return "[" + ", ".join(str(int(i)) for i in np.unravel_index(flat, shape)) + "]"
 
 
-def apply_values(loop: ClosedLoop, values: Mapping[str, object]) -> dict[str, float]:
-    """Check every value first (nothing changes if one is bad), then set them; returns the values set."""
-    checked = {name: check_value(name, value) for name, value in values.items()}
+def check_table(name: str, value: object, shape: tuple[int, ...]) -> list:
+    """The table's values as nested lists of floats of `shape`, each within its range and rising as the
+    table asks, or a UserInputError naming the table, the first bad point and what is allowed."""
+    table = TABLES_BY_NAME[name]
+    axes = ", ".join(a.name for a in table.axes)
+    where = f"{name} ({' x '.join(str(n) for n in shape)} values over {axes})"
+    array = np.array(value, dtype=np.float64) if _numbers(value, len(shape)) else None
+    if array is None or array.shape != shape:
+        got = f"shape {list(array.shape)}" if array is not None else str(value)[:80]
+        raise UserInputError(f"{where} must be numbers of shape {list(shape)}, got {got}")
+    bad = ~(np.isfinite(array) & (array >= table.min) & (array <= table.max))
+    if bad.any():
+        flat = int(np.flatnonzero(bad)[0])
+        unit = f" {table.unit}" if table.unit else ""
+        raise UserInputError(f"{where}: every value must be within [{table.min:g}, {table.max:g}]{unit}, "
+                             f"got {float(array.flat[flat])!r} at {_index(shape, flat)}")
+    if table.rising:
+        steps = np.diff(array, axis=0)
+        falls = steps <= 0 if table.rising == "strictly" else steps < 0
+        if falls.any():
+            i, j = (int(k) for k in np.argwhere(falls)[0])
+            how = "rise strictly" if table.rising == "strictly" else "not fall"
+            raise UserInputError(f"{where} must {how} along {table.axes[0].name}, got {array[i, j]:g} at "
+                                 f"[{i}, {j}] and {array[i + 1, j]:g} at [{i + 1}, {j}]")
+    return array.tolist()
+
+
+def _numbers(value: object, depth: int) -> bool:
+    """Whether `value` is lists nested `depth` deep of numbers (never booleans or strings)."""
+    if depth == 0:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    return isinstance(value, list | tuple) and all(_numbers(v, depth - 1) for v in value)
+
+
+def _check(loop: ClosedLoop, name: str, value: object) -> float | list:
+    if name in TABLES_BY_NAME:
+        return check_table(name, value, TABLES_BY_NAME[name].array(loop).shape)
+    if name not in BY_NAME:
+        raise UserInputError(f"unknown parameter {name!r}; parameters are {', '.join(BY_NAME)}; tables are "
+                             f"{', '.join(TABLES_BY_NAME)}")
+    return check_value(name, value)
+
+
+def current_values(loop: ClosedLoop) -> dict[str, float | list]:
+    """Every parameter's present value, in catalogue order, then every table's (nested lists of floats)."""
+    values: dict[str, float | list] = {p.name: _ACCESS[p.name][0](loop) for p in CATALOGUE}
+    return values | {t.name: t.array(loop).tolist() for t in TABLES}
+
+
+def axis_points(loop: ClosedLoop) -> dict[str, list[float]]:
+    """Every table axis's points (the truck's, read-only)."""
+    return {a.name: a.points(loop).tolist() for a in AXES}
+
+
+def apply_values(loop: ClosedLoop, values: Mapping[str, object]) -> dict[str, float | list]:
+    """Check every value first (nothing changes if one is bad), then set them in their order (a table
+    written into the loop's own array); returns the values set."""
+    checked = {name: _check(loop, name, value) for name, value in values.items()}
     for name, value in checked.items():
-        _ACCESS[name][1](loop, value)
+        if name in TABLES_BY_NAME:
+            TABLES_BY_NAME[name].array(loop)[...] = value
+        else:
+            _ACCESS[name][1](loop, value)
     return checked
+
+
+def change_text(name: str, before: float | list, after: float | list) -> str:
+    """What a change did, for the run's events: `old -> new`, or a table's changed points (`[i] old -> new`,
+    the first few)."""
+    if name not in TABLES_BY_NAME:
+        return f"{before:g} -> {after:g}"
+    old, new = np.array(before), np.array(after)
+    changed = np.flatnonzero(old != new)
+    parts = [f"{_index(old.shape, i)} {old.flat[i]:g} -> {new.flat[i]:g}" for i in changed[:4]]
+    more = f" and {changed.size - 4} more" if changed.size > 4 else ""
+    return ", ".join(parts) + more if parts else "no point changed"
