@@ -5,6 +5,7 @@ from this process over loopback with real WebSocket and REST clients:
 - real time: a hand-driven run at rate 1 for `realtime_s` with 20 WebSocket clients at 50 Hz, 100 REST
   requests a second and an XCP DAQ client on the 10 ms task (`serve --xcp`): overruns, lateness
   percentiles, each client's frame rate, the achieved real-time factor, the DAQ samples and tasks missed;
+  with and without the DAQ client side by side, alternated;
 - fast mode with one client streaming against `hilbench run` of the same profile, pairs alternated;
 - memory of the server over `soak_s` of real time with clients connecting and leaving;
 - peak memory of `hilbench run` of VECTO's Long Haul mission (5650 s simulated) against a 100 s run;
@@ -278,12 +279,39 @@ def measure_first_second(cold: bool) -> dict:
     return out
 
 
-def run_service_bench(realtime_s: float = 60.0, soak_s: float = 600.0, cold: bool = False) -> dict:
-    """Every figure of the issue's targets, each from processes of its own."""
+def measure_realtime_side_by_side(realtime_s: float, xcp_daq: str = "both") -> dict:
+    """Real time under the full client load with the XCP DAQ client (`with`), without it (`without`), or
+    both (`both`: without, then with, then each again, so that a drift of the machine's load falls on both
+    alike) with the overruns, real-time factors and lateness side by side."""
+    if xcp_daq != "both":
+        return measure_realtime(realtime_s, xcp_daq=xcp_daq == "with")
+    runs: dict[str, list[dict]] = {"without": [], "with": []}
+    for daq in (False, True, False, True):
+        runs["with" if daq else "without"].append(measure_realtime(realtime_s, xcp_daq=daq))
+
+    def column(key, pick=lambda v: v):
+        return {side: [pick(r[key]) for r in rs] for side, rs in runs.items()}
+
+    factors = column("real_time_factor")
     return {
-        "first_second": measure_first_second(cold),
-        "realtime": measure_realtime(realtime_s),
-        "fast": measure_fast(),
-        "long_run_memory": measure_long_run_memory(),
-        "soak": measure_soak(soak_s),
+        "runs": runs,
+        "overruns": column("overruns"), "stalls": column("stalls"),
+        "lateness_p99_ms": column("lateness_ms", lambda v: v["p99"]),
+        "real_time_factor": factors,
+        "real_time_factor_ratio_with_to_without": statistics.median(factors["with"])
+        / statistics.median(factors["without"]),
+        "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
     }
+
+
+def run_service_bench(realtime_s: float = 60.0, soak_s: float = 600.0, cold: bool = False,
+                      xcp_daq: str = "both", only: str | None = None) -> dict:
+    """Every figure of the issue's targets (or the part `only`), each from processes of its own."""
+    parts = {
+        "first_second": lambda: measure_first_second(cold),
+        "realtime": lambda: measure_realtime_side_by_side(realtime_s, xcp_daq),
+        "fast": measure_fast,
+        "long_run_memory": measure_long_run_memory,
+        "soak": lambda: measure_soak(soak_s),
+    }
+    return {name: part() for name, part in parts.items() if only in (None, name)}

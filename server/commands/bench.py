@@ -64,13 +64,18 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "beside this one's, e.g. ../main")
     parser.add_argument("--cold", action="store_true",
                         help="service: also time serve-to-first-second with an empty kernel cache")
+    parser.add_argument("--xcp-daq", choices=("with", "without", "both"), default="both",
+                        help="service: real time with the XCP DAQ client beside the WebSocket and REST load, "
+                             "without it, or both side by side, alternated twice (default both)")
+    parser.add_argument("--only", choices=("first_second", "realtime", "fast", "long_run_memory", "soak"),
+                        help="service: measure this part alone")
     parser.set_defaults(func=run)
 
 
 def run_service(args: argparse.Namespace) -> int:
     from server.benchmarks.service import run_service_bench
 
-    summary = run_service_bench(args.realtime_s, args.soak_s, args.cold)
+    summary = run_service_bench(args.realtime_s, args.soak_s, args.cold, args.xcp_daq, args.only)
     json.dump(summary, sys.stdout, indent=2 if args.json else None)
     sys.stdout.write("\n")
     return 0
