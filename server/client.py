@@ -46,6 +46,7 @@ from server.service.models import (
     StartRequest,
     State,
     StepRequest,
+    TableView,
     TruckView,
 )
 
@@ -217,7 +218,11 @@ class BenchClient:
     def params(self) -> list[ParamView]:
         return [ParamView(**p) for p in self._call("GET", "/params")]
 
-    def set_params(self, **values: float) -> Stamped:
+    def tables(self) -> list[TableView]:
+        """The ECU's curves and maps with their axes; set one whole by `set_params(name=[...])`."""
+        return [TableView(**t) for t in self._call("GET", "/params/tables")]
+
+    def set_params(self, **values: float | list) -> Stamped:
         return Stamped(**self._call("PATCH", "/params", ParamsPatch(values=values).model_dump()))
 
     def snapshot(self, label: str = "") -> Stamped:

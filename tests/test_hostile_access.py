@@ -311,6 +311,9 @@ def test_a_script_keeps_its_lease_while_it_streams_and_learns_when_it_lapsed(tmp
         bench.wait_until(lambda s: s.time_s > 5.0, timeout=30)  # waiting longer than the lease keeps it too
         snap = bench.snapshot("before the hill").result["snapshot"]["id"]
         bench.set_params(road_gradient_offset_pct=4.0)
+        points = len({t.name: t for t in bench.tables()}["pld_full_load_pt1_s"].values)
+        bench.set_params(pld_full_load_pt1_s=[0.2] * points)  # a script sets a curve whole
+        assert {t.name: t.values for t in bench.tables()}["pld_full_load_pt1_s"] == [0.2] * points
         kinds = set()
         for frame in bench.stream(["vehicle_speed_kmh", "pedal"]):
             kinds |= {e["kind"] for e in frame["events"]}
