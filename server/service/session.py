@@ -80,7 +80,7 @@ class StoredSnapshot:
     step: int
     label: str
     loop: ClosedLoopSnapshot
-    params: dict[str, float]
+    params: dict[str, float | list]  # tuning.current_values: the parameters and the tables
     person: PersonControls
     faults: dict
     fault_count: int

@@ -58,7 +58,7 @@ class WindowStart:
     step: int
     time_s: float
     loop: ClosedLoopSnapshot | None = None
-    params: dict[str, float] = field(default_factory=dict)
+    params: dict[str, float | list] = field(default_factory=dict)  # tuning.current_values: tables too
     person: PersonControls = field(default_factory=PersonControls)
     faults: dict = field(default_factory=dict)
     fault_count: int = 0

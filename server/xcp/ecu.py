@@ -42,7 +42,7 @@ class XcpEcu:
         self._default = default_view  # the default truck's view (before any run), made in a thread
         self.ecu_page = PAGE_WORKING
         self.xcp_page = PAGE_WORKING
-        self._working: dict[str, float] | None = None  # the working page while the ECU runs on the reference
+        self._working: dict[str, float | list] | None = None  # the working page, ECU on the reference
         self._pages_of: str | None = None
         # what this ECU last set, and the feed's copy count then: shown over the feed's older copies
         self._written: tuple[int, dict[str, float | list]] | None = None
