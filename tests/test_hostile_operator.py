@@ -18,7 +18,7 @@ import pytest
 from conftest import free_port, issued, serve, service_client
 
 from server.api import runs as runs_api
-from server.client import BenchClient
+from server.client import BenchClient, issued_headers
 from server.service import session as session_module
 from server.service.registry import RunRegistry
 from server.sim.scenarios.recording import read_recording
@@ -88,6 +88,23 @@ def test_a_full_disk_stops_the_run_keeps_what_it_recorded_and_a_new_run_works_on
             recorded = read_recording(row["recording"])
             assert recorded.time_s[-1] >= 1.0
             api.post("/api/sim/stop", headers=A)
+
+
+@pytest.mark.slow
+@pytest.mark.browser
+def test_the_cockpit_says_the_bench_cannot_record_when_the_disk_is_full(tmp_path, page):
+    with tmpfs(tmp_path / "disk", "12m") as disk:
+        (disk / "ballast").write_bytes(b"\0" * 7_000_000)
+        with serve(disk / "data", "--rerun", "off", "--no-viser") as (url, _):
+            page.goto(url)
+            page.wait_for_selector("#link-status[data-state=open]", timeout=30000)
+            A = issued_headers(url, "alice")
+            assert httpx.post(f"{url}/api/sim/start", json={"mode": "fast"}, headers=A).status_code == 200
+            httpx.put(f"{url}/api/controls", json={"gear": "D", "pedal": 0.6}, headers=A)
+            banner = page.locator("#banner[data-kind=error]")
+            banner.wait_for(timeout=60000)
+            assert banner.text_content().startswith("The bench cannot record: ")
+            assert "No space left on device" in banner.text_content()
 
 
 # --- item 5: a second server on the data folder -----------------------------------------------------------

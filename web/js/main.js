@@ -217,6 +217,9 @@ function showBanner(holder) {
     text = "Disconnected from the bench: reconnecting by itself. The controls are released here, and the " +
       "server releases the pedal once the control lease lapses (10 s).";
     kind = "error";
+  } else if (state?.error) {
+    text = `The bench cannot record: ${state.error}`;
+    kind = "error";
   } else if (state?.status === "compiling") {
     text = `The bench is compiling its kernels (${fixed(state.compile?.seconds ?? 0)} s so far); a start waits for them.`;
   } else if (access === "viewer") {
