@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from server.api.deps import ClientDep, ControlDep, SessionDep, command
-from server.service.can_access import check_ecu_request
+from server.service.can_access import check_can_interface, check_ecu_request
 from server.service.models import ControlsUpdate, ModeRequest, Stamped, StartRequest, StepRequest
 
 router = APIRouter(tags=["run control"])
@@ -15,7 +15,10 @@ router = APIRouter(tags=["run control"])
 async def start(body: StartRequest, session: SessionDep, client: ControlDep, request: Request):
     """A profile, a truck with a VECTO cycle, or with neither the truck at idle driven by hand. Waits for
     the kernels while they compile."""
-    check_ecu_request(body.model_dump(exclude_unset=True).get("ecu"), request.app.state.config.can_interfaces)
+    allowed = request.app.state.config.can_interfaces
+    check_ecu_request(body.model_dump(exclude_unset=True).get("ecu"), allowed)
+    if body.vehicle_bus is not None:
+        check_can_interface("vehicle_bus.interface", body.vehicle_bus.interface, allowed)
     return await command(session, "start", body.model_dump(exclude_unset=True), client)
 
 

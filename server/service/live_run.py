@@ -33,6 +33,7 @@ from server.sim.scenarios.recorder import RowSpool
 from server.sim.scenarios.recording import RecordedEvent, unit_for_signal
 from server.sim.scenarios.signals import signal_description
 from server.sim.scenarios.trip import TripMeter
+from server.sim.scenarios.vehicle_bus import LiveVehicleBus
 
 MAX_BURST_TASKS = 1000
 CRUISE_BUTTONS = {"set": fmr.BUTTON_SET, "resume": fmr.BUTTON_RESUME, "plus": fmr.BUTTON_PLUS,
@@ -73,7 +74,8 @@ class LiveRun:
                  sinks: tuple[RowSink, ...], parent_run: str | None = None,
                  parent_snapshot: str | None = None, command_seq: int = 0,
                  row_listeners: list[Callable[[LiveRun, np.ndarray], None]] | None = None,
-                 client_name: Callable[[str], str | None] = lambda client: None) -> None:
+                 client_name: Callable[[str], str | None] = lambda client: None,
+                 vehicle_bus=None, on_bus_clear: Callable[[int], None] = lambda requester: None) -> None:
         self.id = run_id
         self.spec = spec
         self.setup = setup
@@ -100,6 +102,11 @@ class LiveRun:
         self.bus_log = RunBusLog(folder / CAN_LOG_FILE, self.loop.truck, self.names, self.task_s,
                                  dtcs=lambda: self.loop.diagnostics.records,
                                  engine_side=self.loop.ecu.kind == "builtin")
+        # the network on a live python-can bus (opened by the session), its DM11s to `on_bus_clear`
+        self.vehicle_bus = (LiveVehicleBus(vehicle_bus, spec["vehicle_bus"], self.bus_log,
+                                           lambda: self.loop.diagnostics.limp_home,
+                                           lambda: self.loop.diagnostics.records, on_bus_clear)
+                            if vehicle_bus is not None else None)
         self.command_seq = command_seq
         self.person = PersonControls()
         self.faults: dict[str, ActiveFault] = {}
@@ -142,7 +149,9 @@ class LiveRun:
         task_index = np.rint(rows[:, 0] / self.task_s).astype(np.int64)
         kept = rows[task_index % self.decimation == 0]
         self.spool.append(kept)
-        self.bus_log.write(rows)
+        frames = self.bus_log.write(rows)
+        if self.vehicle_bus is not None:
+            self.vehicle_bus.exchange(frames, float(rows[-1, 0]))
         for sink in self.sinks:
             sink.rows(self.id, kept)
         self._shift_events(rows)
@@ -284,6 +293,7 @@ class LiveRun:
             "expectations": [json_safe(r) for r in results],
             "passed": all(r["passed"] for r in results) if results else None,
             "trip": json_safe(self.trip.summary(accounts)),
+            **({"vehicle_bus": self.vehicle_bus.figures()} if self.vehicle_bus is not None else {}),
         }
 
     def expectation_results(self) -> list[dict]:
@@ -300,6 +310,8 @@ class LiveRun:
             sink.end_run(self.id)
         self.log.close()
         self.bus_log.close()
+        if self.vehicle_bus is not None:
+            self.vehicle_bus.close()
         return self.spool.finish(self.folder / RECORDING_FILE)
 
     def abandon(self) -> None:
@@ -310,6 +322,8 @@ class LiveRun:
                 handle.close()
         with contextlib.suppress(Exception):  # the bus log is a by-product: its file may be cut short
             self.bus_log.abort()
+        if self.vehicle_bus is not None:
+            self.vehicle_bus.close()
 
 
 class FaultConflict(Conflict):

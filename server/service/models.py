@@ -41,6 +41,16 @@ class EcuRequest(Command):
     lockstep: bool = Field(False, description="a time frame per task, the FMR's answer awaited")
 
 
+class VehicleBusRequest(Command):
+    """The python-can bus a run puts its J1939 vehicle network on, for other nodes to share (a diagnostic
+    tester's requests answered, DM11 clearing the DTCs); one the operator allows."""
+
+    interface: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,31}$", description=(
+        "python-can interface, one the operator allows (hilbench serve --can-interfaces)"))]
+    channel: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:\-]{0,99}$", description=(
+        "its channel (virtual: a name; udp_multicast: GROUP[:PORT])"))]
+
+
 class StartRequest(Command):
     """Start a run: a driver profile, a truck with a VECTO cycle, or (neither) the truck at idle by hand."""
 
@@ -57,6 +67,8 @@ class StartRequest(Command):
     seed: int = Field(1, ge=1, le=2**31 - 2, description="sensor noise seed")
     record_hz: int = Field(100, description=f"recording rate, one of {', '.join(map(str, RECORD_HZ))} Hz")
     ecu: EcuRequest = Field(default_factory=EcuRequest, description="the FMR under test")
+    vehicle_bus: VehicleBusRequest | None = Field(None, description=(
+        "the J1939 vehicle network on a live bus (default: none, the bus log only)"))
 
     @field_validator("record_hz")
     @classmethod
@@ -236,6 +248,9 @@ class State(View):
     values: dict[str, float]
     lamps: Lamps
     ecu: EcuRequest | None = Field(None, description="the run's FMR (kind, interface, channel, lockstep)")
+    vehicle_bus: dict | None = Field(None, description=(
+        "the live vehicle bus: frames sent, requests answered, frames it did not expect (by kind, the last "
+        "few), the source addresses seen; None without one"))
     driver: str
     cycle: CycleProgress | None
     expectations: list[ExpectationView]

@@ -51,6 +51,7 @@ from server.sim import warmup
 from server.sim.ecu import fmr
 from server.sim.loop import tuning
 from server.sim.loop.closed_loop import ClosedLoop, ClosedLoopSnapshot, loop_signal_names
+from server.sim.scenarios.vehicle_bus import open_vehicle_bus
 from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
 log = logging.getLogger("hilbench.session")
@@ -380,19 +381,23 @@ class Session:
         defaults = {"ecu": self.default_ecu} if self.default_ecu else {}
         spec = StartRequest.model_validate({**defaults, **body}).model_dump()
         setup = build_run(spec)  # a bad spec fails here and leaves the present run as it is
+        bus = open_run_bus(spec)  # as does a vehicle bus that does not open
         if self.run is not None:
             self._end_run("finished")
         self.mode = spec["mode"]
         self._branches = 0
-        self._begin_run(spec, setup)
+        self._begin_run(spec, setup, bus=bus)
         self.pacer.reset_figures()
         self.pacer.restart(self.run.loop.time_s, realtime=self.mode == "realtime", rate=spec["rate"])
         return self._stamp({"source": setup.source, "truck": setup.truck})
 
     def _begin_run(self, spec: dict, setup, parent_run: str | None = None, parent_snapshot: str | None = None,
-                   command_seq: int = 0, first_row=None) -> None:
+                   command_seq: int = 0, first_row=None, bus=None) -> None:
         """A new live run; a data folder that cannot take it leaves none (StorageFailure), one that holds
-        as much as the disk limit allows neither (Conflict)."""
+        as much as the disk limit allows neither (Conflict). `bus`: its vehicle bus, opened (else opened
+        here when the spec asks for one)."""
+        if bus is None:
+            bus = open_run_bus(spec)
         if self.storage_error or self._unwritten_rows:
             self._retry_unfinished()
         self._stored_bytes = folder_bytes(self.registry.runs_dir)
@@ -410,7 +415,9 @@ class Session:
             added = True
             self.run = LiveRun(run_id, spec, setup, folder, self.hub, self.sinks, parent_run, parent_snapshot,
                                command_seq, row_listeners=self.row_listeners,
-                               client_name=self.lease.name_of)
+                               client_name=self.lease.name_of,
+                               vehicle_bus=bus,
+                               on_bus_clear=self._bus_clear)
             self.run.begin(first_row)
             self.run.spool.flush()  # a data folder that takes no rows says so now, not a second later
         except STORAGE_ERRORS as exc:
@@ -561,6 +568,11 @@ class Session:
                            f"{', '.join(f.id for f in run.faults.values()) or 'none'}")
         return self._trace_command("fault_remove", {"target": fault.target, "id": fault.id}, client)
 
+    def _bus_clear(self, requester: int) -> None:
+        """A DM11 from a node on the vehicle bus: the cockpit's Clear DTCs, queued as any client's command
+        (applied at the next task, stamped and logged with the node's address as its client)."""
+        self.submit("dtcs_clear", {}, f"j1939:{requester}", control=False)
+
     def _cmd_dtcs_clear(self, body: dict, client: str) -> dict:
         return self._trace_command("dtcs_clear", {}, client)
 
@@ -663,6 +675,12 @@ class Session:
                                values, frame_state(self, run)))
 
 
+def open_run_bus(spec: dict):
+    """The python-can bus of a start request's `vehicle_bus`, or None when it asks for none."""
+    where = spec.get("vehicle_bus")
+    return open_vehicle_bus(where["interface"], where["channel"]) if where else None
+
+
 def snapshot_view(s: StoredSnapshot) -> dict:
     return {"id": s.id, "run_id": s.run_id, "time_s": s.time_s, "step": s.step, "label": s.label}
 
@@ -701,6 +719,7 @@ def frame_state(session: Session, run: LiveRun) -> dict:
                   "cruise": int(out[fmr.O_CRUISE_STATE]) == fmr.CRUISE_ACTIVE,
                   "ecu_silent": loop.fmr_silent},
         "ecu": loop.ecu.as_dict(),
+        "vehicle_bus": run.vehicle_bus.figures() if run.vehicle_bus is not None else None,
     }
 
 

@@ -1,6 +1,7 @@
-"""J1939-73 diagnostics of the bench's ECU on the vehicle network: the bench's DTCs as SPN and FMI, and DM1
+"""J1939-73 diagnostics of the bench's ECU on the vehicle network: the bench's DTCs as SPN and FMI, DM1
 (active DTCs with lamps and occurrence counts) every second and on change, as one frame for at most one
-DTC and as a BAM (J1939-21 TP.CM + TP.DT, broadcast) for more.
+DTC and as a BAM (J1939-21 TP.CM + TP.DT, broadcast) for more; DM2 (previously active DTCs) and the
+acknowledgement (J1939-21 PGN 59392) that answer requests.
 
 Each DTC record names the input it is on (`source`) and the check that confirmed it; the SPN is that
 part's and the FMI says what the check saw (`dtc_spn_fmi`; the table is in README "J1939 diagnostics").
@@ -21,6 +22,8 @@ PGN_DM2 = 65227
 PGN_DM3 = 65228
 PGN_DM11 = 65235
 PGN_REQUEST = 59904
+PGN_ACKNOWLEDGEMENT = 59392
+ACK_POSITIVE, ACK_NEGATIVE = 0, 1
 PGN_TP_CM = 60416
 PGN_TP_DT = 60160
 TP_CM_BAM = 32
@@ -101,19 +104,58 @@ def active_dtcs(records: Sequence, time_s: float) -> tuple[Dtc, ...]:
     return tuple(Dtc(d.spn, d.fmi, min(counts[k], 126), d.emission_related) for k, d in active.items())
 
 
+def previously_active_dtcs(records: Sequence, time_s: float, since_s: float = -np.inf) -> tuple[Dtc, ...]:
+    """The DTCs that were active and are not at `time_s` (healed, or cleared by a tester) and last ended
+    after `since_s` (the last DM3), each with the number of times it was confirmed so far, in the order
+    they last ended."""
+    counts: dict[tuple[int, int], int] = {}
+    ended: dict[tuple[int, int], tuple[float, bool]] = {}
+    active = set()
+    for r in records:
+        if r.set_time_s > time_s + 1e-9:
+            continue
+        spn, fmi, emission = dtc_spn_fmi(r.source, r.check)
+        key = (spn, fmi)
+        counts[key] = counts.get(key, 0) + 1
+        if r.clear_time_s is None or r.clear_time_s > time_s + 1e-9:
+            active.add(key)
+        elif r.clear_time_s > since_s + 1e-9:
+            ended[key] = (max(r.clear_time_s, ended.get(key, (-np.inf, False))[0]), emission)
+    keys = sorted((k for k in ended if k not in active), key=lambda k: ended[k][0])
+    return tuple(Dtc(k[0], k[1], min(counts[k], 126), ended[k][1]) for k in keys)
+
+
 def dm1_payload(dtcs: Sequence[Dtc], red_stop: bool) -> bytes:
     """DM1's bytes: lamps (MIL for an emission-related DTC, amber warning for any, red stop while the
-    ECU is in limp-home, protect off), flash bytes, then four bytes per DTC (SPN 19 bits, FMI 5, occurrence
-    count 7, conversion method 0); with no DTC the "no active DTC" entry (all zero) padded to 8 bytes."""
+    ECU is in limp-home, protect off), flash bytes, then the DTCs (`dtc_payload`)."""
     mil = any(d.emission_related for d in dtcs)
     lamps = (LAMP_OFF | (LAMP_ON if dtcs else LAMP_OFF) << 2 | (LAMP_ON if red_stop else LAMP_OFF) << 4
              | (LAMP_ON if mil else LAMP_OFF) << 6)
+    return dtc_payload(lamps, dtcs)
+
+
+def dm2_payload(dtcs: Sequence[Dtc]) -> bytes:
+    """DM2's bytes: the lamps off (a previously active DTC lights none), then the DTCs (`dtc_payload`)."""
+    return dtc_payload(LAMP_OFF, dtcs)
+
+
+def dtc_payload(lamps: int, dtcs: Sequence[Dtc]) -> bytes:
+    """A DM's bytes: the lamp byte, the flash byte, then four bytes per DTC (SPN 19 bits, FMI 5,
+    occurrence count 7, conversion method 0); with no DTC the "no DTC" entry (all zero), padded to 8."""
     flash = FLASH_NONE | FLASH_NONE << 2 | FLASH_NONE << 4 | FLASH_NONE << 6
     body = bytearray([lamps, flash])
     for d in dtcs or (Dtc(0, 0, 0, False),):
         body += bytes([d.spn & 0xFF, (d.spn >> 8) & 0xFF, ((d.spn >> 11) & 0xE0) | d.fmi,
                        d.occurrences & 0x7F])
     return bytes(body.ljust(8, b"\xff"))
+
+
+def acknowledgement_frame(time_s: float, control: int, pgn: int, requester: int,
+                          source: int) -> tuple[float, int, bytes]:
+    """J1939-21's acknowledgement (control 0 positive, 1 negative) of a request for `pgn` from `requester`,
+    sent to global with the requester's address in byte 5."""
+    data = bytes([control, 0xFF, 0xFF, 0xFF, requester, pgn & 0xFF, (pgn >> 8) & 0xFF, pgn >> 16])
+    return time_s, frame_id(DM_PRIORITY, PGN_ACKNOWLEDGEMENT, source, GLOBAL_ADDRESS), data
 
 
 def broadcast_frames(time_s: float, pgn: int, payload: bytes, source: int,

@@ -20,6 +20,7 @@ import numpy as np
 
 from server.errors import UserInputError
 from server.sim.ecu.dm import Dm1Sender
+from server.sim.ecu.j1939 import parse_id
 from server.sim.ecu.vehicle_network import BusFrames, VehicleNetwork
 from server.sim.scenarios.recording import temporary_path
 
@@ -173,19 +174,30 @@ class RunBusLog:
         self._limp_home = names.index("limp_home")
         self.log = CanLog(path)
 
-    def write(self, rows: np.ndarray) -> None:
+    def write(self, rows: np.ndarray) -> BusFrames:
+        """Log the frames of a burst of rows; returns them (a live bus sends the same)."""
         if rows.shape[0] == 0:
-            return
+            return BusFrames.concatenate([])
         frames = self.network.frames(rows)
         if self.dm1 is not None:
             frames = BusFrames.concatenate([frames, frames_of(self.dm1.frames(rows[:, self._time],
                                                                               rows[:, self._limp_home]))])
         self.log.write(frames)
+        return frames
 
     def close(self) -> Path:
         if self.dm1 is not None:
             self.log.write(frames_of(self.dm1.flush()))
         return self.log.close()
+
+    def supplied(self) -> dict[int, dict[int, int]]:
+        """Each bench node's address -> {PGN: identifier} of the messages it sends (DM1 with its DTCs)."""
+        out: dict[int, dict[int, int]] = {}
+        layouts = self.network.dbc.layouts
+        for name in [*self.network.messages, *(("DM1",) if self.dm1 is not None else ())]:
+            j = parse_id(layouts[name].can_id)
+            out.setdefault(j.source, {})[j.pgn] = layouts[name].can_id
+        return out
 
     def abort(self) -> None:
         self.log.abort()
