@@ -298,3 +298,37 @@ def test_with_a_process_fmr_the_bench_logs_the_restbus_only(tmp_path):
     database = vehicle_dbc().database
     sent = {database.get_message_by_frame_id(int(i)).name for i in read_can_log(log).can_id}
     assert sent == {"ETC1", "ETC2", "EBC1", "ERC1_RD"}
+
+
+def test_requests_answered_as_j1939_21_asks():
+    """DM2 of two DTCs as a BAM to global after the DM1 BAM under way; a global DM11 clears without an
+    acknowledgement; DM3 empties DM2; a global request nobody supplies is not NACKed but counted."""
+    from server.sim.ecu.dm_requests import RequestResponder
+
+    records = [DtcRecord("P0203", "cyl3", "circuit_open", 0.5, 1.0),
+               DtcRecord("P2138", "pedal", "cross_check", 0.6, 1.2),
+               DtcRecord("P2127", "pedal_redundant", "range_low", 1.5, None),
+               DtcRecord("P0113", "coolant_temperature_degc", "range_high", 1.5, None)]
+    dm1 = Dm1Sender(lambda: records)
+    t = np.round(np.arange(0, 151) * 0.01, 2)
+    dm1.frames(t, np.zeros(t.size))  # two DTCs from 1.5 s: a DM1 BAM, packets at 1.55 and 1.6 s
+    supplied = {0: {65226: 0x18FECA00, 61444: 0x0CF00400}, 3: {61445: 0x18F00503}}
+    responder = RequestResponder(supplied, {61444, 61445, 65226}, lambda: records, lambda: False, dm1)
+
+    def request(pgn: int, destination: int, time_s: float = 1.5):
+        data = bytes([pgn & 0xFF, pgn >> 8 & 0xFF, pgn >> 16])
+        return responder.receive(time_s, 0x18EA0000 | destination << 8 | 249, data)
+
+    dm2 = request(65227, 0).frames
+    assert [f[1] for f in dm2] == [0x1CECFF00, 0x1CEBFF00, 0x1CEBFF00]  # TP.CM BAM, 2 TP.DT, to global
+    assert dm2[0][0] == pytest.approx(1.65) and dm2[0][2][5:8] == bytes([0xCB, 0xFE, 0x00])  # after DM1's
+    payload = b"".join(f[2][1:] for f in dm2[1:])[:10]
+    assert payload[2:5] == bytes([653 & 0xFF, 653 >> 8, 5]) and payload[6:9] == bytes([91, 0, 2])
+    assert dm1.busy_until_s == pytest.approx(1.8)  # the next DM1 waits for this BAM
+    clear = request(65235, 255)
+    assert clear.clear_active and clear.requester == 249 and clear.frames == []
+    assert request(65228, 0).frames[0][2][0] == 0  # DM3 to the engine: acknowledged
+    assert request(65227, 0, 1.6).frames[0][2][2:6] == bytes(4)  # DM2 empty after DM3
+    assert request(65259, 255).frames == [] and responder.unexpected["unsupported_request"] == 1
+    nack = request(65259, 3).frames
+    assert nack[0][1] == 0x18E8FF03 and nack[0][2][0] == 1 and nack[0][2][4] == 249  # NACK from the gearbox
