@@ -25,6 +25,7 @@ from server.api import (
     sim,
     state,
     tuning,
+    vehicle_network,
     ws,
 )
 from server.api.config import ServiceConfig
@@ -47,7 +48,8 @@ ERROR_RESPONSES = {status: {"model": ErrorView, "description": text} for status,
     (409, "the command does not fit the state, or another client holds the control lease"),
     (413, "body over 1 MB"), (422, "a value out of range, of the wrong type, or unknown"))}
 ROUTERS = (health.router, clients.router, state.router, sim.router, faults.router, tuning.router,
-           catalog.router, runs.router, compare.router, compare_runs.router, campaigns.router, can_log.router)
+           catalog.router, runs.router, compare.router, compare_runs.router, campaigns.router, can_log.router,
+           vehicle_network.router)
 
 
 def create_app(config: ServiceConfig | None = None, session: Session | None = None,

@@ -21,6 +21,7 @@ from server.json_values import json_safe
 from server.service.errors import Conflict
 from server.service.frames import FrameHub, RowSink
 from server.service.specs import NotFound, RunSetup
+from server.service.vehicle_monitor import VehicleMonitor
 from server.sim.driver.automated import SELECT_DRIVE, SELECT_GEAR
 from server.sim.driver.controls import DriverControls
 from server.sim.ecu import fmr
@@ -107,6 +108,7 @@ class LiveRun:
                                            lambda: self.loop.diagnostics.limp_home,
                                            lambda: self.loop.diagnostics.records, on_bus_clear)
                             if vehicle_bus is not None else None)
+        self.vehicle_monitor = VehicleMonitor()  # the cockpit's vehicle-network panel
         self.command_seq = command_seq
         self.person = PersonControls()
         self.faults: dict[str, ActiveFault] = {}
@@ -150,8 +152,9 @@ class LiveRun:
         kept = rows[task_index % self.decimation == 0]
         self.spool.append(kept)
         frames = self.bus_log.write(rows)
+        self.vehicle_monitor.note(frames.time_s, frames.can_id, frames.data)
         if self.vehicle_bus is not None:
-            self.vehicle_bus.exchange(frames, float(rows[-1, 0]))
+            self.vehicle_monitor.note_frames(self.vehicle_bus.exchange(frames, float(rows[-1, 0])))
         for sink in self.sinks:
             sink.rows(self.id, kept)
         self._shift_events(rows)

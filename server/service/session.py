@@ -658,6 +658,8 @@ class Session:
             return tuning.current_values(run.loop)
         if what == "can":
             return can_view(run)
+        if what == "vehicle_network":
+            return run.vehicle_monitor.view()
         raise UserInputError(f"unknown query {what!r}")
 
     # --- frames ---------------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ import { Faults } from "./faults.js";
 import { Tuning } from "./tuning.js";
 import { Snapshots } from "./snapshots.js";
 import { CanMonitor } from "./can.js";
+import { VehicleNetwork } from "./vehicle_can.js";
 import { Replay, Runs } from "./runs.js";
 import { Viewers } from "./viewers.js";
 import { Layout } from "./layout.js";
@@ -42,6 +43,7 @@ const faults = new Faults();
 const tuning = new Tuning();
 const snapshots = new Snapshots();
 const can = new CanMonitor();
+const vehicle = new VehicleNetwork();
 const replay = new Replay();
 const runs = new Runs(replay);
 const viewers = new Viewers();
@@ -57,7 +59,7 @@ let drawnReplayS = null;
 let access = "offline";
 
 // --- panels that ask the server ---------------------------------------------------------------------------
-const PANELS = { faults, tuning, snapshots, can, runs };
+const PANELS = { faults, tuning, snapshots, can, vehicle, runs };
 const due = new Set();
 
 function refreshPanel(name) {
@@ -70,7 +72,7 @@ function refreshPanel(name) {
 }
 
 setInterval(() => {
-  for (const name of ["faults", "can", "runs"]) if (layout.isShown(name) && link.status === "open") refreshPanel(name);
+  for (const name of ["faults", "can", "vehicle", "runs"]) if (layout.isShown(name) && link.status === "open") refreshPanel(name);
 }, PANEL_POLL_MS);
 
 // --- frames and events ------------------------------------------------------------------------------------

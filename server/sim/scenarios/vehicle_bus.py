@@ -49,19 +49,22 @@ class LiveVehicleBus:
         self.send_errors = 0
         self._message, self._can_error = can.Message, can.CanError
 
-    def exchange(self, frames: BusFrames, end_s: float) -> None:
-        """Send a burst's frames and the answers due by `end_s`; read and answer what came in."""
+    def exchange(self, frames: BusFrames, end_s: float) -> list[Frame]:
+        """Send a burst's frames and the answers due by `end_s`; read and answer what came in. Returns
+        what the other nodes sent (stamped `end_s`) and the answers sent, in time order."""
         self.responder.note_sent(frames.can_id, frames.data)
         due = [f for f in self.pending if f[0] <= end_s + 1e-9]
         self.pending = [f for f in self.pending if f[0] > end_s + 1e-9]
         out = sorted([*zip(frames.time_s.tolist(), frames.can_id.tolist(),
                            (d.tobytes() for d in frames.data), strict=True), *due], key=lambda f: f[0])
         self._send(out)
+        received: list[Frame] = []
         answers: list[Frame] = []
         for _ in range(MAX_RECEIVED_PER_BURST):
             message = self.bus.recv(timeout=0.0)
             if message is None:
                 break
+            received.append((end_s, message.arbitration_id, bytes(message.data)))
             answer = self.responder.receive(end_s, message.arbitration_id, bytes(message.data),
                                             message.is_extended_id,
                                             message.is_remote_frame or message.is_error_frame)
@@ -72,6 +75,7 @@ class LiveVehicleBus:
         self.pending = sorted([*self.pending, *(f for f in answers if f[0] > end_s + 1e-9)],
                               key=lambda f: f[0])
         self._send(now)
+        return sorted([*due, *received, *now], key=lambda f: f[0])
 
     def _send(self, frames: list[Frame]) -> None:
         for _t, can_id, data in frames:

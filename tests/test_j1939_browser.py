@@ -1,0 +1,72 @@
+"""The cockpit's J1939 panel in a real chromium: a live run's vehicle network with each group's name, PGN,
+source, destination, rate and signals with units, DM1's DTC as SPN/FMI with its text, a frame another node
+put on the live bus, and the filter by source and by PGN."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from server.api.config import ServiceConfig
+from server.api.main import create_app
+from tests.conftest import free_port
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+OTHER_NODE = 0x42
+ROWS = "#vehicle-network tbody tr"
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    """The bench app in uvicorn, a run going with its network on a python-can virtual bus and an open
+    injector; yields the base URL and the bus's channel."""
+    import uvicorn
+
+    app = create_app(ServiceConfig(data_dir=tmp_path_factory.mktemp("j1939-browser")))
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 600
+    while not server.started or app.state.session.status == "compiling":
+        assert time.monotonic() < deadline, "the service did not start"
+        time.sleep(0.1)
+    channel = f"hilbench-panel-{time.monotonic_ns()}"
+    session = app.state.session
+    session.call("start", {"mode": "realtime", "vehicle_bus": {"interface": "virtual", "channel": channel}})
+    session.call("fault_add", {"target": "cyl3", "kind": "injector_off"})
+    yield f"http://127.0.0.1:{port}", channel
+    server.should_exit = True
+    thread.join(timeout=30)
+
+
+def test_the_j1939_panel_decodes_the_live_network_and_filters_it(service, page):
+    import can
+
+    base, channel = service
+    with can.Bus(interface="virtual", channel=channel) as other:
+        other.send(can.Message(arbitration_id=0x18FF0000 | OTHER_NODE, data=bytes(range(8))))
+    errors = []
+    page.on("pageerror", errors.append)
+    page.set_viewport_size({"width": 1280, "height": 800})
+    page.goto(base + "/")
+    page.click("#tabbutton-vehicle")
+    eec1 = page.locator(f"{ROWS}[data-pgn='61444']")
+    eec1.wait_for(timeout=20_000)
+    cells = eec1.locator("td").all_inner_texts()
+    assert cells[:4] == ["EEC1", "61444", "0 engine #1", "255 global"]
+    assert 90 <= float(cells[4]) <= 101 and "EngineSpeed" in cells[6] and " rpm" in cells[6]
+    dm1 = page.locator(f"{ROWS}[data-pgn='65226']")
+    page.wait_for_function("document.querySelector(\"#vehicle-network tr[data-pgn='65226']\")"
+                           "?.textContent.includes('SPN 653 FMI 5')", timeout=20_000)
+    assert "engine injector cylinder #3: current below normal or open circuit" in dm1.inner_text()
+    page.wait_for_selector(f"#vn-source option[value='{OTHER_NODE}']", state="attached", timeout=20_000)
+    page.select_option("#vn-source", str(OTHER_NODE))
+    assert page.locator(ROWS).count() == 1  # the other node's proprietary group only
+    assert page.locator(f"{ROWS} td").all_inner_texts()[:3] == ["unknown", "65280", str(OTHER_NODE)]
+    page.select_option("#vn-source", "")
+    page.fill("#vn-pgn", "61445")
+    assert page.locator(f"{ROWS} td:first-child").all_inner_texts() == ["ETC2"]
+    assert not errors, errors
