@@ -15,7 +15,7 @@ from tests.conftest import free_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 OTHER_NODE = 0x42
-ROWS = "#vehicle-network tbody tr"
+GROUPS = "#vehicle-network tbody[data-pgn]"  # a group's identity, then what it carries
 
 
 @pytest.fixture(scope="module")
@@ -53,20 +53,23 @@ def test_the_j1939_panel_decodes_the_live_network_and_filters_it(service, page):
     page.set_viewport_size({"width": 1280, "height": 800})
     page.goto(base + "/")
     page.click("#tabbutton-vehicle")
-    eec1 = page.locator(f"{ROWS}[data-pgn='61444']")
+    eec1 = page.locator(f"{GROUPS}[data-pgn='61444']")
     eec1.wait_for(timeout=20_000)
-    cells = eec1.locator("td").all_inner_texts()
+    cells = eec1.locator("tr.identity td").all_inner_texts()
     assert cells[:4] == ["EEC1", "61444", "0 engine #1", "255 global"]
-    assert 90 <= float(cells[4]) <= 101 and "EngineSpeed" in cells[6] and " rpm" in cells[6]
-    dm1 = page.locator(f"{ROWS}[data-pgn='65226']")
-    page.wait_for_function("document.querySelector(\"#vehicle-network tr[data-pgn='65226']\")"
+    assert 90 <= float(cells[4]) <= 101
+    assert "EngineSpeed" in eec1.locator("tr.decoded").inner_text() and " rpm" in eec1.inner_text()
+    dm1 = page.locator(f"{GROUPS}[data-pgn='65226']")
+    page.wait_for_function("document.querySelector(\"#vehicle-network tbody[data-pgn='65226']\")"
                            "?.textContent.includes('SPN 653 FMI 5')", timeout=20_000)
     assert "engine injector cylinder #3: current below normal or open circuit" in dm1.inner_text()
     page.wait_for_selector(f"#vn-source option[value='{OTHER_NODE}']", state="attached", timeout=20_000)
     page.select_option("#vn-source", str(OTHER_NODE))
-    assert page.locator(ROWS).count() == 1  # the other node's proprietary group only
-    assert page.locator(f"{ROWS} td").all_inner_texts()[:3] == ["unknown", "65280", str(OTHER_NODE)]
+    assert page.locator(GROUPS).count() == 1  # the other node's proprietary group only
+    assert page.locator(f"{GROUPS} tr.identity td").all_inner_texts()[:3] == ["unknown", "65280",
+                                                                              str(OTHER_NODE)]
+    assert page.locator(f"{GROUPS} tr.decoded").inner_text() == bytes(range(8)).hex()
     page.select_option("#vn-source", "")
     page.fill("#vn-pgn", "61445")
-    assert page.locator(f"{ROWS} td:first-child").all_inner_texts() == ["ETC2"]
+    assert page.locator(f"{GROUPS} tr.identity td:first-child").all_inner_texts() == ["ETC2"]
     assert not errors, errors

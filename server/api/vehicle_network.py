@@ -16,7 +16,7 @@ router = APIRouter(tags=["catalogue"])
 
 class SignalValue(View):
     name: str
-    value: float
+    value: float | None = Field(description="None: not available (all its bits 1s, J1939-71)")
     unit: str
 
 

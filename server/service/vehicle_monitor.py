@@ -1,7 +1,8 @@
 """What the cockpit's vehicle-network panel shows: each J1939 parameter group seen on a live run's vehicle
 network (the bench's own frames, and on a live bus what other nodes sent and the bench answered) with its
 name, PGN, source and destination, count, rate in simulated time and its latest data decoded with the
-vehicle DBC's units; a DM1 or DM2 (a BAM reassembled) with its DTCs as SPN/FMI and their text.
+vehicle DBC's units (None where the bits are all 1s: "not available", J1939-71); a DM1 or DM2 (a BAM
+reassembled) with its DTCs as SPN/FMI and their text.
 
 `note` takes a burst's frames with numpy (the last frame and the count of each identifier), so a run in
 fast mode pays a few array operations per burst; decoding happens only when the panel asks (`view`).
@@ -59,7 +60,8 @@ class VehicleMonitor:
 
     def __init__(self, dbc: VehicleDbc | None = None) -> None:
         self.dbc = dbc or vehicle_dbc()
-        self.by_pgn = {parse_id(m.frame_id).pgn: m for m in self.dbc.database.messages}
+        self.by_id = {m.frame_id: m for m in self.dbc.database.messages}
+        self.by_pgn = {parse_id(m.frame_id).pgn: m for m in self.dbc.database.messages}  # another source's
         self.seen: dict[int, Seen] = {}
         self._bams: dict[int, Bam] = {}  # source -> the BAM it is sending
 
@@ -105,11 +107,11 @@ class VehicleMonitor:
                 self._add(frame_id(6, bam.pgn, j.source), 1, time_s, time_s, payload)
 
     def view(self) -> list[dict]:
-        """Every parameter group seen, by PGN and source, decoded (see the module docstring)."""
+        """Every parameter group seen, by source and PGN, decoded (see the module docstring)."""
         out = []
-        for can_id, seen in sorted(self.seen.items(), key=lambda kv: (parse_id(kv[0]).pgn, kv[0])):
+        for can_id, seen in sorted(self.seen.items(), key=lambda kv: (kv[0] & 0xFF, parse_id(kv[0]).pgn)):
             j = parse_id(can_id)
-            message = self.by_pgn.get(j.pgn)
+            message = self.by_id.get(can_id) or self.by_pgn.get(j.pgn)
             name = message.name if message is not None else GROUP_NAMES.get(j.pgn, "unknown")
             span_s = seen.last_s - seen.first_s
             row = {"name": name, "id": f"0x{can_id:08X}", "pgn": j.pgn, "priority": j.priority,
@@ -120,11 +122,18 @@ class VehicleMonitor:
             if j.pgn in DTC_GROUPS:
                 row["dtcs"] = decode_dtcs(seen.data)
             elif message is not None and len(seen.data) == 8:
-                values = message.decode(seen.data, decode_choices=False)
-                row["signals"] = [{"name": s.name, "value": float(values[s.name]), "unit": s.unit or ""}
-                                  for s in message.signals]
+                row["signals"] = decode_signals(message, seen.data)
             out.append(row)
         return out
+
+
+def decode_signals(message, data: bytes) -> list[dict]:
+    """A message's signals with their units; None for a signal of all 1s ("not available")."""
+    values = message.decode(data, decode_choices=False)
+    raw = message.decode(data, decode_choices=False, scaling=False)
+    return [{"name": s.name, "unit": s.unit or "",
+             "value": None if s.length > 1 and raw[s.name] == (1 << s.length) - 1 else float(values[s.name])}
+            for s in message.signals]
 
 
 def decode_dtcs(payload: bytes) -> list[dict]:

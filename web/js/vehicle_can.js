@@ -5,24 +5,27 @@
 import { api } from "./api.js";
 import { el, fixed } from "./format.js";
 
-const COLUMNS = 7;
+const COLUMNS = 6;
 
 function address(number, name) {
   return name ? `${number} ${name}` : String(number);
 }
 
+/** A DM's DTCs one a line, else the signals with their units (a group without a layout: its bytes). */
 function decoded(row) {
   if (row.dtcs) {
-    if (!row.dtcs.length) return "no DTC";
-    return row.dtcs.map((d) => `SPN ${d.spn} FMI ${d.fmi} ×${d.occurrences}: ${d.text}`).join("; ");
+    if (!row.dtcs.length) return [el("div", {}, "no DTC")];
+    return row.dtcs.map((d) => el("div", {}, `SPN ${d.spn} FMI ${d.fmi} ×${d.occurrences}: ${d.text}`));
   }
-  if (row.signals.length) return row.signals.map((s) => `${s.name} ${fixed(s.value, 2)}${s.unit ? ` ${s.unit}` : ""}`).join(", ");
-  return row.data;
+  const value = (s) => (s.value === null ? "n/a" : `${fixed(s.value, 2)}${s.unit ? ` ${s.unit}` : ""}`);
+  if (row.signals.length) return [row.signals.map((s) => `${s.name} ${value(s)}`).join(" · ")];
+  return [row.data];
 }
 
 export class VehicleNetwork {
   constructor() {
-    this.body = document.querySelector("#vehicle-network tbody");
+    this.table = document.getElementById("vehicle-network");
+    this.head = this.table.querySelector("thead");
     this.source = document.getElementById("vn-source");
     this.pgn = document.getElementById("vn-pgn");
     this.rows = [];
@@ -49,13 +52,14 @@ export class VehicleNetwork {
     const source = this.source.value === "" ? null : Number(this.source.value);
     const pgn = this.pgn.value.trim() === "" ? null : Number(this.pgn.value);
     const rows = this.rows.filter((r) => (source === null || r.source === source) && (pgn === null || r.pgn === pgn));
-    this.body.replaceChildren(...rows.map((r) => el("tr", { dataset: { pgn: String(r.pgn), source: String(r.source) } },
-      el("td", {}, r.name), el("td", {}, String(r.pgn)), el("td", {}, address(r.source, r.source_name)),
-      el("td", {}, address(r.destination, r.destination_name)), el("td", {}, fixed(r.rate_hz, 1)),
-      el("td", {}, fixed(r.last_s, 2)), el("td", { className: "signals" }, decoded(r)))));
+    // a tbody per group: its identity on one line, what it carries on the next across the whole table
+    this.table.replaceChildren(this.head, ...rows.map((r) => el("tbody", { dataset: { pgn: String(r.pgn), source: String(r.source) } },
+      el("tr", { className: "identity" }, el("td", {}, r.name), el("td", {}, String(r.pgn)), el("td", {}, address(r.source, r.source_name)),
+        el("td", {}, address(r.destination, r.destination_name)), el("td", {}, fixed(r.rate_hz, 1)), el("td", {}, fixed(r.last_s, 2))),
+      el("tr", { className: "decoded" }, el("td", { colSpan: COLUMNS, className: "signals wrap" }, ...decoded(r))))));
     if (!rows.length) {
       const text = this.rows.length ? "no group matches the filter" : "no run is live";
-      this.body.append(el("tr", {}, el("td", { colSpan: COLUMNS, className: "empty" }, text)));
+      this.table.append(el("tbody", {}, el("tr", {}, el("td", { colSpan: COLUMNS, className: "empty" }, text))));
     }
   }
 }
