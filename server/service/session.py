@@ -403,6 +403,7 @@ class Session:
         self._stored_bytes = folder_bytes(self.registry.runs_dir)
         if self._stored_bytes >= self.max_disk_bytes:
             self.status, self.mode = "idle", None
+            close_run_bus(bus)
             raise Conflict(f"the data folder's recordings use {self._stored_bytes / 1e9:.3g} GB, at the disk "
                            f"limit of {self.max_disk_bytes / 1e9:.3g} GB (hilbench serve --max-disk-gb): "
                            "delete runs (DELETE /api/runs/{id}) to start another")
@@ -422,6 +423,7 @@ class Session:
             self.run.spool.flush()  # a data folder that takes no rows says so now, not a second later
         except STORAGE_ERRORS as exc:
             if self.run is None:  # nothing recorded: no run left behind
+                close_run_bus(bus)
                 self._note_storage_error(exc)
                 if added:
                     self._write_row(run_id, status="error", summary={"error": self.storage_error})
@@ -681,6 +683,12 @@ def open_run_bus(spec: dict):
     """The python-can bus of a start request's `vehicle_bus`, or None when it asks for none."""
     where = spec.get("vehicle_bus")
     return open_vehicle_bus(where["interface"], where["channel"]) if where else None
+
+
+def close_run_bus(bus) -> None:
+    """Give up a vehicle bus no run took."""
+    if bus is not None:
+        bus.shutdown()
 
 
 def snapshot_view(s: StoredSnapshot) -> dict:
