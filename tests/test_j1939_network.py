@@ -332,3 +332,22 @@ def test_requests_answered_as_j1939_21_asks():
     assert request(65259, 255).frames == [] and responder.unexpected["unsupported_request"] == 1
     nack = request(65259, 3).frames
     assert nack[0][1] == 0x18E8FF03 and nack[0][2][0] == 1 and nack[0][2][4] == 249  # NACK from the gearbox
+
+
+def test_any_frame_is_counted_never_a_failure():
+    """Random identifiers (11 and 29 bits), lengths 0..8 and bytes: each is answered or counted."""
+    from server.sim.ecu.dm_requests import RequestResponder
+
+    dm1 = Dm1Sender(lambda: [])
+    responder = RequestResponder({0: {65226: 0x18FECA00}, 3: {61445: 0x18F00503}}, {61445, 65226},
+                                 lambda: [], lambda: False, dm1)
+    rng = np.random.default_rng(7)
+    for _ in range(3000):
+        extended = bool(rng.integers(2))
+        can_id = int(rng.integers(1 << 29 if extended else 1 << 11))
+        data = rng.integers(256, size=int(rng.integers(9)), dtype=np.uint8).tobytes()
+        for _t, frame_id, payload in responder.receive(1.0, can_id, data, extended).frames:
+            assert frame_id < 1 << 29 and len(payload) == 8
+    figures = responder.figures()
+    assert figures["received"] == 3000 and figures["unexpected"]["standard_id"] > 1000
+    assert figures["unexpected"]["unknown_pgn"] > 1000 and len(figures["recent_unexpected"]) == 20
