@@ -63,11 +63,12 @@ Frame = tuple[float, int, bytes]
 @dataclass
 class Answer:
     """What one received frame asks of the bench: frames to send (simulated time, id, data) and whether
-    the active DTCs are to be cleared (a DM11, from `requester`)."""
+    the active DTCs are to be cleared (a DM11, from `requester`); `own`: the frame was the bench's own."""
 
     frames: list[Frame] = field(default_factory=list)
     clear_active: bool = False
     requester: int | None = None
+    own: bool = False
 
 
 class RequestResponder:
@@ -107,7 +108,7 @@ class RequestResponder:
         j = parse_id(can_id)
         if j.source in self.supplied and (can_id in self.own_ids or j.pgn in ENGINE_DMS + PROTOCOL_PGNS):
             self.counts["own"] += 1  # a bus that gives a sender its own frames back (udp_multicast)
-            return Answer()
+            return Answer(own=True)
         self.sources_seen.add(j.source)
         if j.pgn not in self.known_pgns:
             return self._unexpected("unknown_pgn", time_s, can_id, data)

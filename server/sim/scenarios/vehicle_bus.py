@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from server.errors import UserInputError
+from server.sim.ecu.boundary import check_multicast_route, udp_group_port
 from server.sim.ecu.dm_requests import Frame, RequestResponder
 from server.sim.ecu.j1939 import parse_id
 from server.sim.ecu.vehicle_network import BusFrames
@@ -23,13 +24,19 @@ MAX_RECEIVED_PER_BURST = 2000  # a node flooding the bus is read on later bursts
 
 
 def open_vehicle_bus(interface: str, channel: str):
-    """A python-can bus for the vehicle network, or a UserInputError naming `vehicle_bus` and the cause."""
+    """A python-can bus for the vehicle network (udp_multicast: `GROUP[:PORT]`, its route checked), or a
+    UserInputError naming `vehicle_bus` and the cause."""
     import can
 
+    options: dict = {}
     try:
-        return can.Bus(interface=interface, channel=channel)
-    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
-        raise UserInputError(f"vehicle_bus: cannot open {interface} channel {channel!r}: {exc}") from None
+        if interface == "udp_multicast":
+            channel, options["port"] = udp_group_port(channel)
+            check_multicast_route(channel, options["port"])
+        return can.Bus(interface=interface, channel=channel, **options)
+    except (UserInputError, can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+        reason = str(exc).replace("--can-channel", "vehicle_bus.channel")
+        raise UserInputError(f"vehicle_bus: cannot open {interface} channel {channel!r}: {reason}") from None
 
 
 class LiveVehicleBus:
@@ -51,7 +58,8 @@ class LiveVehicleBus:
 
     def exchange(self, frames: BusFrames, end_s: float) -> list[Frame]:
         """Send a burst's frames and the answers due by `end_s`; read and answer what came in. Returns
-        what the other nodes sent (stamped `end_s`) and the answers sent, in time order."""
+        what the other nodes sent (stamped `end_s`; the bench's own frames a bus gives back left out) and
+        the answers sent, in time order."""
         self.responder.note_sent(frames.can_id, frames.data)
         due = [f for f in self.pending if f[0] <= end_s + 1e-9]
         self.pending = [f for f in self.pending if f[0] > end_s + 1e-9]
@@ -64,10 +72,11 @@ class LiveVehicleBus:
             message = self.bus.recv(timeout=0.0)
             if message is None:
                 break
-            received.append((end_s, message.arbitration_id, bytes(message.data)))
-            answer = self.responder.receive(end_s, message.arbitration_id, bytes(message.data),
-                                            message.is_extended_id,
+            data = bytes(message.data)
+            answer = self.responder.receive(end_s, message.arbitration_id, data, message.is_extended_id,
                                             message.is_remote_frame or message.is_error_frame)
+            if not answer.own:
+                received.append((end_s, message.arbitration_id, data))
             answers += answer.frames
             if answer.clear_active:
                 self.on_clear(answer.requester)
