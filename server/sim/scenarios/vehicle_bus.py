@@ -54,6 +54,7 @@ class LiveVehicleBus:
         self.pending: list[Frame] = []
         self.sent = 0
         self.send_errors = 0
+        self.receive_errors = 0
         self._message, self._can_error = can.Message, can.CanError
 
     def exchange(self, frames: BusFrames, end_s: float) -> list[Frame]:
@@ -69,7 +70,11 @@ class LiveVehicleBus:
         received: list[Frame] = []
         answers: list[Frame] = []
         for _ in range(MAX_RECEIVED_PER_BURST):
-            message = self.bus.recv(timeout=0.0)
+            try:
+                message = self.bus.recv(timeout=0.0)
+            except (self._can_error, OSError):  # a bus fault: counted, the run goes on
+                self.receive_errors += 1
+                break
             if message is None:
                 break
             data = bytes(message.data)
@@ -91,13 +96,13 @@ class LiveVehicleBus:
             try:
                 self.bus.send(self._message(arbitration_id=can_id, is_extended_id=True, data=data))
                 self.sent += 1
-            except self._can_error:  # a full queue or a bus fault: counted, the run goes on
+            except (self._can_error, OSError):  # a full queue or a bus fault: counted, the run goes on
                 self.send_errors += 1
 
     def figures(self) -> dict:
-        """The live bus: where it is, frames sent and failed, and the responder's account."""
-        return {**self.where, "sent": self.sent,
-                "send_errors": self.send_errors, **self.responder.figures()}
+        """The live bus: where it is, frames sent, send and receive failures, and the responder's account."""
+        return {**self.where, "sent": self.sent, "send_errors": self.send_errors,
+                "receive_errors": self.receive_errors, **self.responder.figures()}
 
     def close(self) -> None:
         self.bus.shutdown()
