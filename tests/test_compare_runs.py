@@ -1,7 +1,9 @@
 """Two recorded runs side by side: `POST /api/compare/runs` and `hilbench rerun RUN_A RUN_B`. Two hand-driven
 runs of the same set-up with different pedals differ in engine speed (and a run against itself does not),
 their events are matched by kind and name, the pair goes to Rerun as run A under /sim, run B under /other and
-A minus B under /difference on one time axis from their starts; bad input is refused naming the field."""
+A minus B under /difference on one time axis from their starts; a branch equals its parent from the snapshot
+on when aligned there; by distance, the faster run is placed where the slower drove as far; bad input is
+refused naming the field."""
 
 from __future__ import annotations
 
@@ -40,8 +42,22 @@ def api(tmp_path_factory):
             client.put("/api/controls", json={"gear": "D", "pedal": pedal}, headers=A)
             client.post("/api/sim/step", json={"tasks": 200}, headers=A)
             client.post("/api/sim/stop", headers=A)
+        client.post("/api/sim/start", json={"mode": "paused"}, headers=A)  # a parent and its branch
+        client.put("/api/controls", json={"gear": "D", "pedal": 0.4}, headers=A)
+        client.post("/api/sim/step", json={"tasks": 100}, headers=A)
+        snapshot = client.post("/api/snapshots", json={"label": "one second"}, headers=A).json()
+        client.post("/api/sim/step", json={"tasks": 100}, headers=A)
+        client.parent = api_run_id(client)
+        client.post(f"/api/snapshots/{snapshot['result']['snapshot']['id']}/restore", headers=A)
+        client.post("/api/sim/step", json={"tasks": 100}, headers=A)
+        client.branch = api_run_id(client)
+        client.post("/api/sim/stop", headers=A)
         client.folder = folder
         yield client
+
+
+def api_run_id(client) -> str:
+    return client.get("/api/state").json()["run_id"]
 
 
 def test_two_runs_come_back_with_their_differences_and_events(api):
@@ -63,10 +79,38 @@ def test_two_runs_come_back_with_their_differences_and_events(api):
     assert t[0] == 0 and t[-1] == pytest.approx(2e9, abs=2e7)
 
 
+def test_a_branch_aligned_at_its_snapshot_equals_its_parent_from_there_on(api):
+    body = {"run_a": api.parent, "run_b": api.branch}
+    at_start = api.post("/api/compare/runs", headers=A, json=body).json()
+    figures = api.post("/api/compare/runs", headers=A, json={**body, "align": "snapshot"}).json()
+    assert figures["aligned"] == "snapshot" and figures["origin_a_s"] == pytest.approx(1.0, abs=0.011)
+    assert figures["common_s"] == pytest.approx(1.0, abs=0.02)
+    assert figures["differences"]["engine_speed_rpm"]["max"] == 0.0  # the same commands: the same trace
+    assert at_start["differences"]["engine_speed_rpm"]["max"] > 10.0  # its first second against the parent's
+    swapped = api.post("/api/compare/runs", headers=A, json={"run_a": api.branch, "run_b": api.parent,
+                                                             "align": "snapshot"})
+    assert swapped.status_code == 422 and "to be a branch of run A" in swapped.json()["detail"]
+
+
+def test_by_distance_the_faster_run_is_placed_where_the_slower_drove_as_far(api):
+    slow, fast = api.runs
+    figures = api.post("/api/compare/runs", headers=A, json={"run_a": slow, "run_b": fast,
+                                                             "align": "distance"}).json()
+    assert figures["aligned"] == "distance" and figures["common_samples"] > 50
+    assert figures["differences"]["distance_m"]["max"] < 0.05  # the same place, up to one step's travel
+    at_start = api.post("/api/compare/runs", headers=A, json={"run_a": slow, "run_b": fast}).json()
+    assert at_start["differences"]["distance_m"]["max"] > 10 * figures["differences"]["distance_m"]["max"]
+    series = scalar_series(api.folder / "rrd" / f"{figures['rerun_recording']}.rrd")
+    t_fast, _ = series["/other/distance_m"]
+    t_slow, _ = series["/sim/distance_m"]
+    assert t_fast[-1] <= t_slow[-1] and t_fast.size < 0.9 * t_slow.size  # it got as far in fewer steps
+
+
 @pytest.mark.parametrize(("body", "status", "says"), [
     ({"run_a": "r20990101-000000-abcdef", "run_b": "r20990101-000000-abcdef"}, 404, "no run"),
     ({"run_a": "nope", "run_b": "nope"}, 422, "run_a"),
     ({"run_a": "r20990101-000000-abcdef"}, 422, "run_b"),
+    ({"run_a": "r20990101-000000-abcdef", "run_b": "r20990101-000000-abcdef", "align": "end"}, 422, "align"),
 ])
 def test_bad_pairs_are_refused_naming_the_field(api, body, status, says):
     response = api.post("/api/compare/runs", headers=A, json=body)
@@ -83,3 +127,7 @@ def test_hilbench_rerun_of_two_runs_writes_the_pair_and_prints_figures(api, tmp_
     series = scalar_series(out)
     assert {"/sim/engine_speed_rpm", "/other/engine_speed_rpm", "/difference/engine_speed_rpm"} <= set(series)
     assert main(["rerun", a, b, "--reference"]) == 2
+    assert main(["rerun", api.parent, api.branch, "--align", "snapshot", "--rrd", str(out)]) == 0
+    assert "aligned at the snapshot" in capsys.readouterr().out
+    assert main(["rerun", a, b, "--align", "snapshot", "--rrd", str(out)]) == 2
+    assert "to be a branch of run A" in capsys.readouterr().err

@@ -1,6 +1,7 @@
 """`hilbench rerun RUN_ID|RECORDING [RUN_ID|RECORDING] [--reference]`: a recorded run in Rerun's viewer,
 with the bench's blueprint; with --reference its variable-step reference and the errors against it,
-computed here; two runs side by side from their starts with their differences (run_pair.py). With
+computed here; two runs side by side with their differences (run_pair.py), aligned at their starts, at
+the snapshot the second was branched from, or by distance driven (--align). With
 --web the rerun program serving the web viewer is a child that ends with this command however it ends
 (Ctrl-C, SIGTERM, or killed: the kernel's parent-death signal)."""
 
@@ -23,8 +24,11 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser("rerun", help="open a recorded run (and its reference) in the Rerun viewer")
     parser.add_argument("source", metavar="RUN_ID|RECORDING", nargs="+",
                         help="a run id of the registry, or a recording (.mf4, .csv; an .rrd opens as it is); "
-                             "two of them: both on one time axis from their starts, with their differences "
+                             "two of them: both on one time axis, with their differences "
                              "(RMS and max per signal, event times printed)")
+    parser.add_argument("--align", choices=("start", "snapshot", "distance"), default="start",
+                        help="two runs: from their starts (default), from the snapshot the second run was "
+                             "branched from, or by distance driven (cycle runs)")
     parser.add_argument("--reference", action="store_true",
                         help="with a run id: run its variable-step reference from its start with its stamped "
                              "commands, and show it and the errors beside the run (slower than real time)")
@@ -44,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from server.viz.recorded import log_recording, recording_names
     from server.viz.rerun_file import rrd_output
     from server.viz.rerun_server import start_native_viewer, start_web_server
-    from server.viz.run_pair import log_pair, pair_figures, pair_markdown
+    from server.viz.run_pair import align, log_pair, pair_figures, pair_markdown, pair_recording_id
     from server.viz.run_recording import RerunTarget, RunRecording
 
     signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM ends it as Ctrl-C does: the viewer stopped first
@@ -70,7 +74,11 @@ def run(args: argparse.Namespace) -> int:
     recordings = [read_recording(p) for p in paths]
     ids = [s if RUN_ID.match(s) else p.stem for s, p in zip(args.source, paths, strict=True)]
     recording = recordings[0]
-    run_id = f"{ids[0]}-vs-{ids[1]}" if pair else ids[0]
+    if args.align != "start" and not pair:
+        raise UserInputError("--align applies to two runs")
+    alignment = align(*recordings, args.align, _snapshot_s(registry, args.source, recordings)
+                      if args.align == "snapshot" else None) if pair else None
+    run_id = pair_recording_id(*ids, args.align) if pair else ids[0]
     viewer = None
     with tempfile.TemporaryDirectory(prefix="hilbench-rerun-") as tmp:
         if args.rrd is not None:
@@ -82,8 +90,8 @@ def run(args: argparse.Namespace) -> int:
         out_name = Path(args.rrd).name if args.rrd is not None else None
         shown = RunRecording(run_id, recording_names(recording), target, out_name)
         if pair:
-            figures = pair_figures(*recordings, *ids)
-            log_pair(shown, *recordings, figures)
+            figures = pair_figures(*recordings, *ids, alignment)
+            log_pair(shown, *recordings, figures, alignment)
             print(pair_markdown(figures))
         else:
             log_recording(shown, recording)
@@ -97,6 +105,17 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr, flush=True)
             _wait_for_interrupt(viewer)
     return 0
+
+
+def _snapshot_s(registry, sources: list[str], recordings: list) -> float:
+    """With --align snapshot: the instant in run A of the snapshot run B was branched from."""
+    from server.service.registry import RUN_ID
+    from server.viz.run_pair import snapshot_in_a
+
+    if not all(RUN_ID.match(s) for s in sources):
+        raise UserInputError("--align snapshot needs two run ids (a recording file has no parent run)")
+    row_b = registry.get(sources[1])
+    return snapshot_in_a(recordings[0], sources[0], sources[1], row_b.parent_run, row_b.parent_snapshot)
 
 
 def _recording_path(registry, run_id: str) -> Path:
