@@ -18,13 +18,9 @@ from server.client import BenchClient
 from server.viz.viewer_state import READ_IN_PAGE, decode_viewer_state
 from tests.cockpit_support import bench_fixture, cockpits_fixture  # noqa: F401 (fixtures)
 
-pytestmark = [
-    pytest.mark.browser, pytest.mark.slow,
-    # issue 24 is open on this: on two cores chromium's software-rendered viewer draws 1-2 frames a second
-    # and falls behind a real-time run (16 s behind after 45 s here); the test stays, to pass once it keeps up
-    pytest.mark.xfail(reason="the embedded Rerun viewer does not yet keep up with a real-time run on this "
-                             "machine (issue 24)", strict=False),
-]
+# on an otherwise idle machine of two cores it passes (CI: 3-5 frames a second, within 3 s); with the
+# machine loaded several times over chromium's software-rendered viewer falls behind
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 RUN_S = 62.0
 WITHIN_S = 3.0
 FRAMES_IN_1_S = """new Promise((done) => { let frames = 0; const count = () => { frames += 1;
