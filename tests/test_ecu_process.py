@@ -80,11 +80,33 @@ def test_python_can_logger_records_the_run_and_the_log_decodes_with_the_bench_db
         spec = decoded[0].get_message_by_frame_id(message.arbitration_id)
         values = spec.decode(bytes(message.data))
         names[spec.name] = names.get(spec.name, 0) + 1
-        if spec.name == "HIL_AnalogInputs":
+        if spec.name == "HIL_Inputs":
             assert 0.0 <= values["pedal_track1_v"] <= 5.0
     assert names["HIL_Time"] == 100  # a time frame per 10 ms task
     assert names["FMR_EngineRequest"] == 100 and names["HIL_FmrStatus"] == 100
     assert names["PLD_EngineState"] >= 99
+
+
+def test_the_bench_io_codec_packs_what_cantools_decodes_from_hil_io_dbc():
+    """The bench's own bit layouts against cantools on the DBC, both ways, and a raw value too wide for its
+    signal refused by name."""
+    import cantools
+
+    from server.errors import UserInputError
+    from server.sim.ecu.hil_io import INPUTS, STATUS, HilIo
+
+    hil = HilIo()
+    database = cantools.database.load_file(str(ECU_DIR / "hil_io.dbc"))
+    inputs = (4095, 1, 2048, 1, 0, 17, 3, 250)
+    decoded = database.get_message_by_name(INPUTS).decode(hil.pack(INPUTS, inputs), scaling=False)
+    assert tuple(decoded.values()) == inputs
+    status = {"step": 4_000_000_000, "cruise_state": 2, "speed_limited": 1, "limp_home": 0,
+              "active_dtc_count": 7, "measured_mask": 0b10101, "input_age_ms": 2047}
+    data = database.get_message_by_name(STATUS).encode(status, scaling=False)
+    assert hil.unpack(hil.ids[STATUS], data) == tuple(status.values())
+    assert hil.unpack_double(hil.pack_double(-1234.5678)) == -1234.5678
+    with pytest.raises(UserInputError, match="HIL_Inputs.cruise_buttons must be a raw value within"):
+        hil.pack(INPUTS, (0, 0, 0, 0, 0, 32, 0, 0))
 
 
 def test_bad_ecu_options_are_one_line_and_exit_2():

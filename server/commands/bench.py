@@ -60,8 +60,8 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--soak-s", type=float_in(10.0, 36000.0), default=600.0,
                         help="service: seconds of real time of the memory soak (default 600)")
     parser.add_argument("--against", metavar="DIR",
-                        help="ecu: another checkout (with its own .venv) whose builtin speed to measure "
-                             "beside this one's, e.g. ../main")
+                        help="ecu: another checkout (with its own .venv) whose builtin and lockstep speeds "
+                             "to measure beside this one's, e.g. ../main")
     parser.add_argument("--cold", action="store_true",
                         help="service: also time serve-to-first-second with an empty kernel cache")
     parser.set_defaults(func=run)

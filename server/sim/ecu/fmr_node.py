@@ -1,12 +1,13 @@
 """The bench's FMR as a virtual ECU on a python-can bus (`hilbench ecu fmr`): the other side of the
 boundary, with nothing but CAN frames in and out.
 
-Every 10 ms task it reads the latest bench I/O frames (hil_io.dbc), converts its analog inputs as its ADC
+Every 10 ms task it reads the latest bench I/O frame (hil_io.dbc), converts its analog inputs as its ADC
 does, diagnoses them (its own DTCs and limp-home: pedal tracks and vehicle speed), runs the FMR task on them
-and on the PLD's latest engine frame (truck.dbc), sends its due engine CAN frames and its measurement
-frames, the status frame last. In lockstep a task runs at each HIL_Time frame, on the step it names, so the
-run is the builtin one bit for bit (the PLD's frames are delivered by the DBC latency from the step they
-were sent in); free-running it runs on its own 10 ms clock and takes frames as they come.
+and on the PLD's latest engine frame (truck.dbc), sends its due engine CAN frames and the measurement
+frames whose value changed (or are due for their 100 ms refresh), the status frame last, naming them.
+In lockstep a task runs at each HIL_Time frame, on the step it names, so the run is the builtin one bit
+for bit (the PLD's frames are delivered by the DBC latency from the step they were sent in);
+free-running it runs on its own 10 ms clock and takes frames as they come.
 """
 
 from __future__ import annotations
@@ -22,12 +23,16 @@ from server.sim.ecu import faults as ft
 from server.sim.ecu import fmr as fm
 from server.sim.ecu import sensors as sn
 from server.sim.ecu.hil_io import (
-    ANALOG_SIGNALS,
     FMR_ANALOG_SENSORS,
+    INPUT_AGE_SCALE_S,
+    INPUTS,
+    MEASUREMENT_REFRESH_TASKS,
     MEASUREMENTS,
     STATUS,
+    TIME,
     HilIo,
     adc_voltage_v,
+    arrival_time_s,
 )
 
 PEDAL, PEDAL_REDUNDANT, VEHICLE_SPEED = range(3)
@@ -77,17 +82,24 @@ class FmrNode:
         self.code = np.zeros(len(self.specs), dtype=np.int64)
         self.voltage_v = np.zeros(len(self.specs))
         self.value = np.zeros(len(self.specs))
-        self.switches = {"brake_switch": 0, "clutch_switch": 0, "cruise_buttons": 0, "engine_brake_lever": 0,
-                         "retarder_lever": 0}
+        self.brake_switch = 0
+        self.engine_brake_lever = 0
         self.buttons = 0  # pressed since the last task (or'ed over the frames in between)
+        self.time_arrived_s = 0.0  # when the latest time frame arrived (epoch s)
+        # per measurement frame: the bytes last sent (None: never) and the tasks since
+        self._measured: list[bytes | None] = [None] * len(MEASUREMENTS)
+        self._measured_age = [0] * len(MEASUREMENTS)
+        self._measurement_frames = tuple((self.hil.ids[name], MEASURED_SLOTS[signal])
+                                         for name, signal in MEASUREMENTS.items())
         self.step_us = 0
         self.fmr: fm.Fmr | None = None
         self.queue: cb._DeliveryQueue | None = None
         self.time_step = 0  # the bench step of the latest time frame (lockstep: the task to run)
         self.counts = NodeCounts()
-        self._time_id = self.hil.ids["HIL_Time"]
-        self._analog_id = self.hil.ids["HIL_AnalogInputs"]
-        self._switches_id = self.hil.ids["HIL_DriverSwitches"]
+        self._engine_state_row = self.codec.index["PLD_EngineState"]
+        self._time_id = self.hil.ids[TIME]
+        self._inputs_id = self.hil.ids[INPUTS]
+        self._status_id = self.hil.ids[STATUS]
 
     def build(self, step_us: int) -> None:
         """The FMR for a bench base step of `step_us` microseconds (its timing is in whole base steps)."""
@@ -101,19 +113,18 @@ class FmrNode:
         frame_id = message.arbitration_id
         self.counts.frames_in += 1
         if frame_id == self._time_id:
-            _, values = self.hil.decode(frame_id, message.data, scaling=False)
-            if int(values["step_us"]) != self.step_us:
-                self.build(int(values["step_us"]))
-            self.time_step = int(values["step"])
+            step, step_us, _ = self.hil.unpack(frame_id, message.data)
+            if step_us != self.step_us:
+                self.build(step_us)
+            self.time_step = step
+            self.time_arrived_s = arrival_time_s(message, time.time())
             return True
-        if frame_id == self._analog_id:
-            _, raw = self.hil.decode(frame_id, message.data, scaling=False)
-            for k, name in enumerate(ANALOG_SIGNALS):
-                self.code[k] = int(raw[name])
-        elif frame_id == self._switches_id:
-            _, raw = self.hil.decode(frame_id, message.data, scaling=False)
-            self.switches = {name: int(value) for name, value in raw.items()}
-            self.buttons |= self.switches["cruise_buttons"]
+        if frame_id == self._inputs_id:
+            track1, track2, speed, brake, _, buttons, lever, _ = self.hil.unpack(frame_id, message.data)
+            self.code[:] = (track1, track2, speed)
+            self.brake_switch = brake
+            self.engine_brake_lever = lever
+            self.buttons |= buttons
         elif self.queue is not None and frame_id in self.fmr.mailbox.accepted_ids:
             # a PLD frame: in lockstep sent in the bench step of the latest time frame and delivered by its
             # DBC latency; free-running the wire set its latency, so it is due at once
@@ -142,12 +153,14 @@ class FmrNode:
         fmr.mailbox.take(self.queue.pop_until(step))
         used = self._read_inputs()
         limp_home = self.diagnostics.limp_home
-        state = fmr.mailbox.values.get("PLD_EngineState", {})
-        stage = min(self.switches["engine_brake_lever"], self.params.engine_brake_stages)
+        engine_rpm = engine_nm = 0.0  # the PLD's engine frame (its first two signals), as the builtin task
+        if fmr.mailbox.arrived[self._engine_state_row] >= 0:
+            engine_rpm, engine_nm = fmr.mailbox.value_array[self._engine_state_row, :2].tolist()
+        stage = min(self.engine_brake_lever, self.params.engine_brake_stages)
         inputs = fm.FmrInputs(
-            pedal=float(used[PEDAL]), brake=1.0 if self.switches["brake_switch"] else 0.0,
-            vehicle_speed_kmh=float(used[VEHICLE_SPEED]), engine_speed_rpm=state.get("engine_speed_rpm", 0.0),
-            engine_torque_nm=state.get("engine_torque_nm", 0.0), cruise_buttons=self.buttons,
+            pedal=float(used[PEDAL]), brake=1.0 if self.brake_switch else 0.0,
+            vehicle_speed_kmh=float(used[VEHICLE_SPEED]), engine_speed_rpm=engine_rpm,
+            engine_torque_nm=engine_nm, cruise_buttons=self.buttons,
             engine_brake_stage=stage, limp_home=limp_home)
         self.buttons = 0
         fmr.task(inputs)
@@ -155,18 +168,24 @@ class FmrNode:
         fmr.set_diagnostics(len(active), ft.dtc_number(active[-1].code) if active else 0, limp_home)
         fmr.transmit(step, self.sender)
         out = fmr.out
-        for name, signal in MEASUREMENTS.items():
-            self._send(name, {signal: float(out[MEASURED_SLOTS[signal]])}, scaling=True)
-        self._send(STATUS, {"step": self.time_step, "cruise_state": int(out[fm.O_CRUISE_STATE]),
-                            "speed_limited": int(out[fm.O_SPEED_LIMITED]),
-                            "limp_home": int(out[fm.O_LIMP_HOME]),
-                            "active_dtc_count": min(len(active), 255)}, scaling=False)
+        mask = 0
+        for k, (frame_id, slot) in enumerate(self._measurement_frames):
+            data = self.hil.pack_double(float(out[slot]))
+            if data != self._measured[k] or self._measured_age[k] >= MEASUREMENT_REFRESH_TASKS - 1:
+                self._send(frame_id, data)
+                self._measured[k], self._measured_age[k] = data, 0
+                mask |= 1 << k
+            else:
+                self._measured_age[k] += 1
+        age = min(round((time.time() - self.time_arrived_s) / INPUT_AGE_SCALE_S), 2047)
+        self._send(self._status_id, self.hil.pack(STATUS, (
+            self.time_step, int(out[fm.O_CRUISE_STATE]), int(out[fm.O_SPEED_LIMITED]),
+            int(out[fm.O_LIMP_HOME]), min(len(active), 255), mask, max(age, 0))))
         self.counts.tasks += 1
         self.counts.last_step = step
 
-    def _send(self, name: str, values: dict, scaling: bool) -> None:
-        data = self.hil.encode(name, values, scaling=scaling)
-        self.bus.send(self._message(arbitration_id=self.hil.ids[name], data=data, is_extended_id=False))
+    def _send(self, frame_id: int, data: bytes) -> None:
+        self.bus.send(self._message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
     def warm_up(self) -> None:
         """Load every kernel a task calls (on throw-away state), so the first task answers in time."""

@@ -1,13 +1,17 @@
 """The bench's side of the ECU boundary when the FMR is elsewhere (`process` or `external`).
 
-At each 10 ms ECU task the bench sends its I/O frames (hil_io.dbc: the FMR's analog inputs as ADC codes
+At each 10 ms ECU task the bench sends its I/O frame (hil_io.dbc: the FMR's analog inputs as ADC codes
 after the fault relays, the driver's switches and levers) and the time frame; the PLD's frames go out as
-the PLD sends them. In lockstep it then waits for the FMR's frames of that task (its due engine CAN frames,
-its measurements, its status frame last) and puts the engine frames on the bench's own bus as sent in that
-step, so the PLD receives them by the DBC latency exactly as from the builtin FMR; a frame missing or late
-is an error naming it and the instant. Free-running it takes whatever has arrived and counts what is
-missing. Either way the FMR's measured values become the bench's image of the FMR (`Fmr.out`), which the
-plant, the driver and the recording read.
+the PLD sends them. In lockstep it then waits for the FMR's frames of that task (its due engine CAN
+frames, the measurements its status frame names, the status frame last) and puts the engine frames on the
+bench's own bus as sent in that step, so the PLD receives them by the DBC latency exactly as from the
+builtin FMR; a frame missing or late is an error naming it and the instant. Free-running it takes
+whatever has arrived and counts what is missing. Either way the FMR's measured values become the bench's
+image of the FMR (`Fmr.out`), which the plant, the driver and the recording read.
+
+Timing is from the kernel's receive stamps where the interface has them: the frame latency of a task is
+the time frame's send to its status frame's arrival less the FMR's hold (the status says how long after
+the time frame's arrival it went), i.e. both directions on the bus; input to output adds the hold.
 """
 
 from __future__ import annotations
@@ -22,7 +26,16 @@ from server.sim.ecu import fmr as fm
 from server.sim.ecu.boundary import EcuSpec, open_can_bus
 from server.sim.ecu.can_bus import CanBus
 from server.sim.ecu.fmr_node import MEASURED_SLOTS
-from server.sim.ecu.hil_io import ANALOG_SIGNALS, MEASUREMENTS, STATUS, HilIo
+from server.sim.ecu.hil_io import (
+    INPUT_AGE_SCALE_S,
+    INPUTS,
+    MEASUREMENTS,
+    RETARDER_LEVER_SCALE,
+    STATUS,
+    TIME,
+    HilIo,
+    arrival_time_s,
+)
 
 LOCKSTEP_TIMEOUT_S = 2.0  # an FMR task's answer later than this (wall clock) is an error in lockstep
 START_TIMEOUT_S = 10.0  # the first answer may take this long (an FMR that is still loading)
@@ -39,8 +52,9 @@ def percentiles_ms(seconds: list[float]) -> dict:
 @dataclass
 class LinkCounts:
     """The link's figures for a run: frames each way, frames missing (lost, late, or a gap in the FMR's
-    request counter), bus errors, and wall-clock timing: the latency from a time frame to the status frame
-    of the task that used its inputs, and the period between the FMR's status frames."""
+    request counter), bus errors, and wall-clock timing per task: the frame latency (time frame out and
+    status frame in, both on the bus, without the FMR's hold), the FMR's hold (from the time frame's
+    arrival to its status frame), input to output (the two together), and the FMR's status period."""
 
     tasks: int = 0
     frames_sent: int = 0
@@ -49,14 +63,19 @@ class LinkCounts:
     frames_ignored: int = 0
     bus_errors: int = 0
     wait_s: float = 0.0  # wall time spent waiting for the FMR's answers (lockstep)
-    latency_s: list[float] = field(default_factory=list)
+    frame_latency_s: list[float] = field(default_factory=list)
+    fmr_hold_s: list[float] = field(default_factory=list)
+    input_to_output_s: list[float] = field(default_factory=list)
     period_s: list[float] = field(default_factory=list)
 
     def summary(self) -> dict:
         return {"tasks": self.tasks, "frames_sent": self.frames_sent, "frames_received": self.frames_received,
                 "frames_missing": self.frames_missing, "frames_ignored": self.frames_ignored,
                 "bus_errors": self.bus_errors, "wait_s": self.wait_s,
-                "latency_ms": percentiles_ms(self.latency_s), "period_ms": percentiles_ms(self.period_s)}
+                "frame_latency_ms": percentiles_ms(self.frame_latency_s),
+                "fmr_hold_ms": percentiles_ms(self.fmr_hold_s),
+                "input_to_output_ms": percentiles_ms(self.input_to_output_s),
+                "period_ms": percentiles_ms(self.period_s)}
 
 
 class RemoteFmr:
@@ -80,13 +99,20 @@ class RemoteFmr:
         self._sends = image.sends.tolist()  # (layout row, period steps, latency steps) per FMR frame
         self._engine_names = {int(self.codec.frame_ids[row]): self.codec.messages[row].name
                               for row, _, _ in self._sends}
-        self._measurement_ids = self.hil.measurement_ids
+        self._measurement_slots = {frame_id: MEASURED_SLOTS[signal]
+                                   for frame_id, signal in self.hil.measurement_ids.items()}
+        self._measurement_names = {self.hil.ids[name]: name for name in MEASUREMENTS}
+        self._measurement_bits = {self.hil.ids[name]: 1 << k for k, name in enumerate(MEASUREMENTS)}
+        self._measured: dict[int, float] = {}  # out slot -> the FMR's latest measurement of it
         self._status_id = self.hil.ids[STATUS]
+        self._inputs_id = self.hil.ids[INPUTS]
+        self._time_id = self.hil.ids[TIME]
         self._answered = False
-        self._sent_at: dict[int, float] = {}  # bench step -> wall time its time frame went out
+        self._sent_at: dict[int, float] = {}  # bench step -> epoch time its time frame went out
         self._last_status_s: float | None = None
         self._last_counter: int | None = None
         self._pace_origin: tuple[float, int] | None = None  # free-running: (wall time, step) of the start
+        self._status_mask = 0  # the measurement frames the latest status frame named
         self._can_error = can.CanError
 
     def _send(self, frame_id: int, data: bytes) -> None:
@@ -122,17 +148,13 @@ class RemoteFmr:
         hil = self.hil
         if not self.lockstep:
             self._pace(step)
-        self._send(hil.ids["HIL_AnalogInputs"],
-                   hil.encode("HIL_AnalogInputs", dict(zip(ANALOG_SIGNALS, codes.tolist(), strict=True)),
-                              scaling=False))
-        self._send(hil.ids["HIL_DriverSwitches"], hil.encode("HIL_DriverSwitches", {
-            "brake_switch": int(brake_switch), "clutch_switch": int(clutch_switch), "cruise_buttons": buttons,
-            "engine_brake_lever": engine_brake_stage,
-            "retarder_lever": round(min(max(retarder, 0.0), 1.0) / 0.004),
-        }, scaling=False))
-        self._send(hil.ids["HIL_Time"], hil.encode("HIL_Time", {
-            "step": step, "step_us": self.step_us, "lockstep": int(self.lockstep)}, scaling=False))
-        self._sent_at[step] = time.perf_counter()
+        track1, track2, speed = codes.tolist()
+        lever = round(min(max(retarder, 0.0), 1.0) / RETARDER_LEVER_SCALE)
+        inputs = (track1, track2, speed, int(brake_switch), int(clutch_switch), buttons, engine_brake_stage,
+                  lever)
+        self._send(self._inputs_id, hil.pack(INPUTS, inputs))
+        self._sent_at[step] = time.time()  # before the send: on one machine it is in the FMR's queue at once
+        self._send(self._time_id, hil.pack(TIME, (step, self.step_us, int(self.lockstep))))
         self._sent_at.pop(step - 100 * self.image.task_steps, None)
         self.counts.tasks += 1
         if self.lockstep:
@@ -169,36 +191,44 @@ class RemoteFmr:
                 out[fm.O_CRUISE_STATE] = values["cruise_state"]
                 out[fm.O_LIMP_HOME] = values["limp_home"]
             return None
-        if frame_id in self._measurement_ids:
+        slot = self._measurement_slots.get(frame_id)
+        if slot is not None:
             self.counts.frames_received += 1
             seen.add(frame_id)
-            signal = self._measurement_ids[frame_id]
-            _, values = self.hil.decode(frame_id, message.data)
-            out[MEASURED_SLOTS[signal]] = values[signal]
+            self._measured[slot] = self.hil.unpack_double(message.data)
             return None
         if frame_id == self._status_id:
             self.counts.frames_received += 1
-            _, values = self.hil.decode(frame_id, message.data, scaling=False)
-            out[fm.O_CRUISE_STATE] = values["cruise_state"]
-            out[fm.O_SPEED_LIMITED] = values["speed_limited"]
-            out[fm.O_LIMP_HOME] = values["limp_home"]
+            answered, cruise_state, speed_limited, limp_home, _, mask, age = self.hil.unpack(frame_id,
+                                                                                            message.data)
+            for measured_slot, value in self._measured.items():
+                out[measured_slot] = value
+            out[fm.O_CRUISE_STATE] = cruise_state
+            out[fm.O_SPEED_LIMITED] = speed_limited
+            out[fm.O_LIMP_HOME] = limp_home
             out[fm.O_VALID] = 1.0
-            now = time.perf_counter()
+            self._status_mask = mask
+            arrived = arrival_time_s(message, time.time())
             if self._last_status_s is not None:
-                self.counts.period_s.append(now - self._last_status_s)
-            self._last_status_s = now
-            sent = self._sent_at.get(int(values["step"]))
+                self.counts.period_s.append(arrived - self._last_status_s)
+            self._last_status_s = arrived
+            sent = self._sent_at.get(answered)
             if sent is not None:
-                self.counts.latency_s.append(now - sent)
-            return int(values["step"])
+                hold_s = age * INPUT_AGE_SCALE_S
+                self.counts.input_to_output_s.append(arrived - sent)
+                self.counts.fmr_hold_s.append(hold_s)
+                self.counts.frame_latency_s.append(arrived - sent - hold_s)
+            return answered
         self.counts.frames_ignored += 1  # our own frames (multicast loops them back) and any other traffic
         return None
 
     def _due(self, step: int) -> list[tuple[int, str]]:
-        """(frame id, name) of every frame the FMR owes for the task at `step`."""
+        """(frame id, name) of every frame the FMR owes for the task at `step`: its due engine frames and
+        the measurement frames its status frame names."""
         due = [(int(self.codec.frame_ids[row]), self.codec.messages[row].name)
                for row, period, _ in self._sends if step % period == 0]
-        return due + [(self.hil.ids[name], name) for name in MEASUREMENTS]
+        return due + [(frame_id, name) for frame_id, name in self._measurement_names.items()
+                      if self._status_mask & self._measurement_bits[frame_id]]
 
     def _answer_of(self, step: int, local_bus: CanBus) -> None:
         """Wait for the FMR's frames of the task at `step`, its status frame last; an error naming the
@@ -253,6 +283,7 @@ class RemoteFmr:
         out[fm.O_ENGINE_BRAKE] = out[fm.O_RETARDER] = 0.0
         out[fm.O_VALID] = 0.0
         self._last_counter = None
+        self._measured.clear()
 
     def close(self) -> None:
         self.bus.shutdown()
