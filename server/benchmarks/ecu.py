@@ -35,17 +35,18 @@ ROUNDS = 3
 PING_PONG_ROUNDS = 2000
 
 
-def _run_json(command: list[str]) -> dict:
-    """What a `hilbench run ... --json` prints."""
-    result = subprocess.run(command, capture_output=True, text=True, timeout=3600)
+def _run_json(command: list[str], cwd: str | None = None) -> dict:
+    """What a `hilbench run ... --json` prints, run in `cwd` (another checkout's children, such as its FMR
+    process started with `python -m server`, must find that checkout's sources, not these)."""
+    result = subprocess.run(command, capture_output=True, text=True, timeout=3600, cwd=cwd)
     if result.returncode not in (0, 1):
         raise RuntimeError(f"{' '.join(command)}: {result.stderr.strip()}")
     return json.loads(result.stdout)
 
 
-def _run_factor(command: list[str]) -> float:
+def _run_factor(command: list[str], cwd: str | None = None) -> float:
     """The real-time factor a `hilbench run ... --json` reports."""
-    return float(_run_json(command)["real_time_factor"])
+    return float(_run_json(command, cwd)["real_time_factor"])
 
 
 def lockstep_side_by_side(duration_s: float, against: str | None) -> dict:
@@ -55,10 +56,10 @@ def lockstep_side_by_side(duration_s: float, against: str | None) -> dict:
     there = None if against is None else [str(Path(against) / ".venv" / "bin" / "hilbench"), *here[3:]]
     rounds: dict[str, list[dict]] = {"here": [], "against": []}
     for _ in range(ROUNDS):
-        for side, command in (("here", here), ("against", there)):
+        for side, command, cwd in (("here", here, None), ("against", there, against)):
             if command is None:
                 continue
-            summary = _run_json(command)
+            summary = _run_json(command, cwd)
             link = summary["ecu"]["link"]
             rounds[side].append({"realtime_factor": summary["real_time_factor"],
                                  "wait_ms_per_task": link["wait_s"] / link["tasks"] * 1e3,
@@ -78,7 +79,7 @@ def builtin_side_by_side(duration_s: float, against: str | None) -> dict:
     for _ in range(ROUNDS):
         factors["here"].append(_run_factor(here))
         if there is not None:
-            factors["against"].append(_run_factor(there))
+            factors["against"].append(_run_factor(there, against))
     best = {k: max(v) if v else None for k, v in factors.items()}
     ratio = best["here"] / best["against"] if best["against"] else None
     return {"profile": PROFILE, "simulated_s": duration_s, "rounds": factors, "best_here": best["here"],

@@ -24,6 +24,7 @@ from server.sim.ecu import fmr as fm
 from server.sim.ecu import sensors as sn
 from server.sim.ecu.hil_io import (
     FMR_ANALOG_SENSORS,
+    INPUT_AGE_MAX,
     INPUT_AGE_SCALE_S,
     INPUTS,
     MEASUREMENT_REFRESH_TASKS,
@@ -177,7 +178,7 @@ class FmrNode:
                 mask |= 1 << k
             else:
                 self._measured_age[k] += 1
-        age = min(round((time.time() - self.time_arrived_s) / INPUT_AGE_SCALE_S), 2047)
+        age = min(round((time.time() - self.time_arrived_s) / INPUT_AGE_SCALE_S), INPUT_AGE_MAX)
         self._send(self._status_id, self.hil.pack(STATUS, (
             self.time_step, int(out[fm.O_CRUISE_STATE]), int(out[fm.O_SPEED_LIMITED]),
             int(out[fm.O_LIMP_HOME]), min(len(active), 255), mask, max(age, 0))))

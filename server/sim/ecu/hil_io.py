@@ -35,7 +35,8 @@ MEASUREMENTS = {
 }
 MEASUREMENT_REFRESH_TASKS = 10  # a measurement frame goes at least every 10 tasks (100 ms), else on change
 RETARDER_LEVER_SCALE = 0.004
-INPUT_AGE_SCALE_S = 1e-5  # HIL_FmrStatus.input_age_ms: 0.01 ms a bit
+INPUT_AGE_SCALE_S = 1e-4  # HIL_FmrStatus.input_age_ms: 0.1 ms a bit
+INPUT_AGE_MAX = 2047  # its 11 bits: a hold this long or longer
 TIMEOUT_ATTRIBUTE = "HilTimeoutMs"
 ARRIVAL_STAMP_WINDOW_S = 60.0  # a receive stamp older than this, or in the future, is not one
 _DOUBLE = struct.Struct("<d")

@@ -27,6 +27,7 @@ from server.sim.ecu.boundary import EcuSpec, open_can_bus
 from server.sim.ecu.can_bus import CanBus
 from server.sim.ecu.fmr_node import MEASURED_SLOTS
 from server.sim.ecu.hil_io import (
+    INPUT_AGE_MAX,
     INPUT_AGE_SCALE_S,
     INPUTS,
     MEASUREMENTS,
@@ -217,7 +218,8 @@ class RemoteFmr:
                 hold_s = age * INPUT_AGE_SCALE_S
                 self.counts.input_to_output_s.append(arrived - sent)
                 self.counts.fmr_hold_s.append(hold_s)
-                self.counts.frame_latency_s.append(arrived - sent - hold_s)
+                if age < INPUT_AGE_MAX:  # a saturated hold leaves the frame latency unknown
+                    self.counts.frame_latency_s.append(arrived - sent - hold_s)
             return answered
         self.counts.frames_ignored += 1  # our own frames (multicast loops them back) and any other traffic
         return None
