@@ -62,7 +62,8 @@ def api_run_id(client) -> str:
 
 def test_two_runs_come_back_with_their_differences_and_events(api):
     a, b = api.runs
-    figures = api.post("/api/compare/runs", headers=A, json={"run_a": a, "run_b": b}).json()
+    figures = api.post("/api/compare/runs", headers=A, json={"run_a": a, "run_b": b, "series": [
+        "engine_speed_rpm", "no_such_signal"]}).json()
     assert figures["run_a"] == a and figures["aligned"] == "start"
     assert figures["common_s"] == pytest.approx(2.0, abs=0.02)
     assert figures["differences"]["pedal"]["max"] == pytest.approx(0.4)
@@ -77,6 +78,11 @@ def test_two_runs_come_back_with_their_differences_and_events(api):
     _, other = series["/other/engine_speed_rpm"]
     np.testing.assert_allclose(difference, sim[:t.size] - other[:t.size])
     assert t[0] == 0 and t[-1] == pytest.approx(2e9, abs=2e7)
+    traced = figures["series"]  # what the cockpit overlays: each run's rows as Rerun has them
+    assert set(traced["b"]["values"]) == {"engine_speed_rpm"}
+    np.testing.assert_array_equal(traced["b"]["values"]["engine_speed_rpm"], other)
+    np.testing.assert_array_equal(traced["a"]["values"]["engine_speed_rpm"], sim)
+    assert traced["a"]["time_s"][0] == traced["b"]["time_s"][0] == 0.0
 
 
 def test_a_branch_aligned_at_its_snapshot_equals_its_parent_from_there_on(api):
@@ -94,8 +100,8 @@ def test_a_branch_aligned_at_its_snapshot_equals_its_parent_from_there_on(api):
 
 def test_by_distance_the_faster_run_is_placed_where_the_slower_drove_as_far(api):
     slow, fast = api.runs
-    figures = api.post("/api/compare/runs", headers=A, json={"run_a": slow, "run_b": fast,
-                                                             "align": "distance"}).json()
+    body = {"run_a": slow, "run_b": fast, "align": "distance", "series": ["distance_m"]}
+    figures = api.post("/api/compare/runs", headers=A, json=body).json()
     assert figures["aligned"] == "distance" and figures["common_samples"] > 50
     assert figures["differences"]["distance_m"]["max"] < 0.05  # the same place, up to one step's travel
     at_start = api.post("/api/compare/runs", headers=A, json={"run_a": slow, "run_b": fast}).json()
@@ -104,6 +110,7 @@ def test_by_distance_the_faster_run_is_placed_where_the_slower_drove_as_far(api)
     t_fast, _ = series["/other/distance_m"]
     t_slow, _ = series["/sim/distance_m"]
     assert t_fast[-1] <= t_slow[-1] and t_fast.size < 0.9 * t_slow.size  # it got as far in fewer steps
+    np.testing.assert_allclose(figures["series"]["b"]["time_s"], t_fast / 1e9)
 
 
 @pytest.mark.parametrize(("body", "status", "says"), [

@@ -30,6 +30,9 @@ class RunPair(BaseModel):
     align: Literal["start", "snapshot", "distance"] = Field(
         "start", description="start: both from their first rows; snapshot: run B is a branch of run A, both "
                              "from the snapshot; distance: run B placed where run A drove as far")
+    series: list[str] = Field(
+        [], max_length=16, description="signals whose rows of both runs on the pair's axis come back as "
+                                       "`series` {a, b: {time_s, values}}: what the cockpit's traces draw")
 
 
 def _recording(session, run_id: str):
@@ -54,6 +57,8 @@ def compare_runs(pair: RunPair, session: SessionDep, request: Request, client: C
     except UserInputError as exc:
         raise HTTPException(422, str(exc)) from exc
     figures = pair_figures(a, b, pair.run_a, pair.run_b, alignment)
+    if pair.series:
+        figures["series"] = alignment.series(a, b, pair.series)
     stream = request.app.state.viewers.stream
     figures["rerun_recording"] = None
     if stream is not None:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from server.errors import UserInputError
+from server.json_values import json_safe
 from server.sim.scenarios.recording import RecordedEvent, Recording
 from server.viz import blueprint as bp
 from server.viz.rerun_file import seconds_to_ns
@@ -36,6 +37,17 @@ class Alignment:
     origin_a_s: float
     origin_b_s: float
     b_time_on_a: Callable[[float], float]  # an instant of B (its own time) on the pair's axis, in s
+
+    def series(self, a: Recording, b: Recording, names: list[str]) -> dict:
+        """Each run's rows of `names` (those it has) on the pair's axis, times in s: what the cockpit's
+        traces overlay, so the alignment stays here rather than again in the browser."""
+        return {"a": _on_axis(a, names, self.times_a_ns, np.arange(self.times_a_ns.size)),
+                "b": _on_axis(b, names, self.times_b_ns, self.rows_b_shown)}
+
+
+def _on_axis(run: Recording, names: list[str], times_ns: np.ndarray, rows: np.ndarray) -> dict:
+    return {"time_s": (times_ns / 1e9).tolist(),
+            "values": {n: json_safe(run.signals[n][rows].tolist()) for n in names if n in run.signals}}
 
 
 def pair_recording_id(a_id: str, b_id: str, how: str) -> str:
