@@ -45,7 +45,7 @@ const snapshots = new Snapshots();
 const can = new CanMonitor();
 const vehicle = new VehicleNetwork();
 const replay = new Replay();
-const runs = new Runs(replay);
+const runs = new Runs(replay, () => traces.charts.flat());
 const viewers = new Viewers();
 const layout = new Layout((tab) => refreshPanel(tab));
 
@@ -281,7 +281,7 @@ $("frame-rate").addEventListener("change", (e) => {
 });
 
 replay.onChange = (active) => {
-  traces.showSource(active ? { history: replay.history, markers: replay.markers } : null);
+  traces.showSource(active ? { history: replay.history, markers: replay.markers, pair: replay.pair } : null);
   applyAccess();
 };
 

@@ -1,5 +1,6 @@
-/** The run registry (status, figures, downloads of MDF4 and CSV) and the replay of a finished run: its
- * recording played back through the instruments and traces, its events as markers. */
+/** The run registry (status, figures, downloads of MDF4 and CSV), the replay of a finished run (its
+ * recording played back through the instruments and traces, its events as markers) and two runs compared
+ * (POST /api/compare/runs: run B's traces beside run A's on the pair's axis, the differences' figures). */
 
 import { api } from "./api.js";
 import { act } from "./notify.js";
@@ -40,13 +41,16 @@ export class Replay {
     this.playing = false;
     this.history = new History(1 << 18);
     this.markers = [];
+    this.pair = null; // a comparison's traces, {a, b: {time_s, values}} on the pair's axis, or null
     this.onChange = () => {};
     this.playButton.addEventListener("click", () => this.setPlaying(!this.playing));
     this.slider.addEventListener("input", () => this.seek(Number(this.slider.value)));
     document.getElementById("replay-close").addEventListener("click", () => this.close());
   }
 
-  async open(run) {
+  /** Replay `run`; with `pair` (a comparison, run A being `run`), its time and events from the pair's origin. */
+  async open(run, pair = null) {
+    const origin = pair?.origin_a_s ?? 0;
     const [csv, events] = await Promise.all([
       fetch(`/api/runs/${run.id}/recording?format=csv`).then((r) => {
         if (!r.ok) throw new Error(`run ${run.id}: recording not available (${r.status})`);
@@ -59,25 +63,30 @@ export class Replay {
     for (const row of rows) {
       const values = {};
       signals.forEach((n, i) => { values[n] = row[i + 1]; });
-      this.history.push(row[0], values);
+      this.history.push(row[0] - origin, values);
     }
     this.run = run;
     this.signals = signals;
-    this.markers = events;
-    this.start = rows.length ? rows[0][0] : 0;
-    this.end = rows.length ? rows.at(-1)[0] : 0;
+    this.markers = events.map((e) => ({ ...e, time_s: e.time_s - origin }));
+    this.pair = pair?.series ?? null;
+    this.start = rows.length ? rows[0][0] - origin : 0;
+    this.end = rows.length ? rows.at(-1)[0] - origin : 0;
     this.slider.min = String(this.start);
     this.slider.max = String(this.end);
-    document.getElementById("replay-label").textContent = `Replay of ${run.id} (${run.source})`;
+    document.getElementById("replay-label").textContent = pair
+      ? `Comparison of ${pair.run_a} (A, solid) with ${pair.run_b} (B, dashed), aligned ${ALIGNED[pair.aligned]}`
+      : `Replay of ${run.id} (${run.source})`;
     this.bar.hidden = false;
     this.active = true;
-    this.seek(this.start);
-    this.setPlaying(true);
+    this.seek(pair ? this.end : this.start);
+    this.setPlaying(!pair);
     this.onChange(true);
   }
 
   close() {
     this.active = false;
+    this.pair = null;
+    document.getElementById("pair-figures").hidden = true;
     this.setPlaying(false);
     this.bar.hidden = true;
     this.onChange(false);
@@ -119,12 +128,37 @@ export class Replay {
   }
 }
 
+const ALIGNED = { start: "at their starts", snapshot: "at the snapshot", distance: "by distance driven" };
+
+/** A figure of the comparison: four significant digits (the API's value to read). */
+const figure = (value) => (value == null ? "—" : value.toPrecision(4));
+
+/** The comparison's figures: A minus B of the signals traced, and the events' times on the pair's axis. */
+function figuresTables(figures, traced) {
+  const signals = traced.filter((n) => figures.differences[n]);
+  const differences = el("table", { className: "table", id: "pair-differences" },
+    el("thead", {}, el("tr", {}, ...["signal (A minus B)", "RMS", "max"].map((h) => el("th", { scope: "col" }, h)))),
+    el("tbody", {}, ...signals.map((n) => el("tr", { dataset: { signal: n } }, el("td", {}, n),
+      el("td", { className: "rms" }, figure(figures.differences[n].rms)),
+      el("td", { className: "max" }, figure(figures.differences[n].max))))));
+  const events = el("table", { className: "table", id: "pair-events" },
+    el("thead", {}, el("tr", {}, ...["event", "A s", "B s", "A minus B s"].map((h) => el("th", { scope: "col" }, h)))),
+    el("tbody", {}, ...figures.events.map((e) => el("tr", {}, el("td", {}, `${e.kind} ${e.name}`),
+      ...[e.a_s, e.b_s, e.difference_s].map((v) => el("td", {}, fixed(v, 3)))))));
+  return [el("p", { className: "hint" }, `${figures.run_a} against ${figures.run_b}, aligned ` +
+    `${ALIGNED[figures.aligned]}: ${figures.common_samples} common instants over ${fixed(figures.common_s, 2)} s`),
+  differences, events];
+}
+
 const RUNS_PAGE = 50; // runs shown at a time (GET /api/runs gives them a page at a time, newest first)
 
 export class Runs {
-  constructor(replay) {
+  /** `traced()`: the signals the traces show (a comparison brings run B's rows of those). */
+  constructor(replay, traced) {
     this.body = document.querySelector("#runs tbody");
     this.replay = replay;
+    this.traced = traced;
+    this.pick = { a: null, b: null }; // the runs chosen to compare
     this.offset = 0;
     this.range = el("span", { className: "hint", "aria-live": "polite" });
     this.newer = el("button", { type: "button", className: "view-only", "aria-label": "newer runs" }, "Newer");
@@ -133,6 +167,30 @@ export class Runs {
     this.older.addEventListener("click", () => this._turn(RUNS_PAGE));
     document.getElementById("runs").after(el("div", { className: "runs-pager" }, this.newer, " ", this.range, " ",
       this.older));
+    this.message = document.getElementById("pair-message");
+    document.getElementById("pair-compare").addEventListener("click", () => act(() => this.compare(), this.message));
+  }
+
+  /** Choose `run` as run A or B of the comparison (again: unchosen). */
+  _choose(which, run) {
+    this.pick[which] = this.pick[which]?.id === run.id ? null : run;
+    document.getElementById(`pair-${which}`).textContent = this.pick[which]?.id ?? "—";
+    for (const button of this.body.querySelectorAll("button[data-pick]")) {
+      button.setAttribute("aria-pressed", String(this.pick[button.dataset.pick]?.id === button.dataset.pickRun));
+    }
+  }
+
+  /** Compare the chosen runs: their figures under the bar, run B's traces beside run A's replay. */
+  async compare() {
+    const { a, b } = this.pick;
+    if (!a || !b) throw new Error("choose run A and run B first (the A and B buttons of their rows)");
+    const traced = [...new Set(this.traced())].slice(0, 16);
+    const figures = await api("POST", "/compare/runs", { run_a: a.id, run_b: b.id,
+      align: document.getElementById("pair-align").value, series: traced });
+    await this.replay.open(a, figures);
+    const box = document.getElementById("pair-figures");
+    box.replaceChildren(...figuresTables(figures, traced));
+    box.hidden = false;
   }
 
   _turn(by) {
@@ -175,6 +233,13 @@ export class Runs {
         "Replay");
       replay.addEventListener("click", () => act(() => this.replay.open(r)));
       actions.append(replay, " ");
+      for (const which of ["a", "b"]) {
+        const pick = el("button", { type: "button", className: "view-only pick", dataset: { pick: which, pickRun: r.id },
+          "aria-label": `compare run ${r.id} as run ${which.toUpperCase()}`,
+          "aria-pressed": String(this.pick[which]?.id === r.id) }, which.toUpperCase());
+        pick.addEventListener("click", () => this._choose(which, r));
+        actions.append(pick, " ");
+      }
     }
     const campaign = r.source.startsWith("campaign:");
     if (!campaign) {  // a campaign's run is a driver profile of its own: `hilbench run` remakes it

@@ -1,4 +1,5 @@
-/** Strip charts (uPlot) of signals the user picks, several per chart, with event markers on time. */
+/** Strip charts (uPlot) of signals the user picks, several per chart, with event markers on time; a
+ * comparison of two runs draws run B's series beside run A's (lighter and dashed) on the pair's axis. */
 
 import uPlot from "../vendor/uplot/uPlot.esm.js";
 import { SERIES_COLOURS, MARKER_STYLES } from "./palette.js";
@@ -12,6 +13,8 @@ const STACKED = matchMedia("(max-width: 1199px)"); // cockpit.css: the panels st
 const STACKED_CHART_PX = 130;
 const LABEL_GAP_PX = 44; // a marker's label is left out where another one is nearer than this
 const DASHES = [[], [6, 3], [2, 3], [10, 3, 2, 3]];
+const OTHER_DASH = [3, 3]; // run B of a comparison, as the Rerun blueprint draws /other
+const OTHER_ALPHA = "99";
 
 function loadCharts() {
   try {
@@ -102,9 +105,11 @@ export class Traces {
     this._drawnVersion = -1;
   }
 
-  /** Draw the live data (null), or another source such as a replay: {history, markers}. */
+  /** Draw the live data (null), or another source such as a replay: {history, markers}, and with a
+   * comparison `pair` ({a, b: {time_s, values}} as POST /api/compare/runs gives them) both runs' series. */
   showSource(source) {
     this.view = source ?? this.live;
+    this.rebuild();
     this.follow();
   }
 
@@ -205,6 +210,11 @@ export class Traces {
     }));
     const scales = { x: { time: false } };
     for (const unit of units) scales[unit || "1"] = { auto: true };
+    const other = this._otherSignals(signals).map((name) => {
+      const colour = SERIES_COLOURS[signals.indexOf(name) % SERIES_COLOURS.length];
+      return { label: `${name} (B)`, scale: unitOf(name) || "1", stroke: colour + OTHER_ALPHA, dash: OTHER_DASH,
+        width: 1.5, points: { show: false }, value: (u, v) => (v == null ? "—" : v.toPrecision(4)) };
+    });
     return {
       width: 400, height: 140, legend: { show: false },
       cursor: { drag: { x: true, y: false, setScale: false }, sync: { key: "hilbench" } },
@@ -214,7 +224,7 @@ export class Traces {
           label: name, scale: unitOf(name) || "1", stroke: SERIES_COLOURS[i % SERIES_COLOURS.length],
           dash: DASHES[i % DASHES.length], width: 1.5, points: { show: false },
           value: (u, v) => (v == null ? "—" : Math.abs(v) >= 100 ? v.toFixed(0) : v.toPrecision(3)),
-        }))],
+        })), ...other],
       hooks: { setSelect: [(u) => this._zoomTo(u)] },
       plugins: [markerPlugin(this)],
     };
@@ -231,7 +241,19 @@ export class Traces {
     }
   }
 
+  /** The chart's signals that run B of a comparison has (none without a comparison). */
+  _otherSignals(signals) {
+    const b = this.view.pair?.b.values ?? {};
+    return signals.filter((n) => b[n]);
+  }
+
   _data(signals) {
+    const pair = this.view.pair;
+    if (pair) {  // both runs' rows as the server placed them on the pair's axis, joined on time
+      const a = [pair.a.time_s, ...signals.map((n) => pair.a.values[n] ?? pair.a.time_s.map(() => null))];
+      const b = [pair.b.time_s, ...this._otherSignals(signals).map((n) => pair.b.values[n])];
+      return uPlot.join([a, b]);
+    }
     const history = this.view.history;
     return [history.time(), ...signals.map((n) => history.column(n) ?? new Float32Array(history.length))];
   }
@@ -255,6 +277,15 @@ export class Traces {
     const version = this.view.history.version;
     if (version === this._drawnVersion) return false;
     this._drawnVersion = version;
+    const pair = this.view.pair;
+    if (pair) {  // a comparison: the whole of both runs, drawn once (drag to zoom, double-click back)
+      const times = [pair.a.time_s, pair.b.time_s].filter((t) => t.length);
+      const min = Math.min(...times.map((t) => t[0]));
+      const max = Math.max(...times.map((t) => t.at(-1)), min + 1e-3);
+      for (const p of this.plots) p.batch(() => { p.setData(p.pairData ??= this._data(p.signals), false);
+        p.setScale("x", { min, max }); });
+      return true;
+    }
     const end = nowS ?? this.view.history.lastTime;
     const min = Math.max(end - this.windowS, 0);
     const max = Math.max(end, min + this.windowS);
