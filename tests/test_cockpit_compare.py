@@ -1,6 +1,7 @@
 """Two runs compared in the cockpit: the user picks run A and run B in the Runs panel and clicks Compare; the
-figures show the engine-speed difference the API gives, and the traces draw run B's series beside run A's on
-the pair's axis; a snapshot alignment of runs that are no branch shows the server's refusal."""
+figures show the engine-speed difference the API gives, and the traces draw run B's series and A minus B
+beside run A's on the pair's axis; a snapshot alignment of runs that are no branch shows the server's
+refusal."""
 
 from __future__ import annotations
 
@@ -42,15 +43,18 @@ def test_two_runs_picked_in_the_runs_panel_are_overlaid_with_their_figures(bench
     page.click("#pair-compare")
     cell = page.locator("#pair-differences tr[data-signal=engine_speed_rpm] td.rms")
     cell.wait_for(timeout=15000)
-    rms = figures["differences"]["engine_speed_rpm"]["rms"]
-    assert rms > 10 and float(cell.text_content()) == pytest.approx(rms, rel=1e-3)
+    engine_speed = figures["differences"]["engine_speed_rpm"]
+    assert engine_speed["rms"] > 10
+    assert float(cell.text_content()) == pytest.approx(engine_speed["rms"], rel=1e-3)
     drawn = page.evaluate("""() => {
         const plot = window.cockpit.traces.plots.find((p) => p.signals.includes('engine_speed_rpm'));
         const at = (label) => plot.series.findIndex((s) => s.label === label);
         const values = (i) => Array.from(plot.data[i]).filter((v) => v != null);
         return { a: values(at('engine_speed_rpm')), b: values(at('engine_speed_rpm (B)')),
+                 difference: values(at('engine_speed_rpm (A−B)')),
                  dash: plot.series[at('engine_speed_rpm (B)')].dash, t: Array.from(plot.data[0]) };
     }""")
+    assert max(map(abs, drawn["difference"])) == pytest.approx(engine_speed["max"])
     assert len(drawn["a"]) == len(drawn["b"]) > 150 and drawn["dash"]  # run B dashed beside run A
     assert max(drawn["b"]) - max(drawn["a"]) > 100  # B's pedal was three times A's
     assert drawn["t"][0] == 0.0 and drawn["t"][-1] == pytest.approx(2.0, abs=0.02)

@@ -83,6 +83,8 @@ def test_two_runs_come_back_with_their_differences_and_events(api):
     np.testing.assert_array_equal(traced["b"]["values"]["engine_speed_rpm"], other)
     np.testing.assert_array_equal(traced["a"]["values"]["engine_speed_rpm"], sim)
     assert traced["a"]["time_s"][0] == traced["b"]["time_s"][0] == 0.0
+    np.testing.assert_array_equal(traced["difference"]["values"]["engine_speed_rpm"], difference)
+    np.testing.assert_allclose(traced["difference"]["time_s"], t / 1e9)
 
 
 def test_a_branch_aligned_at_its_snapshot_equals_its_parent_from_there_on(api):

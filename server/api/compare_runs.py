@@ -32,7 +32,8 @@ class RunPair(BaseModel):
                              "from the snapshot; distance: run B placed where run A drove as far")
     series: list[str] = Field(
         [], max_length=16, description="signals whose rows of both runs on the pair's axis come back as "
-                                       "`series` {a, b: {time_s, values}}: what the cockpit's traces draw")
+                                       "`series` {a, b, difference: {time_s, values}}: what the cockpit's "
+                                       "traces draw")
 
 
 def _recording(session, run_id: str):

@@ -39,15 +39,26 @@ class Alignment:
     b_time_on_a: Callable[[float], float]  # an instant of B (its own time) on the pair's axis, in s
 
     def series(self, a: Recording, b: Recording, names: list[str]) -> dict:
-        """Each run's rows of `names` (those it has) on the pair's axis, times in s: what the cockpit's
-        traces overlay, so the alignment stays here rather than again in the browser."""
-        return {"a": _on_axis(a, names, self.times_a_ns, np.arange(self.times_a_ns.size)),
-                "b": _on_axis(b, names, self.times_b_ns, self.rows_b_shown)}
+        """Each run's rows of `names` (those it has) on the pair's axis, times in s, and A minus B where
+        both have a value: what the cockpit's traces overlay, so the alignment stays here rather than
+        again in the browser."""
+        both = [n for n in names if n in a.signals and n in b.signals]
+        difference = self.differences(a, b, both)
+        return {"a": _on_axis(a.signals, names, self.times_a_ns, None),
+                "b": _on_axis(b.signals, names, self.times_b_ns, self.rows_b_shown),
+                "difference": _on_axis(difference, both, self.times_a_ns[self.rows_a], None)}
+
+    def differences(self, a: Recording, b: Recording, names: list[str]) -> dict[str, np.ndarray]:
+        """A minus B of `names` at A's rows where both have a value (`rows_a`)."""
+        return {n: a.signals[n][self.rows_a] - self.b_at_rows(b.signals[n]) for n in names}
 
 
-def _on_axis(run: Recording, names: list[str], times_ns: np.ndarray, rows: np.ndarray) -> dict:
-    return {"time_s": (times_ns / 1e9).tolist(),
-            "values": {n: json_safe(run.signals[n][rows].tolist()) for n in names if n in run.signals}}
+def _on_axis(signals: dict[str, np.ndarray], names: list[str], times_ns: np.ndarray,
+             rows: np.ndarray | None) -> dict:
+    """`names` of `signals` (those there are) at `rows` (all with None) as JSON, at times_ns in s."""
+    shown = {n: signals[n] if rows is None else signals[n][rows] for n in names if n in signals}
+    values = {n: json_safe(v.tolist()) for n, v in shown.items()}
+    return {"time_s": (times_ns / 1e9).tolist(), "values": values}
 
 
 def pair_recording_id(a_id: str, b_id: str, how: str) -> str:
@@ -111,8 +122,7 @@ def pair_figures(a: Recording, b: Recording, a_id: str, b_id: str,
     A's origin: its start, or the snapshot), so with any alignment their difference is B's lag."""
     pair = alignment or align(a, b)
     differences = {}
-    for name in (n for n in a.signals if n in b.signals):
-        delta = a.signals[name][pair.rows_a] - pair.b_at_rows(b.signals[name])
+    for name, delta in pair.differences(a, b, [n for n in a.signals if n in b.signals]).items():
         differences[name] = ({"rms": float(np.sqrt(np.mean(delta ** 2))), "max": float(np.max(np.abs(delta)))}
                              if delta.size else {"rms": None, "max": None})
     seen: dict[tuple[str, str], list[float]] = {}
@@ -163,8 +173,7 @@ def log_pair(target: RunRecording, a: Recording, b: Recording, figures: dict,
     target.send(bp.SIM, pair.times_a_ns, dict(a.signals))
     target.send(bp.OTHER, pair.times_b_ns, {n: v[pair.rows_b_shown] for n, v in b.signals.items()})
     shown = [n for n in target.compared if n in a.signals and n in b.signals]
-    target.send(bp.DIFFERENCE, pair.times_a_ns[pair.rows_a],
-                {n: a.signals[n][pair.rows_a] - pair.b_at_rows(b.signals[n]) for n in shown})
+    target.send(bp.DIFFERENCE, pair.times_a_ns[pair.rows_a], pair.differences(a, b, shown))
     for event in a.events:
         target.event(RecordedEvent(event.time_s - pair.origin_a_s, event.kind, event.name, event.detail))
     for event in b.events:

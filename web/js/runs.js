@@ -74,7 +74,8 @@ export class Replay {
     this.slider.min = String(this.start);
     this.slider.max = String(this.end);
     document.getElementById("replay-label").textContent = pair
-      ? `Comparison of ${pair.run_a} (A, solid) with ${pair.run_b} (B, dashed), aligned ${ALIGNED[pair.aligned]}`
+      ? `Comparison of ${pair.run_a} (A, solid) with ${pair.run_b} (B, dashed; A minus B in grey), aligned ` +
+        ALIGNED[pair.aligned]
       : `Replay of ${run.id} (${run.source})`;
     this.bar.hidden = false;
     this.active = true;

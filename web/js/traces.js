@@ -1,8 +1,9 @@
 /** Strip charts (uPlot) of signals the user picks, several per chart, with event markers on time; a
- * comparison of two runs draws run B's series beside run A's (lighter and dashed) on the pair's axis. */
+ * comparison of two runs draws run B's series beside run A's (lighter and dashed) and A minus B (thin grey) on
+ * the pair's axis. */
 
 import uPlot from "../vendor/uplot/uPlot.esm.js";
-import { SERIES_COLOURS, MARKER_STYLES } from "./palette.js";
+import { OKABE_ITO, SERIES_COLOURS, MARKER_STYLES } from "./palette.js";
 
 const STORE_KEY = "hilbench.traces";
 const DEFAULT_CHARTS = [
@@ -15,6 +16,7 @@ const LABEL_GAP_PX = 44; // a marker's label is left out where another one is ne
 const DASHES = [[], [6, 3], [2, 3], [10, 3, 2, 3]];
 const OTHER_DASH = [3, 3]; // run B of a comparison, as the Rerun blueprint draws /other
 const OTHER_ALPHA = "99";
+const DIFFERENCE_COLOUR = OKABE_ITO.grey; // A minus B of a comparison, thin and solid
 
 function loadCharts() {
   try {
@@ -210,11 +212,14 @@ export class Traces {
     }));
     const scales = { x: { time: false } };
     for (const unit of units) scales[unit || "1"] = { auto: true };
+    const value = (u, v) => (v == null ? "—" : v.toPrecision(4));
     const other = this._otherSignals(signals).map((name) => {
       const colour = SERIES_COLOURS[signals.indexOf(name) % SERIES_COLOURS.length];
       return { label: `${name} (B)`, scale: unitOf(name) || "1", stroke: colour + OTHER_ALPHA, dash: OTHER_DASH,
-        width: 1.5, points: { show: false }, value: (u, v) => (v == null ? "—" : v.toPrecision(4)) };
+        width: 1.5, points: { show: false }, value };
     });
+    const difference = this._differenceSignals(signals).map((name) => ({ label: `${name} (A−B)`,
+      scale: unitOf(name) || "1", stroke: DIFFERENCE_COLOUR, width: 1, points: { show: false }, value }));
     return {
       width: 400, height: 140, legend: { show: false },
       cursor: { drag: { x: true, y: false, setScale: false }, sync: { key: "hilbench" } },
@@ -224,7 +229,7 @@ export class Traces {
           label: name, scale: unitOf(name) || "1", stroke: SERIES_COLOURS[i % SERIES_COLOURS.length],
           dash: DASHES[i % DASHES.length], width: 1.5, points: { show: false },
           value: (u, v) => (v == null ? "—" : Math.abs(v) >= 100 ? v.toFixed(0) : v.toPrecision(3)),
-        })), ...other],
+        })), ...other, ...difference],
       hooks: { setSelect: [(u) => this._zoomTo(u)] },
       plugins: [markerPlugin(this)],
     };
@@ -247,12 +252,19 @@ export class Traces {
     return signals.filter((n) => b[n]);
   }
 
+  /** The chart's signals whose A minus B a comparison has (those both runs have). */
+  _differenceSignals(signals) {
+    const difference = this.view.pair?.difference.values ?? {};
+    return signals.filter((n) => difference[n]);
+  }
+
   _data(signals) {
     const pair = this.view.pair;
     if (pair) {  // both runs' rows as the server placed them on the pair's axis, joined on time
       const a = [pair.a.time_s, ...signals.map((n) => pair.a.values[n] ?? pair.a.time_s.map(() => null))];
       const b = [pair.b.time_s, ...this._otherSignals(signals).map((n) => pair.b.values[n])];
-      return uPlot.join([a, b]);
+      const d = [pair.difference.time_s, ...this._differenceSignals(signals).map((n) => pair.difference.values[n])];
+      return uPlot.join([a, b, d]);
     }
     const history = this.view.history;
     return [history.time(), ...signals.map((n) => history.column(n) ?? new Float32Array(history.length))];
