@@ -8,6 +8,7 @@ refused naming the field."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,8 @@ from server.api.config import ServiceConfig
 from server.api.main import create_app
 from server.cli import main
 from server.service.session import Session
+from server.sim.scenarios.recording import Recording
+from server.viz.run_pair import SERIES_POINTS, align
 from tests.test_rerun_stream import scalar_series
 
 A: dict[str, str] = {}  # alice's X-Client-Id, issued once the service is up
@@ -113,6 +116,17 @@ def test_by_distance_the_faster_run_is_placed_where_the_slower_drove_as_far(api)
     t_slow, _ = series["/sim/distance_m"]
     assert t_fast[-1] <= t_slow[-1] and t_fast.size < 0.9 * t_slow.size  # it got as far in fewer steps
     np.testing.assert_allclose(figures["series"]["b"]["time_s"], t_fast / 1e9)
+
+
+def test_the_series_of_a_long_pair_are_thinned_to_what_a_plot_shows():
+    time_s = np.arange(50_001) * 0.01  # 500 s at 100 Hz
+    run = Recording(Path("long.mf4"), time_s, {"engine_speed_rpm": time_s * 2.0}, {}, ())
+    series = align(run, run).series(run, run, ["engine_speed_rpm"])
+    for part in ("a", "b", "difference"):
+        times = series[part]["time_s"]
+        assert SERIES_POINTS // 2 < len(times) <= SERIES_POINTS and times[0] == 0.0
+        assert len(series[part]["values"]["engine_speed_rpm"]) == len(times)
+    assert series["a"]["values"]["engine_speed_rpm"][-1] == pytest.approx(2 * series["a"]["time_s"][-1])
 
 
 @pytest.mark.parametrize(("body", "status", "says"), [

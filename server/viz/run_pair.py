@@ -21,6 +21,7 @@ from server.viz.run_recording import RunRecording
 
 ALIGNMENTS = ("start", "snapshot", "distance")
 DISTANCE = "distance_m"
+SERIES_POINTS = 20_000  # rows of a run the cockpit's traces get at most: more than a plot's pixels
 
 
 @dataclass(frozen=True)
@@ -44,9 +45,10 @@ class Alignment:
         again in the browser."""
         both = [n for n in names if n in a.signals and n in b.signals]
         difference = self.differences(a, b, both)
-        return {"a": _on_axis(a.signals, names, self.times_a_ns, None),
+        common_ns = self.times_a_ns[self.rows_a]
+        return {"a": _on_axis(a.signals, names, self.times_a_ns, np.arange(self.times_a_ns.size)),
                 "b": _on_axis(b.signals, names, self.times_b_ns, self.rows_b_shown),
-                "difference": _on_axis(difference, both, self.times_a_ns[self.rows_a], None)}
+                "difference": _on_axis(difference, both, common_ns, np.arange(common_ns.size))}
 
     def differences(self, a: Recording, b: Recording, names: list[str]) -> dict[str, np.ndarray]:
         """A minus B of `names` at A's rows where both have a value (`rows_a`)."""
@@ -54,10 +56,12 @@ class Alignment:
 
 
 def _on_axis(signals: dict[str, np.ndarray], names: list[str], times_ns: np.ndarray,
-             rows: np.ndarray | None) -> dict:
-    """`names` of `signals` (those there are) at `rows` (all with None) as JSON, at times_ns in s."""
-    shown = {n: signals[n] if rows is None else signals[n][rows] for n in names if n in signals}
-    values = {n: json_safe(v.tolist()) for n, v in shown.items()}
+             rows: np.ndarray) -> dict:
+    """`names` of `signals` (those there are) at `rows`, whose times are `times_ns`, as JSON in s; every k-th
+    row where there are more than SERIES_POINTS (a 30 min run at 100 Hz would be tens of MB otherwise)."""
+    every = slice(None, None, max(1, -(-rows.size // SERIES_POINTS)))
+    rows, times_ns = rows[every], times_ns[every]
+    values = {n: json_safe(signals[n][rows].tolist()) for n in names if n in signals}
     return {"time_s": (times_ns / 1e9).tolist(), "values": values}
 
 
