@@ -58,6 +58,7 @@ def test_two_runs_picked_in_the_runs_panel_are_overlaid_with_their_figures(bench
     assert len(drawn["a"]) == len(drawn["b"]) > 150 and drawn["dash"]  # run B dashed beside run A
     assert max(drawn["b"]) - max(drawn["a"]) > 100  # B's pedal was three times A's
     assert drawn["t"][0] == 0.0 and drawn["t"][-1] == pytest.approx(2.0, abs=0.02)
+    assert page.text_content("#banner").startswith(f"Comparison: instruments show run A ({a})")
     screenshot(page, tmp_path, "compare")
     page.click("#replay-close")
     page.wait_for_function(NO_RUN_B, timeout=5000)

@@ -228,7 +228,9 @@ function showBanner(holder) {
     text = `Viewer: client ${holder} holds control. This page only watches (read-only) until it releases ` +
       "control or has been silent for 10 s.";
   } else if (replay.active) {
-    text = `Replay of run ${replay.run.id}: instruments and traces show its recording. "Back to live" in Runs.`;
+    text = replay.pair ? `Comparison: instruments show run A (${replay.run.id}), traces both runs and A minus B. ` +
+      `"Back to live" in Runs.` : `Replay of run ${replay.run.id}: instruments and traces show its recording. ` +
+      `"Back to live" in Runs.`;
   }
   banner.hidden = !text;
   banner.dataset.kind = kind;
