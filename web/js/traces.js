@@ -108,7 +108,8 @@ export class Traces {
   }
 
   /** Draw the live data (null), or another source such as a replay: {history, markers}, and with a
-   * comparison `pair` ({a, b: {time_s, values}} as POST /api/compare/runs gives them) both runs' series. */
+   * comparison `pair` ({a, b, difference: {time_s, values}}, POST /api/compare/runs's `series`) both runs'
+   * series and their difference. */
   showSource(source) {
     this.view = source ?? this.live;
     this.rebuild();
