@@ -45,7 +45,7 @@ const snapshots = new Snapshots();
 const can = new CanMonitor();
 const vehicle = new VehicleNetwork();
 const replay = new Replay();
-const runs = new Runs(replay);
+const runs = new Runs(replay, () => traces.charts.flat());
 const viewers = new Viewers();
 const layout = new Layout((tab) => refreshPanel(tab));
 
@@ -228,7 +228,9 @@ function showBanner(holder) {
     text = `Viewer: client ${holder} holds control. This page only watches (read-only) until it releases ` +
       "control or has been silent for 10 s.";
   } else if (replay.active) {
-    text = `Replay of run ${replay.run.id}: instruments and traces show its recording. "Back to live" in Runs.`;
+    text = replay.pair ? `Comparison: instruments show run A (${replay.run.id}), traces both runs and A minus B. ` +
+      `"Back to live" in Runs.` : `Replay of run ${replay.run.id}: instruments and traces show its recording. ` +
+      `"Back to live" in Runs.`;
   }
   banner.hidden = !text;
   banner.dataset.kind = kind;
@@ -281,7 +283,7 @@ $("frame-rate").addEventListener("change", (e) => {
 });
 
 replay.onChange = (active) => {
-  traces.showSource(active ? { history: replay.history, markers: replay.markers } : null);
+  traces.showSource(active ? { history: replay.history, markers: replay.markers, pair: replay.pair } : null);
   applyAccess();
 };
 
