@@ -109,17 +109,26 @@ def test_the_bench_io_codec_packs_what_cantools_decodes_from_hil_io_dbc():
         hil.pack(INPUTS, (0, 0, 0, 0, 0, 32, 0, 0))
 
 
-def test_bad_ecu_options_are_one_line_and_exit_2():
-    one_line_error(hilbench("run", PROFILE, "--ecu", "process", "--can-interface", "carrier-pigeon"),
-                   "--can-interface", "udp_multicast")
-    one_line_error(hilbench("run", PROFILE, "--ecu", "process", "--can-channel", "10.1.2.3:5000"),
-                   "--can-channel", "GROUP[:PORT]")
-    one_line_error(hilbench("run", PROFILE, "--lockstep"), "--lockstep", "builtin")
-    one_line_error(hilbench("run", PROFILE, "--ecu", "external"), "--can-interface")
-    one_line_error(hilbench("run", "open_loop_full_load", "--ecu", "process"), "--ecu process", "closed-loop")
-    one_line_error(hilbench("ecu", "fmr", "--can-interface", "nope"), "--can-interface", "udp_multicast")
-    one_line_error(hilbench("ecu", "fmr", "--can-interface", "udp_multicast", "--can-channel", "10.0.0.1"),
-                   "--can-channel", "GROUP[:PORT]")
+@pytest.mark.parametrize(("args", "needles"), [
+    (("run", PROFILE, "--ecu", "process", "--can-interface", "carrier-pigeon"),
+     ("--can-interface", "udp_multicast")),
+    (("run", PROFILE, "--ecu", "process", "--can-channel", "10.1.2.3:5000"),
+     ("--can-channel", "GROUP[:PORT]")),
+    (("run", PROFILE, "--lockstep"), ("--lockstep", "builtin")),
+    (("run", PROFILE, "--ecu", "external"), ("--can-interface",)),
+    (("run", "open_loop_full_load", "--ecu", "process"), ("--ecu process", "closed-loop")),
+    (("ecu", "fmr", "--can-interface", "nope"), ("--can-interface", "udp_multicast")),
+    (("ecu", "fmr", "--can-interface", "udp_multicast", "--can-channel", "10.0.0.1"),
+     ("--can-channel", "GROUP[:PORT]")),
+])
+def test_bad_ecu_options_are_one_line_and_exit_2(capsys, args, needles):
+    from server.cli import main
+
+    try:
+        status = main(list(args))
+    except SystemExit as exc:  # argparse's own errors
+        status = exc.code
+    one_line_error(subprocess.CompletedProcess(args, status, "", capsys.readouterr().err), *needles)
 
 
 @pytest.mark.slow

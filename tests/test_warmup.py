@@ -211,20 +211,24 @@ def test_hilbench_warmup_reports_every_kernel(capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize(("part", "kernels"), [part for split in warmup.SPLITS.values() for part in split],
                          ids=lambda value: value.__name__ if callable(value) else "")
-def test_each_split_part_compiles_its_kernels_for_the_types_the_compiled_periods_call_them_with(part, kernels,
-                                                                                              tmp_path):
+def test_each_split_part_calls_its_kernels_with_the_types_the_compiled_periods_call_them_with(part, kernels):
     """A cold warm-up compiles the parts of `SPLITS` side by side; the closed loop then loads what they
-    compiled only if each part gives its kernels the very types the compiled periods give them."""
+    compiled only if each part gives its kernels the very types the compiled periods give them. On the
+    tests' cache (the whole warm-up's), a part in a fresh process must load every kernel's one cached
+    specialization and compile none: a type of its own would be a second specialization, or a compile."""
     code = f"""
 import sys
 from server.sim import warmup, warmup_workloads
 warmup_workloads.{part.__name__}()
 for kernel in sys.argv[1:]:
-    print(kernel, warmup._cached_signatures(warmup._dispatcher(kernel)))
+    dispatcher = warmup._dispatcher(kernel)
+    loaded = sorted(str(s) for s in dispatcher.signatures)
+    cached = sorted(str(s) for s in warmup._cached_signatures(dispatcher))
+    misses = sum(dispatcher.stats.cache_misses.values())
+    print(kernel, bool(loaded) and loaded == cached, misses, loaded, cached)
 """
-    done = _python(code, *kernels, cache=tmp_path)
+    done = _python(code, *kernels)
     assert done.returncode == 0, done.stderr
-    in_the_tests_cache = [f"{kernel} {warmup._cached_signatures(warmup._dispatcher(kernel))}"
-                          for kernel in kernels]
-    assert done.stdout.splitlines() == in_the_tests_cache
+    lines = done.stdout.splitlines()
+    assert [line.split(" ", 3)[:3] for line in lines] == [[kernel, "True", "0"] for kernel in kernels], lines
 
