@@ -64,19 +64,23 @@ def register(verbs: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from server.paths import writable_data_dir
+
+    data_dir = writable_data_dir()  # an unusable data folder is said before the service's seconds of imports
+    token = read_token(args.token_file)
+
     import uvicorn
 
     from server.api.config import ServiceConfig
     from server.api.main import create_app
-    from server.paths import writable_data_dir
     from server.service.can_access import DEFAULT_CAN_INTERFACES, parse_can_interfaces
     from server.service.session import Session
     from server.sim.ecu.boundary import EcuSpec
     from server.viz.viewers import start_viewers
 
     _make_rerun_folder(args.rerun)
-    config = ServiceConfig(data_dir=writable_data_dir(), host=args.host, port=args.port,
-                           token=read_token(args.token_file), allowed_hosts=tuple(args.allow_host),
+    config = ServiceConfig(data_dir=data_dir, host=args.host, port=args.port, token=token,
+                           allowed_hosts=tuple(args.allow_host),
                            rerun=args.rerun, viser=not args.no_viser, viz_public=args.viz_public,
                            rerun_memory_limit=args.rerun_memory_limit,
                            live_reference=not args.no_live_reference,
