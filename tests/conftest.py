@@ -122,25 +122,35 @@ def vecto() -> Path:
     return folder
 
 
+@contextmanager
+def app_in_uvicorn(app, port: int | None = None, timeout_s: float = 600.0) -> Iterator[str]:
+    """The bench app served by uvicorn in a thread on 127.0.0.1 (a free port unless `port`); yields its base
+    URL once it listens and its session's kernels are ready, and stops it after."""
+    import uvicorn
+
+    port = port or free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not server.started:
+            assert time.monotonic() < deadline, f"the bench server did not start within {timeout_s:g} s"
+            time.sleep(0.05)
+        ready(app.state.session, timeout_s)
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+
+
 @pytest.fixture(scope="session")
 def live_server() -> Iterator[str]:
     """A real uvicorn server running the bench app in a thread; yields its base URL."""
-    import uvicorn
-
     from server.api.main import create_app
 
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(create_app(), host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        if time.monotonic() > deadline:
-            raise RuntimeError("bench server did not start within 20 s")
-        time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}"
-    server.should_exit = True
-    thread.join(timeout=10)
+    with app_in_uvicorn(create_app()) as url:
+        yield url
 
 
 @pytest.fixture(scope="session")

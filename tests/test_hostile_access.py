@@ -9,14 +9,13 @@ import json
 import os
 import subprocess
 import sys
-import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import pytest
-from conftest import WS_URL, free_port, issued, serve, service_client
+from conftest import WS_URL, app_in_uvicorn, free_port, issued, serve, service_client
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
@@ -262,29 +261,14 @@ def test_an_unreadable_token_file_is_one_line(tmp_path):
 @contextmanager
 def live_bench(folder, lease_s: float):
     """A uvicorn server of the bench in a thread, its session's lease `lease_s` long; yields its URL."""
-    import uvicorn
-    from conftest import ready
-
     from server.api.config import ServiceConfig
     from server.api.main import create_app
     from server.service.session import Session
 
     port = free_port()
-    session = Session(folder, lease_s=lease_s)
-    app = create_app(ServiceConfig(data_dir=folder, port=port), session=session)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    try:
-        deadline = time.monotonic() + 20
-        while not server.started:
-            assert time.monotonic() < deadline, "bench server did not start within 20 s"
-            time.sleep(0.05)
-        ready(session)
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(timeout=30)
+    app = create_app(ServiceConfig(data_dir=folder, port=port), session=Session(folder, lease_s=lease_s))
+    with app_in_uvicorn(app, port) as url:
+        yield url
 
 
 def test_a_script_keeps_its_lease_while_it_streams_and_learns_when_it_lapsed(tmp_path):

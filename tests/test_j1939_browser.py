@@ -4,14 +4,13 @@ put on the live bus, and the filter by source and by PGN."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
 
 from server.api.config import ServiceConfig
 from server.api.main import create_app
-from tests.conftest import free_port
+from tests.conftest import app_in_uvicorn
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 OTHER_NODE = 0x42
@@ -22,24 +21,14 @@ GROUPS = "#vehicle-network tbody[data-pgn]"  # a group's identity, then what it 
 def service(tmp_path_factory):
     """The bench app in uvicorn, a run going with its network on a python-can virtual bus and an open
     injector; yields the base URL and the bus's channel."""
-    import uvicorn
-
     app = create_app(ServiceConfig(data_dir=tmp_path_factory.mktemp("j1939-browser")))
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 600
-    while not server.started or app.state.session.status == "compiling":
-        assert time.monotonic() < deadline, "the service did not start"
-        time.sleep(0.1)
-    channel = f"hilbench-panel-{time.monotonic_ns()}"
-    session = app.state.session
-    session.call("start", {"mode": "realtime", "vehicle_bus": {"interface": "virtual", "channel": channel}})
-    session.call("fault_add", {"target": "cyl3", "kind": "injector_off"})
-    yield f"http://127.0.0.1:{port}", channel
-    server.should_exit = True
-    thread.join(timeout=30)
+    with app_in_uvicorn(app) as url:
+        channel = f"hilbench-panel-{time.monotonic_ns()}"
+        session = app.state.session
+        session.call("start", {"mode": "realtime",
+                               "vehicle_bus": {"interface": "virtual", "channel": channel}})
+        session.call("fault_add", {"target": "cyl3", "kind": "injector_off"})
+        yield url, channel
 
 
 def test_the_j1939_panel_decodes_the_live_network_and_filters_it(service, page):

@@ -4,14 +4,13 @@ stream, and the viser scene (its page connects to the scene's server)."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
 
 from server.api.config import ServiceConfig
 from server.api.main import create_app
-from tests.conftest import free_port
+from tests.conftest import app_in_uvicorn
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 DRAWN = "[...document.querySelectorAll('canvas')].some(c => c.width > 300)"  # a sized WebGL canvas
@@ -20,22 +19,11 @@ DRAWN = "[...document.querySelectorAll('canvas')].some(c => c.width > 300)"  # a
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
     """The bench app with `--rerun serve` and the viser scene in uvicorn, a hand-driven run going."""
-    import uvicorn
-
     folder = tmp_path_factory.mktemp("viewers-browser")
     app = create_app(ServiceConfig(data_dir=folder, rerun="serve", viser=True))
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 600
-    while not server.started or app.state.session.status == "compiling":
-        assert time.monotonic() < deadline, "the service did not start"
-        time.sleep(0.1)
-    app.state.session.call("start", {"mode": "realtime"})
-    yield f"http://127.0.0.1:{port}", app
-    server.should_exit = True
-    thread.join(timeout=30)
+    with app_in_uvicorn(app) as url:
+        app.state.session.call("start", {"mode": "realtime"})
+        yield url, app
 
 
 def viewer_urls(page, base: str) -> dict:
