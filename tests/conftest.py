@@ -1,6 +1,6 @@
-"""Shared fixtures: a data folder of the test session's own, the VECTO data folder, a live bench server on a
-free port, `serve` (a server in a process of its own), a headless chromium, a Dask cluster of two worker
-processes; and every kernel compiled once before the first test."""
+"""Shared fixtures: a data folder of the test session's own, the VECTO data folder, `app_in_uvicorn` (the
+bench app in uvicorn in a thread), `serve` (a server in a process of its own), a headless chromium, a Dask
+cluster of two worker processes; and every kernel compiled once before the first test."""
 
 from __future__ import annotations
 
@@ -142,15 +142,6 @@ def app_in_uvicorn(app, port: int | None = None, timeout_s: float = 600.0) -> It
     finally:
         server.should_exit = True
         thread.join(timeout=30)
-
-
-@pytest.fixture(scope="session")
-def live_server() -> Iterator[str]:
-    """A real uvicorn server running the bench app in a thread; yields its base URL."""
-    from server.api.main import create_app
-
-    with app_in_uvicorn(create_app()) as url:
-        yield url
 
 
 @pytest.fixture(scope="session")
