@@ -10,7 +10,7 @@ part's and the FMI says what the check saw (`dtc_spn_fmi`; the table is in READM
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,20 +88,26 @@ def dtc_spn_fmi(source: str, check: str) -> tuple[int, int, bool]:
     return spn, CHECK_FMI.get(check, 31), emission
 
 
-def active_dtcs(records: Sequence, time_s: float) -> tuple[Dtc, ...]:
-    """The DTCs active at `time_s` (confirmed at or before it, not healed by then), each with the number
-    of times it was confirmed so far, in the order they were first confirmed."""
-    counts: dict[tuple[int, int], int] = {}
-    active: dict[tuple[int, int], Dtc] = {}
+def _confirmed_by(records: Sequence, time_s: float, counts: dict[tuple[int, int], int]) -> Iterator:
+    """Each record confirmed at or before `time_s` as ((SPN, FMI), emission-related, record, still active
+    then), counting in `counts` how many times each (SPN, FMI) was confirmed so far."""
     for r in records:
         if r.set_time_s > time_s + 1e-9:
             continue
         spn, fmi, emission = dtc_spn_fmi(r.source, r.check)
-        key = (spn, fmi)
-        counts[key] = counts.get(key, 0) + 1
-        if r.clear_time_s is None or r.clear_time_s > time_s + 1e-9:
-            active[key] = Dtc(spn, fmi, 0, emission)
-    return tuple(Dtc(d.spn, d.fmi, min(counts[k], 126), d.emission_related) for k, d in active.items())
+        counts[(spn, fmi)] = counts.get((spn, fmi), 0) + 1
+        yield (spn, fmi), emission, r, r.clear_time_s is None or r.clear_time_s > time_s + 1e-9
+
+
+def active_dtcs(records: Sequence, time_s: float) -> tuple[Dtc, ...]:
+    """The DTCs active at `time_s` (confirmed at or before it, not healed by then), each with the number
+    of times it was confirmed so far, in the order they were first confirmed."""
+    counts: dict[tuple[int, int], int] = {}
+    active: dict[tuple[int, int], bool] = {}
+    for key, emission, _, still_active in _confirmed_by(records, time_s, counts):
+        if still_active:
+            active[key] = emission
+    return tuple(Dtc(k[0], k[1], min(counts[k], 126), emission) for k, emission in active.items())
 
 
 def previously_active_dtcs(records: Sequence, time_s: float, since_s: float = -np.inf) -> tuple[Dtc, ...]:
@@ -111,13 +117,8 @@ def previously_active_dtcs(records: Sequence, time_s: float, since_s: float = -n
     counts: dict[tuple[int, int], int] = {}
     ended: dict[tuple[int, int], tuple[float, bool]] = {}
     active = set()
-    for r in records:
-        if r.set_time_s > time_s + 1e-9:
-            continue
-        spn, fmi, emission = dtc_spn_fmi(r.source, r.check)
-        key = (spn, fmi)
-        counts[key] = counts.get(key, 0) + 1
-        if r.clear_time_s is None or r.clear_time_s > time_s + 1e-9:
+    for key, emission, r, still_active in _confirmed_by(records, time_s, counts):
+        if still_active:
             active.add(key)
         elif r.clear_time_s > since_s + 1e-9:
             ended[key] = (max(r.clear_time_s, ended.get(key, (-np.inf, False))[0]), emission)
