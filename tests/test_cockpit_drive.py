@@ -30,6 +30,11 @@ def state(bench) -> dict:
     return httpx.get(bench.url + "/api/state").json()
 
 
+def table(bench, name: str) -> dict:
+    """The curve or map `name` as GET /api/params/tables gives it."""
+    return next(t for t in httpx.get(bench.url + "/api/params/tables").json() if t["name"] == name)
+
+
 def chart_series(page, chart: int, name: str) -> tuple[list[float], list[float]]:
     """What chart number `chart` draws for signal `name`: its times and values."""
     return page.evaluate("""([chart, name]) => {
@@ -147,6 +152,33 @@ def test_a_value_the_server_refuses_is_shown_in_its_words(bench, cockpits, tmp_p
     expect(page.locator("#drive-message")).to_have_text(refused, timeout=10000)
     page.wait_for_function("window.cockpit.traces.live.markers.some(m => m.kind === 'param')", timeout=10000)
     screenshot(page, tmp_path, "refused")
+
+
+def test_a_map_is_edited_in_the_tuning_tab_and_a_refused_table_keeps_its_edits(bench, cockpits):
+    page = cockpits.open()
+    start_by_hand(page, mode="paused")
+    page.click("#tabbutton-tuning")
+    page.select_option("#table-select", "fmr_pedal_map_nm")
+    cells = page.locator("#table-grid table[data-table=fmr_pedal_map_nm] tbody tr")
+    page.wait_for_selector("#table-grid input:not([disabled])")
+    pedal_map = table(bench, "fmr_pedal_map_nm")
+    assert cells.count() == len(pedal_map["axes"][0]["points"])
+    last = cells.nth(cells.count() - 1).locator("input").nth(2)  # full pedal at the third speed
+    last.fill(str(pedal_map["values"][-1][2] + 50.0))
+    page.click("#table-apply")
+    expect(page.locator("#table-message")).to_have_text(re.compile(r"^fmr_pedal_map_nm set at "))
+    after = table(bench, "fmr_pedal_map_nm")
+    assert after["values"][-1][2] == pedal_map["values"][-1][2] + 50.0
+    assert after["values"][:-1] == pedal_map["values"][:-1]
+    cells.nth(0).locator("input").nth(0).fill("9000")  # above the table's 5000 Nm
+    page.press("#table-grid tbody tr >> nth=0 >> input >> nth=0", "Enter")
+    expect(page.locator("#table-message")).to_have_text(re.compile(r"fmr_pedal_map_nm.*5000"))
+    assert cells.nth(0).locator("input").nth(0).input_value() == "9000"  # the edit is kept to mend
+    assert table(bench, "fmr_pedal_map_nm")["values"] == after["values"]
+    page.click("#table-revert")
+    expect(cells.nth(0).locator("input").nth(0)).to_have_value(re.compile(r"^-?[0-9.]+$"))
+    assert cells.nth(0).locator("input").nth(0).input_value() != "9000"
+    assert not page.errors
 
 
 @pytest.mark.parametrize("viewport", [None, TABLET], ids=["1280x800", "1024x768"])

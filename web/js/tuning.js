@@ -1,14 +1,16 @@
 /** Tuning: the parameter catalogue with its ranges as inputs; a value is sent as typed, and a value the
- * server refuses is shown beside it in the server's words. */
+ * server refuses is shown beside it in the server's words. The curves and maps below it: tables.js. */
 
 import { api } from "./api.js";
 import { act } from "./notify.js";
 import { el, fixed } from "./format.js";
+import { TableEditor } from "./tables.js";
 
 export class Tuning {
   constructor() {
     this.body = document.querySelector("#params tbody");
     this.rows = new Map();
+    this.tables = new TableEditor();
   }
 
   async refresh() {
@@ -21,6 +23,7 @@ export class Tuning {
       row.input.disabled = p.value == null;
       row.apply.disabled = p.value == null;
     }
+    await this.tables.refresh();
   }
 
   _build(params) {
