@@ -68,6 +68,9 @@ export class Replay {
     this.run = run;
     this.signals = signals;
     this.markers = events.map((e) => ({ ...e, time_s: e.time_s - origin }));
+    for (const e of pair?.events ?? []) {  // run B's events where the server placed them on the pair's axis
+      if (e.b_s != null) this.markers.push({ kind: e.kind, name: e.name, time_s: e.b_s, run: "b" });
+    }
     this.pair = pair?.series ?? null;
     this.start = rows.length ? rows[0][0] - origin : 0;
     this.end = rows.length ? rows.at(-1)[0] - origin : 0;

@@ -1,6 +1,6 @@
 /** Strip charts (uPlot) of signals the user picks, several per chart, with event markers on time; a
  * comparison of two runs draws run B's series beside run A's (lighter and dashed) and A minus B (thin grey) on
- * the pair's axis. */
+ * the pair's axis, run B's events as lighter markers on the lower half. */
 
 import uPlot from "../vendor/uplot/uPlot.esm.js";
 import { OKABE_ITO, SERIES_COLOURS, MARKER_STYLES } from "./palette.js";
@@ -37,17 +37,20 @@ function markerPlugin(traces) {
         ctx.font = `${Math.round(10 * devicePixelRatio)}px sans-serif`;
         const shown = traces.view.markers.filter((m) => m.time_s >= min && m.time_s <= max && MARKER_STYLES[m.kind]);
         shown.sort((a, b) => MARKER_STYLES[a.kind].layer - MARKER_STYLES[b.kind].layer);
-        for (const m of shown) {
+        for (const m of shown) {  // run A's (or the live run's) from the top, a compared run B's lower half
           const style = MARKER_STYLES[m.kind];
           const x = Math.round(u.valToPos(m.time_s, "x", true));
+          const b = m.run === "b";
+          ctx.globalAlpha = b ? 0.6 : 1;
           ctx.strokeStyle = style.colour;
           ctx.lineWidth = style.width * devicePixelRatio;
           ctx.setLineDash(style.dash.map((d) => d * devicePixelRatio));
           ctx.beginPath();
-          ctx.moveTo(x, style.tick ? bbox.top + bbox.height * 0.85 : bbox.top);
-          ctx.lineTo(x, bbox.top + bbox.height);
+          ctx.moveTo(x, bbox.top + bbox.height * (style.tick ? 0.85 : b ? 0.5 : 0));
+          ctx.lineTo(x, bbox.top + bbox.height * (style.tick && b ? 0.7 : 1));
           ctx.stroke();
         }
+        ctx.globalAlpha = 1;
         const labelled = [];
         for (const m of shown.reverse()) {
           const style = MARKER_STYLES[m.kind];
@@ -55,7 +58,9 @@ function markerPlugin(traces) {
           if (!style.label || labelled.some((other) => Math.abs(other - x) < LABEL_GAP_PX * devicePixelRatio)) continue;
           labelled.push(x);
           ctx.fillStyle = style.colour;
-          ctx.fillText(style.label, x + 2 * devicePixelRatio, bbox.top + 10 * devicePixelRatio);
+          const b = m.run === "b";
+          ctx.fillText(b ? `${style.label} B` : style.label, x + 2 * devicePixelRatio,
+            bbox.top + (b ? bbox.height * 0.5 + 10 * devicePixelRatio : 10 * devicePixelRatio));
         }
         ctx.restore();
       }],
