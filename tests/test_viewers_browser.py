@@ -1,6 +1,7 @@
 """A real browser opens the viewers the service runs beside it, from the addresses the cockpit gets in
 `/api/state`: Rerun's web viewer (a WebGL canvas, on chromium's software rasterizer) connected to the live
-stream, and the viser scene (its page connects to the scene's server)."""
+stream, and the viser scene (its page connects to the scene's server), in the cockpit's 3D tab wide enough for
+viser's desktop layout."""
 
 from __future__ import annotations
 
@@ -56,3 +57,22 @@ def test_the_viser_scene_loads_and_connects(service, page):
         assert time.monotonic() < deadline, "the viser page did not connect to the scene's server"
         time.sleep(0.1)
     page.wait_for_function(DRAWN, timeout=60_000)
+
+
+def test_the_cockpits_3d_tab_gives_viser_its_desktop_layout_within_the_panel(service, page):
+    base, _ = service
+    page.set_viewport_size({"width": 1280, "height": 800})
+    page.goto(base + "/")
+    page.wait_for_selector("#link-status[data-state=open]", timeout=15000)
+    page.click("#tabbutton-scene")
+    page.wait_for_selector("#scene-frame:not([hidden])", timeout=15000)
+    scene = None
+    deadline = time.monotonic() + 30
+    while scene is None:
+        assert time.monotonic() < deadline, "the 3D tab's frame did not load"
+        scene = next((f for f in page.frames if f != page.main_frame and f.url.startswith("http")), None)
+        time.sleep(0.1)
+    scene.wait_for_load_state()
+    assert scene.evaluate("innerWidth") >= 576  # below: viser's phone layout, its sheet over the scene
+    frame, box = page.locator("#scene-frame").bounding_box(), page.locator("#scene-box").bounding_box()
+    assert frame["width"] <= box["width"] + 1 and frame["height"] <= box["height"] + 1

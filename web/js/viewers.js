@@ -1,5 +1,8 @@
 /** The viewers beside the service (GET /api/state's `viewers`): Rerun's web viewer in its tab
- * (rerun_tab.js), viser in a frame. */
+ * (rerun_tab.js), viser in a frame. A frame narrower than viser's desktop layout is drawn at that width and
+ * scaled down to fit: below it viser shows its phone layout, whose open control sheet covers the scene. */
+
+const SCENE_MIN_WIDTH_PX = 640; // above viser's phone breakpoint (Mantine's xs, 36em = 576 px)
 
 import { RerunTab } from "./rerun_tab.js";
 
@@ -9,6 +12,14 @@ export class Viewers {
     this.sceneState = document.getElementById("scene-state");
     this.frame = document.getElementById("scene-frame");
     this.shown = {};
+    new ResizeObserver(([entry]) => this._fit(entry.contentRect)).observe(document.getElementById("scene-box"));
+  }
+
+  _fit({ width }) {
+    const scale = width > 0 && width < SCENE_MIN_WIDTH_PX ? width / SCENE_MIN_WIDTH_PX : 1;
+    this.frame.style.width = `${100 / scale}%`;
+    this.frame.style.height = `${100 / scale}%`;
+    this.frame.style.transform = scale === 1 ? "" : `scale(${scale})`;
   }
 
   show(viewers) {
