@@ -1,5 +1,6 @@
 """The service's start request picks the FMR: a lockstep process FMR stepped from the service records what
-the builtin one records, bit for bit; an interface the service does not allow is refused (422)."""
+the builtin one records, bit for bit, and refuses tuning the FMR it does not run; an interface the service
+does not allow is refused (422)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,10 @@ def test_a_lockstep_process_fmr_in_the_service_records_the_builtin_run(tmp_path)
             assert api.post("/api/sim/step", json={"tasks": 300}, headers=A).status_code == 200
             state = api.get("/api/state").json()
             assert state["ecu"]["kind"] == kind and state["lamps"]["ecu_silent"] is False
+            if kind == "process":  # the bench's own FMR copy is not the one running: its tuning is refused
+                refused = api.patch("/api/params", json={"values": {"cruise_kp_nm_per_kmh": 100}}, headers=A)
+                assert refused.status_code == 422
+                assert "cruise_kp_nm_per_kmh is the FMR's" in refused.json()["detail"]
             api.post("/api/sim/stop", headers=A)
             recordings[kind] = read_recording(api.get(f"/api/runs/{run_id}").json()["recording"])
         builtin, process = recordings["builtin"], recordings["process"]

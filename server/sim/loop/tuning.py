@@ -172,6 +172,10 @@ TABLES: tuple[TunableTable, ...] = (
                  lambda loop: loop.fmr.params.pedal_map_nm, "not falling"),
 )
 TABLES_BY_NAME = {t.name: t for t in TABLES}
+# what the vehicle unit FMR holds: a run with an FMR elsewhere (`ecu: process|external`) refuses them, since
+# the bench's builtin FMR they would change is not the one running
+FMR_OWNED = frozenset({"speed_limit_kmh", "cruise_kp_nm_per_kmh", "cruise_ki_nm_per_kmh_s",
+                       "fmr_pedal_map_nm"})
 
 _ACCESS: dict[str, tuple[Callable[[ClosedLoop], float], Callable[[ClosedLoop, float], None]]] = {
     "idle_speed_rpm": _scalar(lambda loop: loop.pld.scalars, PLD_IDLE_RPM),
@@ -239,6 +243,9 @@ def _numbers(value: object, depth: int) -> bool:
 
 
 def _check(loop: ClosedLoop, name: str, value: object) -> float | list:
+    if name in FMR_OWNED and loop.remote is not None:
+        raise UserInputError(f"{name} is the FMR's, and this run's FMR is a unit of its own (ecu "
+                             f"{loop.ecu.kind}): tune it on that FMR; the bench's builtin FMR is not running")
     if name in TABLES_BY_NAME:
         return check_table(name, value, TABLES_BY_NAME[name].array(loop).shape)
     if name not in BY_NAME:
