@@ -796,8 +796,8 @@ def test_fmr_and_pld_task_kernels_equal_their_python_twins(codec):
             speed_kmh, speed_rpm = float(stream.uniform(-1, 95)), float(stream.uniform(500, 2300))
             buttons = presses[k % 6] if k % 7 == 0 else 0
             kernel(pedal, brake, speed_kmh, speed_rpm, 800.0, buttons, k % 4, 0.1, k % 50 == 0, 1000.0,
-                   k % 97 == 0, p.pedal_axis, p.speed_axis_rpm, p.pedal_map_nm, fmr.scalars, fmr.state_f,
-                   fmr.state_i, fmr.out)
+                   k % 97 == 0, k % 3, k % 4, float(k % 11) * 10.0 - 20.0, p.pedal_axis, p.speed_axis_rpm,
+                   p.pedal_map_nm, fmr.scalars, fmr.state_f, fmr.state_i, fmr.out)
             rows.append(fmr.out.copy())
         states.append(np.array(rows))
     assert np.array_equal(states[0], states[1])
@@ -829,3 +829,46 @@ def test_fmr_and_pld_task_kernels_equal_their_python_twins(codec):
     for n in range(0, 20):
         terms = stream.uniform(0.1, 3.0, n) * 10.0 ** stream.uniform(-3, 3, n)
         assert numpy_sum(terms, n) == numpy_sum.py_func(terms, n) == np.sum(terms)
+
+
+def test_the_fmr_obeys_tsc1_and_takes_the_gear_from_etc2_as_the_bench_sends_them(codec):
+    """The transmission's J1939 frames as the bench puts them on the FMR's bus, read by the bench's own
+    remote FMR: while TSC1 (0 % limit) comes the full pedal's demand is the engine's drag, once it stops
+    the pedal's again; the gear is ETC2's; a torque-control TSC1 sets the demand (percent of the reference
+    torque less the friction) as the builtin FMR's kernel computes it."""
+    import can
+
+    from server.sim.ecu.fmr import O_TORQUE_DEMAND_NM, TSC1_TORQUE_CONTROL, fmr_task_kernel
+    from server.sim.ecu.fmr_node import FmrNode
+    from server.sim.ecu.hil_io import INPUTS
+    from server.sim.ecu.restbus import TransmissionFrames
+
+    p = fmr_params()
+    bus = can.Bus(interface="virtual", channel="tsc1-test", receive_own_messages=False)
+    try:
+        node = FmrNode(p, bus, lockstep=True)
+        node.build(round(STEP_S * 1e6))
+        transmission = TransmissionFrames(np.array([0.0, 14.0, 11.0, 9.0]), STEP_S)
+        full_pedal = node.hil.pack(INPUTS, (3686, 1843, 410, 0, 0, 0, 0, 0))
+
+        def task(step: int, gear: int, shifting: bool) -> float:
+            frames = [(frame_id, data, True) for frame_id, data in transmission.frames(step, gear, shifting)]
+            for frame_id, data, extended in [*frames, (node.hil.ids[INPUTS], full_pedal, False)]:
+                node.take(can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended))
+            node.task(step)
+            return float(node.fmr.out[O_TORQUE_DEMAND_NM])
+
+        steps = transmission.etc2_period_steps
+        drag_nm = node.fmr.pedal_torque_nm(0.0, 0.0)
+        assert task(steps, 0, True) == drag_nm and node.gear == 0
+        assert task(steps + 20, 0, False) == pytest.approx(node.fmr.pedal_torque_nm(1.0, 0.0), rel=1e-3)
+        assert task(2 * steps, 2, False) > drag_nm and node.gear == 2
+        assert node.counts.overridden == 1
+    finally:
+        bus.shutdown()
+    fmr = Fmr(p, codec, STEP_S)
+    fmr_task_kernel(1.0, 0.0, 40.0, 1200.0, 0.0, 0, 0, 0.0, False, 0.0, False, 5, TSC1_TORQUE_CONTROL, 30.0,
+                    p.pedal_axis, p.speed_axis_rpm, p.pedal_map_nm, fmr.scalars, fmr.state_f, fmr.state_i,
+                    fmr.out)
+    expected_nm = 0.3 * p.max_torque_nm + fmr.pedal_torque_nm(0.0, 1200.0)
+    assert fmr.out[O_TORQUE_DEMAND_NM] == pytest.approx(expected_nm)

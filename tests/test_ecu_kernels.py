@@ -9,6 +9,7 @@ from server.sim.ecu.can_bus import InProcessBus, TruckCan
 from server.sim.ecu.faults import Diagnostics, EcuCrossChecks, FaultRelays, dtc_number, switch_fault
 from server.sim.ecu.fmr import Fmr, FmrInputs, fmr_params_for_engine
 from server.sim.ecu.pld import Pld, PldSensors, pld_params_for_engine
+from server.sim.ecu.restbus import shift_override
 from server.sim.ecu.sensors import AnalogSensors, injection_valves
 from server.sim.trucks.presets import load_truck
 
@@ -36,7 +37,8 @@ class Ecu:
         self.physical = np.zeros(len(self.analog.names))
         self.error = np.zeros(ek.ERROR_SIZE, dtype=np.int64)
 
-    def unit_by_unit(self, step: int, brake: float, buttons: int, measured_rpm: float, low_load: bool):
+    def unit_by_unit(self, step: int, brake: float, buttons: int, measured_rpm: float, low_load: bool,
+                     gear: int = 3, shifting: bool = False):
         fmr, pld = self.fmr, self.pld
         frames = self.bus.receive(step)
         fmr.mailbox.take(frames)
@@ -48,10 +50,12 @@ class Ecu:
                                        self.current_seen)
         limp_home = self.diagnostics.limp_home
         state = fmr.mailbox.values.get("PLD_EngineState", {})
+        mode, torque_pct = shift_override(shifting)
         fmr.task(FmrInputs(pedal=float(used[4]), brake=brake, vehicle_speed_kmh=float(used[6]),
                            engine_speed_rpm=state.get("engine_speed_rpm", 0.0),
                            engine_torque_nm=state.get("engine_torque_nm", 0.0), cruise_buttons=buttons,
-                           limp_home=limp_home))
+                           limp_home=limp_home, gear=fmr.receive_gear(step, gear), override_mode=mode,
+                           override_torque_pct=torque_pct))
         fmr.set_diagnostics(0, 0, limp_home)
         fmr.transmit(step, self.bus)
         pld.task(step, PldSensors(measured_rpm, used[0], used[1], used[2], used[3]), limp_home)
@@ -60,11 +64,12 @@ class Ecu:
                             self.diagnostics.injector_fault_mask)
         pld.transmit(step, self.bus)
 
-    def compiled(self, kernel, step: int, brake: float, buttons: int, measured_rpm: float, low_load: bool):
+    def compiled(self, kernel, step: int, brake: float, buttons: int, measured_rpm: float, low_load: bool,
+                 gear: int = 3, shifting: bool = False):
         args = ek.ecu_task_arguments(self.bus, self.fmr, self.pld, self.analog, self.relays, self.diagnostics,
                                      self.cross_checks, AMBIENT_BAR, self.commanded, self.current_seen,
                                      self.physical, self.error)
-        if kernel(step, brake, buttons, 0, measured_rpm, low_load, *args):
+        if kernel(step, brake, buttons, 0, measured_rpm, low_load, gear, shifting, *args):
             self.diagnostics.record_changes(step * STEP_S)
         return args
 
@@ -85,7 +90,8 @@ class Ecu:
 
 
 def drive(ecu: Ecu, run_task, tasks: int) -> list:
-    """A scripted drive: pedal up and down, boost, speed, a coolant short and an injector switched off."""
+    """A scripted drive: pedal up and down, boost, speed, a shift (the transmission's torque limit), a
+    coolant short and an injector switched off."""
     states = []
     for k in range(tasks):
         step = k * TASK_STEPS
@@ -98,7 +104,10 @@ def drive(ecu: Ecu, run_task, tasks: int) -> list:
                          active=False)
         pedal = min(k / 50.0, 1.0) if k < 150 else 0.0
         ecu.physical[:] = (1.0 + 1.5 * pedal, 47.0, 40.0, 85.0, pedal, pedal, 0.2 * k)
-        run_task(ecu, step, 0.3 if 150 <= k < 160 else 0.0, 1 if k == 100 else 0, 600.0 + 8.0 * k, k > 170)
+        shifting = 80 <= k < 95
+        gear = 0 if shifting else 3 if k < 80 else 4
+        run_task(ecu, step, 0.3 if 150 <= k < 160 else 0.0, 1 if k == 100 else 0, 600.0 + 8.0 * k, k > 170,
+                 gear, shifting)
         ecu.crank_events()
         states.append(ecu.state())
     return states
@@ -124,7 +133,7 @@ def test_a_bad_fmr_input_and_a_frame_out_of_range_raise_what_the_units_raise(cod
     args = ecu.compiled(ek.ecu_task, 0, 0.0, 0, 600.0, False)
     assert ecu.error[0] == ek.E_NONE
     bad_brake = 2.0
-    ek.ecu_task(20, bad_brake, 0, 0, 600.0, False, *args)
+    ek.ecu_task(20, bad_brake, 0, 0, 600.0, False, 3, False, *args)
     assert ecu.error[0] == ek.E_FMR_INPUT
     with pytest.raises(UserInputError, match="FMR input brake must be within"):
         ek.raise_task_error(ecu.error, codec, args[-2], FmrInputs(0.0, bad_brake, 0.0, 600.0), ecu.fmr.params)

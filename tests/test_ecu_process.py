@@ -1,5 +1,6 @@
 """The FMR in a process of its own on python-can's udp_multicast: lockstep equals builtin bit for bit through
-`hilbench run`, python-can's own logger records the run's frames and they decode with the bench's DBCs, and
+`hilbench run`, python-can's own logger records the run's frames and they decode with the bench's DBCs (the
+transmission's ETC2 and TSC1 with the J1939 one), and
 bad ECU options are one line and exit status 2."""
 
 import json
@@ -72,7 +73,8 @@ def test_python_can_logger_records_the_run_and_the_log_decodes_with_the_bench_db
     finally:
         logger.send_signal(signal.SIGINT)
         logger.wait(timeout=30)
-    databases = [cantools.database.load_file(str(ECU_DIR / name)) for name in ("truck.dbc", "hil_io.dbc")]
+    databases = [cantools.database.load_file(str(ECU_DIR / name))
+                 for name in ("truck.dbc", "hil_io.dbc", "j1939_vehicle.dbc")]
     names: dict[str, int] = {}
     for message in can.LogReader(str(log)):
         decoded = [db for db in databases if message.arbitration_id in {m.frame_id for m in db.messages}]
@@ -83,6 +85,7 @@ def test_python_can_logger_records_the_run_and_the_log_decodes_with_the_bench_db
         if spec.name == "HIL_Inputs":
             assert 0.0 <= values["pedal_track1_v"] <= 5.0
     assert names["HIL_Time"] == 100  # a time frame per 10 ms task
+    assert names["ETC2"] == 10  # the transmission's gear every 100 ms (TSC1 only while it shifts)
     assert names["FMR_EngineRequest"] == 100 and names["HIL_FmrStatus"] == 100
     assert names["PLD_EngineState"] >= 99
 

@@ -2,7 +2,9 @@
 
 Accelerator pedal map to torque demand; cruise control (set, resume, +/-, off; brake suspends it; above
 the set speed downhill it asks for engine brake, then retarder); road speed limiter (85 km/h); engine
-brake control; torque reduction on an anti-slip request; engine speed reference for accessories (PTO).
+brake control; torque reduction on an anti-slip request; engine speed reference for accessories (PTO, in
+neutral only). From the vehicle network it reads what a real vehicle unit reads (J1939, `restbus`): the
+transmission's TSC1 override in its torque-demand path (a shift's torque limit) and ETC2's current gear.
 It sends torque demand, brake requests and speed reference over CAN.
 
 Parameters are frozen dataclasses compiled to arrays; state lives in float and int arrays, so a snapshot
@@ -24,6 +26,10 @@ from server.sim.ecu.maps import check_axis, check_table, float_array, interp2
 from server.sim.trucks.params import Engine
 
 CRUISE_OFF, CRUISE_ACTIVE, CRUISE_SUSPENDED = 0, 1, 2
+# TSC1's override control modes (SPN 695)
+TSC1_NO_OVERRIDE, TSC1_SPEED_CONTROL, TSC1_TORQUE_CONTROL, TSC1_SPEED_TORQUE_LIMIT = range(4)
+GEAR_UNKNOWN = -126  # no ETC2 received yet (ETC2's current gear runs from -125)
+ETC2_CYCLE_S = 0.1  # ETC2's standard rate (j1939_vehicle.dbc's, which `restbus` checks)
 BUTTON_SET, BUTTON_RESUME, BUTTON_PLUS, BUTTON_MINUS, BUTTON_OFF = 1, 2, 4, 8, 16
 
 
@@ -122,6 +128,9 @@ class FmrInputs:
     pto_active: bool = False
     pto_speed_rpm: float = 0.0
     limp_home: bool = False  # an FMR input (pedal, vehicle speed) has a confirmed DTC
+    gear: int = 0  # ETC2's current gear (0 neutral or shifting, GEAR_UNKNOWN before the first ETC2)
+    override_mode: int = TSC1_NO_OVERRIDE  # TSC1's override control mode (the transmission during a shift)
+    override_torque_pct: float = 0.0  # TSC1's torque (limit) in whole percent of the reference torque
 
 
 @dataclass(frozen=True)
@@ -143,13 +152,13 @@ class FmrOutputs:
 # FMR state slots
 F_CRUISE_SET_KMH, F_CRUISE_I_NM = range(2)
 FMR_FLOATS = 2
-F_CRUISE_MODE, F_COUNTER = range(2)
-FMR_INTS = 2
+F_CRUISE_MODE, F_COUNTER, F_GEAR = range(3)  # F_GEAR: the current gear of the latest ETC2
+FMR_INTS = 3
 # FMR calibration scalars, in `Fmr.scalars`
 (FS_SPEED_LIMIT_KMH, FS_LIMITER_BAND_KMH, FS_CRUISE_MIN_KMH, FS_CRUISE_STEP_KMH, FS_CRUISE_KP, FS_CRUISE_KI,
  FS_BRAKE_OFFSET_KMH, FS_BRAKE_PER_KMH, FS_BRAKE_PEDAL_THRESHOLD, FS_ENGINE_BRAKE_MIN_RPM,
  FS_ENGINE_BRAKE_STAGES, FS_PEDAL_RELEASED, FS_PTO_MIN_RPM, FS_PTO_MAX_RPM, FS_PTO_MAX_VEHICLE_KMH,
- FS_LIMP_HOME_NM, FS_TASK_S) = range(17)
+ FS_LIMP_HOME_NM, FS_TASK_S, FS_REFERENCE_TORQUE_NM) = range(18)
 # FMR outputs, in `Fmr.out` (O_VALID is 0 until the first task)
 (O_TORQUE_DEMAND_NM, O_SPEED_REFERENCE_RPM, O_ENGINE_BRAKE, O_RETARDER, O_TORQUE_REDUCTION, O_SPEED_LIMIT_KMH,
  O_CRUISE_SET_KMH, O_CRUISE_STATE, O_SPEED_LIMITED, O_LIMP_HOME, O_VEHICLE_SPEED_KMH, O_VALID) = range(12)
@@ -162,7 +171,7 @@ def fmr_scalars(p: FmrParams) -> np.ndarray:
         p.speed_limit_kmh, p.limiter_band_kmh, p.cruise_min_kmh, p.cruise_step_kmh, p.cruise_kp_nm_per_kmh,
         p.cruise_ki_nm_per_kmh_s, p.cruise_brake_offset_kmh, p.cruise_brake_per_kmh, p.brake_pedal_threshold,
         p.engine_brake_min_rpm, p.engine_brake_stages, p.pedal_released, p.pto_min_rpm, p.pto_max_rpm,
-        p.pto_max_vehicle_kmh, p.limp_home_torque_nm, p.task_s,
+        p.pto_max_vehicle_kmh, p.limp_home_torque_nm, p.task_s, p.max_torque_nm,
     ])
 
 
@@ -207,11 +216,17 @@ def fmr_cruise(v: float, brake: float, buttons: int, engine_torque_nm: float, li
 def fmr_task_kernel(
     pedal: float, brake: float, vehicle_speed_kmh: float, engine_speed_rpm: float, engine_torque_nm: float,
     cruise_buttons: int, engine_brake_stage: int, anti_slip_reduction: float, pto_active: bool,
-    pto_speed_rpm: float, limp_home: bool, pedal_axis: np.ndarray, speed_axis_rpm: np.ndarray,
-    pedal_map_nm: np.ndarray, scalars: np.ndarray, state_f: np.ndarray, state_i: np.ndarray, out: np.ndarray,
+    pto_speed_rpm: float, limp_home: bool, gear: int, override_mode: int, override_torque_pct: float,
+    pedal_axis: np.ndarray, speed_axis_rpm: np.ndarray, pedal_map_nm: np.ndarray, scalars: np.ndarray,
+    state_f: np.ndarray, state_i: np.ndarray, out: np.ndarray,
 ) -> None:
-    """One 10 ms FMR task (inputs already range-checked): pedal, cruise control, limiter, engine brake,
-    anti-slip and PTO; the decisions go to out[O_*]."""
+    """One 10 ms FMR task (inputs already range-checked): pedal, cruise control, limiter, TSC1's override,
+    engine brake, anti-slip and PTO; the decisions go to out[O_*].
+
+    TSC1's torque is indicated torque in whole percent of the reference torque (J1939-71, 1 %/bit), so the
+    net torque it asks for is that percentage of the reference less the friction torque (plus the drag at
+    pedal 0); the builtin FMR gets the very percentage the frame carries, so it and an FMR reading TSC1
+    compute the same torque bit for bit."""
     # signal conditioning: sensor noise can read a little past the pedal's stops or below standstill
     if not (0.0 <= pedal <= 1.0 and 0.0 <= brake <= 1.0 and vehicle_speed_kmh >= 0.0):
         pedal = min(max(pedal, 0.0), 1.0)
@@ -234,6 +249,9 @@ def fmr_task_kernel(
         torque *= 1.0 - reduction
     if limp_home:
         torque = min(torque, scalars[FS_LIMP_HOME_NM])
+    if override_mode in (TSC1_TORQUE_CONTROL, TSC1_SPEED_TORQUE_LIMIT):
+        requested = override_torque_pct * 0.01 * scalars[FS_REFERENCE_TORQUE_NM] + drag_nm
+        torque = requested if override_mode == TSC1_TORQUE_CONTROL else min(torque, requested)
     lever = engine_brake_stage / scalars[FS_ENGINE_BRAKE_STAGES]
     engine_brake = max(lever, min(brake_demand, 1.0))
     if pedal > scalars[FS_PEDAL_RELEASED] or engine_speed_rpm < scalars[FS_ENGINE_BRAKE_MIN_RPM]:
@@ -242,7 +260,7 @@ def fmr_task_kernel(
     if engine_brake > 0.0:
         torque = drag_nm
     reference = 0.0
-    if pto_active and v <= scalars[FS_PTO_MAX_VEHICLE_KMH]:
+    if pto_active and gear == 0 and v <= scalars[FS_PTO_MAX_VEHICLE_KMH]:
         reference = min(max(pto_speed_rpm, scalars[FS_PTO_MIN_RPM]), scalars[FS_PTO_MAX_RPM])
     out[O_TORQUE_DEMAND_NM] = torque
     out[O_SPEED_REFERENCE_RPM] = reference
@@ -299,6 +317,8 @@ class Fmr:
         self.scalars = fmr_scalars(params)
         self.state_f = np.zeros(FMR_FLOATS)
         self.state_i = np.zeros(FMR_INTS, dtype=np.int64)
+        self.state_i[F_GEAR] = GEAR_UNKNOWN
+        self.etc2_period_steps = task_steps(ETC2_CYCLE_S, step_s, "ETC2's cycle")
         self.out = np.zeros(FMR_OUTPUTS)
         self.diagnostics = np.zeros(3)  # what FMR_Diagnostics reports: count, latest DTC number, limp-home
         self._values = np.zeros(codec.layout_i.shape[1])
@@ -341,10 +361,18 @@ class Fmr:
             float(inputs.pedal), float(inputs.brake), float(inputs.vehicle_speed_kmh),
             float(inputs.engine_speed_rpm), float(inputs.engine_torque_nm), int(inputs.cruise_buttons),
             int(inputs.engine_brake_stage), float(inputs.anti_slip_reduction), bool(inputs.pto_active),
-            float(inputs.pto_speed_rpm), bool(inputs.limp_home), p.pedal_axis, p.speed_axis_rpm,
-            p.pedal_map_nm, self.scalars, self.state_f, self.state_i, self.out,
+            float(inputs.pto_speed_rpm), bool(inputs.limp_home), int(inputs.gear), int(inputs.override_mode),
+            float(inputs.override_torque_pct), p.pedal_axis, p.speed_axis_rpm, p.pedal_map_nm, self.scalars,
+            self.state_f, self.state_i, self.out,
         )
         return self.outputs
+
+    def receive_gear(self, step: int, gear: int) -> int:
+        """The transmission's current gear as ETC2 brings it (at ETC2's instants, held in between): the
+        gear this task reads."""
+        if step % self.etc2_period_steps == 0:
+            self.state_i[F_GEAR] = gear
+        return int(self.state_i[F_GEAR])
 
     def set_diagnostics(self, active_dtc_count: int, latest_dtc_number: int, limp_home: bool) -> None:
         self.diagnostics[:] = (active_dtc_count, latest_dtc_number, 1.0 if limp_home else 0.0)
@@ -397,6 +425,10 @@ def check_fmr_inputs(inputs: FmrInputs, params: FmrParams) -> None:
             f"FMR input engine_brake_stage must be within [0, {params.engine_brake_stages}], "
             f"got {inputs.engine_brake_stage}"
         )
+    modes = (TSC1_NO_OVERRIDE, TSC1_SPEED_CONTROL, TSC1_TORQUE_CONTROL, TSC1_SPEED_TORQUE_LIMIT)
+    if inputs.override_mode not in modes or not -125.0 <= inputs.override_torque_pct <= 125.0:
+        raise UserInputError(f"FMR input TSC1: override mode 0..3 and torque -125..125 %, got mode "
+                             f"{inputs.override_mode}, {inputs.override_torque_pct} %")
     if not 0 <= inputs.cruise_buttons < 32:
         raise UserInputError(
             f"FMR input cruise_buttons must be a bit mask within [0, 31], got {inputs.cruise_buttons}"

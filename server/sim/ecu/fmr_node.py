@@ -2,8 +2,10 @@
 boundary, with nothing but CAN frames in and out.
 
 Every 10 ms task it reads the latest bench I/O frame (hil_io.dbc), converts its analog inputs as its ADC
-does, diagnoses them (its own DTCs and limp-home: pedal tracks and vehicle speed), runs the FMR task on them
-and on the PLD's latest engine frame (truck.dbc), sends its due engine CAN frames and the measurement
+does, diagnoses them (its own DTCs and limp-home: pedal tracks and vehicle speed), runs the FMR task on them,
+on the PLD's latest engine frame (truck.dbc) and on the transmission's J1939 frames (j1939_vehicle.dbc:
+ETC2's current gear, TSC1's override while it keeps coming: in lockstep the TSC1 of this task, free-running
+one no older than three TSC1 periods), sends its due engine CAN frames and the measurement
 frames whose value changed (or are due for their 100 ms refresh), the status frame last, naming them.
 In lockstep a task runs at each HIL_Time frame, on the step it names, so the run is the builtin one bit
 for bit (the PLD's frames are delivered by the DBC latency from the step they were sent in);
@@ -35,6 +37,7 @@ from server.sim.ecu.hil_io import (
     adc_voltage_v,
     arrival_time_s,
 )
+from server.sim.ecu.restbus import TSC1_TIMEOUT_PERIODS, TransmissionReader
 
 PEDAL, PEDAL_REDUNDANT, VEHICLE_SPEED = range(3)
 MEASURED_SLOTS = {"torque_demand_nm": fm.O_TORQUE_DEMAND_NM, "engine_brake_request": fm.O_ENGINE_BRAKE,
@@ -44,12 +47,13 @@ MEASURED_SLOTS = {"torque_demand_nm": fm.O_TORQUE_DEMAND_NM, "engine_brake_reque
 
 @dataclass
 class NodeCounts:
-    """What the node saw: tasks run, frames in, frames of unknown ids ignored."""
+    """What the node saw: tasks run, frames in, frames of unknown ids ignored, tasks under a TSC1 override."""
 
     tasks: int = 0
     frames_in: int = 0
     ignored: int = 0
     last_step: int = -1
+    overridden: int = 0
 
 
 class PythonCanSender:
@@ -101,6 +105,12 @@ class FmrNode:
         self._time_id = self.hil.ids[TIME]
         self._inputs_id = self.hil.ids[INPUTS]
         self._status_id = self.hil.ids[STATUS]
+        self.transmission = TransmissionReader()
+        self.gear = fm.GEAR_UNKNOWN  # the latest ETC2's current gear
+        self.override = (fm.TSC1_NO_OVERRIDE, 0.0)  # the latest TSC1's (mode, torque %)
+        self.override_task = -1  # the task count when it came (lockstep: fresh for the next task only)
+        self.override_arrived_s = 0.0  # when it came (monotonic s; free-running: held three TSC1 periods)
+        self._tsc1_timeout_s = TSC1_TIMEOUT_PERIODS * self.transmission.tsc1_cycle_s
 
     def build(self, step_us: int) -> None:
         """The FMR for a bench base step of `step_us` microseconds (its timing is in whole base steps)."""
@@ -113,6 +123,9 @@ class FmrNode:
         """File one received frame; True when it is a time frame (lockstep: run the task it names)."""
         frame_id = message.arbitration_id
         self.counts.frames_in += 1
+        if message.is_extended_id:
+            self._take_j1939(frame_id, bytes(message.data))
+            return False
         if frame_id == self._time_id:
             step, step_us, _ = self.hil.unpack(frame_id, message.data)
             if step_us != self.step_us:
@@ -136,6 +149,25 @@ class FmrNode:
             self.counts.ignored += 1
         return False
 
+    def _take_j1939(self, frame_id: int, data: bytes) -> None:
+        """ETC2's current gear and TSC1's override; any other J1939 frame is ignored (counted)."""
+        reader = self.transmission
+        if frame_id == reader.etc2_id:
+            gear = reader.gear(data)
+            self.gear = fm.GEAR_UNKNOWN if gear is None else gear
+        elif frame_id == reader.tsc1_id:
+            self.override = reader.override(data)
+            self.override_task = self.counts.tasks
+            self.override_arrived_s = time.monotonic()
+        else:
+            self.counts.ignored += 1
+
+    def _override_now(self) -> tuple[int, float]:
+        """The TSC1 override this task obeys: the latest one while TSC1 keeps coming, else none."""
+        fresh = (self.override_task == self.counts.tasks if self.lockstep
+                 else time.monotonic() - self.override_arrived_s <= self._tsc1_timeout_s)
+        return self.override if fresh and self.override_task >= 0 else (fm.TSC1_NO_OVERRIDE, 0.0)
+
     def _read_inputs(self) -> np.ndarray:
         """ADC codes to volts and physical values, then the diagnosis: the values to use."""
         for k, spec in enumerate(self.specs):
@@ -158,12 +190,16 @@ class FmrNode:
         if fmr.mailbox.arrived[self._engine_state_row] >= 0:
             engine_rpm, engine_nm = fmr.mailbox.value_array[self._engine_state_row, :2].tolist()
         stage = min(self.engine_brake_lever, self.params.engine_brake_stages)
+        override_mode, override_pct = self._override_now()
+        self.counts.overridden += override_mode != fm.TSC1_NO_OVERRIDE
         inputs = fm.FmrInputs(
             pedal=float(used[PEDAL]), brake=1.0 if self.brake_switch else 0.0,
             vehicle_speed_kmh=float(used[VEHICLE_SPEED]), engine_speed_rpm=engine_rpm,
             engine_torque_nm=engine_nm, cruise_buttons=self.buttons,
-            engine_brake_stage=stage, limp_home=limp_home)
+            engine_brake_stage=stage, limp_home=limp_home, gear=self.gear,
+            override_mode=override_mode, override_torque_pct=override_pct)
         self.buttons = 0
+        fmr.state_i[fm.F_GEAR] = self.gear
         fmr.task(inputs)
         active = self.diagnostics.active
         fmr.set_diagnostics(len(active), ft.dtc_number(active[-1].code) if active else 0, limp_home)

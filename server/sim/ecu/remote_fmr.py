@@ -1,8 +1,9 @@
 """The bench's side of the ECU boundary when the FMR is elsewhere (`process` or `external`).
 
-At each 10 ms ECU task the bench sends its I/O frame (hil_io.dbc: the FMR's analog inputs as ADC codes
-after the fault relays, the driver's switches and levers) and the time frame; the PLD's frames go out as
-the PLD sends them. In lockstep it then waits for the FMR's frames of that task (its due engine CAN
+At each 10 ms ECU task the bench sends the transmission's J1939 frames the FMR reads (`restbus`: ETC2 at its
+100 ms, TSC1 every task while the gearbox shifts), its I/O frame (hil_io.dbc: the FMR's analog inputs as
+ADC codes after the fault relays, the driver's switches and levers) and the time frame; the PLD's frames
+go out as the PLD sends them. In lockstep it then waits for the FMR's frames of that task (its due engine CAN
 frames, the measurements its status frame names, the status frame last) and puts the engine frames on the
 bench's own bus as sent in that step, so the PLD receives them by the DBC latency exactly as from the
 builtin FMR; a frame missing or late is an error naming it and the instant. Free-running it takes
@@ -37,7 +38,9 @@ from server.sim.ecu.hil_io import (
     HilIo,
     arrival_time_s,
 )
+from server.sim.ecu.restbus import TransmissionFrames
 
+UNEXPECTED_IDS_KEPT = 16  # distinct unexpected ids counted one by one; the rest only in the total
 LOCKSTEP_TIMEOUT_S = 2.0  # an FMR task's answer later than this (wall clock) is an error in lockstep
 START_TIMEOUT_S = 10.0  # the first answer may take this long (an FMR that is still loading)
 
@@ -53,15 +56,18 @@ def percentiles_ms(seconds: list[float]) -> dict:
 @dataclass
 class LinkCounts:
     """The link's figures for a run: frames each way, frames missing (lost, late, or a gap in the FMR's
-    request counter), bus errors, and wall-clock timing per task: the frame latency (time frame out and
-    status frame in, both on the bus, without the FMR's hold), the FMR's hold (from the time frame's
-    arrival to its status frame), input to output (the two together), and the FMR's status period."""
+    request counter), frames the bench does not expect (any id but the FMR's and the bench's own: a
+    replayed truck log's other traffic), by id (the first UNEXPECTED_IDS_KEPT ids), bus errors, and
+    wall-clock timing per task: the frame latency (time frame out and status frame in, both on the bus,
+    without the FMR's hold), the FMR's hold (from the time frame's arrival to its status frame), input to
+    output (the two together), and the FMR's status period."""
 
     tasks: int = 0
     frames_sent: int = 0
     frames_received: int = 0
     frames_missing: int = 0
-    frames_ignored: int = 0
+    frames_unexpected: int = 0
+    unexpected_ids: dict[str, int] = field(default_factory=dict)  # "0x555", "0x18fef100x" (extended): count
     bus_errors: int = 0
     wait_s: float = 0.0  # wall time spent waiting for the FMR's answers (lockstep)
     frame_latency_s: list[float] = field(default_factory=list)
@@ -71,7 +77,8 @@ class LinkCounts:
 
     def summary(self) -> dict:
         return {"tasks": self.tasks, "frames_sent": self.frames_sent, "frames_received": self.frames_received,
-                "frames_missing": self.frames_missing, "frames_ignored": self.frames_ignored,
+                "frames_missing": self.frames_missing, "frames_unexpected": self.frames_unexpected,
+                "unexpected_ids": dict(self.unexpected_ids),
                 "bus_errors": self.bus_errors, "wait_s": self.wait_s,
                 "frame_latency_ms": percentiles_ms(self.frame_latency_s),
                 "fmr_hold_ms": percentiles_ms(self.fmr_hold_s),
@@ -82,7 +89,7 @@ class LinkCounts:
 class RemoteFmr:
     """The FMR over python-can, as the bench sees it: `exchange` at each task, `send` for the PLD's frames."""
 
-    def __init__(self, spec: EcuSpec, image: fm.Fmr, step_s: float) -> None:
+    def __init__(self, spec: EcuSpec, image: fm.Fmr, step_s: float, transmission: TransmissionFrames) -> None:
         import can
 
         if spec.kind == "builtin" or spec.interface is None or spec.channel is None:
@@ -94,6 +101,7 @@ class RemoteFmr:
         self.step_us = round(step_s * 1e6)
         self.lockstep = spec.lockstep
         self.hil = HilIo()
+        self.transmission = transmission
         self._message = can.Message
         self.bus = open_can_bus(spec.interface, spec.channel)
         self.counts = LinkCounts()
@@ -114,11 +122,16 @@ class RemoteFmr:
         self._last_counter: int | None = None
         self._pace_origin: tuple[float, int] | None = None  # free-running: (wall time, step) of the start
         self._status_mask = 0  # the measurement frames the latest status frame named
+        pld_ids = {m.frame_id for m in self.codec.messages if m.sender == "PLD"}
+        self._lengths = {**{m.frame_id: m.length for m in self.codec.messages if m.sender == "FMR"},
+                         **{frame_id: 8 for frame_id in (*self._measurement_slots, self._status_id)}}
+        self._own = ({(i, False) for i in (*pld_ids, self._inputs_id, self._time_id)}
+                     | {(transmission.etc2.can_id, True), (transmission.tsc1.can_id, True)})
         self._can_error = can.CanError
 
-    def _send(self, frame_id: int, data: bytes) -> None:
+    def _send(self, frame_id: int, data: bytes, extended: bool = False) -> None:
         try:
-            self.bus.send(self._message(arbitration_id=frame_id, data=data, is_extended_id=False))
+            self.bus.send(self._message(arbitration_id=frame_id, data=data, is_extended_id=extended))
         except self._can_error as exc:
             self.counts.bus_errors += 1
             if self.lockstep:
@@ -143,9 +156,10 @@ class RemoteFmr:
         self._send(frame_id, data)
 
     def exchange(self, step: int, codes: np.ndarray, brake_switch: bool, clutch_switch: bool, buttons: int,
-                 engine_brake_stage: int, retarder: float, local_bus: CanBus) -> None:
-        """One task's I/O and time frames out, then the FMR's frames of the task in (lockstep) or what has
-        arrived (free-running) onto `local_bus` and into the image."""
+                 engine_brake_stage: int, retarder: float, gear: int, shifting: bool,
+                 local_bus: CanBus) -> None:
+        """One task's transmission, I/O and time frames out, then the FMR's frames of the task in (lockstep)
+        or what has arrived (free-running) onto `local_bus` and into the image."""
         hil = self.hil
         if not self.lockstep:
             self._pace(step)
@@ -153,6 +167,8 @@ class RemoteFmr:
         lever = round(min(max(retarder, 0.0), 1.0) / RETARDER_LEVER_SCALE)
         inputs = (track1, track2, speed, int(brake_switch), int(clutch_switch), buttons, engine_brake_stage,
                   lever)
+        for frame_id, data in self.transmission.frames(step, gear, shifting):
+            self._send(frame_id, data, extended=True)
         self._send(self._inputs_id, hil.pack(INPUTS, inputs))
         self._sent_at[step] = time.time()  # before the send: on one machine it is in the FMR's queue at once
         self._send(self._time_id, hil.pack(TIME, (step, self.step_us, int(self.lockstep))))
@@ -167,6 +183,13 @@ class RemoteFmr:
         """File one received frame; returns the step a status frame names (None for other frames)."""
         frame_id = message.arbitration_id
         out = self.image.out
+        if message.is_error_frame:
+            self.counts.bus_errors += 1
+            return None
+        if message.is_extended_id or message.is_remote_frame or \
+                len(message.data) != self._lengths.get(frame_id, len(message.data)):
+            self._unexpected(message)  # J1939 traffic, a request, or one of the FMR's ids at another length
+            return None
         if frame_id in self._engine_names:
             self.counts.frames_received += 1
             seen.add(frame_id)
@@ -221,8 +244,19 @@ class RemoteFmr:
                 if age < INPUT_AGE_MAX:  # a saturated hold leaves the frame latency unknown
                     self.counts.frame_latency_s.append(arrived - sent - hold_s)
             return answered
-        self.counts.frames_ignored += 1  # our own frames (multicast loops them back) and any other traffic
+        self._unexpected(message)
         return None
+
+    def _unexpected(self, message) -> None:
+        """Count a frame that is neither the FMR's nor the bench's own (multicast loops those back)."""
+        key = (message.arbitration_id, bool(message.is_extended_id))
+        if key in self._own and not message.is_remote_frame:
+            return
+        counts = self.counts
+        counts.frames_unexpected += 1
+        name = f"{key[0]:#x}{'x' if key[1] else ''}{' remote' if message.is_remote_frame else ''}"
+        if name in counts.unexpected_ids or len(counts.unexpected_ids) < UNEXPECTED_IDS_KEPT:
+            counts.unexpected_ids[name] = counts.unexpected_ids.get(name, 0) + 1
 
     def _due(self, step: int) -> list[tuple[int, str]]:
         """(frame id, name) of every frame the FMR owes for the task at `step`: its due engine frames and

@@ -3,7 +3,8 @@
 `ecu_task` does, in the order the two units run, what `Fmr`, `Pld`, `CanMailbox`, `InProcessBus`,
 `AnalogSensors` and `Diagnostics` do method by method: the frames delivered by this step are taken into
 both mailboxes, the analog inputs are sampled through the fault relays and diagnosed, the FMR runs on the
-values to use and the PLD's engine frame, then the PLD on the tooth-period speed and the diagnosed
+values to use, the PLD's engine frame and the transmission's gear and shift override (what the others read
+in ETC2 and TSC1, `restbus`), then the PLD on the tooth-period speed and the diagnosed
 sensors, and each unit packs its due frames by the DBC layout onto the in-process bus. It calls the same
 kernels the classes call, on the same arrays, so the classes keep working on the state it leaves (a
 python-can bus goes through the classes instead; the results are the same bit for bit, tested).
@@ -22,7 +23,7 @@ from numba import njit
 from server.errors import UserInputError
 from server.sim.ecu import can_bus as cb
 from server.sim.ecu import faults as ft
-from server.sim.ecu import fmr, pld
+from server.sim.ecu import fmr, pld, restbus
 from server.sim.ecu import sensors as sn
 
 # _nrt=False: these kernels allocate nothing (every array comes in), so they run without numba's
@@ -73,7 +74,7 @@ def pack_and_queue(
 @njit(cache=True, nogil=True, _nrt=False)
 def ecu_task(
     step: int, brake: float, cruise_buttons: int, engine_brake_stage: int, measured_speed_rpm: float,
-    low_load: bool, physical: np.ndarray,
+    low_load: bool, gear: int, shifting: bool, physical: np.ndarray,
     # bus and layout
     queue_i: np.ndarray, queue_w: np.ndarray, queue_n: np.ndarray, arrived_i: np.ndarray,
     arrived_w: np.ndarray, layout_i: np.ndarray, layout_f: np.ndarray, signal_count: np.ndarray,
@@ -95,6 +96,7 @@ def ecu_task(
     pedal_axis: np.ndarray, pedal_speed_axis_rpm: np.ndarray, pedal_map_nm: np.ndarray,
     fmr_scalars: np.ndarray, fmr_state_f: np.ndarray, fmr_state_i: np.ndarray, fmr_out: np.ndarray,
     fmr_diagnostics: np.ndarray, fmr_sends: np.ndarray, fmr_counter_period: int, engine_state_row: int,
+    etc2_period: int,
     # PLD
     step_s: float, fmr_timeout_s: float, request_row: int, quantity_axis_mg: np.ndarray,
     speed_axis_rpm: np.ndarray, torque_map_nm: np.ndarray, full_load_speed_rpm: np.ndarray,
@@ -136,9 +138,15 @@ def ecu_task(
                                fmr_scalars[fmr.FS_ENGINE_BRAKE_STAGES]):
         error[0] = E_FMR_INPUT
         return changed
+    if step % etc2_period == 0:  # ETC2's instants: the gear as the FMR receives it (`Fmr.receive_gear`)
+        fmr_state_i[fmr.F_GEAR] = gear
+    override_mode, override_pct = fmr.TSC1_NO_OVERRIDE, 0.0  # `restbus.shift_override`
+    if shifting:
+        override_mode, override_pct = restbus.SHIFT_OVERRIDE_MODE, restbus.SHIFT_TORQUE_LIMIT_PCT
     fmr.fmr_task_kernel(pedal, brake, vehicle_kmh, engine_rpm, engine_nm, cruise_buttons, engine_brake_stage,
-                        0.0, False, 0.0, limp_home, pedal_axis, pedal_speed_axis_rpm, pedal_map_nm,
-                        fmr_scalars, fmr_state_f, fmr_state_i, fmr_out)
+                        0.0, False, 0.0, limp_home, fmr_state_i[fmr.F_GEAR], override_mode, override_pct,
+                        pedal_axis, pedal_speed_axis_rpm, pedal_map_nm, fmr_scalars, fmr_state_f, fmr_state_i,
+                        fmr_out)
     fmr_diagnostics[0], fmr_diagnostics[1] = 0.0, 0.0
     fmr_diagnostics[2] = 1.0 if limp_home else 0.0
     for frame in range(fmr_sends.shape[0]):
@@ -183,7 +191,7 @@ def ecu_task_arguments(
     injector_commanded: np.ndarray, injector_current_seen: np.ndarray, physical: np.ndarray,
     error: np.ndarray,
 ) -> tuple:
-    """The arguments of `ecu_task` after its six per-task scalars, from the units' own arrays (so the
+    """The arguments of `ecu_task` after its eight per-task scalars, from the units' own arrays (so the
     units see what the task did). Build it again after anything replaces one of those arrays."""
     if analog.names != TASK_SENSORS:
         raise UserInputError(f"the compiled ECU task reads the analog inputs {list(TASK_SENSORS)}, "
@@ -208,6 +216,7 @@ def ecu_task_arguments(
         diagnostics.dtc_numbers, diagnostics.summary,
         fp.pedal_axis, fp.speed_axis_rpm, fp.pedal_map_nm, fmr.scalars, fmr.state_f, fmr.state_i, fmr.out,
         fmr.diagnostics, fmr.sends, int(fmr.counter_period_steps), int(codec.index["PLD_EngineState"]),
+        int(fmr.etc2_period_steps),
         float(pld.step_s), float(pp.fmr_timeout_s), int(pld.request_message), pp.quantity_axis_mg,
         pp.speed_axis_rpm, pp.torque_map_nm, pp.full_load_speed_rpm, pp.full_load_torque_nm,
         pp.smoke_air_fuel_ratio, pp.full_load_pt1_s, pld.scalars,

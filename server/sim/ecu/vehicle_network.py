@@ -24,6 +24,7 @@ from server.sim.ecu.j1939 import (
     pack_frames,
     vehicle_dbc,
 )
+from server.sim.ecu.restbus import SHIFT_OVERRIDE_MODE, SHIFT_OVERRIDE_PRIORITY, SHIFT_TORQUE_LIMIT_PCT
 from server.sim.trucks.params import AMBIENT_PRESSURE_BAR, Truck
 
 NA = np.nan  # "not available" on the bus
@@ -187,9 +188,9 @@ class VehicleNetwork:
             "ETC2": {"TransSelectedGear": gear.astype(float),
                      "TransActualGearRatio": np.where(gear > 0, self.ratios[np.clip(gear, 0, None)], NA),
                      "TransCurrentGear": gear.astype(float)},
-            "TSC1_TE": {"EngOverrideCtrlMode": 3.0, "EngRqedSpeedCtrlConditions": 0.0,
-                        "OverrideCtrlModePriority": 1.0, "EngRqedSpeed_SpeedLimit": NA,
-                        "EngRqedTorque_TorqueLimit": 0.0},
+            "TSC1_TE": {"EngOverrideCtrlMode": float(SHIFT_OVERRIDE_MODE), "EngRqedSpeedCtrlConditions": 0.0,
+                        "OverrideCtrlModePriority": float(SHIFT_OVERRIDE_PRIORITY),
+                        "EngRqedSpeed_SpeedLimit": NA, "EngRqedTorque_TorqueLimit": SHIFT_TORQUE_LIMIT_PCT},
             "EBC1": {"ASREngCtrlActive": 0.0, "ASRBrakeCtrlActive": 0.0, "AntiLockBrakingActive": 0.0,
                      "EBSBrakeSwitch": (c["brake"] > 0.0).astype(float), "BrakePedalPos": c["brake"] * 100.0,
                      "EngRetarderSelection": c["engine_brake_request"] * 100.0},

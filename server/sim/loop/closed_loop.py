@@ -58,8 +58,9 @@ from server.sim.ecu.faults import (
     dtc_number,
     switch_fault,
 )
-from server.sim.ecu.fmr import O_ENGINE_BRAKE, O_RETARDER, Fmr, FmrInputs, fmr_params_for_engine
+from server.sim.ecu.fmr import F_GEAR, O_ENGINE_BRAKE, O_RETARDER, Fmr, FmrInputs, fmr_params_for_engine
 from server.sim.ecu.pld import P_FMR_TIMEOUT, Pld, PldSensors, pld_params_for_engine
+from server.sim.ecu.restbus import TransmissionFrames, shift_override
 from server.sim.identify.smoke_map import smoke_map
 from server.sim.identify.surrogate import LolimotTurbo
 from server.sim.loop import periods as pk
@@ -266,7 +267,8 @@ class ClosedLoop:
         if self.ecu.kind == "process":
             self.fmr_process = FmrProcess(self.ecu, self.fmr.params, self.step_s)
         try:
-            self.remote = RemoteFmr(self.ecu, self.fmr, self.step_s)
+            ratios = np.array([0.0, *(g.ratio for g in self.truck.gearbox.gears)])
+            self.remote = RemoteFmr(self.ecu, self.fmr, self.step_s, TransmissionFrames(ratios, self.step_s))
         except BaseException:
             self.close()
             raise
@@ -487,37 +489,42 @@ class ClosedLoop:
                        self.controls.pedal, self.controls.pedal, max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0))
         low_load = pk.low_load_task(x, pld.state_f, self.constants, self.loop_i)
         c = self.controls
+        gear, shifting = int(plant.modes[md.M_GEAR]), bool(plant.modes[md.M_SHIFT_TARGET] >= 0)
         if self._compiled_ecu:
             changed = ek.ecu_task(step, c.brake, c.cruise_buttons, c.engine_brake_stage,
-                                  self.meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, *self._ecu_args)
+                                  self.meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, gear, shifting,
+                                  *self._ecu_args)
             if changed:
                 self.diagnostics.record_changes(step * self.step_s)
             if self._task_error[0] != ek.E_NONE:
                 self._raise_task_error()
         else:
-            self._ecu_units(step, low_load)
+            self._ecu_units(step, low_load, gear, shifting)
         out = fmr.out
         plant.u[md.U_ENGINE_BRAKE] = min(max(out[O_ENGINE_BRAKE], 0.0), 1.0)
         plant.u[md.U_RETARDER] = min(max(max(out[O_RETARDER], c.retarder), 0.0), 1.0)
         if c.cruise_buttons:  # a button press is taken by one FMR task
             self.controls = replace(c, cruise_buttons=0)
 
-    def _fmr_inputs(self, used: np.ndarray, limp_home: bool) -> FmrInputs:
+    def _fmr_inputs(self, used: np.ndarray, limp_home: bool, shifting: bool) -> FmrInputs:
         state = self.fmr.mailbox.values.get("PLD_EngineState", {})
         c = self.controls
+        mode, torque_pct = shift_override(shifting)
         return FmrInputs(
             pedal=float(used[4]), brake=c.brake, vehicle_speed_kmh=float(used[6]),
             engine_speed_rpm=state.get("engine_speed_rpm", 0.0),
             engine_torque_nm=state.get("engine_torque_nm", 0.0),
             cruise_buttons=c.cruise_buttons, engine_brake_stage=c.engine_brake_stage, limp_home=limp_home,
+            gear=int(self.fmr.state_i[F_GEAR]), override_mode=mode, override_torque_pct=torque_pct,
         )
 
     def _raise_task_error(self) -> None:
         """The compiled task stopped: raise what the units one by one raise."""
-        inputs = self._fmr_inputs(self.diagnostics.used, self.diagnostics.limp_home)
+        inputs = self._fmr_inputs(self.diagnostics.used, self.diagnostics.limp_home,
+                                  bool(self.plant.modes[md.M_SHIFT_TARGET] >= 0))
         ek.raise_task_error(self._task_error, self.codec, self._ecu_args[-2], inputs, self.fmr.params)
 
-    def _ecu_units(self, step: int, low_load: bool) -> None:
+    def _ecu_units(self, step: int, low_load: bool, gear: int, shifting: bool) -> None:
         """The ECU task unit by unit (python-can, a remote FMR): what `task.ecu_task` does in one call."""
         fmr, pld = self.fmr, self.pld
         frames = self.bus.receive(step)
@@ -529,7 +536,8 @@ class ClosedLoop:
                                        reference, self.commanded, self.current_seen)
         limp_home = self.diagnostics.limp_home
         if self.remote is None:
-            fmr.task(self._fmr_inputs(used, limp_home))
+            fmr.receive_gear(step, gear)
+            fmr.task(self._fmr_inputs(used, limp_home, shifting))
             fmr.set_diagnostics(0, 0, limp_home)
             fmr.transmit(step, self.bus)
         else:
@@ -537,7 +545,7 @@ class ClosedLoop:
             self.remote.exchange(step, self.analog.code[self._fmr_analog],
                                  c.brake > fmr.params.brake_pedal_threshold,
                                  c.clutch_pedal > fmr.params.brake_pedal_threshold, c.cruise_buttons,
-                                 c.engine_brake_stage, c.retarder, self.bus)
+                                 c.engine_brake_stage, c.retarder, gear, shifting, self.bus)
         pld.task(step, PldSensors(self.meter_f[sn.F_SEGMENT_SPEED_RPM], used[0], used[1], used[2], used[3]),
                  limp_home)
         if self.remote is not None:

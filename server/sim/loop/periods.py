@@ -362,7 +362,8 @@ def run_periods(
         low_load = low_load_task(x, pld_state_f, constants, loop_i)
         changed = ecu_kernels.ecu_task(end, controls[dk.K_BRAKE], int(controls[dk.K_CRUISE_BUTTONS]),
                                        int(controls[dk.K_ENGINE_BRAKE_STAGE]),
-                                       meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, *ecu_args)
+                                       meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, modes[md.M_GEAR],
+                                       modes[md.M_SHIFT_TARGET] >= 0, *ecu_args)
         stopped = R_DTC_CHANGED if changed else 0
         if error[0] != ecu_kernels.E_NONE:
             return k, stopped | R_TASK_ERROR
