@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from server.sim.ecu.boundary import fresh_channel, udp_group_port
@@ -206,3 +207,71 @@ def test_killing_the_fmr_process_in_real_time_sets_the_dtc_and_safe_fuelling_and
     assert max(r["torque_demand_nm"] for r in silent) == 0.0  # no FMR decision holds
     assert max(r["injection_quantity_mg"] for r in silent) <= 40.0  # idle fuelling at most
     assert max(abs(r["torque_demand_nm"]) for r in after) > 0.0  # the new FMR's requests are back
+
+
+@pytest.mark.slow
+def test_can_player_replaying_a_log_is_an_external_fmr_the_engine_follows(tmp_path):
+    """A recorded bus as the stimulus: the bench's own --can-log of a run (the J1939 network, which the bench
+    does not expect from an FMR) merged with a vehicle unit's torque requests (FMR_EngineRequest, 10 ms, a
+    step from 300 to 1000 Nm), replayed by `python -m can.player` onto a free-running `--ecu external` run:
+    the recorded torque demand is the replayed one, the engine's torque follows it, and the J1939 frames
+    are counted by id, never a crash."""
+    import csv
+
+    import can
+    import cantools
+
+    from server.sim.ecu.boundary import open_can_bus
+
+    j1939_log = tmp_path / "network.asc"
+    result = hilbench("run", PROFILE, "--duration", "6", "--can-log", str(j1939_log))
+    assert result.returncode in (0, 1), result.stderr
+    request = cantools.database.load_file(str(ECU_DIR / "truck.dbc")).get_message_by_name("FMR_EngineRequest")
+    frames = [m for m in can.LogReader(str(j1939_log)) if m.timestamp < 6.0]
+    for k in range(600):
+        data = request.encode({"torque_demand_nm": 300.0 if k < 300 else 1000.0,
+                               "engine_speed_reference_rpm": 0, "engine_brake_request": 0,
+                               "retarder_request": 0, "torque_reduction_request": 0,
+                               "request_counter": k % 16})
+        frames.append(can.Message(timestamp=k * 0.01 + 0.001, arbitration_id=request.frame_id, data=data,
+                                  is_extended_id=False))
+    replay = tmp_path / "replay.asc"
+    with can.Logger(str(replay)) as writer:
+        for message in sorted(frames, key=lambda m: m.timestamp):
+            writer.on_message_received(message)
+
+    profile = tmp_path / "flat.yaml"
+    profile.write_text("name: flat\ntruck: v8_420kw_40t\ncycle: [[0, 60, 0], [30, 60, 0]]\n"
+                       "initial: {vehicle_speed_kmh: 60, gear: 14}\nduration_s: 12\nseed: 1\n")
+    channel = fresh_channel("udp_multicast")
+    group, port = udp_group_port(channel)
+    out = tmp_path / "run.csv"
+    listener = open_can_bus("udp_multicast", channel)
+    bench = subprocess.Popen([sys.executable, "-m", "server", "run", str(profile), "--ecu", "external",
+                              "--can-interface", "udp_multicast", "--can-channel", channel, "--out", str(out),
+                              "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        try:  # the run goes once the bench's time frames are on the bus
+            while (message := listener.recv(timeout=600)) is not None and message.arbitration_id != 0x10:
+                pass
+        finally:
+            listener.shutdown()
+        player = subprocess.run([sys.executable, "-m", "can.player", "--bus-kwargs", f"port={port}", "-i",
+                                 "udp_multicast", "-c", group, str(replay)], capture_output=True, text=True,
+                                timeout=120)
+        assert player.returncode == 0, player.stderr
+        stdout, stderr = bench.communicate(timeout=600)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.wait()
+    assert bench.returncode in (0, 1), stderr
+    link = json.loads(stdout)["ecu"]["link"]
+    assert link["frames_unexpected"] > 0 and "0xcf00400x" in link["unexpected_ids"]  # EEC1 from engine #1
+    with out.open() as handle:
+        rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+    for demand_nm in (300.0, 1000.0):
+        phase = [r for r in rows if r["torque_demand_nm"] == demand_nm]
+        assert len(phase) > 200, demand_nm  # close to 3 s of the 10 ms tasks
+        settled = [r["engine_mean_torque_nm"] for r in phase if r["time_s"] > phase[0]["time_s"] + 1.0]
+        assert abs(np.mean(settled) - demand_nm) < 0.1 * demand_nm, (demand_nm, np.mean(settled))
