@@ -62,3 +62,37 @@ def test_the_j1939_panel_decodes_the_live_network_and_filters_it(service, page):
     page.fill("#vn-pgn", "61445")
     assert page.locator(f"{GROUPS} tr.identity td:first-child").all_inner_texts() == ["ETC2"]
     assert not errors, errors
+
+
+def test_the_start_forms_fmr_and_vehicle_bus_reach_the_run_and_a_bad_channel_shows_the_422(service, page):
+    """The start form's FMR (a process in lockstep) and vehicle bus (virtual, a channel of its own) are the
+    started run's, as /api/state says; a channel python-can's names cannot have shows the server's 422."""
+    import httpx
+
+    base, _ = service
+    channel = f"hilbench-form-{time.monotonic_ns()}"
+    page.goto(base + "/")
+    page.wait_for_selector("#link-status[data-state=open]", timeout=15_000)
+    page.click("#tabbutton-driver")
+    page.check("input[name=source][value=manual]")
+    page.select_option("#start-mode", "paused")
+    page.click("#start-form details.options summary")
+    page.select_option("#start-ecu", "process")
+    page.check("#start-lockstep")
+    page.select_option("#start-vehicle-bus", "virtual")
+    page.fill("#start-vehicle-channel", "bad channel")
+    with page.expect_response(lambda r: r.url.endswith("/api/sim/start")) as answer:
+        page.click("#start-run")
+    refused = answer.value
+    assert refused.status == 422
+    detail = refused.json()["detail"]
+    page.wait_for_selector("#run-result.error", timeout=15_000)
+    assert "vehicle_bus.channel" in detail and page.inner_text("#run-result") == detail
+    page.fill("#start-vehicle-channel", channel)
+    page.click("#start-run")
+    page.wait_for_function("([ch]) => window.cockpit.link.frame?.state?.vehicle_bus?.channel === ch",
+                           arg=[channel], timeout=60_000)
+    state = httpx.get(base + "/api/state").json()
+    assert state["ecu"]["kind"] == "process" and state["ecu"]["lockstep"] is True
+    assert state["vehicle_bus"]["interface"] == "virtual" and state["vehicle_bus"]["channel"] == channel
+    assert not page.locator("#run-result.error").count()

@@ -33,7 +33,7 @@ export class DriverSim {
       e.preventDefault();
       this.start();
     });
-    this.form.addEventListener("change", () => this._sourceChanged());
+    this.form.addEventListener("change", () => this._formChanged());
     this._shownExpectations = "";
   }
 
@@ -46,7 +46,7 @@ export class DriverSim {
       ...trucks.map((t) => new Option(`${t.name} (${t.gears} gears, ${Math.round(t.mass_kg / 1000)} t)`, t.name)));
     this.cycle.replaceChildren(...cycles.map((c) => new Option(c, c)));
     if (!cycles.length) this.cycle.append(new Option("no VECTO cycles found", ""));
-    this._sourceChanged();
+    this._formChanged();
     return trucks;
   }
 
@@ -54,10 +54,11 @@ export class DriverSim {
     return this.form.elements.source.value;
   }
 
-  _sourceChanged() {
+  _formChanged() {
     const source = this.source;
     this.profile.disabled = source !== "profile";
     this.cycle.disabled = source !== "cycle";
+    document.getElementById("start-vehicle-channel").disabled = !document.getElementById("start-vehicle-bus").value;
     const chosen = this.profiles.find((p) => p.name === this.profile.value);
     this.description.textContent = source === "profile" && chosen
       ? `${chosen.description}${chosen.duration_s ? ` (${chosen.duration_s} s)` : ""}` : "";
@@ -72,6 +73,9 @@ export class DriverSim {
       ecu: { kind: document.getElementById("start-ecu").value,
         lockstep: document.getElementById("start-lockstep").checked } };
     if (spec.ecu.kind === "builtin") spec.ecu.lockstep = false;
+    const vehicleBus = document.getElementById("start-vehicle-bus").value;
+    if (vehicleBus) spec.vehicle_bus = { interface: vehicleBus,
+      channel: document.getElementById("start-vehicle-channel").value.trim() };
     if (this.source === "profile") spec.profile = this.profile.value;
     if (this.source === "cycle") spec.cycle = this.cycle.value;
     if (this.truck.value) spec.truck = this.truck.value;

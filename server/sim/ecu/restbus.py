@@ -7,7 +7,9 @@ address 3).
 With the FMR elsewhere (`--ecu process|external`) the bench sends them on the FMR's bus (`TransmissionFrames`)
 and the FMR reads them (`TransmissionReader`); the builtin FMR gets the same two values without a bus
 (`shift_override`, and ETC2's gear at ETC2's instants, `Fmr.receive_gear`), so a lockstep `process` run
-equals the builtin one. The shift's torque limit is a whole percent, so TSC1's 1 %/bit carries it exactly.
+equals the builtin one. A shift is a gear change while the truck moves (`loop.periods.gearbox_shifting`):
+engaging the start gear at standstill with the clutch open asks nothing of the engine. The shift's torque
+limit is a whole percent, so TSC1's 1 %/bit carries it exactly.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from server.sim.ecu.frames import task_steps
 from server.sim.ecu.j1939 import MessageLayout, VehicleDbc, pack_frames, vehicle_dbc
 
 ETC2, TSC1 = "ETC2", "TSC1_TE"
+MOVING_KMH = 0.5  # a gear change above this speed is a shift (TSC1); below it a start gear engaged standing
 SHIFT_OVERRIDE_MODE = fm.TSC1_SPEED_TORQUE_LIMIT
 SHIFT_TORQUE_LIMIT_PCT = 0.0  # indicated torque: the engine holds its own friction, the driveline gets none
 SHIFT_OVERRIDE_PRIORITY = 1  # SPN 897: high (a shift is the transmission's)

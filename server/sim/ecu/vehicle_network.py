@@ -24,7 +24,12 @@ from server.sim.ecu.j1939 import (
     pack_frames,
     vehicle_dbc,
 )
-from server.sim.ecu.restbus import SHIFT_OVERRIDE_MODE, SHIFT_OVERRIDE_PRIORITY, SHIFT_TORQUE_LIMIT_PCT
+from server.sim.ecu.restbus import (
+    MOVING_KMH,
+    SHIFT_OVERRIDE_MODE,
+    SHIFT_OVERRIDE_PRIORITY,
+    SHIFT_TORQUE_LIMIT_PCT,
+)
 from server.sim.trucks.params import AMBIENT_PRESSURE_BAR, Truck
 
 NA = np.nan  # "not available" on the bus
@@ -34,7 +39,6 @@ FUEL_TEMPERATURE_DEGC = 40.0
 CHARGE_AIR_TEMPERATURE_DEGC = 47.0
 KICKDOWN_PEDAL = 0.95  # pedal travel from which the kick-down switch is closed
 LOW_IDLE_PEDAL = 0.02  # pedal travel below which the low idle switch is closed
-MOVING_KMH = 0.5  # a gear of 0 above this speed is a shift in process
 RPM_PER_RAD_S = 30.0 / np.pi
 ENGINE_SIDE = ("EEC", "CCVS", "LFE", "ET1", "IC1", "ERC1_ER")  # messages the engine's ECUs send
 ROWS_NEEDED = ("time_s", "engine_speed_measured_rpm", "engine_mean_torque_nm", "torque_demand_nm", "pedal",

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from server.sim.driver import kernels as dk
-from server.sim.ecu import fmr, pld
+from server.sim.ecu import fmr, pld, restbus
 from server.sim.ecu import sensors as sn
 from server.sim.ecu import task as ecu_kernels
 from server.sim.identify.surrogate import turbo_lolimot_step
@@ -271,6 +271,13 @@ RC_PLANT_COLUMNS, RC_QUANTITY, RC_BRAKE, RC_TURBO_SPEED, RC_ROAD_GRADIENT = rang
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def gearbox_shifting(modes: np.ndarray, x: np.ndarray) -> bool:
+    """The transmission changes gear while the truck moves: when it asks the engine for TSC1's torque limit
+    (a start gear engaged at standstill, the clutch open, needs none)."""
+    return modes[md.M_SHIFT_TARGET] >= 0 and x[md.X_VEHICLE_SPEED_M_S] * 3.6 > restbus.MOVING_KMH
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def observe_driver(obs: np.ndarray, x: np.ndarray, modes: np.ndarray, step_s: float, road_gradient_pct: float,
                    fmr_out: np.ndarray, loop_f: np.ndarray) -> None:
     """What the driver sees now (`driver.kernels` B_* order): the true plant values, the acceleration
@@ -363,7 +370,7 @@ def run_periods(
         changed = ecu_kernels.ecu_task(end, controls[dk.K_BRAKE], int(controls[dk.K_CRUISE_BUTTONS]),
                                        int(controls[dk.K_ENGINE_BRAKE_STAGE]),
                                        meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, modes[md.M_GEAR],
-                                       modes[md.M_SHIFT_TARGET] >= 0, *ecu_args)
+                                       gearbox_shifting(modes, x), *ecu_args)
         stopped = R_DTC_CHANGED if changed else 0
         if error[0] != ecu_kernels.E_NONE:
             return k, stopped | R_TASK_ERROR
