@@ -351,3 +351,37 @@ def test_any_frame_is_counted_never_a_failure():
     figures = responder.figures()
     assert figures["received"] == 3000 and figures["unexpected"]["standard_id"] > 1000
     assert figures["unexpected"]["unknown_pgn"] > 1000 and len(figures["recent_unexpected"]) == 20
+
+
+def test_hilbench_run_puts_the_network_on_a_live_bus_and_a_bad_one_is_one_line(tmp_path, capsys):
+    """`hilbench run --vehicle-bus INTERFACE:CHANNEL` (python-can's virtual bus here, so another node in this
+    process gets every frame): the node receives the run's network (EEC1 every 10 ms of the run, with the
+    engine speed the recording has) and the JSON counts what was sent; a bus that is not
+    INTERFACE:CHANNEL is one line and exit status 2."""
+    import json
+
+    import can
+
+    from server.cli import main
+
+    channel = f"hilbench-cli-{time.monotonic_ns()}"
+    out = tmp_path / "run.csv"
+    with can.Bus(interface="virtual", channel=channel) as node:
+        status = main(["run", PROFILE, "--duration", "2", "--out", str(out), "--vehicle-bus",
+                       f"virtual:{channel}", "--json"])
+        received = list(iter(lambda: node.recv(timeout=0.0), None))
+    assert status in (0, 1)
+    figures = json.loads(capsys.readouterr().out)["vehicle_bus"]
+    assert figures["interface"] == "virtual" and figures["sent"] == len(received) > 0
+    dbc = vehicle_dbc()
+    eec1 = [m for m in received if m.arbitration_id == dbc.layouts["EEC1"].can_id]
+    assert len(eec1) == 201  # the rows of the 10 ms tasks from 0 to 2 s
+    speed = dbc.decode(eec1[-1].arbitration_id, eec1[-1].data)[1]["EngineSpeed"]
+    assert abs(speed - read_recording(out).signals["engine_speed_measured_rpm"][-1]) <= 0.125
+    try:
+        status = main(["run", PROFILE, "--vehicle-bus", "udp_multicast"])
+    except SystemExit as exc:
+        status = exc.code
+    error = capsys.readouterr().err
+    assert status == 2 and error.strip().count("\n") == 0
+    assert "--vehicle-bus must be INTERFACE:CHANNEL" in error

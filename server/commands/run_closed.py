@@ -37,6 +37,10 @@ def add_closed_loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--can-log", metavar="PATH",
                         help="log the run's J1939 vehicle network to PATH (.asc, .blf, .trc, .csv, .log: "
                              "python-can's writers; .mf4: ASAM MDF4 bus logging), in simulated time")
+    parser.add_argument("--vehicle-bus", metavar="INTERFACE:CHANNEL",
+                        help="put the run's J1939 vehicle network on a live python-can bus as the rows come "
+                             "(udp_multicast:GROUP[:PORT], socketcan:vcan0, ...): other nodes' requests "
+                             "answered, a DM11 clears the DTCs; its figures in --json's vehicle_bus")
     parser.add_argument("--vsum", metavar="PATH",
                         help="write the trip summary as a VECTO .vsum row to PATH (appended when PATH "
                              "already has the same columns)")
@@ -76,10 +80,11 @@ def run_closed_loop(args: argparse.Namespace) -> int:
         vsum_appends(args.vsum)  # a file with other columns is refused before the run
     if args.can_log is not None:
         check_can_log_path(Path(args.can_log))
+    vehicle_bus = None if args.vehicle_bus is None else vehicle_bus_option(args.vehicle_bus)
     run = dp.run_drive_profile(profile, truck=truck, step_s=args.step,
                                compensate=not args.no_compensation, duration_s=args.duration,
                                keep_rows=False, out=args.out, from_rest=args.from_rest, ecu=ecu,
-                               can_log=args.can_log)
+                               can_log=args.can_log, vehicle_bus=vehicle_bus)
     result = run.result
     final = result.final_values()
     trip = run.trip
@@ -103,6 +108,7 @@ def run_closed_loop(args: argparse.Namespace) -> int:
             "faults": [vars(e) for e in result.fault_events],
             "dtcs": [vars(d) for d in result.dtcs],
             "ecu": result.ecu,
+            **({"vehicle_bus": run.vehicle_bus} if run.vehicle_bus is not None else {}),
         }
         json.dump(json_safe(summary), sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -117,6 +123,15 @@ def run_closed_loop(args: argparse.Namespace) -> int:
             print(f"{'PASS' if e['passed'] else 'FAIL'} {e['expectation']}: {e['value']} "
                   f"(allowed {e['min']}..{e['max']})")
     return 0 if run.passed else 1
+
+
+def vehicle_bus_option(text: str) -> tuple[str, str]:
+    """(interface, channel) of --vehicle-bus INTERFACE:CHANNEL (the channel may hold colons: GROUP:PORT)."""
+    interface, _, channel = text.partition(":")
+    if not interface or not channel:
+        raise UserInputError(f"--vehicle-bus must be INTERFACE:CHANNEL (udp_multicast:239.255.0.1:43000, "
+                             f"socketcan:vcan0), got {text!r}")
+    return interface, channel
 
 
 def trip_line(trip: dict) -> str:

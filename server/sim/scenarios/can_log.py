@@ -164,15 +164,16 @@ def _read_bus_logging_mdf(path: Path) -> BusFrames:
 class RunBusLog:
     """A run's J1939 vehicle network into a bus log, one burst of rows at a time (`write(rows)`): the
     whole network with the builtin FMR, DM1 from the run's DTCs (`dtcs()`: the records so far) included;
-    with an FMR elsewhere only the restbus, the engine side being the FMR's to send."""
+    with an FMR elsewhere only the restbus, the engine side being the FMR's to send. With `path` None the
+    frames are made for a live bus only and nothing is written."""
 
-    def __init__(self, path: str | Path, truck, names: tuple[str, ...], task_s: float,
+    def __init__(self, path: str | Path | None, truck, names: tuple[str, ...], task_s: float,
                  dtcs: Callable[[], Sequence] | None = None, engine_side: bool = True) -> None:
         self.network = VehicleNetwork(truck, names, task_s, engine_side=engine_side)
         self.dm1 = Dm1Sender(dtcs) if dtcs is not None and engine_side else None
         self._time = names.index("time_s")
         self._limp_home = names.index("limp_home")
-        self.log = CanLog(path)
+        self.log = CanLog(path) if path is not None else None
 
     def write(self, rows: np.ndarray) -> BusFrames:
         """Log the frames of a burst of rows; returns them (a live bus sends the same)."""
@@ -182,10 +183,13 @@ class RunBusLog:
         if self.dm1 is not None:
             frames = BusFrames.concatenate([frames, frames_of(self.dm1.frames(rows[:, self._time],
                                                                               rows[:, self._limp_home]))])
-        self.log.write(frames)
+        if self.log is not None:
+            self.log.write(frames)
         return frames
 
-    def close(self) -> Path:
+    def close(self) -> Path | None:
+        if self.log is None:
+            return None
         if self.dm1 is not None:
             self.log.write(frames_of(self.dm1.flush()))
         return self.log.close()
@@ -200,7 +204,8 @@ class RunBusLog:
         return out
 
     def abort(self) -> None:
-        self.log.abort()
+        if self.log is not None:
+            self.log.abort()
 
 
 def frames_of(frames: list[tuple[float, int, bytes]]) -> BusFrames:

@@ -62,6 +62,7 @@ from server.sim.scenarios.can_log import RunBusLog
 from server.sim.scenarios.recorder import RecordingStream
 from server.sim.scenarios.recording import events_from_dtcs, events_from_faults
 from server.sim.scenarios.trip import TripMeter
+from server.sim.scenarios.vehicle_bus import LiveVehicleBus, open_vehicle_bus
 from server.sim.trucks.params import Truck
 from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
@@ -583,6 +584,7 @@ class DriveRun:
     expectations: list[dict]
     trip: dict
     start: dict
+    vehicle_bus: dict | None = None  # the live vehicle bus's figures (`LiveVehicleBus.figures`), if one
 
     @property
     def passed(self) -> bool:
@@ -631,16 +633,27 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
                       duration_s: float | None = None, plant_factory: Callable[..., Plant] = Plant,
                       keep_rows: bool = True, out: str | None = None, from_rest: bool = False,
                       on_rows: Callable[[tuple[str, ...], np.ndarray], None] | None = None,
-                      ecu: EcuSpec | None = None, can_log: str | None = None) -> DriveRun:
+                      ecu: EcuSpec | None = None, can_log: str | None = None,
+                      vehicle_bus: tuple[str, str] | None = None) -> DriveRun:
     """Run a profile to its duration (or, following a cycle without one, until the cycle ends, bounded)
     and check its expectations and sum up its trip. With `out` the recording is written as the run goes
     (`recorded_columns`, faults and DTCs as events); without `keep_rows` the result keeps only the last
     row, so a run of any length takes the same memory; `from_rest` as `build_loop`. `on_rows(names,
     rows)` sees every row (all the loop's columns) in chunks, in time order; `ecu` as `build_loop` (an FMR
     process it starts ends with the run); `can_log` a bus log of the run's J1939 vehicle network
-    (`can_log.RunBusLog`)."""
-    loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
-                      plant_factory=plant_factory, from_rest=from_rest, ecu=ecu)
+    (`can_log.RunBusLog`); `vehicle_bus` (interface, channel) that network on a live python-can bus as the
+    rows come (`vehicle_bus.LiveVehicleBus`, needs `keep_rows` False: a DM11 clears the DTCs at the burst's
+    end), its figures in the run's `vehicle_bus`."""
+    if vehicle_bus is not None and keep_rows:
+        raise UserInputError("a live vehicle bus sends the rows as they come: run it without keep_rows")
+    bus = None if vehicle_bus is None else open_vehicle_bus(*vehicle_bus)  # refused before the run
+    try:
+        loop = build_loop(profile, truck=truck, step_s=step_s, compensate=compensate,
+                          plant_factory=plant_factory, from_rest=from_rest, ecu=ecu)
+    except BaseException:
+        if bus is not None:
+            bus.shutdown()
+        raise
     duration = duration_s if duration_s is not None else profile.duration_s
     until_cycle_end = duration is None
     if until_cycle_end:
@@ -649,9 +662,13 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
     meter = TripMeter(loop.names, loop.truck)
     columns = recorded_columns(loop.names, profile.record, loop.cylinders)
     stream = RecordingStream(out, [loop.names[i] for i in columns]) if out is not None else None
-    bus_log = None if can_log is None else RunBusLog(
+    bus_log = None if can_log is None and bus is None else RunBusLog(
         can_log, loop.truck, loop.names, loop.task_steps * loop.step_s, dtcs=lambda: loop.diagnostics.records,
         engine_side=loop.ecu.kind == "builtin")
+    live = None if bus is None else LiveVehicleBus(
+        bus, {"interface": vehicle_bus[0], "channel": vehicle_bus[1]}, bus_log,
+        lambda: loop.diagnostics.limp_home, lambda: loop.diagnostics.records,
+        lambda requester: loop.diagnostics.clear(loop.time_s))
 
     def take(rows: np.ndarray) -> None:
         tracker.update(rows)
@@ -661,7 +678,9 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
         if stream is not None:
             stream.write(rows[:, columns])
         if bus_log is not None:
-            bus_log.write(rows)
+            frames = bus_log.write(rows)
+            if live is not None:
+                live.exchange(frames, float(rows[-1, 0]))
 
     try:
         result = loop.run(duration, stop_when_cycle_ends=until_cycle_end, on_rows=None if keep_rows else take)
@@ -680,8 +699,10 @@ def run_drive_profile(profile: DriveProfile, *, truck: str | Truck | None = None
         raise
     finally:
         loop.close()
+        if live is not None:
+            live.close()
     return DriveRun(profile, loop.truck, result, tracker.results(), meter.summary(result.accounts),
-                    meter.start)
+                    meter.start, live.figures() if live is not None else None)
 
 
 def cycle_profile(cycle_path: str, driver: dict | None = None) -> DriveProfile:
