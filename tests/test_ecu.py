@@ -841,6 +841,7 @@ def test_the_fmr_obeys_tsc1_and_takes_the_gear_from_etc2_as_the_bench_sends_them
     from server.sim.ecu.fmr import O_TORQUE_DEMAND_NM, TSC1_TORQUE_CONTROL, fmr_task_kernel
     from server.sim.ecu.fmr_node import FmrNode
     from server.sim.ecu.hil_io import INPUTS
+    from server.sim.ecu.j1939 import vehicle_dbc
     from server.sim.ecu.restbus import TransmissionFrames
 
     p = fmr_params()
@@ -859,6 +860,14 @@ def test_the_fmr_obeys_tsc1_and_takes_the_gear_from_etc2_as_the_bench_sends_them
             return float(node.fmr.out[O_TORQUE_DEMAND_NM])
 
         steps = transmission.etc2_period_steps
+        (etc2_id, etc2), (tsc1_id, tsc1) = transmission.frames(0, 3, True)
+        dbc = vehicle_dbc()  # what cantools reads from the bytes the bench sends
+        assert dbc.decode(etc2_id, etc2) == ("ETC2", pytest.approx(
+            {"TransSelectedGear": 3, "TransActualGearRatio": 9.0, "TransCurrentGear": 3,
+             "TransRequestedRange": 65535, "TransCurrentRange": 65535}))
+        name, request = dbc.decode(tsc1_id, tsc1)
+        assert name == "TSC1_TE" and request["EngOverrideCtrlMode"] == 3
+        assert request["EngRqedTorque_TorqueLimit"] == 0 and request["OverrideCtrlModePriority"] == 1
         drag_nm = node.fmr.pedal_torque_nm(0.0, 0.0)
         assert task(steps, 0, True) == drag_nm and node.gear == 0
         assert task(steps + 20, 0, False) == pytest.approx(node.fmr.pedal_torque_nm(1.0, 0.0), rel=1e-3)

@@ -55,21 +55,30 @@ class TransmissionFrames:
         self.etc2_period_steps = task_steps(self.etc2.cycle_ms / 1000.0, step_s, "ETC2's cycle")
         self.tsc1_period_steps = task_steps(self.tsc1.cycle_ms / 1000.0, step_s, "TSC1's cycle")
         self.ratios = np.asarray(gear_ratios, dtype=np.float64)  # [0] for neutral, then gear 1, 2 ...
+        self._etc2: dict[int, bytes] = {}
+        mode, torque_pct = shift_override(True)
+        self._tsc1 = pack_frames(self.tsc1, {  # the shift's request: the same every time
+            "EngOverrideCtrlMode": float(mode), "EngRqedSpeedCtrlConditions": 0.0,
+            "OverrideCtrlModePriority": float(SHIFT_OVERRIDE_PRIORITY), "EngRqedSpeed_SpeedLimit": np.nan,
+            "EngRqedTorque_TorqueLimit": torque_pct}, 1)[0].tobytes()
 
     def frames(self, step: int, gear: int, shifting: bool) -> list[tuple[int, bytes]]:
         out = []
         if step % self.etc2_period_steps == 0:
+            out.append((self.etc2.can_id, self._etc2_data(gear)))
+        if shifting and step % self.tsc1_period_steps == 0:
+            out.append((self.tsc1.can_id, self._tsc1))
+        return out
+
+    def _etc2_data(self, gear: int) -> bytes:
+        """ETC2's bytes for a gear (packed once per gear: a task's frames cost a dictionary look-up)."""
+        data = self._etc2.get(gear)
+        if data is None:
             ratio = self.ratios[gear] if 0 < gear < self.ratios.size else np.nan
             values = {"TransSelectedGear": float(gear), "TransActualGearRatio": ratio,
                       "TransCurrentGear": float(gear)}
-            out.append((self.etc2.can_id, pack_frames(self.etc2, values, 1)[0].tobytes()))
-        if shifting and step % self.tsc1_period_steps == 0:
-            mode, torque_pct = shift_override(True)
-            values = {"EngOverrideCtrlMode": float(mode), "EngRqedSpeedCtrlConditions": 0.0,
-                      "OverrideCtrlModePriority": float(SHIFT_OVERRIDE_PRIORITY),
-                      "EngRqedSpeed_SpeedLimit": np.nan, "EngRqedTorque_TorqueLimit": torque_pct}
-            out.append((self.tsc1.can_id, pack_frames(self.tsc1, values, 1)[0].tobytes()))
-        return out
+            data = self._etc2[gear] = pack_frames(self.etc2, values, 1)[0].tobytes()
+        return data
 
 
 class TransmissionReader:
