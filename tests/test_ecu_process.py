@@ -214,8 +214,8 @@ def test_can_player_replaying_a_log_is_an_external_fmr_the_engine_follows(tmp_pa
     """A recorded bus as the stimulus: the bench's own --can-log of a run (the J1939 network, which the bench
     does not expect from an FMR) merged with a vehicle unit's torque requests (FMR_EngineRequest, 10 ms, a
     step from 300 to 1000 Nm), replayed by `python -m can.player` onto a free-running `--ecu external` run:
-    the recorded torque demand is the replayed one, the engine's torque follows it, and the J1939 frames
-    are counted by id, never a crash."""
+    the recorded torque demand is the replayed one, the engine's torque follows it in gear, and the J1939
+    frames are counted by id, never a crash."""
     import csv
 
     import can
@@ -273,5 +273,9 @@ def test_can_player_replaying_a_log_is_an_external_fmr_the_engine_follows(tmp_pa
     for demand_nm in (300.0, 1000.0):
         phase = [r for r in rows if r["torque_demand_nm"] == demand_nm]
         assert len(phase) > 200, demand_nm  # close to 3 s of the 10 ms tasks
-        settled = [r["engine_mean_torque_nm"] for r in phase if r["time_s"] > phase[0]["time_s"] + 1.0]
-        assert abs(np.mean(settled) - demand_nm) < 0.1 * demand_nm, (demand_nm, np.mean(settled))
+        # settled, up to the bench driver's next shift (in neutral the engine runs up to its end-speed
+        # governor, which takes the torque back as a real engine's does)
+        after = [r for r in phase if r["time_s"] > phase[0]["time_s"] + 0.5]
+        held = [r["engine_mean_torque_nm"] for r in after[:next(
+            (k for k, r in enumerate(after) if r["gear"] != after[0]["gear"]), len(after))]]
+        assert len(held) > 30 and abs(np.mean(held) - demand_nm) < 0.05 * demand_nm, (demand_nm, held)
