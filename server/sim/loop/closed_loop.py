@@ -489,7 +489,8 @@ class ClosedLoop:
                        self.controls.pedal, self.controls.pedal, max(x[md.X_VEHICLE_SPEED_M_S] * 3.6, 0.0))
         low_load = pk.low_load_task(x, pld.state_f, self.constants, self.loop_i)
         c = self.controls
-        gear, shifting = int(plant.modes[md.M_GEAR]), bool(pk.gearbox_shifting(plant.modes, x))
+        # the compiled periods' own predicate, in Python (a call into a kernel costs more than it does)
+        gear, shifting = int(plant.modes[md.M_GEAR]), bool(pk.gearbox_shifting.py_func(plant.modes, x))
         if self._compiled_ecu:
             changed = ek.ecu_task(step, c.brake, c.cruise_buttons, c.engine_brake_stage,
                                   self.meter_f[sn.F_SEGMENT_SPEED_RPM], low_load, gear, shifting,
@@ -521,7 +522,7 @@ class ClosedLoop:
     def _raise_task_error(self) -> None:
         """The compiled task stopped: raise what the units one by one raise."""
         inputs = self._fmr_inputs(self.diagnostics.used, self.diagnostics.limp_home,
-                                  bool(pk.gearbox_shifting(self.plant.modes, self.plant.x)))
+                                  bool(pk.gearbox_shifting.py_func(self.plant.modes, self.plant.x)))
         ek.raise_task_error(self._task_error, self.codec, self._ecu_args[-2], inputs, self.fmr.params)
 
     def _ecu_units(self, step: int, low_load: bool, gear: int, shifting: bool) -> None:
