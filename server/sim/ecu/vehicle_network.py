@@ -24,6 +24,12 @@ from server.sim.ecu.j1939 import (
     pack_frames,
     vehicle_dbc,
 )
+from server.sim.ecu.restbus import (
+    MOVING_KMH,
+    SHIFT_OVERRIDE_MODE,
+    SHIFT_OVERRIDE_PRIORITY,
+    SHIFT_TORQUE_LIMIT_PCT,
+)
 from server.sim.trucks.params import AMBIENT_PRESSURE_BAR, Truck
 
 NA = np.nan  # "not available" on the bus
@@ -33,7 +39,6 @@ FUEL_TEMPERATURE_DEGC = 40.0
 CHARGE_AIR_TEMPERATURE_DEGC = 47.0
 KICKDOWN_PEDAL = 0.95  # pedal travel from which the kick-down switch is closed
 LOW_IDLE_PEDAL = 0.02  # pedal travel below which the low idle switch is closed
-MOVING_KMH = 0.5  # a gear of 0 above this speed is a shift in process
 RPM_PER_RAD_S = 30.0 / np.pi
 ENGINE_SIDE = ("EEC", "CCVS", "LFE", "ET1", "IC1", "ERC1_ER")  # messages the engine's ECUs send
 ROWS_NEEDED = ("time_s", "engine_speed_measured_rpm", "engine_mean_torque_nm", "torque_demand_nm", "pedal",
@@ -187,9 +192,9 @@ class VehicleNetwork:
             "ETC2": {"TransSelectedGear": gear.astype(float),
                      "TransActualGearRatio": np.where(gear > 0, self.ratios[np.clip(gear, 0, None)], NA),
                      "TransCurrentGear": gear.astype(float)},
-            "TSC1_TE": {"EngOverrideCtrlMode": 3.0, "EngRqedSpeedCtrlConditions": 0.0,
-                        "OverrideCtrlModePriority": 1.0, "EngRqedSpeed_SpeedLimit": NA,
-                        "EngRqedTorque_TorqueLimit": 0.0},
+            "TSC1_TE": {"EngOverrideCtrlMode": float(SHIFT_OVERRIDE_MODE), "EngRqedSpeedCtrlConditions": 0.0,
+                        "OverrideCtrlModePriority": float(SHIFT_OVERRIDE_PRIORITY),
+                        "EngRqedSpeed_SpeedLimit": NA, "EngRqedTorque_TorqueLimit": SHIFT_TORQUE_LIMIT_PCT},
             "EBC1": {"ASREngCtrlActive": 0.0, "ASRBrakeCtrlActive": 0.0, "AntiLockBrakingActive": 0.0,
                      "EBSBrakeSwitch": (c["brake"] > 0.0).astype(float), "BrakePedalPos": c["brake"] * 100.0,
                      "EngRetarderSelection": c["engine_brake_request"] * 100.0},
