@@ -1,0 +1,55 @@
+"""The first source's Table 1 on its own system, the V-6 in closed loop: the 100 s scenario
+(`source_100s`: idle with load steps, throttle steps) at 500 us, run as the variable-step reference, the
+fixed step without and with compensation, each fixed-step run measured against the reference.
+
+How it is measured: one process, one run after the other; a short run of each first compiles or loads its
+numba kernels (`compile_time_s`, apart), so each wall time is the simulation alone. The reference's
+right-hand side is compiled too (numba), its integrator scipy's (Python), as the source's reference was
+Simulink's variable-step solver.
+"""
+
+from __future__ import annotations
+
+import time
+
+from server.sim.si_engine import compare as cp
+from server.sim.si_engine import loop as lp
+from server.sim.si_engine import reference as rf
+from server.sim.si_engine.scenarios import check_duration_s, load_scenario
+
+SCENARIO = "source_100s"
+STEP_US = 500
+DURATION_S = 100.0
+WARM_UP_S = 0.05
+
+
+def run_bench(duration_s: float = DURATION_S, scenario_name: str = SCENARIO, progress=None) -> dict:
+    """The bench's JSON: reference, fixed step, fixed step compensated, with errors and real-time factors."""
+    duration_s = check_duration_s(duration_s)
+    scenario = load_scenario(scenario_name)
+    say = progress or (lambda _text: None)
+    step_s = STEP_US / 1e6
+    say("compiling or loading the V-6 kernels (numba cache)")
+    start = time.perf_counter()
+    warm = scenario.inputs(WARM_UP_S)
+    rf.run_reference(warm)
+    lp.run_fixed_step(warm, step_s, True)
+    lp.run_fixed_step(warm, step_s, False)
+    compile_s = time.perf_counter() - start
+    inputs = scenario.inputs(duration_s)
+    say(f"reference_variable_step, {duration_s:g} s")
+    reference = rf.run_reference(inputs)
+    rows = [{"configuration": "reference_variable_step", "wall_time_s": reference.wall_time_s,
+             "speed_gain": 1.0, "realtime_factor": reference.real_time_factor, "errors": {},
+             "rtol": reference.rtol, "rhs_calls": reference.rhs_calls, "segments": reference.segments,
+             "success": reference.success, "message": reference.message}]
+    for compensate in (False, True):
+        name = "fixed_step_compensated" if compensate else "fixed_step_uncompensated"
+        say(f"{name} at {STEP_US} us, {duration_s:g} s")
+        run = lp.run_fixed_step(inputs, step_s, compensate)
+        rows.append({"configuration": name, "wall_time_s": run.wall_time_s,
+                     "speed_gain": reference.wall_time_s / max(run.wall_time_s, 1e-9),
+                     "realtime_factor": run.real_time_factor, "errors": cp.errors(reference, run),
+                     "success": True, "message": "ok"})
+    return {"engine": "v6", "scenario": scenario.name, "step_us": STEP_US,
+            "sim_time_s": reference.simulated_time_s, "compile_time_s": compile_s, "rows": rows}
