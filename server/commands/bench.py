@@ -13,6 +13,8 @@ import sys
 
 from server.commands.args import float_in
 from server.commands.kernels import compile_kernels
+from server.commands.v6 import add_engine_argument
+from server.errors import UserInputError
 
 TABLE_SIGNALS = (
     ("engine_speed_rpm", "engine speed, rpm"),
@@ -69,6 +71,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "without it, or both side by side, alternated twice (default both)")
     parser.add_argument("--only", choices=("first_second", "realtime", "fast", "long_run_memory", "soak"),
                         help="service: measure this part alone")
+    add_engine_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -137,6 +140,13 @@ NAMED = {"service": run_service, "viz": run_viz, "campaign": run_campaign, "comp
 def run(args: argparse.Namespace) -> int:
     from server.sim.reference import bench
 
+    if args.engine == "v6":
+        from server.commands import v6
+
+        if args.steps_us != list(bench.SWEEP_STEPS_US):
+            raise UserInputError("--steps-us applies to the truck's step sweep, not to "
+                                 "hilbench bench --engine v6")
+        return v6.bench(args)
     if args.name is not None:
         return NAMED[args.name](args)
     steps = bench.check_steps_us(args.steps_us)

@@ -13,6 +13,7 @@ import sys
 
 from server.commands.args import float_in
 from server.commands.kernels import compile_kernels, loop_workloads
+from server.commands.v6 import add_engine_argument
 from server.errors import UserInputError
 
 DEFAULT_STEP_S = 500e-6
@@ -49,6 +50,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
     parser.add_argument("--rrd", metavar="PATH",
                         help="also write the runs, the reference and the errors to this Rerun .rrd file")
+    add_engine_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -74,6 +76,10 @@ def run(args: argparse.Namespace) -> int:
     from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
     from server.viz.rerun_file import rrd_output
 
+    if args.engine == "v6":
+        from server.commands import v6
+
+        return v6.compare(args)
     rrd = rrd_output(args.rrd) if args.rrd is not None else None
     if RUN_ID.match(args.profile):
         return _run_window(args, rrd)

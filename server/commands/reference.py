@@ -9,6 +9,7 @@ import sys
 
 from server.commands.args import float_in, int_in
 from server.commands.kernels import compile_kernels, loop_workloads
+from server.commands.v6 import add_engine_argument
 from server.errors import UserInputError
 
 
@@ -27,12 +28,17 @@ def register(verbs: argparse._SubParsersAction) -> None:
                              "1e-10 closed loop)")
     parser.add_argument("--out", help="write the recorded signals to this .csv or .mf4 file")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    add_engine_argument(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from server.sim.scenarios.profiles import is_closed_loop
 
+    if args.engine == "v6":
+        from server.commands import v6
+
+        return v6.reference(args)
     if args.out is not None and not args.out.lower().endswith((".csv", ".mf4")):
         raise UserInputError(f"--out must name a .csv or .mf4 file, got {args.out!r}")
     closed = is_closed_loop(args.profile)

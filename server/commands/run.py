@@ -10,6 +10,7 @@ import sys
 from server.commands.args import float_in, int_in
 from server.commands.kernels import compile_kernels
 from server.commands.run_closed import add_closed_loop_arguments, run_closed_loop
+from server.commands.v6 import add_engine_argument
 from server.errors import UserInputError
 
 
@@ -29,6 +30,7 @@ def register(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", help="write the recording to this .csv or .mf4 file")
     add_closed_loop_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    add_engine_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -39,6 +41,10 @@ def run(args: argparse.Namespace) -> int:
     from server.sim.scenarios.recording import write_recording
     from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
+    if args.engine == "v6":
+        from server.commands import v6
+
+        return v6.run(args)
     if args.profile is None or args.cycle is not None or is_closed_loop(args.profile):
         return run_closed_loop(args)
     if args.ecu != "builtin":
