@@ -165,3 +165,12 @@ def test_a_step_that_does_not_divide_the_ecu_task_is_refused():
         loop.steps_per_task(300e-6)
     with pytest.raises(UserInputError, match="V-6 scenario must be one of"):
         scenarios.load_scenario("nope")
+
+
+def test_the_ecu_in_a_process_of_its_own_gives_the_in_process_run_bit_for_bit():
+    from server.sim.si_engine import split
+
+    inputs = scenarios.load_scenario("o2_stuck_lean").inputs(3.0)
+    alone = split.run_split(inputs, 500e-6, True, seed=5)
+    together = loop.run_fixed_step(inputs, 500e-6, True, seed=5)
+    assert alone.data.tobytes() == together.data.tobytes()

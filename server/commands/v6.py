@@ -202,9 +202,9 @@ def format_bench(summary: dict, source: list[list[str]] | None) -> str:
              f"{summary['step_us']} us (numba kernels loaded or compiled before timing: "
              f"{summary['compile_time_s']:.1f} s)", "",
              "this bench, on the V-6 (one core, one after the other)",
-             f"{'configuration':<28}{'wall time s':>12}{'speed gain':>12}{'x real time':>13}"]
+             f"{'configuration':<36}{'wall time s':>12}{'speed gain':>12}{'x real time':>13}"]
     for row in summary["rows"]:
-        lines.append(f"{row['configuration']:<28}{row['wall_time_s']:>12.2f}{row['speed_gain']:>12.1f}"
+        lines.append(f"{row['configuration']:<36}{row['wall_time_s']:>12.2f}{row['speed_gain']:>12.1f}"
                      f"{row['realtime_factor']:>13.1f}")
     lines += ["", "the source's Table 1 (000, simulation execution speeds; 100 s, 500 us, V6 closed loop)"]
     if source is None:

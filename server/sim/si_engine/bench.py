@@ -1,6 +1,8 @@
 """The first source's Table 1 on its own system, the V-6 in closed loop: the 100 s scenario
 (`source_100s`: idle with load steps, throttle steps) at 500 us, run as the variable-step reference, the
-fixed step without and with compensation, each fixed-step run measured against the reference.
+fixed step without and with compensation, and compensated with the ECU and its sensors in a process of their
+own beside the plant (split.py, the source's Fig. 13 split), each fixed-step run measured against the
+reference.
 
 How it is measured: one process, one run after the other; a short run of each first compiles or loads its
 numba kernels (`compile_time_s`, apart), so each wall time is the simulation alone. The reference's
@@ -15,6 +17,7 @@ import time
 from server.sim.si_engine import compare as cp
 from server.sim.si_engine import loop as lp
 from server.sim.si_engine import reference as rf
+from server.sim.si_engine import split as sp
 from server.sim.si_engine.scenarios import check_duration_s, load_scenario
 
 SCENARIO = "source_100s"
@@ -43,10 +46,11 @@ def run_bench(duration_s: float = DURATION_S, scenario_name: str = SCENARIO, pro
              "speed_gain": 1.0, "realtime_factor": reference.real_time_factor, "errors": {},
              "rtol": reference.rtol, "rhs_calls": reference.rhs_calls, "segments": reference.segments,
              "success": reference.success, "message": reference.message}]
-    for compensate in (False, True):
-        name = "fixed_step_compensated" if compensate else "fixed_step_uncompensated"
+    for name, runner, compensate in (("fixed_step_uncompensated", lp.run_fixed_step, False),
+                                     ("fixed_step_compensated", lp.run_fixed_step, True),
+                                     ("fixed_step_compensated_ecu_process", sp.run_split, True)):
         say(f"{name} at {STEP_US} us, {duration_s:g} s")
-        run = lp.run_fixed_step(inputs, step_s, compensate)
+        run = runner(inputs, step_s, compensate)
         rows.append({"configuration": name, "wall_time_s": run.wall_time_s,
                      "speed_gain": reference.wall_time_s / max(run.wall_time_s, 1e-9),
                      "realtime_factor": run.real_time_factor, "errors": cp.errors(reference, run),
