@@ -139,6 +139,16 @@ def test_oxygen_sensor_stuck_lean_sets_its_dtc_and_fuelling_goes_open_loop(stuck
     assert abs(open_loop_afr.mean() - params.STOICHIOMETRIC_AFR) < 0.3
 
 
+def test_a_slow_oxygen_sensor_sets_p0133_from_its_switching_rate_and_fuelling_goes_open_loop():
+    run = loop.run_fixed_step(scenarios.load_scenario("o2_slow").inputs(), 500e-6, True)
+    t = run.column("time_s")
+    mask = run.column("dtc_mask").astype(int)
+    assert not np.any(mask[t < 10.0 + ecu.O2_SLOW_WINDOW_S])  # the window the fault starts in is half healthy
+    assert ecu.dtc_codes(int(mask[-1])) == ["P0133"]
+    assert t[np.argmax(mask != 0)] <= 10.0 + 2 * ecu.O2_SLOW_WINDOW_S + 2.0
+    assert run.column("closed_loop")[-1] == 0.0
+
+
 def test_an_open_maf_sets_its_dtc_and_the_speed_density_substitute_keeps_the_engine_running():
     run = loop.run_fixed_step(scenarios.load_scenario("maf_open").inputs(), 500e-6, True)
     t = run.column("time_s")

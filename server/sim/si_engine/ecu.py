@@ -1,20 +1,21 @@
 """The V-6's ECU: a discrete-time controller, compiled, called every TASK_S with its own task rates.
 
 Every 10 ms task: the driver's throttle demand (pedal, rate limited, closing slower: a dashpot), the
-air-flow estimate (MAF, or the speed-density substitute from MAP and speed once the MAF is diagnosed out
-of range), closed-loop fuelling on the switching oxygen sensor, the spark map, EGR scheduling, the MAF
-range check. Every 2nd task (20 ms):
+air-flow estimate (the MAF less the manifold's filling from the rise of MAP, or the speed-density
+substitute from MAP and speed once the MAF is diagnosed out of range), closed-loop fuelling on the
+switching oxygen sensor, the spark map, EGR scheduling, the MAF range check. Every 2nd task (20 ms):
 idle-speed control, through the throttle (PI) and the spark (P, the fast path). Every 10th task (100 ms):
 the oxygen sensor's monitors.
 
 Closed-loop fuelling is the classic jump-and-ramp PI on a switching sensor: while the sensor reads rich the
 fuel trim ramps down, while lean it ramps up, and at each switch it jumps back by FUEL_JUMP; with the
 induction-to-exhaust delay and the sensor's lag this is a limit cycle of the AFR around stoichiometry.
-Diagnostic trouble codes (DTC_*, latched for the run): P0131 oxygen sensor stuck lean (no rich reading for
-O2_STUCK_S in closed loop), P0132 stuck rich, P0133 slow response (the limit cycle's half-period, averaged,
-above O2_SLOW_HALF_PERIOD_S), P0102 / P0103 MAF circuit low / high (MAF_DEBOUNCE_TASKS readings out of
-range). Any oxygen-sensor DTC turns the fuelling open loop (trim 0); a MAF DTC substitutes the
-speed-density estimate and closes the EGR valve. Calibration values are the bench's own.
+Diagnostic trouble codes (DTC_*, latched for the run): P0131 oxygen sensor stuck lean (no rich reading
+for O2_STUCK_S in closed loop), P0132 stuck rich, P0133 slow response (fewer than O2_SLOW_MIN_SWITCHES
+switches in an O2_SLOW_WINDOW_S window in closed loop, off idle, above O2_SLOW_MIN_RPM), P0102 / P0103
+MAF circuit low / high (MAF_DEBOUNCE_TASKS readings out of range). Any oxygen-sensor DTC turns the
+fuelling open loop (trim 0); a MAF DTC substitutes the speed-density estimate and closes the EGR valve.
+Calibration values are the bench's own.
 """
 
 from __future__ import annotations
@@ -45,12 +46,16 @@ KNOCK_RETARD_DEG_PER_G = 60.0  # retard from MBT above KNOCK_CHARGE_G of air cha
 KNOCK_CHARGE_G = 0.18
 CLOSED_LOOP_AFTER_S = 2.0
 FUEL_JUMP = 0.015
+O2_HYSTERESIS_V = 0.06  # twice the sensor's noise amplitude
 FUEL_RAMP_PER_S = 0.08
 TRIM_LIMIT = 0.25
 EGR_MAX = 0.5
 O2_STUCK_S = 4.0
-O2_SLOW_HALF_PERIOD_S = 1.0
-O2_SLOW_MIN_SWITCHES = 6
+O2_SLOW_WINDOW_S = 10.0  # the slow-response monitor counts switches over windows this long, off idle
+O2_SLOW_MIN_SWITCHES = 60  # fewer in a window: slow (healthy above 1500 rpm: 100 to 150, slow: about 40)
+O2_SLOW_MIN_RPM = 1500.0  # the monitor runs in closed loop off idle above this speed (the cycle's rate
+                          # follows the induction-to-exhaust delay, so with the speed)
+MANIFOLD_GAIN_BAR_PER_G = 0.41328  # the ECU's copy of RT/V_m, for the MAF's manifold-filling correction
 MAF_LOW_V = 0.25
 MAF_HIGH_V = 4.75
 MAF_DEBOUNCE_TASKS = 5
@@ -60,8 +65,8 @@ E_THROTTLE_DEMAND_DEG = 1
 E_ISC_DEG = 2
 E_TRIM = 3
 E_O2_RICH = 4
-E_LAST_SWITCH_S = 5
-E_HALF_PERIOD_S = 6  # averaged time between switches
+E_WINDOW_START_S = 5  # the slow-response monitor's window
+E_WINDOW_SWITCHES = 6
 E_SWITCHES = 7
 E_LAST_RICH_S = 8
 E_LAST_LEAN_S = 9
@@ -78,7 +83,8 @@ E_O2_V = 19
 E_MAF_V = 20
 E_TASKS = 21
 E_SPARK_ISC_DEG = 22
-E_DTC_BASE = 23
+E_MAP_PREV_BAR = 23
+E_DTC_BASE = 24
 DTC_P0131, DTC_P0132, DTC_P0133, DTC_P0102, DTC_P0103 = 0, 1, 2, 3, 4
 DTC_CODES = ("P0131", "P0132", "P0133", "P0102", "P0103")
 E_SIZE = E_DTC_BASE + len(DTC_CODES)
@@ -156,19 +162,23 @@ def _maf_faulted(e) -> bool:
 
 @njit(cache=True, nogil=True)
 def _fuel_trim(e, o2_v: float, t: float) -> None:
-    """Jump-and-ramp PI on the switching sensor, and the switch timing the monitors use."""
-    rich = 1.0 if o2_v > sn.O2_THRESHOLD_V else 0.0
+    """Jump-and-ramp PI on the switching sensor, and the switch timing the monitors use. The sensor reads
+    rich above the threshold plus O2_HYSTERESIS_V and lean below it less that: its noise cannot chatter."""
+    rich = e[E_O2_RICH]
+    if rich < 0.0:
+        rich = 1.0 if o2_v > sn.O2_THRESHOLD_V else 0.0
+    elif o2_v > sn.O2_THRESHOLD_V + O2_HYSTERESIS_V:
+        rich = 1.0
+    elif o2_v < sn.O2_THRESHOLD_V - O2_HYSTERESIS_V:
+        rich = 0.0
     if rich > 0.5:
         e[E_LAST_RICH_S] = t
     else:
         e[E_LAST_LEAN_S] = t
     switched = e[E_O2_RICH] >= 0.0 and rich != e[E_O2_RICH]
     if switched:
-        if e[E_SWITCHES] > 0.0:
-            half = t - e[E_LAST_SWITCH_S]
-            e[E_HALF_PERIOD_S] = half if e[E_SWITCHES] == 1.0 else 0.8 * e[E_HALF_PERIOD_S] + 0.2 * half
-        e[E_LAST_SWITCH_S] = t
         e[E_SWITCHES] += 1.0
+        e[E_WINDOW_SWITCHES] += 1.0
     e[E_O2_RICH] = rich
     closed = t >= CLOSED_LOOP_AFTER_S and not _o2_faulted(e)
     e[E_CLOSED_LOOP] = 1.0 if closed else 0.0
@@ -184,8 +194,12 @@ def _fuel_trim(e, o2_v: float, t: float) -> None:
 
 
 @njit(cache=True, nogil=True)
-def _o2_monitors(e, t: float) -> None:
-    """Stuck lean, stuck rich, slow response: in closed loop only (every 100 ms)."""
+def _o2_monitors(e, t: float, rpm: float) -> None:
+    """Stuck lean, stuck rich: in closed loop; slow response: in closed loop, off idle, above
+    O2_SLOW_MIN_RPM, where its window restarts whenever those do not hold (every 100 ms)."""
+    if e[E_CLOSED_LOOP] < 0.5 or e[E_IDLE] > 0.5 or rpm < O2_SLOW_MIN_RPM:
+        e[E_WINDOW_START_S] = t
+        e[E_WINDOW_SWITCHES] = 0.0
     if e[E_CLOSED_LOOP] < 0.5:
         return
     since = t - CLOSED_LOOP_AFTER_S
@@ -193,8 +207,11 @@ def _o2_monitors(e, t: float) -> None:
         _set_dtc(e, DTC_P0131)
     elif since >= O2_STUCK_S and t - e[E_LAST_LEAN_S] >= O2_STUCK_S:
         _set_dtc(e, DTC_P0132)
-    elif e[E_SWITCHES] >= O2_SLOW_MIN_SWITCHES and e[E_HALF_PERIOD_S] > O2_SLOW_HALF_PERIOD_S:
-        _set_dtc(e, DTC_P0133)
+    elif t - e[E_WINDOW_START_S] >= O2_SLOW_WINDOW_S - 1e-9:
+        if e[E_WINDOW_SWITCHES] < O2_SLOW_MIN_SWITCHES:
+            _set_dtc(e, DTC_P0133)
+        e[E_WINDOW_START_S] = t
+        e[E_WINDOW_SWITCHES] = 0.0
 
 
 @njit(cache=True, nogil=True)
@@ -243,8 +260,11 @@ def ecu_task(e, s, pedal: float, spark_table, spark_speeds, spark_charges, u) ->
     _maf_check(e, s[sn.S_MAF_V])
     if _maf_faulted(e):
         air = md.pumping_flow_g_s(speed, s[sn.S_MAP_BAR])
-    else:
-        air = max((s[sn.S_MAF_V] - sn.MAF_V_OFFSET) / sn.MAF_V_PER_G_S, 0.0)
+    else:  # the MAF's flow less what fills the manifold (its pressure's rise over the task)
+        rise = 0.0 if k == 0 else s[sn.S_MAP_BAR] - e[E_MAP_PREV_BAR]
+        filling = rise / (MANIFOLD_GAIN_BAR_PER_G * TASK_S)
+        air = max((s[sn.S_MAF_V] - sn.MAF_V_OFFSET) / sn.MAF_V_PER_G_S - filling, 0.0)
+    e[E_MAP_PREV_BAR] = s[sn.S_MAP_BAR]
     e[E_AIR_FLOW_EST_G_S] = air
     cylinder_air = air * md.FOUR_PI / (pm.CYLINDERS * speed)  # g per cylinder per cycle
 
@@ -265,7 +285,7 @@ def ecu_task(e, s, pedal: float, spark_table, spark_speeds, spark_charges, u) ->
             max((0.85 - s[sn.S_MAP_BAR]) / 0.3, 0.0), 1.0)
 
     if k % DIAGNOSIS_EVERY_TASKS == 0:
-        _o2_monitors(e, t)
+        _o2_monitors(e, t, rpm)
 
     e[E_THROTTLE_CMD_DEG] = throttle
     e[E_FUEL_G] = fuel

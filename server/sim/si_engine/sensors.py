@@ -3,7 +3,8 @@
 Crank sensor (engine speed), MAP (manifold pressure), MAF (the throttle's air flow as a voltage, 0.5 V +
 0.04 V per g/s; open circuit reads 0 V, a short to supply 5 V), throttle position and the heated exhaust
 gas oxygen sensor: a switching (narrow-band) sensor, 0.45 V at stoichiometry, about 0.85 V rich and 0.05 V
-lean (a tanh of the AFR's relative distance from stoichiometry, the bench's shape), with uniform noise of
+lean (a tanh of the AFR's relative distance from stoichiometry, 0.8 V of swing within +-1 %: the bench's
+shape of a zirconia sensor's step), with uniform noise of
 +-O2_NOISE_V from the bench's own seeded generator (a 64-bit LCG in the run's state, so a run is the same
 bit for bit from its seed). Stuck lean or rich reads a fixed level plus the noise; the slow-sensor fault
 multiplies the sensor element's time constant (the plant's U_O2_TAU_FACTOR) by O2_SLOW_FACTOR.
@@ -38,6 +39,7 @@ MAF_V_OFFSET = 0.5
 MAF_V_PER_G_S = 0.04
 O2_THRESHOLD_V = 0.45
 O2_SWING_V = 0.4
+O2_STEEPNESS = 200.0  # per unit relative richness: 0.1 V from 0.45 at 0.13 % off stoichiometry
 O2_NOISE_V = 0.03
 O2_STUCK_LEAN_V = 0.08
 O2_STUCK_RICH_V = 0.82
@@ -65,7 +67,7 @@ def uniform(rng) -> float:
 def o2_volts(afr: float) -> float:
     """The healthy switching sensor's voltage for the AFR its element sees."""
     richness = (pm.STOICHIOMETRIC_AFR - afr) / pm.STOICHIOMETRIC_AFR
-    return O2_THRESHOLD_V + O2_SWING_V * math.tanh(40.0 * richness)
+    return O2_THRESHOLD_V + O2_SWING_V * math.tanh(O2_STEEPNESS * richness)
 
 
 @njit(cache=True, nogil=True)
