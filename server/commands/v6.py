@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 
+from server.commands.kernels import compile_kernels
 from server.errors import UserInputError
 
 ENGINES = ("truck", "v6")
@@ -79,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from server.sim.si_engine.loop import SIGNALS, run_fixed_step
 
     _refuse_truck_options(args, "run")
+    compile_kernels(["V-6"])
     scenario = _scenario(args)
     step = _step_s(args)
     run_ = run_fixed_step(scenario.inputs(args.duration), step, not args.no_compensation)
@@ -105,6 +107,7 @@ def reference(args: argparse.Namespace) -> int:
     from server.sim.si_engine.reference import DEFAULT_RTOL, run_reference
 
     _refuse_truck_options(args, "reference")
+    compile_kernels(["V-6"])
     scenario = _scenario(args)
     ref = run_reference(scenario.inputs(args.duration), args.rtol or DEFAULT_RTOL)
     _write_out(args.out, ref.data, SIGNALS)
@@ -152,6 +155,7 @@ def compare(args: argparse.Namespace) -> int:
     from server.sim.si_engine.reference import DEFAULT_RTOL
 
     _refuse_truck_options(args, "compare")
+    compile_kernels(["V-6"])
     scenario = _scenario(args)
     step = _step_s(args)
     runs = compare_scenario(scenario, step, args.duration, args.rtol or DEFAULT_RTOL)
@@ -183,6 +187,7 @@ def bench(args: argparse.Namespace) -> int:
     from server.sim.si_engine.bench import run_bench
 
     _refuse_truck_options(args, "bench")
+    compile_kernels(["V-6"])
     say = None if args.json else (lambda text: print(f"... {text}", file=sys.stderr, flush=True))
     summary = run_bench(args.duration, progress=say)
     if args.json:

@@ -10,8 +10,8 @@ them, into their machine code. With a warm cache `warm_up` only loads each kerne
 specializations. Anything not in the cache is compiled by running what the commands run, a few ECU
 tasks of each (`WORKLOADS`): the closed loop (compiled periods and the chunk-by-chunk path, its driver,
 faults, a python-can bus, the LOLIMOT turbo), the open loop, the variable-step reference, the turbo
-identification and the first source's event blocks, so every kernel compiles for exactly the types the
-commands give it.
+identification, the first source's event blocks and its V-6, so every kernel compiles for exactly the
+types the commands give it.
 
 One warm-up at a time: a thread lock in the process and a file lock in the cache folder, so a campaign's
 workers starting together on a cold cache compile once and the others load what the first compiled.
@@ -115,6 +115,13 @@ KERNELS: dict[str, tuple[str, ...]] = {
     "event blocks": (
         "events.blocks.grid_reset_kernel", "events.blocks.reset_integrator_kernel",
         "events.blocks.self_reset_integrator_kernel",
+    ),
+    "V-6": (
+        "si_engine.kernel.advance", "si_engine.loop.apply_test_inputs", "si_engine.loop.ecu_step",
+        "si_engine.loop.record_row", "si_engine.loop.run_tasks", "si_engine.model.cylinder_phase_rad",
+        "si_engine.model.mbt_spark_deg", "si_engine.model.pumping_flow_g_s",
+        "si_engine.model.torque_regression_nm", "si_engine.reference.apply_crank_boundary",
+        "si_engine.reference.reference_rhs",
     ),
 }
 

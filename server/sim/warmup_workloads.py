@@ -23,6 +23,11 @@ from server.sim.plant.stepper import Plant, ScheduleEntry, run_schedule
 from server.sim.plant.turbo import TurboParams
 from server.sim.reference.integrator import run_reference
 from server.sim.reference.plant import reference_plant_factory
+from server.sim.si_engine import kernel as v6_kernel
+from server.sim.si_engine import params as v6_params
+from server.sim.si_engine.loop import initial_state, run_fixed_step
+from server.sim.si_engine.reference import run_reference as run_v6_reference
+from server.sim.si_engine.scenarios import load_scenario
 from server.sim.trucks.params import Truck
 from server.sim.trucks.presets import DEFAULT_TRUCK, load_truck
 
@@ -134,6 +139,18 @@ def _event_blocks() -> None:
     blocks.reset_integrator(samples, 0.01, blocks.compare(np.linspace(0.0, 1.0, 11), 0.5))
 
 
+def _v6_engine() -> None:
+    """`hilbench run|reference|compare|bench --engine v6`: the V-6's loop both ways, its reference, and
+    the plant kernel alone (the ECU-process split calls it from Python)."""
+    inputs = load_scenario("idle_load_step").inputs(0.05)
+    for compensated in (True, False):
+        run_fixed_step(inputs, 500e-6, compensated)
+    run_v6_reference(inputs)
+    state = initial_state()
+    v6_kernel.advance(state.x, state.z, state.modes, state.u, v6_params.parameter_array(),
+                      v6_params.cylinder_offsets_rad(), 1, 500e-6, True, v6_kernel.new_work())
+
+
 WORKLOADS: dict[str, Callable[[], None]] = {
     "open loop": _open_loop,
     "closed loop": _closed_loop,
@@ -143,4 +160,5 @@ WORKLOADS: dict[str, Callable[[], None]] = {
     "closed loop with the LOLIMOT turbo": _lolimot_loop,
     "reference": _reference,
     "event blocks": _event_blocks,
+    "V-6": _v6_engine,
 }
