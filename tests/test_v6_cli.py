@@ -51,3 +51,16 @@ def test_bench_v6_prints_the_source_table_beside_its_own():
     for row in ("reference_variable_step", "fixed_step_uncompensated", "fixed_step_compensated",
                 "Fixed-Step RT-Events: RT-LAB 1 CPU (Pentium III)", "crank phase at the end (reset walk)"):
         assert row in out
+
+
+def test_compare_v6_writes_the_three_runs_to_rerun_a_view_per_signal(tmp_path):
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "v6.rrd"
+    result = run_cli("compare", "--engine", "v6", "idle_load_step", "--duration", "1", "--rrd", str(path))
+    assert result.returncode == 0, result.stderr
+    assert "crank phase at the end (reset walk)" in result.stdout
+    entities = {chunk.entity_path for chunk in RrdReader(path).stream()}
+    for run in ("reference", "compensated", "uncompensated"):
+        assert f"/v6/engine_speed_rpm/{run}" in entities
+    assert len(RrdReader(path).blueprints()) == 1

@@ -24,7 +24,9 @@ V6_STEP_DEFAULT_S = 500e-6
 # options of the truck's verbs that mean nothing for the V-6, with their defaults
 TRUCK_ONLY = {"truck": None, "cycle": None, "from_rest": False, "mission": None, "loading": None,
               "can_log": None, "vsum": None, "ecu": "builtin", "can_interface": None, "can_channel": None,
-              "lockstep": False, "decimate": 1, "window": None, "rrd": None, "name": None}
+              "lockstep": False, "decimate": 1, "window": None, "name": None}
+RRD_SIGNALS = ("engine_speed_rpm", "manifold_pressure_bar", "mean_torque_nm", "crank_torque_nm",
+               "exhaust_afr", "fuel_trim", "spark_deg", "throttle_deg")
 
 
 def add_engine_argument(parser: argparse.ArgumentParser) -> None:
@@ -155,10 +157,17 @@ def compare(args: argparse.Namespace) -> int:
     from server.sim.si_engine.reference import DEFAULT_RTOL
 
     _refuse_truck_options(args, "compare")
+    rrd = None
+    if args.rrd is not None:
+        from server.viz.rerun_file import rrd_output
+
+        rrd = rrd_output(args.rrd)
     compile_kernels(["V-6"])
     scenario = _scenario(args)
     step = _step_s(args)
     runs = compare_scenario(scenario, step, args.duration, args.rtol or DEFAULT_RTOL)
+    if rrd is not None:
+        _write_rrd(rrd, runs)
     ref = runs.reference
     rows = [{"configuration": "reference_variable_step", "wall_time_s": ref.wall_time_s,
              "realtime_factor": ref.real_time_factor, "speed_gain": 1.0, "errors": {}}]
@@ -179,6 +188,19 @@ def compare(args: argparse.Namespace) -> int:
                   f"{row['speed_gain']:>12.3g}" for row in rows]
         print("\n".join([*lines, "", *error_lines(rows)]))
     return 0 if ref.success else 1
+
+
+def _write_rrd(path, runs) -> None:
+    """The reference and both fixed-step runs into one .rrd: a view per signal, /v6/<signal>/<run>."""
+    from server.viz.rerun_file import seconds_to_ns, write_rrd
+
+    time_ns = seconds_to_ns(runs.reference.column("time_s"))
+    signals = {f"/v6/{name}/{which}": run.column(name) for name in RRD_SIGNALS
+               for which, run in (("reference", runs.reference), ("compensated", runs.compensated),
+                                  ("uncompensated", runs.uncompensated))}
+    write_rrd(path, time_ns, signals, recording_id=f"compare-v6-{runs.scenario}",
+              view_origins=[f"/v6/{name}" for name in RRD_SIGNALS])
+    print(f"hilbench compare: wrote {path}", file=sys.stderr)
 
 
 def bench(args: argparse.Namespace) -> int:
