@@ -36,6 +36,7 @@ def test_run_v6_prints_its_summary_with_the_dtcs():
     (("run", "--engine", "v6", "idle_load_step", "--truck", "v8_420kw"), "--truck applies to the truck"),
     (("compare", "--engine", "v6", "idle_load_step", "--step", "3e-4"), "dividing the 10000 us ECU task"),
     (("bench", "--engine", "v6", "service"), "name applies to the truck"),
+    (("reference", "--engine", "v6", "idle_load_step", "--out", "/nonexistent/x.csv"), "does not exist"),
 ])
 def test_bad_v6_input_is_one_line_and_exit_2(args, words):
     result = run_cli(*args)

@@ -57,11 +57,22 @@ def _step_s(args: argparse.Namespace) -> float:
     return step
 
 
-def _write_out(path: str | None, data, signals) -> None:
+def _check_out(path: str | None) -> None:
+    """--out checked before the run, so a bad path costs no simulation."""
     if path is None:
         return
     if not path.lower().endswith((".csv", ".mf4")):
         raise UserInputError(f"--out must name a .csv or .mf4 file, got {path!r}")
+    from pathlib import Path
+
+    from server.sim.scenarios.recording import check_recording_path
+
+    check_recording_path(Path(path))
+
+
+def _write_out(path: str | None, data, signals) -> None:
+    if path is None:
+        return
     from server.sim.scenarios.recording import write_recording
 
     write_recording(path, data[:, 0], {name: data[:, i] for i, name in enumerate(signals) if i > 0})
@@ -82,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     from server.sim.si_engine.loop import SIGNALS, run_fixed_step
 
     _refuse_truck_options(args, "run")
+    _check_out(args.out)
     compile_kernels(["V-6"])
     scenario = _scenario(args)
     step = _step_s(args)
@@ -109,6 +121,9 @@ def reference(args: argparse.Namespace) -> int:
     from server.sim.si_engine.reference import DEFAULT_RTOL, run_reference
 
     _refuse_truck_options(args, "reference")
+    if args.step != V6_STEP_DEFAULT_S:
+        raise UserInputError("--step: the V-6 reference records every 10 ms ECU task, at the solver's steps")
+    _check_out(args.out)
     compile_kernels(["V-6"])
     scenario = _scenario(args)
     ref = run_reference(scenario.inputs(args.duration), args.rtol or DEFAULT_RTOL)
