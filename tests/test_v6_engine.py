@@ -184,3 +184,16 @@ def test_the_ecu_in_a_process_of_its_own_gives_the_in_process_run_bit_for_bit():
     alone = split.run_split(inputs, 500e-6, True, seed=5)
     together = loop.run_fixed_step(inputs, 500e-6, True, seed=5)
     assert alone.data.tobytes() == together.data.tobytes()
+
+
+def test_oxygen_sensor_stuck_rich_sets_p0132_and_the_vehicle_drives_off_under_the_pedal():
+    stuck_rich = scenarios.Scenario("stuck_rich", "test", 12.0, (
+        scenarios.Segment(0.0, vehicle=True), scenarios.Segment(2.0, 0.4, vehicle=True),
+        scenarios.Segment(5.0, 0.4, vehicle=True, faults=("o2_stuck_rich",))))
+    run = loop.run_fixed_step(stuck_rich.inputs(), 500e-6, True)
+    t = run.column("time_s")
+    assert ecu.dtc_codes(int(run.column("dtc_mask")[-1])) == ["P0132"]
+    assert run.column("closed_loop")[-1] == 0.0
+    speed = run.column("vehicle_speed_kmh")
+    assert speed[t < 2.0].max() < 12.0  # idle in gear, clutch locked: about 10 km/h
+    assert speed[-1] > 2.0 * speed[t < 2.0].max()
