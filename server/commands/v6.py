@@ -16,8 +16,8 @@ from server.commands.kernels import compile_kernels
 from server.errors import UserInputError
 
 ENGINES = ("truck", "v6")
-V6_SCENARIOS = ("source_100s", "throttle_steps", "idle_load_step", "o2_stuck_lean", "o2_slow", "maf_open",
-                "vehicle_drive")
+V6_SCENARIOS = ("source_100s", "source_100s_open_loop", "throttle_steps", "idle_load_step", "o2_stuck_lean",
+                "o2_slow", "maf_open", "vehicle_drive")
 DEFAULT_SCENARIO = "source_100s"
 V6_STEP_DEFAULT_S = 500e-6
 
@@ -255,4 +255,9 @@ def format_bench(summary: dict, source: list[list[str]] | None) -> str:
         widths = [max(len(row[i]) if i < len(row) else 0 for row in source) for i in range(len(source[0]))]
         lines += ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)).rstrip()
                   for row in source]
-    return "\n".join([*lines, "", *error_lines(summary["rows"])])
+    open_loop = summary["open_loop"]
+    rows = [{"configuration": f"fixed_step_{kind}", "errors": open_loop[kind]}
+            for kind in ("compensated", "uncompensated")]
+    return "\n".join([*lines, "", *error_lines(summary["rows"]), "",
+                      f"the same with the fuelling open loop ({open_loop['scenario']}: no oxygen-sensor "
+                      "switching decisions), each against its own reference", *error_lines(rows)])

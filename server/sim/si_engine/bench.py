@@ -2,7 +2,9 @@
 (`source_100s`: idle with load steps, throttle steps) at 500 us, run as the variable-step reference, the
 fixed step without and with compensation, and compensated with the ECU and its sensors in a process of their
 own beside the plant (split.py, the source's Fig. 13 split), each fixed-step run measured against the
-reference.
+reference; then the same scenario with the fuelling open loop (`source_100s_open_loop`) against its own
+reference, where no switch of the oxygen sensor read a task apart in two runs shifts their fuelling: the
+integration's error alone.
 
 How it is measured: one process, one run after the other; a short run of each first compiles or loads its
 numba kernels (`compile_time_s`, apart), so each wall time is the simulation alone. The reference's
@@ -21,6 +23,7 @@ from server.sim.si_engine import split as sp
 from server.sim.si_engine.scenarios import check_duration_s, load_scenario
 
 SCENARIO = "source_100s"
+OPEN_LOOP_SCENARIO = "source_100s_open_loop"  # the numerics alone: no oxygen-sensor switching decisions
 STEP_US = 500
 DURATION_S = 100.0
 WARM_UP_S = 0.05
@@ -55,5 +58,9 @@ def run_bench(duration_s: float = DURATION_S, scenario_name: str = SCENARIO, pro
                      "speed_gain": reference.wall_time_s / max(run.wall_time_s, 1e-9),
                      "realtime_factor": run.real_time_factor, "errors": cp.errors(reference, run),
                      "success": True, "message": "ok"})
+    say(f"{OPEN_LOOP_SCENARIO}: reference and both fixed-step runs, {duration_s:g} s")
+    open_loop = cp.compare_scenario(load_scenario(OPEN_LOOP_SCENARIO), step_s, duration_s)
     return {"engine": "v6", "scenario": scenario.name, "step_us": STEP_US,
-            "sim_time_s": reference.simulated_time_s, "compile_time_s": compile_s, "rows": rows}
+            "sim_time_s": reference.simulated_time_s, "compile_time_s": compile_s, "rows": rows,
+            "open_loop": {"scenario": OPEN_LOOP_SCENARIO,
+                          "compensated": open_loop.errors(True), "uncompensated": open_loop.errors(False)}}

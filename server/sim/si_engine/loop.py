@@ -33,6 +33,8 @@ COLUMN = {name: i for i, name in enumerate(SIGNALS)}
 N_SIGNALS = len(SIGNALS)
 STEP_US_RANGE = (50, 2000)
 TASK_US = int(round(ec.TASK_S * 1e6))
+IDLE_MANIFOLD_BAR = 0.4675  # the steady idle at 900 rpm with the 5 Nm accessory load (idle_load_step, 25 s)
+IDLE_THROTTLE_DEG = 2.47  # its throttle, all of it the idle-speed controller's integral
 
 
 @dataclass
@@ -50,8 +52,10 @@ class V6State:
         return V6State(*(a.copy() for a in (self.x, self.z, self.modes, self.u, self.e, self.rng)))
 
 
-def initial_state(seed: int = 0, speed_rpm: float = 900.0, manifold_bar: float = 0.35) -> V6State:
-    """A warm engine near idle: strokes from the crank angle 0, charges and torques of a steady idle."""
+def initial_state(seed: int = 0, speed_rpm: float = 900.0,
+                  manifold_bar: float = IDLE_MANIFOLD_BAR) -> V6State:
+    """A warm engine at its steady idle: strokes from the crank angle 0, the charges, torques, throttle and
+    idle-speed controller of the idle the ECU holds."""
     offsets = pm.cylinder_offsets_rad()
     w = speed_rpm / md.RPM_PER_RAD_S
     x = np.zeros(md.X_SIZE)
@@ -61,6 +65,7 @@ def initial_state(seed: int = 0, speed_rpm: float = 900.0, manifold_bar: float =
     x[md.X_SPEED_RAD_S] = w
     x[md.X_MANIFOLD_BAR] = manifold_bar
     x[md.X_O2_AFR] = pm.STOICHIOMETRIC_AFR
+    x[md.X_THROTTLE_DEG] = IDLE_THROTTLE_DEG
     m_ao = md.pumping_flow_g_s(w, manifold_bar)
     charge = m_ao * math.pi / w
     fuel = md.FRESH_SHARE * charge / pm.STOICHIOMETRIC_AFR
@@ -78,7 +83,10 @@ def initial_state(seed: int = 0, speed_rpm: float = 900.0, manifold_bar: float =
     u[md.U_FUEL_G] = fuel
     u[md.U_SPARK_DEG] = ec.SPARK_IDLE_DEG
     u[md.U_O2_TAU_FACTOR] = 1.0
-    return V6State(x=x, z=z, modes=modes, u=u, e=ec.new_state(), rng=sn.new_rng(seed))
+    u[md.U_THROTTLE_CMD_DEG] = IDLE_THROTTLE_DEG
+    e = ec.new_state()
+    e[ec.E_ISC_DEG] = IDLE_THROTTLE_DEG
+    return V6State(x=x, z=z, modes=modes, u=u, e=e, rng=sn.new_rng(seed))
 
 
 @njit(cache=True, nogil=True)

@@ -63,6 +63,14 @@ def check_duration_s(duration_s: float) -> float:
     return float(duration_s)
 
 
+def _source_100s(faults: tuple[str, ...] = ()) -> tuple[Segment, ...]:
+    """Idle with a 10 Nm load step (5-15 s), throttle steps (20-70 s), idle with the load step again."""
+    load_step = IDLE_LOAD_NM + 10.0
+    segments = (Segment(0.0), Segment(5.0, dyno_nm=load_step), Segment(15.0), *_throttle_steps(20.0),
+                Segment(70.0), Segment(80.0, dyno_nm=load_step), Segment(90.0))
+    return tuple(Segment(s.start_s, s.pedal, s.dyno_nm, s.vehicle, faults) for s in segments)
+
+
 def _throttle_steps(t0: float) -> tuple[Segment, ...]:
     return (Segment(t0, 0.3), Segment(t0 + 8, 0.5), Segment(t0 + 16, 0.4), Segment(t0 + 24, 0.6),
             Segment(t0 + 32, 0.2), Segment(t0 + 40, 0.45))
@@ -83,9 +91,11 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
              (Segment(0.0, vehicle=True), Segment(3.0, 0.4, vehicle=True), Segment(18.0, 0.15, vehicle=True),
               Segment(25.0, 0.0, vehicle=True))),
     Scenario("source_100s", "the Table 1 scenario: idle with a 10 Nm load step (5-15 s), throttle steps "
-                            "(20-70 s), idle again, 100 s", 100.0,
-             (Segment(0.0), Segment(5.0, dyno_nm=IDLE_LOAD_NM + 10.0), Segment(15.0), *_throttle_steps(20.0),
-              Segment(70.0), Segment(80.0, dyno_nm=IDLE_LOAD_NM + 10.0), Segment(90.0))),
+                            "(20-70 s), idle again, 100 s", 100.0, _source_100s()),
+    Scenario("source_100s_open_loop", "the same with the oxygen sensor disconnected (reading lean) from "
+                                      "the start: P0131 at 6 s, then open-loop fuelling, so no switch of the "
+                                      "sensor can fall a task apart between two runs", 100.0,
+             _source_100s(("o2_stuck_lean",))),
 )}
 
 
