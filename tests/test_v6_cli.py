@@ -50,7 +50,8 @@ def test_bench_v6_prints_the_source_table_beside_its_own():
     assert result.returncode == 0, result.stderr
     out = result.stdout
     for row in ("reference_variable_step", "fixed_step_uncompensated", "fixed_step_compensated",
-                "Fixed-Step RT-Events: RT-LAB 1 CPU (Pentium III)", "crank phase at the end (reset walk)"):
+                "Fixed-Step RT-Events: RT-LAB 1 CPU (Pentium III)", "crank phase at the end (reset walk)",
+                "the same with the fuelling open loop", "its step sweep"):
         assert row in out
 
 

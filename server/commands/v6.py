@@ -260,4 +260,13 @@ def format_bench(summary: dict, source: list[list[str]] | None) -> str:
             for kind in ("compensated", "uncompensated")]
     return "\n".join([*lines, "", *error_lines(summary["rows"]), "",
                       f"the same with the fuelling open loop ({open_loop['scenario']}: no oxygen-sensor "
-                      "switching decisions), each against its own reference", *error_lines(rows)])
+                      "switching decisions), each against its own reference", *error_lines(rows), "",
+                      "its step sweep: engine speed rms error, rpm; crank phase rms, deg (wall time, s)",
+                      f"{'step us':>8}{'compensated':>36}{'uncompensated':>36}",
+                      *(_sweep_line(entry) for entry in open_loop["step_sweep"])])
+
+
+def _sweep_line(entry: dict) -> str:
+    cells = [f"{entry[m]['engine_speed_rpm']['rms']:.3e} {entry[m]['crank_angle_deg']['rms']:.3e} "
+             f"({entry[m]['wall_time_s']:.2f})" for m in ("compensated", "uncompensated")]
+    return f"{entry['step_us']:>8}{cells[0]:>36}{cells[1]:>36}"

@@ -4,7 +4,7 @@ fixed step without and with compensation, and compensated with the ECU and its s
 own beside the plant (split.py, the source's Fig. 13 split), each fixed-step run measured against the
 reference; then the same scenario with the fuelling open loop (`source_100s_open_loop`) against its own
 reference, where no switch of the oxygen sensor read a task apart in two runs shifts their fuelling: the
-integration's error alone.
+integration's error alone, and a step sweep there (SWEEP_STEPS_US) for both fixed-step methods.
 
 How it is measured: one process, one run after the other; a short run of each first compiles or loads its
 numba kernels (`compile_time_s`, apart), so each wall time is the simulation alone. The reference's
@@ -24,6 +24,7 @@ from server.sim.si_engine.scenarios import check_duration_s, load_scenario
 
 SCENARIO = "source_100s"
 OPEN_LOOP_SCENARIO = "source_100s_open_loop"  # the numerics alone: no oxygen-sensor switching decisions
+SWEEP_STEPS_US = (100, 250, 500, 1000, 2000)  # each divides the 10 ms ECU task
 STEP_US = 500
 DURATION_S = 100.0
 WARM_UP_S = 0.05
@@ -59,8 +60,22 @@ def run_bench(duration_s: float = DURATION_S, scenario_name: str = SCENARIO, pro
                      "realtime_factor": run.real_time_factor, "errors": cp.errors(reference, run),
                      "success": True, "message": "ok"})
     say(f"{OPEN_LOOP_SCENARIO}: reference and both fixed-step runs, {duration_s:g} s")
-    open_loop = cp.compare_scenario(load_scenario(OPEN_LOOP_SCENARIO), step_s, duration_s)
+    open_scenario = load_scenario(OPEN_LOOP_SCENARIO)
+    open_loop = cp.compare_scenario(open_scenario, step_s, duration_s)
+    say(f"{OPEN_LOOP_SCENARIO}: step sweep {', '.join(map(str, SWEEP_STEPS_US))} us")
+    open_inputs = open_scenario.inputs(duration_s)
+    sweep = []
+    for step_us in SWEEP_STEPS_US:
+        entry = {"step_us": step_us}
+        for compensate in (True, False):
+            run = lp.run_fixed_step(open_inputs, step_us / 1e6, compensate)
+            errors = cp.errors(open_loop.reference, run)
+            entry["compensated" if compensate else "uncompensated"] = {
+                "engine_speed_rpm": errors["engine_speed_rpm"], "crank_angle_deg": errors["crank_angle_deg"],
+                "wall_time_s": run.wall_time_s}
+        sweep.append(entry)
     return {"engine": "v6", "scenario": scenario.name, "step_us": STEP_US,
             "sim_time_s": reference.simulated_time_s, "compile_time_s": compile_s, "rows": rows,
             "open_loop": {"scenario": OPEN_LOOP_SCENARIO,
-                          "compensated": open_loop.errors(True), "uncompensated": open_loop.errors(False)}}
+                          "compensated": open_loop.errors(True), "uncompensated": open_loop.errors(False),
+                          "step_sweep": sweep}}
