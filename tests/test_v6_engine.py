@@ -197,3 +197,22 @@ def test_oxygen_sensor_stuck_rich_sets_p0132_and_the_vehicle_drives_off_under_th
     speed = run.column("vehicle_speed_kmh")
     assert speed[t < 2.0].max() < 12.0  # idle in gear, clutch locked: about 10 km/h
     assert speed[-1] > 2.0 * speed[t < 2.0].max()
+
+
+@pytest.mark.parametrize("compensate", [True, False])
+def test_the_compiled_step_is_its_plain_python_twin(compensate):
+    """numba's plant_step against its own Python source (py_func) over 0.4 s of a throttle tip-in."""
+    runs = []
+    for step in (kernel.plant_step, kernel.plant_step.py_func):
+        state, p, offsets, work = held_engine(4.0)
+        state.u[model.U_SPEED_HOLD_RAD_S] = 0.0
+        state.u[model.U_THROTTLE_CMD_DEG] = 10.0
+        state.u[model.U_FUEL_G] = 0.012
+        for _ in range(800):
+            step(state.x, state.z, state.modes, state.u, p, offsets, 500e-6, compensate, work)
+        runs.append(state)
+    compiled, python = runs
+    np.testing.assert_allclose(compiled.x, python.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(compiled.z, python.z, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(compiled.modes, python.modes)
+    assert compiled.modes[model.M_CRANK_EVENTS] > 50
