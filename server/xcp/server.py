@@ -27,8 +27,10 @@ from server.xcp.transport import BAD_FRAME, Link, read_frame, split_datagram
 
 log = logging.getLogger("hilbench.xcp")
 
+# the DAQ sender's wake-ups: every one asks the session thread for the GIL, so DTOs leave in batches, at most
+# PUMP_BUSY_S after their task, rather than one wake-up per task (timestamps are the tasks' own)
 PUMP_IDLE_S = 0.05
-PUMP_BUSY_S = 0.005
+PUMP_BUSY_S = 0.02
 MAX_UDP_PEERS = 32
 MAX_UDP_BACKLOG = 256  # packets of one UDP master waiting for their answers; beyond, they are dropped
 START_TIMEOUT_S = 10.0
