@@ -22,6 +22,11 @@ def test_a_lockstep_process_fmr_in_the_service_records_the_builtin_run(tmp_path)
             assert api.post("/api/sim/step", json={"tasks": 300}, headers=A).status_code == 200
             state = api.get("/api/state").json()
             assert state["ecu"]["kind"] == kind and state["lamps"]["ecu_silent"] is False
+            link = state["ecu_link"]
+            if kind == "builtin":
+                assert link is None
+            else:
+                assert link["tasks"] >= 300 and link["frames_missing"] == link["frames_unexpected"] == 0
             api.post("/api/sim/stop", headers=A)
             recordings[kind] = read_recording(api.get(f"/api/runs/{run_id}").json()["recording"])
         builtin, process = recordings["builtin"], recordings["process"]

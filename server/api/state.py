@@ -32,7 +32,7 @@ def state_view(session: Session, client: str | None = None) -> State:
         rate=extra.get("rate"), gear=int(frame.values.get("gear", 0)), selector=extra.get("selector", "N"),
         controls=extra.get("controls"),
         values=frame.values, lamps=extra.get("lamps", NO_LAMPS), driver=extra.get("driver", ""),
-        ecu=extra.get("ecu"), vehicle_bus=extra.get("vehicle_bus"),
+        ecu=extra.get("ecu"), ecu_link=extra.get("ecu_link"), vehicle_bus=extra.get("vehicle_bus"),
         cycle=extra.get("cycle"), expectations=extra.get("expectations", []),
         timing={"real_time_factor": pacer.achieved_rate() if frame.run_id else None,
                 "target_rate": pacer.rate if extra.get("mode") == "realtime" else None,

@@ -255,6 +255,9 @@ class State(View):
     values: dict[str, float]
     lamps: Lamps
     ecu: EcuRequest | None = Field(None, description="the run's FMR (kind, interface, channel, lockstep)")
+    ecu_link: dict | None = Field(None, description=(
+        "the link to an FMR elsewhere so far: tasks, frames each way, missing, unexpected (count and the "
+        "count per id) and bus errors; None with the builtin FMR"))
     vehicle_bus: dict | None = Field(None, description=(
         "the live vehicle bus: frames sent, requests answered, frames it did not expect (by kind, the last "
         "few), the source addresses seen; None without one"))

@@ -731,6 +731,7 @@ def frame_state(session: Session, run: LiveRun) -> dict:
                   "cruise": int(out[fmr.O_CRUISE_STATE]) == fmr.CRUISE_ACTIVE,
                   "ecu_silent": loop.fmr_silent},
         "ecu": loop.ecu.as_dict(),
+        "ecu_link": loop.remote.counts.counters() if loop.remote is not None else None,
         "vehicle_bus": run.vehicle_bus.figures() if run.vehicle_bus is not None else None,
     }
 

@@ -75,6 +75,13 @@ class LinkCounts:
     input_to_output_s: list[float] = field(default_factory=list)
     period_s: list[float] = field(default_factory=list)
 
+    def counters(self) -> dict:
+        """The counts alone (cheap enough for every live frame): tasks, frames each way, missing,
+        unexpected with their ids, bus errors."""
+        return {"tasks": self.tasks, "frames_sent": self.frames_sent, "frames_received": self.frames_received,
+                "frames_missing": self.frames_missing, "frames_unexpected": self.frames_unexpected,
+                "unexpected_ids": dict(self.unexpected_ids), "bus_errors": self.bus_errors}
+
     def summary(self) -> dict:
         return {"tasks": self.tasks, "frames_sent": self.frames_sent, "frames_received": self.frames_received,
                 "frames_missing": self.frames_missing, "frames_unexpected": self.frames_unexpected,
