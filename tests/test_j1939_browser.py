@@ -66,7 +66,8 @@ def test_the_j1939_panel_decodes_the_live_network_and_filters_it(service, page):
 
 def test_the_start_forms_fmr_and_vehicle_bus_reach_the_run_and_a_bad_channel_shows_the_422(service, page):
     """The start form's FMR (a process in lockstep) and vehicle bus (virtual, a channel of its own) are the
-    started run's, as /api/state says; a channel python-can's names cannot have shows the server's 422."""
+    started run's, as /api/state says and the panel shows; a channel python-can's names cannot have shows
+    the server's 422."""
     import httpx
 
     base, _ = service
@@ -96,3 +97,6 @@ def test_the_start_forms_fmr_and_vehicle_bus_reach_the_run_and_a_bad_channel_sho
     assert state["ecu"]["kind"] == "process" and state["ecu"]["lockstep"] is True
     assert state["vehicle_bus"]["interface"] == "virtual" and state["vehicle_bus"]["channel"] == channel
     assert not page.locator("#run-result.error").count()
+    line = page.inner_text("#run-ecu")  # the cockpit says where the run's FMR and vehicle bus are
+    assert line.startswith("FMR process (lockstep) on udp_multicast 239.255.") and " 0 missing" in line
+    assert f"vehicle bus virtual {channel}" in line

@@ -19,6 +19,23 @@ function valueText(value) {
   return value == null ? "—" : fixed(value, Math.abs(value) >= 100 ? 0 : 2);
 }
 
+/** The run's FMR and vehicle bus in a line: where they are, the FMR link's counts (frames the bench did not
+ * expect by id: a replayed log's other traffic) and the frames sent on the vehicle bus. */
+function ecuText(state) {
+  const ecu = state.ecu;
+  const link = state.ecu_link;
+  let text = ecu ? `FMR ${ecu.kind}${ecu.lockstep ? " (lockstep)" : ""}` : "";
+  if (ecu?.interface) text += ` on ${ecu.interface} ${ecu.channel}`;
+  if (link) {
+    const ids = Object.entries(link.unexpected_ids).map(([id, n]) => `${id} ×${n}`).join(", ");
+    text += `: ${link.tasks} tasks, ${link.frames_received} frames in, ${link.frames_missing} missing, ` +
+      `${link.frames_unexpected} unexpected${ids ? ` (${ids})` : ""}, ${link.bus_errors} bus errors`;
+  }
+  const bus = state.vehicle_bus;
+  if (bus) text += `${text ? " · " : ""}vehicle bus ${bus.interface} ${bus.channel}: ${bus.sent} frames sent`;
+  return text;
+}
+
 export class DriverSim {
   constructor() {
     this.form = document.getElementById("start-form");
@@ -102,6 +119,7 @@ export class DriverSim {
     document.getElementById("target-speed").textContent = cycle ? fixed(cycle.target_speed_kmh, 1) : "—";
     document.getElementById("actual-speed").textContent = state ? fixed(frame.values.vehicle_speed_kmh, 1) : "—";
     document.getElementById("driver-phase").textContent = state?.driver || "—";
+    document.getElementById("run-ecu").textContent = state ? ecuText(state) : "";
     if (state) this.showExpectations(state.expectations, false);
   }
 
