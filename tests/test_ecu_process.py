@@ -279,3 +279,19 @@ def test_can_player_replaying_a_log_is_an_external_fmr_the_engine_follows(tmp_pa
         held = [r["engine_mean_torque_nm"] for r in after[:next(
             (k for k, r in enumerate(after) if r["gear"] != after[0]["gear"]), len(after))]]
         assert len(held) > 30 and abs(np.mean(held) - demand_nm) < 0.05 * demand_nm, (demand_nm, held)
+
+
+@pytest.mark.slow
+def test_a_profile_tuning_the_fmr_of_a_process_run_is_refused_and_leaves_no_fmr_process(tmp_path):
+    import os
+
+    from server.errors import UserInputError
+    from server.sim.ecu.boundary import EcuSpec
+    from server.sim.scenarios.profiles import build_loop, load_drive_profile
+
+    profile = tmp_path / "tuned_fmr.yaml"
+    profile.write_text(Path(PROFILE).read_text() + "params: {speed_limit_kmh: 80}\n")
+    ecu = EcuSpec("process", "udp_multicast", fresh_channel("udp_multicast"), lockstep=True)
+    with pytest.raises(UserInputError, match="speed_limit_kmh is the FMR's"):
+        build_loop(load_drive_profile(str(profile)), ecu=ecu)
+    assert _fmr_child(os.getpid()) is None  # the refused loop ended the FMR process it had started

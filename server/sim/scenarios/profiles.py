@@ -615,16 +615,20 @@ def build_loop(profile: DriveProfile, *, truck: str | Truck | None = None, step_
     loop = ClosedLoop(truck_model, profile.cycle, driver_params=profile.driver, step_s=step_s,
                       compensate=compensate, bus=profile.bus, turbo=turbo, faults=profile.faults,
                       seed=profile.seed, plant_factory=plant_factory, ecu=ecu)
-    initial = profile.initial or ({} if from_rest else cycle_start(profile.cycle, loop.driver))
-    try:
-        loop.reset(**initial)
-    except UserInputError as exc:
-        raise UserInputError(f"{where}: initial: {exc}") from None
-    tuning.apply_values(loop, dict(profile.params))
-    missing = [name for name in profile.record if name not in loop.names]
-    if missing:
-        raise UserInputError(f"{where}: record: no signal {missing[0]!r}; "
-                             f"signals are {', '.join(loop.names)}")
+    try:  # a loop refused here ends its FMR process and bus too
+        initial = profile.initial or ({} if from_rest else cycle_start(profile.cycle, loop.driver))
+        try:
+            loop.reset(**initial)
+        except UserInputError as exc:
+            raise UserInputError(f"{where}: initial: {exc}") from None
+        tuning.apply_values(loop, dict(profile.params))
+        missing = [name for name in profile.record if name not in loop.names]
+        if missing:
+            raise UserInputError(f"{where}: record: no signal {missing[0]!r}; "
+                                 f"signals are {', '.join(loop.names)}")
+    except BaseException:
+        loop.close()
+        raise
     return loop
 
 
