@@ -36,16 +36,23 @@ def test_run_v6_prints_its_summary_with_the_dtcs():
     (("run", "--engine", "v6", "idle_load_step", "--truck", "v8_420kw"), "--truck applies to the truck"),
     (("compare", "--engine", "v6", "idle_load_step", "--step", "3e-4"), "dividing the 10000 us ECU task"),
     (("bench", "--engine", "v6", "service"), "name applies to the truck"),
-    (("reference", "--engine", "v6", "idle_load_step", "--out", "/nonexistent/x.csv"), "does not exist"),
+    (("bench", "--engine", "v6", "--only", "fast"), "--only applies to the truck"),
+    (("run", "--engine", "v6", "idle_load_step", "--vehicle-bus", "virtual:x"),
+     "--vehicle-bus applies to the truck"),
+    (("reference", "--engine", "v6", "idle_load_step", "--out", "{missing}/x.csv"), "does not exist"),
 ])
-def test_bad_v6_input_is_one_line_and_exit_2(args, words):
-    result = run_cli(*args)
+def test_bad_v6_input_is_one_line_and_exit_2(args, words, tmp_path):
+    result = run_cli(*(a.replace("{missing}", str(tmp_path / "missing")) for a in args))
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], result.stderr
 
 
 def test_bench_v6_prints_the_source_table_beside_its_own():
+    from server.sim.reference import bench
+
+    if bench.source_table_1() is None:
+        pytest.skip(f"the first source's text is not in {bench.seeds_dir()}")
     result = run_cli("bench", "--engine", "v6", "--duration", "2")
     assert result.returncode == 0, result.stderr
     out = result.stdout

@@ -1,6 +1,7 @@
 """`--engine v6` of `hilbench run`, `reference`, `compare` and `bench`: the first source's V-6 spark-ignition
 engine in closed loop (server.sim.si_engine) behind the truck's verbs. The positional PROFILE names one of
-its scenarios (default source_100s); the truck's own options (--truck, --cycle, --ecu ...) are refused.
+its scenarios (`run`'s default source_100s; `reference` and `compare` need one); the truck's own options
+(--truck, --cycle, --ecu, --vehicle-bus, the named benchmarks' ...) are refused.
 
 Why an `--engine` option and not a preset of `--truck`: the V-6 is not a truck (no drive chain, gearbox or
 driver profiles), so it is not one more truck preset but another engine behind the same verbs, as the
@@ -24,7 +25,9 @@ V6_STEP_DEFAULT_S = 500e-6
 # options of the truck's verbs that mean nothing for the V-6, with their defaults
 TRUCK_ONLY = {"truck": None, "cycle": None, "from_rest": False, "mission": None, "loading": None,
               "can_log": None, "vsum": None, "ecu": "builtin", "can_interface": None, "can_channel": None,
-              "lockstep": False, "decimate": 1, "window": None, "name": None}
+              "lockstep": False, "vehicle_bus": None, "decimate": 1, "window": None, "name": None,
+              "realtime_s": 60.0, "soak_s": 600.0, "against": None, "cold": False, "xcp_daq": "both",
+              "only": None}
 RRD_SIGNALS = ("engine_speed_rpm", "manifold_pressure_bar", "mean_torque_nm", "crank_torque_nm",
                "exhaust_afr", "fuel_trim", "spark_deg", "throttle_deg")
 
@@ -155,6 +158,8 @@ def error_lines(rows: list[dict]) -> list[str]:
     by_name = {row["configuration"]: row for row in rows}
     good = by_name["fixed_step_compensated"]["errors"]
     bad = by_name["fixed_step_uncompensated"]["errors"]
+    if not good or not bad:
+        return ["no errors against the reference: it did not finish"]
     lines = [f"{'error against the reference':<28}{'compensated rms':>17}{'max':>11}{'uncompensated rms':>19}"
              f"{'max':>11}"]
     for key, label in ERROR_ROWS:
@@ -202,6 +207,8 @@ def compare(args: argparse.Namespace) -> int:
         lines += [f"{row['configuration']:<28}{row['wall_time_s']:>12.3f}{row['realtime_factor']:>13.3g}"
                   f"{row['speed_gain']:>12.3g}" for row in rows]
         print("\n".join([*lines, "", *error_lines(rows)]))
+    if not ref.success:
+        print(f"hilbench compare: the reference stopped: {ref.message}", file=sys.stderr)
     return 0 if ref.success else 1
 
 

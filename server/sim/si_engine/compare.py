@@ -26,7 +26,10 @@ def phase_error_deg(run: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 
 def errors(reference: rf.ReferenceRun, run: lp.V6Run) -> dict[str, dict[str, float]]:
-    """Per signal {rms, max} of run - reference; crank phase also its value at the end of the run."""
+    """Per signal {rms, max} of run - reference; crank phase also its value at the end of the run; none
+    when the reference failed (its rows end where it stopped, and its message says why)."""
+    if not reference.success:
+        return {}
     if run.data.shape != reference.data.shape:
         raise ValueError(f"runs differ in length: {run.data.shape} against {reference.data.shape}")
     out = {name: rms_max(run.column(name) - reference.column(name)) for name in GRID_SIGNALS}

@@ -36,12 +36,13 @@ def ecu_process(conn, seed: int) -> None:
     readings = np.zeros(sn.S_SIZE)
     u = state.u
     reply = np.zeros(REPLY_SIZE)
+    data = np.zeros(REQUEST_SIZE)  # each request read into it: writable, the type the warm-up compiled
+    scratch = lp.initial_state(seed)  # a task on a copy first, so the kernel is loaded before "ready"
+    data[:md.X_SIZE] = scratch.x
+    lp.ecu_step(data[:md.X_SIZE], scratch.u, scratch.e, scratch.rng, p, data[md.X_SIZE],
+                int(data[md.X_SIZE + 1]), table, ec.SPARK_SPEEDS_RPM, ec.SPARK_CHARGES_G, np.zeros(sn.S_SIZE))
     conn.send_bytes(b"ready")
-    while True:
-        request = conn.recv_bytes()
-        if not request:
-            break
-        data = np.frombuffer(request, dtype=np.float64)
+    while conn.recv_bytes_into(data):  # an empty request ends it
         lp.ecu_step(data[:md.X_SIZE], u, state.e, state.rng, p, data[md.X_SIZE], int(data[md.X_SIZE + 1]),
                     table, ec.SPARK_SPEEDS_RPM, ec.SPARK_CHARGES_G, readings)
         for i, index in enumerate(COMMANDS):
