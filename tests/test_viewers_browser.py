@@ -75,4 +75,5 @@ def test_the_cockpits_3d_tab_gives_viser_its_desktop_layout_within_the_panel(ser
     scene.wait_for_load_state()
     assert scene.evaluate("innerWidth") >= 576  # below: viser's phone layout, its sheet over the scene
     frame, box = page.locator("#scene-frame").bounding_box(), page.locator("#scene-box").bounding_box()
+    assert box["width"] < 576  # the tab's panel is narrower than viser's desktop layout: the frame is scaled
     assert frame["width"] <= box["width"] + 1 and frame["height"] <= box["height"] + 1

@@ -90,7 +90,8 @@ export class TableEditor {
     const table = this.current;
     if (!table || table.values == null) return;
     this.message.classList.remove("error");
-    const rows = this.inputs.map((inputs) => inputs.map((input) => Number(input.value)));
+    // an empty or unreadable cell goes as null, which the server refuses naming the point: never as 0
+    const rows = this.inputs.map((inputs) => inputs.map((input) => (input.value === "" ? null : Number(input.value))));
     const values = table.axes.length > 1 ? rows : rows[0];
     const done = await act(() => api("PATCH", "/params", { values: { [table.name]: values } }), this.message);
     if (!done) return;

@@ -39,6 +39,8 @@ from server.sim.ecu.hil_io import (
 )
 from server.sim.ecu.restbus import TSC1_TIMEOUT_PERIODS, TransmissionReader
 
+PRIORITY_BITS = 0x7 << 26  # a J1939 identifier's priority, bits 26-28
+
 PEDAL, PEDAL_REDUNDANT, VEHICLE_SPEED = range(3)
 MEASURED_SLOTS = {"torque_demand_nm": fm.O_TORQUE_DEMAND_NM, "engine_brake_request": fm.O_ENGINE_BRAKE,
                   "retarder_request": fm.O_RETARDER, "cruise_set_kmh": fm.O_CRUISE_SET_KMH,
@@ -150,12 +152,14 @@ class FmrNode:
         return False
 
     def _take_j1939(self, frame_id: int, data: bytes) -> None:
-        """ETC2's current gear and TSC1's override; any other J1939 frame is ignored (counted)."""
+        """ETC2's current gear and TSC1's override, whatever their priority (J1939-21: a message is its
+        PGN and addresses); any other J1939 frame is ignored (counted)."""
         reader = self.transmission
-        if frame_id == reader.etc2_id:
+        message = frame_id & ~PRIORITY_BITS
+        if message == reader.etc2_id & ~PRIORITY_BITS:
             gear = reader.gear(data)
             self.gear = fm.GEAR_UNKNOWN if gear is None else gear
-        elif frame_id == reader.tsc1_id:
+        elif message == reader.tsc1_id & ~PRIORITY_BITS:
             self.override = reader.override(data)
             self.override_task = self.counts.tasks
             self.override_arrived_s = time.monotonic()
