@@ -175,9 +175,8 @@ def test_a_map_is_edited_in_the_tuning_tab_and_a_refused_table_keeps_its_edits(b
     expect(page.locator("#table-message")).to_have_text(re.compile(r"fmr_pedal_map_nm.*5000"))
     assert cells.nth(0).locator("input").nth(0).input_value() == "9000"  # the edit is kept to mend
     assert table(bench, "fmr_pedal_map_nm")["values"] == after["values"]
-    page.click("#table-revert")
-    expect(cells.nth(0).locator("input").nth(0)).to_have_value(re.compile(r"^-?[0-9.]+$"))
-    assert cells.nth(0).locator("input").nth(0).input_value() != "9000"
+    page.click("#table-revert")  # the server's values back in the grid
+    expect(cells.nth(0).locator("input").nth(0)).to_have_value(str(after["values"][0][0]).removesuffix(".0"))
     assert not page.errors
 
 

@@ -838,7 +838,7 @@ def test_the_fmr_obeys_tsc1_and_takes_the_gear_from_etc2_as_the_bench_sends_them
     torque less the friction) as the builtin FMR's kernel computes it."""
     import can
 
-    from server.sim.ecu.fmr import O_TORQUE_DEMAND_NM, TSC1_TORQUE_CONTROL, fmr_task_kernel
+    from server.sim.ecu.fmr import FS_LIMP_HOME_NM, O_TORQUE_DEMAND_NM, TSC1_TORQUE_CONTROL, fmr_task_kernel
     from server.sim.ecu.fmr_node import FmrNode
     from server.sim.ecu.hil_io import INPUTS
     from server.sim.ecu.j1939 import vehicle_dbc
@@ -853,18 +853,22 @@ def test_the_fmr_obeys_tsc1_and_takes_the_gear_from_etc2_as_the_bench_sends_them
         full_pedal = node.hil.pack(INPUTS, (3686, 1843, 410, 0, 0, 0, 0, 0))
 
         def task(step: int, gear: int, shifting: bool) -> float:
-            frames = [(frame_id, data, True) for frame_id, data in transmission.frames(step, gear, shifting)]
+            frames = [(frame_id, data, True)
+                      for frame_id, data in transmission.frames(step, gear, gear, shifting)]
             for frame_id, data, extended in [*frames, (node.hil.ids[INPUTS], full_pedal, False)]:
                 node.take(can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended))
             node.task(step)
             return float(node.fmr.out[O_TORQUE_DEMAND_NM])
 
         steps = transmission.etc2_period_steps
-        (etc2_id, etc2), (tsc1_id, tsc1) = transmission.frames(0, 3, True)
+        (etc2_id, etc2), (tsc1_id, tsc1) = transmission.frames(0, 3, 3, True)
         dbc = vehicle_dbc()  # what cantools reads from the bytes the bench sends
         assert dbc.decode(etc2_id, etc2) == ("ETC2", pytest.approx(
             {"TransSelectedGear": 3, "TransActualGearRatio": 9.0, "TransCurrentGear": 3,
              "TransRequestedRange": 65535, "TransCurrentRange": 65535}))
+        (_, mid_shift), _ = transmission.frames(0, 0, 2, True)  # in neutral on the way to gear 2
+        decoded = dbc.decode(etc2_id, mid_shift)[1]
+        assert (decoded["TransCurrentGear"], decoded["TransSelectedGear"]) == (0, 2)
         name, request = dbc.decode(tsc1_id, tsc1)
         assert name == "TSC1_TE" and request["EngOverrideCtrlMode"] == 3
         assert request["EngRqedTorque_TorqueLimit"] == 0 and request["OverrideCtrlModePriority"] == 1
@@ -873,6 +877,10 @@ def test_the_fmr_obeys_tsc1_and_takes_the_gear_from_etc2_as_the_bench_sends_them
         assert task(steps + 20, 0, False) == pytest.approx(node.fmr.pedal_torque_nm(1.0, 0.0), rel=1e-3)
         assert task(2 * steps, 2, False) > drag_nm and node.gear == 2
         assert node.counts.overridden == 1
+        (_, fifth), _ = transmission.frames(0, 5, 5, True)
+        other_priority = (etc2_id & ~(0x7 << 26)) | (3 << 26)  # J1939-21: a message is its PGN and addresses
+        node.take(can.Message(arbitration_id=other_priority, data=fifth, is_extended_id=True))
+        assert node.gear == 5
     finally:
         bus.shutdown()
     fmr = Fmr(p, codec, STEP_S)
@@ -881,3 +889,7 @@ def test_the_fmr_obeys_tsc1_and_takes_the_gear_from_etc2_as_the_bench_sends_them
                     fmr.out)
     expected_nm = 0.3 * p.max_torque_nm + fmr.pedal_torque_nm(0.0, 1200.0)
     assert fmr.out[O_TORQUE_DEMAND_NM] == pytest.approx(expected_nm)
+    fmr_task_kernel(1.0, 0.0, 40.0, 1200.0, 0.0, 0, 0, 0.0, False, 0.0, True, 5, TSC1_TORQUE_CONTROL, 90.0,
+                    p.pedal_axis, p.speed_axis_rpm, p.pedal_map_nm, fmr.scalars, fmr.state_f, fmr.state_i,
+                    fmr.out)  # in limp-home a torque-control TSC1 asks for more than limp-home allows
+    assert fmr.out[O_TORQUE_DEMAND_NM] == fmr.scalars[FS_LIMP_HOME_NM]

@@ -247,11 +247,11 @@ def fmr_task_kernel(
     reduction = min(max(anti_slip_reduction, 0.0), 1.0)
     if torque > 0.0:
         torque *= 1.0 - reduction
-    if limp_home:
-        torque = min(torque, scalars[FS_LIMP_HOME_NM])
     if override_mode in (TSC1_TORQUE_CONTROL, TSC1_SPEED_TORQUE_LIMIT):
         requested = override_torque_pct * 0.01 * scalars[FS_REFERENCE_TORQUE_NM] + drag_nm
         torque = requested if override_mode == TSC1_TORQUE_CONTROL else min(torque, requested)
+    if limp_home:  # after the override: no other node's TSC1 lifts the limp-home torque
+        torque = min(torque, scalars[FS_LIMP_HOME_NM])
     lever = engine_brake_stage / scalars[FS_ENGINE_BRAKE_STAGES]
     engine_brake = max(lever, min(brake_demand, 1.0))
     if pedal > scalars[FS_PEDAL_RELEASED] or engine_speed_rpm < scalars[FS_ENGINE_BRAKE_MIN_RPM]:

@@ -163,7 +163,7 @@ class RemoteFmr:
         self._send(frame_id, data)
 
     def exchange(self, step: int, codes: np.ndarray, brake_switch: bool, clutch_switch: bool, buttons: int,
-                 engine_brake_stage: int, retarder: float, gear: int, shifting: bool,
+                 engine_brake_stage: int, retarder: float, gear: int, selected_gear: int, shifting: bool,
                  local_bus: CanBus) -> None:
         """One task's transmission, I/O and time frames out, then the FMR's frames of the task in (lockstep)
         or what has arrived (free-running) onto `local_bus` and into the image."""
@@ -174,7 +174,7 @@ class RemoteFmr:
         lever = round(min(max(retarder, 0.0), 1.0) / RETARDER_LEVER_SCALE)
         inputs = (track1, track2, speed, int(brake_switch), int(clutch_switch), buttons, engine_brake_stage,
                   lever)
-        for frame_id, data in self.transmission.frames(step, gear, shifting):
+        for frame_id, data in self.transmission.frames(step, gear, selected_gear, shifting):
             self._send(frame_id, data, extended=True)
         self._send(self._inputs_id, hil.pack(INPUTS, inputs))
         self._sent_at[step] = time.time()  # before the send: on one machine it is in the FMR's queue at once

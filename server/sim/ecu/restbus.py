@@ -43,8 +43,10 @@ def _raw_field(layout: MessageLayout, name: str) -> tuple[int, int, float, float
 
 
 class TransmissionFrames:
-    """The bench's transmission on the FMR's bus: `frames(step, gear, shifting)` gives the (29-bit id, 8
-    bytes) due at that step, ETC2 at its cycle and TSC1 at its cycle while the gearbox shifts."""
+    """The bench's transmission on the FMR's bus: `frames(step, gear, selected_gear, shifting)` gives the
+    (29-bit id, 8 bytes) due at that step, ETC2 at its cycle and TSC1 at its cycle while the gearbox shifts.
+    ETC2's current gear is the engaged one (0 while the shift has the gearbox in neutral), its selected gear
+    the one the shift goes to (SPN 524), else the engaged one."""
 
     def __init__(self, gear_ratios: np.ndarray, step_s: float, dbc: VehicleDbc | None = None) -> None:
         dbc = dbc or vehicle_dbc()
@@ -55,29 +57,30 @@ class TransmissionFrames:
         self.etc2_period_steps = task_steps(self.etc2.cycle_ms / 1000.0, step_s, "ETC2's cycle")
         self.tsc1_period_steps = task_steps(self.tsc1.cycle_ms / 1000.0, step_s, "TSC1's cycle")
         self.ratios = np.asarray(gear_ratios, dtype=np.float64)  # [0] for neutral, then gear 1, 2 ...
-        self._etc2: dict[int, bytes] = {}
+        self._etc2: dict[tuple[int, int], bytes] = {}
         mode, torque_pct = shift_override(True)
         self._tsc1 = pack_frames(self.tsc1, {  # the shift's request: the same every time
             "EngOverrideCtrlMode": float(mode), "EngRqedSpeedCtrlConditions": 0.0,
             "OverrideCtrlModePriority": float(SHIFT_OVERRIDE_PRIORITY), "EngRqedSpeed_SpeedLimit": np.nan,
             "EngRqedTorque_TorqueLimit": torque_pct}, 1)[0].tobytes()
 
-    def frames(self, step: int, gear: int, shifting: bool) -> list[tuple[int, bytes]]:
+    def frames(self, step: int, gear: int, selected_gear: int, shifting: bool) -> list[tuple[int, bytes]]:
         out = []
         if step % self.etc2_period_steps == 0:
-            out.append((self.etc2.can_id, self._etc2_data(gear)))
+            out.append((self.etc2.can_id, self._etc2_data(gear, selected_gear)))
         if shifting and step % self.tsc1_period_steps == 0:
             out.append((self.tsc1.can_id, self._tsc1))
         return out
 
-    def _etc2_data(self, gear: int) -> bytes:
-        """ETC2's bytes for a gear (packed once per gear: a task's frames cost a dictionary look-up)."""
-        data = self._etc2.get(gear)
+    def _etc2_data(self, gear: int, selected_gear: int) -> bytes:
+        """ETC2's bytes for an engaged and a selected gear (packed once per pair: a task's frames cost a
+        dictionary look-up)."""
+        data = self._etc2.get((gear, selected_gear))
         if data is None:
             ratio = self.ratios[gear] if 0 < gear < self.ratios.size else np.nan
-            values = {"TransSelectedGear": float(gear), "TransActualGearRatio": ratio,
+            values = {"TransSelectedGear": float(selected_gear), "TransActualGearRatio": ratio,
                       "TransCurrentGear": float(gear)}
-            data = self._etc2[gear] = pack_frames(self.etc2, values, 1)[0].tobytes()
+            data = self._etc2[gear, selected_gear] = pack_frames(self.etc2, values, 1)[0].tobytes()
         return data
 
 

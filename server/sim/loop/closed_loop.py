@@ -543,10 +543,12 @@ class ClosedLoop:
             fmr.transmit(step, self.bus)
         else:
             c = self.controls
+            target = int(self.plant.modes[md.M_SHIFT_TARGET])  # -1: no shift under way
             self.remote.exchange(step, self.analog.code[self._fmr_analog],
                                  c.brake > fmr.params.brake_pedal_threshold,
                                  c.clutch_pedal > fmr.params.brake_pedal_threshold, c.cruise_buttons,
-                                 c.engine_brake_stage, c.retarder, gear, shifting, self.bus)
+                                 c.engine_brake_stage, c.retarder, gear, target if target >= 0 else gear,
+                                 shifting, self.bus)
         pld.task(step, PldSensors(self.meter_f[sn.F_SEGMENT_SPEED_RPM], used[0], used[1], used[2], used[3]),
                  limp_home)
         if self.remote is not None:
