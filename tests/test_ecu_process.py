@@ -295,3 +295,37 @@ def test_a_profile_tuning_the_fmr_of_a_process_run_is_refused_and_leaves_no_fmr_
     with pytest.raises(UserInputError, match="speed_limit_kmh is the FMR's"):
         build_loop(load_drive_profile(str(profile)), ecu=ecu)
     assert _fmr_child(os.getpid()) is None  # the refused loop ended the FMR process it had started
+
+
+@pytest.mark.slow
+def test_a_process_runs_a2l_describes_what_the_bench_holds_without_the_fmrs_parameters(tmp_path):
+    pya2l = pytest.importorskip("pya2l")
+    from pya2l import model
+    from pya2l.api.validate import Validator
+
+    from server.sim.ecu.boundary import EcuSpec
+    from server.sim.loop import tuning
+    from server.sim.scenarios.profiles import build_loop, load_drive_profile
+    from server.xcp.a2l import a2l_text
+    from server.xcp.description import describe
+    from server.xcp.memory import MemoryMap
+
+    ecu = EcuSpec("process", "udp_multicast", fresh_channel("udp_multicast"), lockstep=True)
+    loop = build_loop(load_drive_profile(PROFILE), ecu=ecu)
+    try:
+        description = describe(loop)
+    finally:
+        loop.close()
+    held = set(description.params) | {t.name for t in description.tables}
+    assert held == ({p.name for p in tuning.CATALOGUE} | set(tuning.TABLES_BY_NAME)) - tuning.FMR_OWNED
+    assert description.name.endswith("_fmr_process")
+    path = tmp_path / "process.a2l"
+    path.write_text(a2l_text(description))
+    session = pya2l.import_a2l(str(path), in_memory=True, progress_bar=False, loglevel="ERROR")
+    validator = Validator(session)
+    validator()
+    assert [d.text for d in validator.diagnostics] == []
+    memory = MemoryMap(description)
+    found = {c.name: c.address for c in session.query(model.Characteristic).all()}
+    assert found == {name: memory.params[name].address for name in description.params} | \
+        {t.name: memory.tables[t.name].address for t in description.tables}

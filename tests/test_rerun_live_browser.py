@@ -78,6 +78,7 @@ def test_the_embedded_viewer_shows_the_newest_engine_speed_and_keeps_drawing(coc
     assert shown.active_recording == run_id  # the viewer switched to the live run by itself
     times, rpm = engine_speed_in(saved)
     newest_s = times[-1] / 1e9
+    print(f"the viewer's newest engine speed at {newest_s:.2f} s, the session at {session_s:.2f} s")
     assert session_s - newest_s <= WITHIN_S, \
         f"the viewer's engine speed ends at {newest_s:.2f} s, the run is at {session_s:.2f} s"
     last_second = times >= times[-1] - 1_000_000_000

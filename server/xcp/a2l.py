@@ -190,7 +190,7 @@ def measurement_name(signal: str) -> str:
 
 def _characteristics(description: EcuDescription, memory: MemoryMap) -> list[str]:
     out = []
-    for p in tuning.CATALOGUE:
+    for p in (p for p in tuning.CATALOGUE if p.name in description.params):
         out.append(
             f"    /begin CHARACTERISTIC {p.name} {_string(p.description)}\n"
             f"      VALUE 0x{memory.params[p.name].address:08X} RL_VALUE_F64 0 {compu_method_name(p.unit)} "
@@ -244,7 +244,7 @@ def _groups(description: EcuDescription) -> list[str]:
         _group("ECU_signals", "what the FMR and PLD compute and measure", "REF_MEASUREMENT", ecu),
         _group("Plant_signals", "the engine, drive chain, vehicle and driver", "REF_MEASUREMENT", plant),
         _group("Tuning", "the tuning catalogue (writable)", "REF_CHARACTERISTIC",
-               [p.name for p in tuning.CATALOGUE]),
+               list(description.params)),
         _group("Calibration_tables", "the ECU's curves and maps (writable)", "REF_CHARACTERISTIC", tables),
         _group("Calibration_axes", "the curves' and maps' axes (read-only: the truck's)",
                "REF_CHARACTERISTIC", axes),

@@ -47,6 +47,7 @@ class EcuDescription:
     and the curves and maps when the run began (the reference page), and the firing TDCs of the cylinders."""
 
     truck: str
+    fmr: str  # the run's FMR: builtin, or a unit of its own (process, external) whose parameters it holds
     signals: tuple[str, ...]
     params: dict[str, float]
     axes: tuple[Axis, ...]
@@ -55,9 +56,10 @@ class EcuDescription:
 
     @property
     def name(self) -> str:
-        """The A2L's name (GET_ID type 1): one per truck, since the curves' sizes and cylinders follow it."""
+        """The A2L's name (GET_ID type 1): one per truck, since the curves' sizes and cylinders follow it, and
+        another for a run whose FMR is a unit of its own (it has no FMR parameters)."""
         safe = "".join(c if c.isalnum() else "_" for c in self.truck)
-        return f"hilbench_{safe}"
+        return f"hilbench_{safe}" + ("" if self.fmr == "builtin" else f"_fmr_{self.fmr}")
 
     def reference_values(self) -> dict[str, float | list]:
         """The reference page as `tuning.current_values` gives values: parameters, then tables as lists."""
@@ -72,15 +74,18 @@ class EcuDescription:
 
 def describe(loop: ClosedLoop) -> EcuDescription:
     """The description of `loop` (call it where the loop may be read: the session thread, or a loop of
-    one's own); arrays are copied. The axes and tables are the tuning catalogue's."""
+    one's own); arrays are copied. The axes and tables are the tuning catalogue's; with the FMR a unit of
+    its own, what the bench itself holds: not the FMR's parameters (`tuning.FMR_OWNED`), which it refuses."""
     values = tuning.current_values(loop)
+    held = (lambda name: True) if loop.remote is None else (lambda name: name not in tuning.FMR_OWNED)
     return EcuDescription(
-        truck=loop.truck.name, signals=tuple(loop.names),
-        params={p.name: values[p.name] for p in tuning.CATALOGUE},
+        truck=loop.truck.name, fmr=loop.ecu.kind, signals=tuple(loop.names),
+        params={p.name: values[p.name] for p in tuning.CATALOGUE if held(p.name)},
         axes=tuple(Axis(a.name, a.unit, a.description, np.array(a.points(loop), dtype=np.float64))
                    for a in tuning.AXES),
         tables=tuple(Table(t.name, t.unit, t.description, tuple(a.name for a in t.axes),
-                           np.array(values[t.name], dtype=np.float64)) for t in tuning.TABLES),
+                           np.array(values[t.name], dtype=np.float64))
+                     for t in tuning.TABLES if held(t.name)),
         firing_tdc_deg=tuple(float(x) for x in loop.pld.params.firing_tdc_deg))
 
 
