@@ -18,14 +18,7 @@ from server.client import BenchClient
 from server.viz.viewer_state import READ_IN_PAGE, decode_viewer_state
 from tests.cockpit_support import bench_fixture, cockpits_fixture  # noqa: F401 (fixtures)
 
-pytestmark = [
-    pytest.mark.browser, pytest.mark.slow,
-    # issue 24 is open on this: on two cores chromium's software-rendered viewer keeps up on some runs (CI:
-    # 3-5 frames a second, the newest second within 3 s) and falls behind on others (27 s behind after 66 s
-    # in a full run here, 7-8 frames a second); it is reported, not yet held to
-    pytest.mark.xfail(reason="the embedded Rerun viewer does not keep up with a real-time run on every run "
-                             "on this kind of machine (issue 24)", strict=False),
-]
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 RUN_S = 62.0
 WITHIN_S = 3.0
 FRAMES_IN_1_S = """new Promise((done) => { let frames = 0; const count = () => { frames += 1;
