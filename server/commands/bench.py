@@ -165,6 +165,8 @@ def run(args: argparse.Namespace) -> int:
 
 def format_tables(summary: dict, source: list[list[str]] | None) -> str:
     """Our Table 1, the source's beside it, then errors and the step sweep."""
+    from server.sim.reference import bench
+
     lines = [
         f"{summary['scenario']}: {summary['sim_time_s']:g} s simulated, closed loop, step "
         f"{summary['step_us']} us (numba kernels loaded or compiled before timing: "
@@ -176,13 +178,7 @@ def format_tables(summary: dict, source: list[list[str]] | None) -> str:
     for row in summary["rows"]:
         lines.append(f"{row['configuration']:<28}{row['wall_time_s']:>12.2f}{row['speed_gain']:>12.1f}"
                      f"{row['realtime_factor']:>13.1f}{row['peak_memory_mb']:>10.0f}")
-    lines += ["", "the source's Table 1 (000, simulation execution speeds; 100 s, 500 us, V6 closed loop)"]
-    if source is None:
-        lines.append("(not found: set HILBENCH_SEEDS_DIR to the directory with the source's 000_*.txt)")
-    else:
-        widths = [max(len(row[i]) if i < len(row) else 0 for row in source) for i in range(len(source[0]))]
-        lines += ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)).rstrip()
-                  for row in source]
+    lines += ["", *bench.source_table_lines(source)]
     by_name = {row["configuration"]: row for row in summary["rows"]}
     lines += ["", f"{'error against the reference':<28}{'compensated rms':>17}{'max':>11}"
                   f"{'uncompensated rms':>19}{'max':>11}"]

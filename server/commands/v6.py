@@ -247,6 +247,8 @@ def bench(args: argparse.Namespace) -> int:
 
 def format_bench(summary: dict, source: list[list[str]] | None) -> str:
     """The V-6's Table 1, the source's beside it, then the errors."""
+    from server.sim.reference.bench import source_table_lines
+
     lines = [f"V-6 {summary['scenario']}: {summary['sim_time_s']:g} s simulated, closed loop, step "
              f"{summary['step_us']} us (numba kernels loaded or compiled before timing: "
              f"{summary['compile_time_s']:.1f} s)", "",
@@ -255,13 +257,7 @@ def format_bench(summary: dict, source: list[list[str]] | None) -> str:
     for row in summary["rows"]:
         lines.append(f"{row['configuration']:<36}{row['wall_time_s']:>12.2f}{row['speed_gain']:>12.1f}"
                      f"{row['realtime_factor']:>13.1f}")
-    lines += ["", "the source's Table 1 (000, simulation execution speeds; 100 s, 500 us, V6 closed loop)"]
-    if source is None:
-        lines.append("(not found: set HILBENCH_SEEDS_DIR to the directory with the source's 000_*.txt)")
-    else:
-        widths = [max(len(row[i]) if i < len(row) else 0 for row in source) for i in range(len(source[0]))]
-        lines += ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)).rstrip()
-                  for row in source]
+    lines += ["", *source_table_lines(source)]
     open_loop = summary["open_loop"]
     rows = [{"configuration": f"fixed_step_{kind}", "errors": open_loop[kind]}
             for kind in ("compensated", "uncompensated")]

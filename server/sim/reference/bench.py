@@ -87,6 +87,16 @@ def source_table_1() -> list[list[str]] | None:
     return None
 
 
+def source_table_lines(source: list[list[str]] | None) -> list[str]:
+    """The source's Table 1 as text lines under its title, its columns aligned (or how to find it)."""
+    lines = ["the source's Table 1 (000, simulation execution speeds; 100 s, 500 us, V6 closed loop)"]
+    if source is None:
+        return [*lines, "(not found: set HILBENCH_SEEDS_DIR to the directory with the source's 000_*.txt)"]
+    widths = [max(len(row[i]) if i < len(row) else 0 for row in source) for i in range(len(source[0]))]
+    return lines + ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)).rstrip()
+                    for row in source]
+
+
 def _peak_memory_mb() -> float:
     """This process's peak resident set (VmHWM), its own even in a child a big process spawned."""
     return memory_mb("VmHWM")

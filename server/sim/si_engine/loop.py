@@ -160,14 +160,12 @@ class TestInputs:
 
 
 @dataclass(frozen=True)
-class V6Run:
-    """A recorded V-6 run: one row per ECU task (row 0 the initial state), SIGNALS as columns."""
+class TaskRows:
+    """Rows of a V-6 run, one per ECU task (row 0 the initial state), SIGNALS as columns, and the wall
+    time they cost: the fixed-step runs' and the reference's."""
 
     data: np.ndarray
-    step_s: float
-    compensate: bool
     wall_time_s: float
-    final: V6State
 
     def column(self, name: str) -> np.ndarray:
         return self.data[:, COLUMN[name]]
@@ -179,6 +177,15 @@ class V6Run:
     @property
     def real_time_factor(self) -> float:
         return self.simulated_time_s / max(self.wall_time_s, 1e-12)
+
+
+@dataclass(frozen=True)
+class V6Run(TaskRows):
+    """A recorded fixed-step V-6 run."""
+
+    step_s: float
+    compensate: bool
+    final: V6State
 
 
 def steps_per_task(step_s: float) -> int:

@@ -63,27 +63,14 @@ def apply_crank_boundary(multiple: int, y, z, modes, u) -> None:
 
 
 @dataclass(frozen=True)
-class ReferenceRun:
-    """The reference's rows (loop.SIGNALS, one per ECU task) and what it cost."""
+class ReferenceRun(lp.TaskRows):
+    """The reference's rows and what it cost."""
 
-    data: np.ndarray
-    wall_time_s: float
     rtol: float
     rhs_calls: int
     segments: int
     success: bool
     message: str
-
-    def column(self, name: str) -> np.ndarray:
-        return self.data[:, lp.COLUMN[name]]
-
-    @property
-    def simulated_time_s(self) -> float:
-        return float(self.data[-1, 0])
-
-    @property
-    def real_time_factor(self) -> float:
-        return self.simulated_time_s / max(self.wall_time_s, 1e-12)
 
 
 def check_rtol(rtol: float) -> float:
