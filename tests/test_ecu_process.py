@@ -327,5 +327,6 @@ def test_a_process_runs_a2l_describes_what_the_bench_holds_without_the_fmrs_para
     assert [d.text for d in validator.diagnostics] == []
     memory = MemoryMap(description)
     found = {c.name: c.address for c in session.query(model.Characteristic).all()}
+    session.close()  # in this thread: SQLite's objects may not be closed from another
     assert found == {name: memory.params[name].address for name in description.params} | \
         {t.name: memory.tables[t.name].address for t in description.tables}

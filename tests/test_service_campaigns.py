@@ -32,7 +32,7 @@ report: {plot: [engine_speed_rpm]}
 # eight runs of 3 s, to be stopped after the first
 LONG = """
 name: service_long
-base: {truck: v8_420kw_40t, initial: {gear: 0}, duration_s: 3}
+base: {truck: v8_420kw_40t, initial: {gear: 0}, duration_s: 120}
 matrix:
   seeds: [1, 2, 3, 4, 5, 6, 7, 8]
 """
