@@ -37,9 +37,7 @@ from server.sim.ecu.hil_io import (
     adc_voltage_v,
     arrival_time_s,
 )
-from server.sim.ecu.restbus import TSC1_TIMEOUT_PERIODS, TransmissionReader
-
-PRIORITY_BITS = 0x7 << 26  # a J1939 identifier's priority, bits 26-28
+from server.sim.ecu.restbus import ETC2, TSC1, TSC1_TIMEOUT_PERIODS, TransmissionReader
 
 PEDAL, PEDAL_REDUNDANT, VEHICLE_SPEED = range(3)
 MEASURED_SLOTS = {"torque_demand_nm": fm.O_TORQUE_DEMAND_NM, "engine_brake_request": fm.O_ENGINE_BRAKE,
@@ -152,14 +150,14 @@ class FmrNode:
         return False
 
     def _take_j1939(self, frame_id: int, data: bytes) -> None:
-        """ETC2's current gear and TSC1's override, whatever their priority (J1939-21: a message is its
-        PGN and addresses); any other J1939 frame is ignored (counted)."""
+        """ETC2's current gear and TSC1's override, at any priority; any other J1939 frame is ignored
+        (counted)."""
         reader = self.transmission
-        message = frame_id & ~PRIORITY_BITS
-        if message == reader.etc2_id & ~PRIORITY_BITS:
+        message = reader.message(frame_id)
+        if message == ETC2:
             gear = reader.gear(data)
             self.gear = fm.GEAR_UNKNOWN if gear is None else gear
-        elif message == reader.tsc1_id & ~PRIORITY_BITS:
+        elif message == TSC1:
             self.override = reader.override(data)
             self.override_task = self.counts.tasks
             self.override_arrived_s = time.monotonic()

@@ -31,6 +31,13 @@ ADDRESS_NAMES = {ADDRESS_ENGINE: "engine #1", ADDRESS_TRANSMISSION: "transmissio
                  ADDRESS_DRIVELINE_RETARDER: "retarder - driveline",
                  ADDRESS_INSTRUMENT_CLUSTER: "instrument cluster #1", GLOBAL_ADDRESS: "global"}
 PDU2_FIRST_PF = 240  # PDU format from 240 on: broadcast, the low byte is a group extension
+PRIORITY_BITS = 0x7 << 26  # an identifier's priority, bits 26-28
+
+
+def message_key(can_id: int) -> int:
+    """A 29-bit identifier without its priority: the PGN and addresses, which name the message
+    (J1939-21: a receiver takes a message at any priority)."""
+    return can_id & ~PRIORITY_BITS
 
 
 @dataclass(frozen=True)

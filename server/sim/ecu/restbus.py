@@ -19,7 +19,7 @@ import numpy as np
 from server.errors import UserInputError
 from server.sim.ecu import fmr as fm
 from server.sim.ecu.frames import task_steps
-from server.sim.ecu.j1939 import MessageLayout, VehicleDbc, pack_frames, vehicle_dbc
+from server.sim.ecu.j1939 import MessageLayout, VehicleDbc, message_key, pack_frames, vehicle_dbc
 
 ETC2, TSC1 = "ETC2", "TSC1_TE"
 MOVING_KMH = 0.5  # a gear change above this speed is a shift (TSC1); below it a start gear engaged standing
@@ -91,11 +91,15 @@ class TransmissionReader:
     def __init__(self, dbc: VehicleDbc | None = None) -> None:
         dbc = dbc or vehicle_dbc()
         etc2, tsc1 = dbc.layouts[ETC2], dbc.layouts[TSC1]
-        self.etc2_id, self.tsc1_id = etc2.can_id, tsc1.can_id
+        self._names = {message_key(etc2.can_id): ETC2, message_key(tsc1.can_id): TSC1}
         self.tsc1_cycle_s = tsc1.cycle_ms / 1000.0
         self._gear = _raw_field(etc2, "TransCurrentGear")
         self._mode = _raw_field(tsc1, "EngOverrideCtrlMode")
         self._torque = _raw_field(tsc1, "EngRqedTorque_TorqueLimit")
+
+    def message(self, can_id: int) -> str | None:
+        """ETC2 or TSC1_TE for a frame of either at any priority, else None."""
+        return self._names.get(message_key(can_id))
 
     @staticmethod
     def _value(field: tuple[int, int, float, float], word: int) -> float | None:
