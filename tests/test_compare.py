@@ -8,6 +8,7 @@ import pytest
 
 from server.cli import main
 from server.errors import UserInputError
+from server.sim import error_metrics
 from server.sim.plant import kernel as md
 from server.sim.plant.stepper import Plant, run_schedule
 from server.sim.reference import compare
@@ -21,13 +22,14 @@ def truck():
 
 
 def test_phase_error_wraps_at_the_720_degree_cycle():
-    errors = compare.phase_error_deg(np.array([719.0, 1.0, 100.0, 0.0]), np.array([1.0, 719.0, 90.0, 360.0]))
+    errors = error_metrics.phase_error_deg(np.array([719.0, 1.0, 100.0, 0.0]),
+                                           np.array([1.0, 719.0, 90.0, 360.0]))
     assert errors.tolist() == [-2.0, 2.0, 10.0, -360.0]
 
 
 def test_rms_and_max_of_the_errors():
-    assert compare.rms_max(np.array([3.0, -4.0])) == {"rms": math.sqrt(12.5), "max": 4.0}
-    assert compare.rms_max(np.zeros(0)) == {"rms": 0.0, "max": 0.0}
+    assert error_metrics.rms_max(np.array([3.0, -4.0])) == {"rms": math.sqrt(12.5), "max": 4.0}
+    assert error_metrics.rms_max(np.zeros(0)) == {"rms": 0.0, "max": 0.0}
 
 
 def test_cycle_mean_torque_from_a_torque_integral():

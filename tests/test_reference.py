@@ -10,6 +10,7 @@ import pytest
 
 from server.cli import main
 from server.errors import UserInputError
+from server.sim import error_metrics
 from server.sim.plant import kernel as md
 from server.sim.plant.engine import mean_crank_torque_nm
 from server.sim.plant.stepper import Plant, ScheduleEntry, run_schedule
@@ -62,7 +63,7 @@ def test_at_a_held_speed_firing_tdcs_and_cycle_starts_are_where_the_crank_angle_
     assert result.cycle_start_s == pytest.approx(period_s * cycles, abs=1e-9)
     angle = result.run.column("crank_angle_deg")
     expected = np.degrees((omega * result.run.column("time_s")) % FOUR_PI)
-    assert compare.phase_error_deg(angle, expected) == pytest.approx(0.0, abs=1e-6)
+    assert error_metrics.phase_error_deg(angle, expected) == pytest.approx(0.0, abs=1e-6)
     # a cycle's mean torque at a held speed: the map value (indicated torque of 40 mg less friction)
     means = np.diff(result.cycle_torque_integral_nm_s) / np.diff(result.cycle_start_s)
     assert means == pytest.approx(mean_crank_torque_nm(truck.engine, np.full(8, 40.0), rpm), rel=1e-3)

@@ -14,6 +14,7 @@ import numpy as np
 
 from server.errors import UserInputError
 from server.json_values import json_safe
+from server.sim.error_metrics import rms_max
 from server.sim.scenarios.recording import RecordedEvent, Recording
 from server.viz import blueprint as bp
 from server.viz.rerun_file import seconds_to_ns
@@ -127,8 +128,7 @@ def pair_figures(a: Recording, b: Recording, a_id: str, b_id: str,
     pair = alignment or align(a, b)
     differences = {}
     for name, delta in pair.differences(a, b, [n for n in a.signals if n in b.signals]).items():
-        differences[name] = ({"rms": float(np.sqrt(np.mean(delta ** 2))), "max": float(np.max(np.abs(delta)))}
-                             if delta.size else {"rms": None, "max": None})
+        differences[name] = rms_max(delta) if delta.size else {"rms": None, "max": None}
     seen: dict[tuple[str, str], list[float]] = {}
     for event in b.events:
         seen.setdefault((event.kind, event.name), []).append(pair.b_time_on_a(event.time_s))

@@ -33,6 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from server.errors import UserInputError
+from server.sim.error_metrics import phase_error_deg, rms_max
 from server.sim.plant import kernel as md
 from server.sim.plant.stepper import (
     CRANK_EVENT_CAPACITY,
@@ -238,18 +239,6 @@ def recorded_events(result: RunResult, firing_tdc: np.ndarray) -> EventTimes:
     """Firing TDCs as given; shifts and clutch locks from a recording at every step (`transition_times`)."""
     return EventTimes(firing_tdc, *transition_times(result.column("time_s"), result.column("gear"),
                                                     result.column("clutch_locked"), result.step_s))
-
-
-def rms_max(errors: np.ndarray) -> dict[str, float]:
-    """RMS and max of |errors| (0 for none)."""
-    if errors.size == 0:
-        return {"rms": 0.0, "max": 0.0}
-    return {"rms": float(np.sqrt(np.mean(errors**2))), "max": float(np.max(np.abs(errors)))}
-
-
-def phase_error_deg(angle_deg: np.ndarray, reference_deg: np.ndarray) -> np.ndarray:
-    """Crank-angle difference wrapped into [-360, 360) deg (angles on the 720 deg cycle)."""
-    return (angle_deg - reference_deg + 360.0) % 720.0 - 360.0
 
 
 def aligned_rows(reference_time_s: np.ndarray, time_s: np.ndarray, step_s: float) -> np.ndarray:

@@ -6,23 +6,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
+from server.sim.error_metrics import phase_error_deg, rms_max
 from server.sim.si_engine import loop as lp
 from server.sim.si_engine import reference as rf
 from server.sim.si_engine.scenarios import Scenario
 
 GRID_SIGNALS = ("engine_speed_rpm", "manifold_pressure_bar", "mean_torque_nm", "exhaust_afr")
-
-
-def rms_max(errors: np.ndarray) -> dict[str, float]:
-    """RMS and largest magnitude of an error signal."""
-    return {"rms": float(np.sqrt(np.mean(errors * errors))), "max": float(np.max(np.abs(errors)))}
-
-
-def phase_error_deg(run: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Crank-angle error wrapped into [-360, 360) deg (720 deg cycle)."""
-    return (run - reference + 360.0) % 720.0 - 360.0
 
 
 def errors(reference: rf.ReferenceRun, run: lp.V6Run) -> dict[str, dict[str, float]]:
